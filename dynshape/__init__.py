@@ -1,0 +1,21 @@
+"""dynshape: plan robot-arm tracking motions insusceptible to unknown torque disturbances.
+
+Data flows one way: robot model -> sensitivity measure -> problem -> planner -> trajectory ->
+simulation / evaluation -> plots and reports.
+"""
+
+from .errors import DynshapeError, InfeasibleError, ModelError, ProblemError
+from .robot import Robot
+from .sensitivity import Sensitivity, sensitivity, symbolic_measure
+from .path import Path, TimeLaw
+from .problem import Disturbance, Problem, default_problem_path, load_problem
+from .trajectory import Trajectory
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "DynshapeError", "InfeasibleError", "ModelError", "ProblemError",
+    "Robot", "Sensitivity", "sensitivity", "symbolic_measure",
+    "Path", "TimeLaw", "Disturbance", "Problem", "default_problem_path", "load_problem",
+    "Trajectory",
+]

@@ -1,0 +1,313 @@
+"""Tool paths (geometry) and the time law along them.
+
+A :class:`Path` is a curve in the task space (m = 2 or 3) parametrized by arc length
+``s in [0, length]``: a straight segment, a polyline, or a circular arc. The planners use its
+path points (equally spaced in arc length, both ends included), its unit tangent ``u_t`` at those
+points and the distance of any tool position from the curve.
+
+The :class:`TimeLaw` prescribes ``s(t)``, rest to rest: a quintic ``s = L (10 r^3 - 15 r^4 +
+6 r^5)``, ``r = t / t_f``, over the whole curve for lines and arcs (zero speed and acceleration at
+both ends, smooth in between). A polyline's tangent jumps at its corners, so the tool must stop
+there: the law is one quintic per segment, each segment's duration proportional to the square
+root of its length (equal peak acceleration on every segment).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import brentq
+
+from .errors import ProblemError
+
+__all__ = ["Path", "TimeLaw", "quintic_blend"]
+
+
+def quintic_blend(r: np.ndarray, order: int = 0) -> np.ndarray:
+    """The rest-to-rest quintic ``10 r^3 - 15 r^4 + 6 r^5`` on [0, 1] and its derivatives."""
+    r = np.clip(r, 0.0, 1.0)
+    if order == 0:
+        return r ** 3 * (10 - 15 * r + 6 * r ** 2)
+    if order == 1:
+        return 30 * r ** 2 * (1 - r) ** 2
+    if order == 2:
+        return 60 * r * (1 - r) * (1 - 2 * r)
+    raise ValueError("order must be 0, 1 or 2")
+
+
+@dataclass(frozen=True, eq=False)
+class Path:
+    """A tool path in task coordinates.
+
+    Use :meth:`line`, :meth:`polyline` or :meth:`arc`.
+
+    Attributes
+    ----------
+    kind : str
+        ``"line"``, ``"polyline"`` or ``"arc"``.
+    m : int
+        Task dimension.
+    n_points : int
+        Number of path points for the planners (>= 2).
+    vertices : ndarray (V, m)
+        Line/polyline vertices (for an arc: start and end point).
+    """
+
+    kind: str
+    m: int
+    n_points: int
+    vertices: np.ndarray
+    center: np.ndarray | None = None
+    radius: float = 0.0
+    sweep: float = 0.0  # rad, signed
+    e1: np.ndarray | None = None  # arc: unit vector center -> start
+    e2: np.ndarray | None = None  # arc: in-plane unit vector, 90 deg ahead of e1 along the sweep
+
+    # --- constructors ---------------------------------------------------------------------------
+    @classmethod
+    def line(cls, start, end, n_points: int = 10) -> "Path":
+        """Straight segment from ``start`` to ``end`` (m,)."""
+        return cls.polyline([start, end], n_points, kind="line")
+
+    @classmethod
+    def polyline(cls, vertices, n_points: int = 10, kind: str = "polyline") -> "Path":
+        """Polyline through ``vertices`` (V, m), V >= 2, no zero-length segment."""
+        v = np.asarray(vertices, dtype=float)
+        if v.ndim != 2 or v.shape[0] < 2 or v.shape[1] not in (2, 3):
+            raise ProblemError(f"path vertices must be a list of >= 2 points of 2 or 3 coordinates, got shape {v.shape}")
+        seg = np.linalg.norm(np.diff(v, axis=0), axis=1)
+        bad = np.flatnonzero(seg < 1e-9)
+        if bad.size:
+            raise ProblemError(f"path segment {int(bad[0])} has zero length (vertices {int(bad[0])} and {int(bad[0]) + 1} coincide)")
+        if not np.all(np.isfinite(v)):
+            raise ProblemError("path vertices must be finite numbers")
+        return cls._checked(kind=kind, m=v.shape[1], n_points=n_points, vertices=v)
+
+    @classmethod
+    def arc(cls, center, start, sweep_deg: float, n_points: int = 10, normal=None) -> "Path":
+        """Circular arc about ``center`` from ``start`` through ``sweep_deg`` (signed, deg).
+
+        In 2-D a positive sweep is counter-clockwise; in 3-D the arc turns about ``normal``
+        (right-hand rule), which must be orthogonal to ``start - center``.
+        """
+        c = np.asarray(center, dtype=float)
+        s0 = np.asarray(start, dtype=float)
+        if c.shape != s0.shape or c.ndim != 1 or c.size not in (2, 3):
+            raise ProblemError("arc center and start must be points of the same dimension (2 or 3)")
+        radius = float(np.linalg.norm(s0 - c))
+        if radius < 1e-9:
+            raise ProblemError("arc start coincides with its center (zero radius)")
+        sweep = np.deg2rad(float(sweep_deg))
+        if abs(sweep) < 1e-9 or abs(sweep) > 2 * np.pi + 1e-12:
+            raise ProblemError(f"arc sweep_deg must be non-zero and at most 360 in magnitude, got {sweep_deg}")
+        e1 = (s0 - c) / radius
+        if c.size == 2:
+            e2 = np.sign(sweep) * np.array([-e1[1], e1[0]])
+        else:
+            nrm = np.asarray([0.0, 0.0, 1.0] if normal is None else normal, dtype=float)
+            if nrm.shape != (3,) or np.linalg.norm(nrm) < 1e-12:
+                raise ProblemError("arc normal must be a non-zero 3-vector")
+            nrm = nrm / np.linalg.norm(nrm)
+            if abs(nrm @ e1) > 1e-6:
+                raise ProblemError("arc normal must be orthogonal to start - center")
+            e2 = np.sign(sweep) * np.cross(nrm, e1)
+        end = c + radius * (np.cos(abs(sweep)) * e1 + np.sin(abs(sweep)) * e2)
+        return cls._checked(kind="arc", m=c.size, n_points=n_points, vertices=np.vstack([s0, end]),
+                            center=c, radius=radius, sweep=sweep, e1=e1, e2=e2)
+
+    @classmethod
+    def _checked(cls, **kw) -> "Path":
+        n_points = kw["n_points"]
+        if isinstance(n_points, bool) or not isinstance(n_points, (int, np.integer)) or n_points < 2:
+            raise ProblemError(f"path points must be an integer >= 2, got {n_points!r}")
+        return cls(**kw)
+
+    # --- geometry -------------------------------------------------------------------------------
+    @property
+    def segment_lengths(self) -> np.ndarray:
+        """Lengths of the straight segments (a single entry for an arc), m."""
+        if self.kind == "arc":
+            return np.array([self.radius * abs(self.sweep)])
+        return np.linalg.norm(np.diff(self.vertices, axis=0), axis=1)
+
+    @property
+    def length(self) -> float:
+        """Arc length, m."""
+        return float(self.segment_lengths.sum())
+
+    @property
+    def start(self) -> np.ndarray:
+        return self.vertices[0]
+
+    @property
+    def end(self) -> np.ndarray:
+        return self.vertices[-1]
+
+    @property
+    def corners(self) -> np.ndarray:
+        """Arc length at each vertex, m (V,) (for an arc: its two ends)."""
+        return np.concatenate([[0.0], np.cumsum(self.segment_lengths)])
+
+    def _segment(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Segment index and local arc length for ``s``; a vertex belongs to the segment ahead."""
+        cum = self.corners
+        idx = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(cum) - 2)
+        return idx, s - cum[idx]
+
+    def point(self, s) -> np.ndarray:
+        """Points at arc lengths ``s`` (S,), m, shape (S, m) (or (m,) for scalar ``s``)."""
+        scalar = np.ndim(s) == 0
+        s = np.clip(np.atleast_1d(np.asarray(s, float)), 0.0, self.length)
+        if self.kind == "arc":
+            phi = s / self.radius
+            out = self.center + self.radius * (np.cos(phi)[:, None] * self.e1 + np.sin(phi)[:, None] * self.e2)
+        else:
+            idx, local = self._segment(s)
+            d = np.diff(self.vertices, axis=0)
+            u = d / np.linalg.norm(d, axis=1, keepdims=True)
+            out = self.vertices[idx] + local[:, None] * u[idx]
+        return out[0] if scalar else out
+
+    def tangent(self, s) -> np.ndarray:
+        """Unit tangents at ``s`` (S,), shape (S, m); at a polyline corner, the outgoing one."""
+        scalar = np.ndim(s) == 0
+        s = np.clip(np.atleast_1d(np.asarray(s, float)), 0.0, self.length)
+        if self.kind == "arc":
+            phi = s / self.radius
+            out = -np.sin(phi)[:, None] * self.e1 + np.cos(phi)[:, None] * self.e2
+        else:
+            idx, _ = self._segment(s)
+            d = np.diff(self.vertices, axis=0)
+            out = (d / np.linalg.norm(d, axis=1, keepdims=True))[idx]
+        return out[0] if scalar else out
+
+    def curvature_vector(self, s) -> np.ndarray:
+        """``d^2 p / ds^2`` at ``s`` (S,), 1/m, shape (S, m) (zero on straight pieces)."""
+        scalar = np.ndim(s) == 0
+        s = np.clip(np.atleast_1d(np.asarray(s, float)), 0.0, self.length)
+        if self.kind == "arc":
+            phi = s / self.radius
+            out = -(np.cos(phi)[:, None] * self.e1 + np.sin(phi)[:, None] * self.e2) / self.radius
+        else:
+            out = np.zeros((s.size, self.m))
+        return out[0] if scalar else out
+
+    def point_s(self) -> np.ndarray:
+        """Arc length of the planners' path points: ``n_points`` equally spaced, m (K,)."""
+        return np.linspace(0.0, self.length, self.n_points)
+
+    @property
+    def points(self) -> np.ndarray:
+        """The planners' path points, m, shape (n_points, m)."""
+        return self.point(self.point_s())
+
+    def project(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Closest point on the path for positions ``p`` (P, m).
+
+        Returns
+        -------
+        s : ndarray (P,)
+            Arc length of the closest point, m.
+        distance : ndarray (P,)
+            Euclidean distance from the path, m.
+        """
+        p = np.atleast_2d(np.asarray(p, float))
+        if self.kind == "arc":
+            rel = p - self.center
+            a = rel @ self.e1
+            b = rel @ self.e2
+            phi = np.mod(np.arctan2(b, a), 2 * np.pi)
+            span = abs(self.sweep)
+            # Outside the sweep the closest point is whichever end is nearer on the circle.
+            outside = phi > span
+            to_end = phi - span
+            to_start = 2 * np.pi - phi
+            phi = np.where(outside, np.where(to_end < to_start, span, 0.0), phi)
+            s = phi * self.radius
+            dist = np.linalg.norm(p - self.point(s), axis=1)
+            return s, dist
+        best_d = np.full(p.shape[0], np.inf)
+        best_s = np.zeros(p.shape[0])
+        cum = self.corners
+        for k in range(len(self.vertices) - 1):
+            a, b = self.vertices[k], self.vertices[k + 1]
+            d = b - a
+            L = float(np.linalg.norm(d))
+            r = np.clip((p - a) @ d / L ** 2, 0.0, 1.0)
+            dist = np.linalg.norm(p - (a + r[:, None] * d), axis=1)
+            better = dist < best_d
+            best_d = np.where(better, dist, best_d)
+            best_s = np.where(better, cum[k] + r * L, best_s)
+        return best_s, best_d
+
+    def to_dict(self) -> dict:
+        d = {"kind": self.kind, "points": self.n_points, "length_m": self.length,
+             "vertices": self.vertices.tolist()}
+        if self.kind == "arc":
+            d.update(center=self.center.tolist(), radius_m=self.radius, sweep_deg=float(np.rad2deg(self.sweep)))
+        return d
+
+
+@dataclass(frozen=True, eq=False)
+class TimeLaw:
+    """Prescribed arc length ``s(t)`` along ``path`` over ``duration`` seconds, rest to rest."""
+
+    path: Path
+    duration: float
+
+    def __post_init__(self):
+        if not (np.isfinite(self.duration) and self.duration > 0):
+            raise ProblemError(f"timing.duration must be a positive number of seconds, got {self.duration!r}")
+
+    @property
+    def segment_times(self) -> np.ndarray:
+        """Time at each corner, s (V,); one segment for lines and arcs."""
+        if self.path.kind == "polyline":
+            w = np.sqrt(self.path.segment_lengths)
+            return np.concatenate([[0.0], np.cumsum(w) / w.sum() * self.duration])
+        return np.array([0.0, self.duration])
+
+    def s(self, t, order: int = 0) -> np.ndarray:
+        """Arc length (order 0, m), speed (1, m/s) or acceleration (2, m/s^2) at times ``t``."""
+        t = np.clip(np.asarray(t, float), 0.0, self.duration)
+        ts = self.segment_times
+        cum = self.path.corners
+        idx = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, len(ts) - 2)
+        T = ts[idx + 1] - ts[idx]
+        L = cum[idx + 1] - cum[idx]
+        r = (t - ts[idx]) / T
+        if order == 0:
+            return cum[idx] + L * quintic_blend(r, 0)
+        return L * quintic_blend(r, order) / T ** order
+
+    def position(self, t) -> np.ndarray:
+        """Desired tool position at times ``t`` (T,), m, shape (T, m)."""
+        return self.path.point(self.s(np.atleast_1d(t)))
+
+    def velocity(self, t) -> np.ndarray:
+        """Desired tool velocity, m/s, shape (T, m)."""
+        t = np.atleast_1d(t)
+        return self.path.tangent(self.s(t)) * self.s(t, 1)[:, None]
+
+    def acceleration(self, t) -> np.ndarray:
+        """Desired tool acceleration, m/s^2, shape (T, m)."""
+        t = np.atleast_1d(t)
+        s = self.s(t)
+        sd = self.s(t, 1)
+        return (self.path.tangent(s) * self.s(t, 2)[:, None]
+                + self.path.curvature_vector(s) * (sd ** 2)[:, None])
+
+    def time_at(self, s) -> np.ndarray:
+        """Times at which the tool reaches arc lengths ``s`` (S,), s."""
+        s = np.atleast_1d(np.asarray(s, float))
+        out = np.empty_like(s)
+        L = self.path.length
+        for i, si in enumerate(s):
+            if si <= 0:
+                out[i] = 0.0
+            elif si >= L:
+                out[i] = self.duration
+            else:
+                out[i] = brentq(lambda tt: float(self.s(tt)) - si, 0.0, self.duration, xtol=1e-14)
+        return out

@@ -1,0 +1,597 @@
+"""The NLP planner: direct transcription over joint knots with CasADi, solved by Ipopt.
+
+Transcription
+-------------
+Decision variables are joint positions, velocities and accelerations ``(q_k, qd_k, qdd_k)`` at
+``K`` knots ``t_0 = 0 < ... < t_{K-1} = t_f``; the problem's path points are among the knots (the
+extra knots split each interval between path points in proportion to its duration). Between
+knots the motion is the unique quintic Hermite polynomial matching ``(q, qd, qdd)`` at both ends,
+so position, velocity and acceleration are continuous by construction and the decision variables
+are consistent with the trajectory that is executed (:meth:`Trajectory.hermite`).
+
+Constraints
+-----------
+* path, at every knot, to second order: ``p(q_k) = p_des(t_k)``, ``J qd_k = v_des(t_k)`` and
+  ``J qdd_k + Jdot qd_k = a_des(t_k)`` with ``p_des`` the problem's time law (a rest-to-rest
+  quintic in time along the path). Matching three orders makes the tool's departure from the
+  path between knots ``O(h^6)``: with the default knots it stays far below 0.1 mm;
+* rest to rest: ``qd = qdd = 0`` at both ends;
+* torque limits on the inverse-dynamics torques ``rnea(q, qd, qdd)`` at every knot and at every
+  segment midpoint (the midpoint state is a fixed linear combination of the two knots' data);
+* joint position limits (bounds) and velocity limits (bounds at knots, constraints at midpoints);
+* ``alignment="constraint"``: at each path point ``u_max`` along the tangent, as the regular
+  equations ``Nb^T W t / tr W = 0`` plus the margin ``>= 0`` that selects ``u_max``
+  (see :mod:`dynshape.sensitivity`).
+
+Objectives
+----------
+``"paper"``: ``w_dev * sum_k sin^2(dev_k) - w_cond * sum_k log c_k + w_smooth * int |qdd|^2 dt``
+over the path points. ``sin^2`` has the same minimizers as the deviation angle and equals
+``dev^2`` to fourth order; the smoothness integral is exact for the quintic pieces.
+
+``"across"``: ``w_across * sum_k (h_k / t_f) * n_k^T J M^-1 S M^-T J^T n_k / v_ref +
+w_smooth * int |qdd|^2 dt`` over all knots: the across-path variance of the linearized tool
+error under white-noise torques of covariance ``S`` (the short-horizon Gramian ``(T^3/3) J M^-1 S
+M^-T J^T`` of facts.md, up to the constant ``T^3/3``), time-averaged along the motion, ``v_ref``
+its value for the initial guess (so the weight is dimensionless). For ``m = 3`` both normal
+directions count.
+
+Defaults: ``w_dev = 100``, ``w_cond = 1``, ``w_smooth = 1e-3`` (s^3/rad^2), ``w_across = 1``.
+They are NLP parameters: changing them re-solves without rebuilding.
+"""
+
+from __future__ import annotations
+
+import time
+import weakref
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from ..errors import DynshapeError, InfeasibleError, ProblemError
+from ..kinematics import check_reachable
+from ..problem import Problem
+from ..robot import Robot
+from ..sensitivity import normal_basis, sensitivity, symbolic_measure
+from ..trajectory import Trajectory
+from .base import Knot, PlanResult
+
+__all__ = ["NLPPlanner", "plan_nlp", "DEFAULT_WEIGHTS", "knot_times"]
+
+DEFAULT_WEIGHTS = {"w_dev": 100.0, "w_cond": 1.0, "w_smooth": 1e-3, "w_across": 1.0}
+DEFAULT_SUBDIVISIONS = 4  # knots per path interval: K = 4 (P - 1) + 1 (37 for the paper's 10 points)
+_OPTIONS = {"knots", "objective", "alignment", "initial", "starts", "verbose", "max_iter", "tol",
+            "midpoints", "torque_margin", *DEFAULT_WEIGHTS}
+_WEIGHT_ORDER = ("w_dev", "w_cond", "w_smooth", "w_across")
+
+
+# --- quintic Hermite algebra -------------------------------------------------------------------
+
+def _quintic_basis() -> np.ndarray:
+    """``H`` (6, 6): monomial coefficients on [0, 1] from ``[p0, v0 h, a0 h^2, p1, v1 h, a1 h^2]``."""
+    A = np.array([
+        [1, 0, 0, 0, 0, 0],
+        [0, 1, 0, 0, 0, 0],
+        [0, 0, 2, 0, 0, 0],
+        [1, 1, 1, 1, 1, 1],
+        [0, 1, 2, 3, 4, 5],
+        [0, 0, 2, 6, 12, 20],
+    ], dtype=float)
+    return np.linalg.inv(A)
+
+
+_H = _quintic_basis()
+_I = np.arange(6)
+# int_0^1 p''(r)^2 dr = c^T Q2 c
+_Q2 = np.zeros((6, 6))
+for _i in range(2, 6):
+    for _j in range(2, 6):
+        _Q2[_i, _j] = _i * (_i - 1) * _j * (_j - 1) / (_i + _j - 3)
+_ACC_GRAM = _H.T @ _Q2 @ _H  # in terms of the scaled data vector
+_MID_VAL = (0.5 ** _I) @ _H
+_MID_D1 = np.where(_I >= 1, _I * 0.5 ** np.maximum(_I - 1, 0), 0.0) @ _H
+_MID_D2 = np.where(_I >= 2, _I * (_I - 1) * 0.5 ** np.maximum(_I - 2, 0), 0.0) @ _H
+
+
+def knot_times(point_times: np.ndarray, knots: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """Knot times including every path-point time.
+
+    Parameters
+    ----------
+    point_times : ndarray (P,)
+        Times of the path points, s (increasing, first 0, last t_f).
+    knots : int or None
+        Total number of knots ``K >= P``; ``None`` gives ``DEFAULT_SUBDIVISIONS`` per interval.
+
+    Returns
+    -------
+    t : ndarray (K,)
+        Knot times, s.
+    point_index : ndarray (P,)
+        Index of each path point among the knots.
+    """
+    P = len(point_times)
+    if knots is None:
+        knots = DEFAULT_SUBDIVISIONS * (P - 1) + 1
+    if isinstance(knots, bool) or not isinstance(knots, (int, np.integer)) or knots < P:
+        raise ProblemError(f"planner.nlp.knots must be an integer >= the {P} path points, got {knots!r}")
+    durations = np.diff(point_times)
+    extra = knots - P
+    # Largest-remainder allocation of the extra knots, proportional to interval durations.
+    share = extra * durations / durations.sum()
+    alloc = np.floor(share).astype(int)
+    for i in np.argsort(-(share - alloc))[: extra - alloc.sum()]:
+        alloc[i] += 1
+    t, idx = [point_times[0]], [0]
+    for i in range(P - 1):
+        pieces = alloc[i] + 1
+        t.extend(point_times[i] + durations[i] * np.arange(1, pieces + 1) / pieces)
+        idx.append(len(t) - 1)
+    return np.array(t), np.array(idx)
+
+
+# --- the transcription -------------------------------------------------------------------------
+
+@dataclass
+class _Layout:
+    n: int
+    K: int
+
+    def slices(self, k: int) -> tuple[slice, slice, slice]:
+        base = 3 * self.n * k
+        n = self.n
+        return slice(base, base + n), slice(base + n, base + 2 * n), slice(base + 2 * n, base + 3 * n)
+
+    @property
+    def size(self) -> int:
+        return 3 * self.n * self.K
+
+
+@dataclass
+class _ConstraintGroup:
+    name: str
+    start: int
+    stop: int
+    knot: np.ndarray  # knot index for each row
+    joint: np.ndarray  # joint index for each row (-1 if not joint-specific)
+    midpoint: bool = False
+
+
+class NLPPlanner:
+    """A built nonlinear program for one problem; solve it many times.
+
+    Parameters
+    ----------
+    problem : Problem
+    knots : int, optional
+        Number of knots K (default ``4 (P - 1) + 1``).
+    objective : {"paper", "across"}
+    alignment : {"penalty", "constraint"}
+    midpoints : bool
+        Also constrain torques and velocities at segment midpoints (default True).
+    torque_margin : float
+        Fraction of the torque limit kept free (default 0: the post-check tolerates nothing).
+    verbose : bool
+        Let Ipopt print.
+    max_iter, tol : Ipopt settings.
+    """
+
+    def __init__(self, problem: Problem, knots: int | None = None, objective: str = "paper",
+                 alignment: str = "penalty", midpoints: bool = True, torque_margin: float = 0.0,
+                 verbose: bool = False, max_iter: int = 1000, tol: float = 1e-8):
+        if objective not in ("paper", "across"):
+            raise ProblemError(f"planner.nlp.objective must be 'paper' or 'across', got {objective!r}")
+        if alignment not in ("penalty", "constraint"):
+            raise ProblemError(f"planner.nlp.alignment must be 'penalty' or 'constraint', got {alignment!r}")
+        t0 = time.perf_counter()
+        self.problem = problem
+        self.robot: Robot = problem.robot
+        self.objective = objective
+        self.alignment = alignment
+        self.point_times = problem.point_times()
+        self.t, self.point_index = knot_times(self.point_times, knots)
+        self.K = len(self.t)
+        self.layout = _Layout(self.robot.n, self.K)
+        law = problem.time_law
+        self.p_des = law.position(self.t)
+        self.v_des = law.velocity(self.t)
+        self.a_des = law.acceleration(self.t)
+        s_pts = problem.path.point_s()
+        self.tangents = problem.path.tangent(s_pts)
+        # Normals along the motion (for the across objective) at the knots' path positions.
+        self.knot_tangents = problem.path.tangent(law.s(self.t))
+        self._build(midpoints, torque_margin, verbose, max_iter, tol)
+        self.build_time_s = time.perf_counter() - t0
+
+    # ..........................................................................................
+    def _build(self, midpoints: bool, torque_margin: float, verbose: bool, max_iter: int, tol: float):
+        robot, lay, K, n, m = self.robot, self.layout, self.K, self.robot.n, self.robot.m
+        sym = robot.symbolic
+        meas = symbolic_measure(robot)
+        x = ca.SX.sym("x", lay.size)
+        wsym = ca.SX.sym("w", len(_WEIGHT_ORDER))
+        vref = ca.SX.sym("vref")
+        w = dict(zip(_WEIGHT_ORDER, ca.vertsplit(wsym)))
+
+        # Per-knot kinematics as one SX function, inlined at every knot.
+        qs, vs, as_ = ca.SX.sym("q", n), ca.SX.sym("qd", n), ca.SX.sym("qdd", n)
+        p = sym.position(qs)
+        J = sym.jacobian(qs)
+        jv = J @ vs
+        acc = J @ as_ + ca.jtimes(jv, qs, vs)
+        kin = ca.Function("kin", [qs, vs, as_], [p, jv, acc])
+        tau_fn = sym.inverse_dynamics
+
+        def knot(k):
+            sq, sv, sa = lay.slices(k)
+            return x[sq], x[sv], x[sa]
+
+        g, lbg, ubg, groups = [], [], [], []
+
+        def add(name, expr, lo, hi, knots_idx, joints_idx, midpoint=False):
+            start = sum(int(e.numel()) for e in g)
+            g.append(expr)
+            lbg.append(np.broadcast_to(lo, (expr.numel(),)).astype(float))
+            ubg.append(np.broadcast_to(hi, (expr.numel(),)).astype(float))
+            groups.append(_ConstraintGroup(name, start, start + expr.numel(), np.asarray(knots_idx),
+                                           np.asarray(joints_idx), midpoint))
+
+        tau_lim = robot.torque_limits * (1.0 - torque_margin)
+        vel_lim = robot.velocity_limits
+        for k in range(K):
+            q, qd, qdd = knot(k)
+            pk, vk, ak = kin(q, qd, qdd)
+            add("path position", pk - self.p_des[k], 0.0, 0.0, [k] * m, [-1] * m)
+            add("path velocity", vk - self.v_des[k], 0.0, 0.0, [k] * m, [-1] * m)
+            add("path acceleration", ak - self.a_des[k], 0.0, 0.0, [k] * m, [-1] * m)
+            if np.any(np.isfinite(tau_lim)):
+                add("torque limit", tau_fn(q, qd, qdd), -tau_lim, tau_lim, [k] * n, range(n))
+        smooth = 0
+        for k in range(K - 1):
+            h = self.t[k + 1] - self.t[k]
+            q0, v0, a0 = knot(k)
+            q1, v1, a1 = knot(k + 1)
+            data = ca.horzcat(q0, v0 * h, a0 * h ** 2, q1, v1 * h, a1 * h ** 2).T  # (6, n)
+            smooth += ca.trace(data.T @ ca.DM(_ACC_GRAM) @ data) / h ** 3
+            if midpoints:
+                qm = (ca.DM(_MID_VAL).T @ data).T
+                vm = (ca.DM(_MID_D1).T @ data).T / h
+                am = (ca.DM(_MID_D2).T @ data).T / h ** 2
+                if np.any(np.isfinite(tau_lim)):
+                    add("torque limit", tau_fn(qm, vm, am), -tau_lim, tau_lim, [k] * n, range(n), True)
+                if np.any(np.isfinite(vel_lim)):
+                    add("velocity limit", vm, -vel_lim, vel_lim, [k] * n, range(n), True)
+                lo, hi = robot.position_limits.T
+                if np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)):
+                    add("position limit", qm, lo, hi, [k] * n, range(n), True)
+
+        cost = w["w_smooth"] * smooth
+        if self.objective == "paper":
+            for j, k in enumerate(self.point_index):
+                q = knot(k)[0]
+                t = ca.DM(self.tangents[j])
+                if self.alignment == "penalty":
+                    cost += w["w_dev"] * meas.sin2_deviation(q, t)
+                cost -= w["w_cond"] * meas.log_condition(q)
+        else:
+            S = ca.DM(np.diag(self.problem.disturbance.variance))
+            across = 0
+            for k in range(K):
+                q = knot(k)[0]
+                Nb = ca.DM(normal_basis(self.knot_tangents[k]))
+                JM = meas.jminv(q)
+                h = 0.5 * ((self.t[min(k + 1, K - 1)] - self.t[k]) + (self.t[k] - self.t[max(k - 1, 0)]))
+                across += (h / self.t[-1]) * ca.trace(Nb.T @ JM @ S @ JM.T @ Nb)
+            self._across_fn = ca.Function("across", [x], [across])
+            cost += w["w_across"] * across / vref
+        if self.alignment == "constraint":
+            for j, k in enumerate(self.point_index):
+                q = knot(k)[0]
+                t = self.tangents[j]
+                res, margin = meas.alignment(q, t, normal_basis(t))
+                tr = ca.trace(meas.gram(q))
+                add("alignment", res / tr, 0.0, 0.0, [k] * (m - 1), [-1] * (m - 1))
+                add("alignment margin", margin / tr, 0.0, np.inf, [k], [-1])
+
+        self.groups = groups
+        self._g = ca.vertcat(*g)
+        self._lbg = np.concatenate(lbg)
+        self._ubg = np.concatenate(ubg)
+        lbx = np.full(lay.size, -np.inf)
+        ubx = np.full(lay.size, np.inf)
+        lo, hi = robot.position_limits.T
+        for k in range(K):
+            sq, sv, sa = lay.slices(k)
+            lbx[sq], ubx[sq] = lo, hi
+            lbx[sv], ubx[sv] = -vel_lim, vel_lim
+        for k in (0, K - 1):  # rest to rest
+            _, sv, sa = lay.slices(k)
+            lbx[sv] = ubx[sv] = 0.0
+            lbx[sa] = ubx[sa] = 0.0
+        self._lbx, self._ubx = lbx, ubx
+        self._x = x
+        params = ca.vertcat(wsym, vref)
+        opts = {
+            "ipopt.print_level": 5 if verbose else 0,
+            "print_time": bool(verbose),
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": int(max_iter),
+            "ipopt.tol": float(tol),
+            "ipopt.constr_viol_tol": 1e-10,
+            "ipopt.acceptable_tol": 1e-6,
+            "ipopt.mu_strategy": "adaptive",
+            "error_on_fail": False,
+        }
+        self.solver = ca.nlpsol("dynshape_nlp", "ipopt", {"x": x, "p": params, "f": cost, "g": self._g}, opts)
+        self._cost_fn = ca.Function("cost", [x, params], [cost])
+        self._g_fn = ca.Function("g", [x], [self._g])
+
+    # ..........................................................................................
+    def initial_guesses(self, initial: PlanResult | None, starts: int, seed: int) -> list[np.ndarray]:
+        """Initial decision vectors: from a previous plan, or multi-start IK tracking of the path."""
+        if initial is not None:
+            if initial.trajectory is None:
+                raise DynshapeError(f"initial plan ({initial.planner}) has no trajectory to start from")
+            traj = initial.trajectory
+            return [self._pack(traj(self.t, 0), traj(self.t, 1), traj(self.t, 2))]
+        guesses = []
+        for q, qd, qdd in self._ranked_ik_tracks(starts, seed):
+            guesses.append(self._pack(q, qd, qdd))
+        if not guesses:
+            raise InfeasibleError("no inverse-kinematics path found along the whole motion for an initial guess")
+        return guesses
+
+    def _ranked_ik_tracks(self, starts: int, seed: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Multi-start: IK tracks of the path from random start postures, best ``starts`` first.
+
+        Start postures are random joint vectors (seeded) pulled onto the path start by damped
+        Newton steps, so they spread over the self-motion manifold and its branches. Each is
+        carried along the knots by minimum-norm IK (the pseudo-inverse Newton step from the
+        previous knot) with velocities ``J^+ v`` and accelerations ``J^+ (a - Jdot qd)``. Tracks
+        are ranked by this program's own objective evaluated with the default weights.
+        """
+        rng = np.random.default_rng(seed)
+        tracks = []
+        tries = max(8 * starts, 24)
+        for _ in range(tries):
+            track = _ik_track(self.robot, rng, self.t, self.p_des, self.v_des, self.a_des)
+            if track is not None:
+                tracks.append(track)
+        if not tracks:
+            return []
+        pvec = np.array([DEFAULT_WEIGHTS[k] for k in _WEIGHT_ORDER] + [1.0])
+        scored = []
+        for q, qd, qdd in tracks:
+            x0 = self._pack(q, qd, qdd)
+            scored.append((float(self._cost_fn(x0, pvec)) + 1e3 * self._violation(x0), q, qd, qdd))
+        scored.sort(key=lambda item: item[0])
+        # Keep distinct tracks: two starts on the same branch converge to the same local optimum.
+        chosen = []
+        for item in scored:
+            if all(np.abs(item[1][0] - c[1][0]).max() > 1e-2 for c in chosen):
+                chosen.append(item)
+            if len(chosen) == starts:
+                break
+        return [(q, qd, qdd) for _, q, qd, qdd in chosen]
+
+    def _pack(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        x = np.empty(self.layout.size)
+        for k in range(self.K):
+            sq, sv, sa = self.layout.slices(k)
+            x[sq], x[sv], x[sa] = q[k], qd[k], qdd[k]
+        return np.clip(x, self._lbx, self._ubx)
+
+    def unpack(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Decision vector -> ``(q, qd, qdd)`` each (K, n)."""
+        X = np.asarray(x, dtype=float).reshape(self.K, 3, self.robot.n)
+        return X[:, 0], X[:, 1], X[:, 2]
+
+    # ..........................................................................................
+    def solve(self, initial: PlanResult | None = None, seed: int = 0, starts: int = 4,
+              **weights: float) -> PlanResult:
+        """Solve for the given weights (defaults: :data:`DEFAULT_WEIGHTS`) from ``initial``.
+
+        Returns a PlanResult whose ``success`` is Ipopt's success; :func:`plan_nlp` adds the
+        post-check.
+        """
+        for key in weights:
+            if key not in DEFAULT_WEIGHTS:
+                raise ProblemError(f"unknown weight 'planner.nlp.{key}' (allowed: {', '.join(DEFAULT_WEIGHTS)})")
+        wv = {**DEFAULT_WEIGHTS, **{k: float(v) for k, v in weights.items()}}
+        t0 = time.perf_counter()
+        try:
+            guesses = self.initial_guesses(initial, starts, seed)
+        except InfeasibleError as exc:
+            return PlanResult("nlp", False, str(exc), solve_time_s=time.perf_counter() - t0,
+                              build_time_s=self.build_time_s)
+        best = None
+        runs = []
+        for x0 in guesses:
+            vref = 1.0
+            if self.objective == "across":
+                vref = max(float(self._across_fn(x0)), 1e-300)
+            pvec = np.array([wv[k] for k in _WEIGHT_ORDER] + [vref])
+            try:
+                sol = self.solver(x0=x0, p=pvec, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
+            except RuntimeError as exc:  # casadi wraps Ipopt crashes (NaN evaluations...)
+                runs.append({"status": f"Ipopt error: {str(exc).splitlines()[0]}", "success": False})
+                continue
+            stats = self.solver.stats()
+            xs = np.asarray(sol["x"]).ravel()
+            f = float(sol["f"])
+            viol = self._violation(xs)
+            ok = bool(stats.get("success", False))
+            runs.append({"status": stats.get("return_status", "?"), "success": ok, "f": f,
+                         "iterations": int(stats.get("iter_count", 0)), "max_violation": viol})
+            key = (ok, -viol if not ok else 0.0, -f)
+            if best is None or key > best[0]:
+                best = (key, xs, stats, f, pvec)
+        solve_time = time.perf_counter() - t0
+        if best is None:
+            return PlanResult("nlp", False, runs[-1]["status"] if runs else "no initial guess",
+                              solve_time_s=solve_time, build_time_s=self.build_time_s,
+                              info={"runs": runs})
+        _, xs, stats, f, pvec = best
+        q, qd, qdd = self.unpack(xs)
+        traj = Trajectory.hermite(self.robot, self.t, q, qd, qdd)
+        knots = self._knots(q)
+        ok = bool(stats.get("success", False))
+        status = "solved" if ok else self.diagnose(xs, stats.get("return_status", "failed"))
+        return PlanResult(
+            planner="nlp",
+            success=ok,
+            status=status,
+            knots=knots,
+            trajectory=traj,
+            solve_time_s=solve_time,
+            build_time_s=self.build_time_s,
+            iterations={"ipopt": sum(r.get("iterations", 0) for r in runs), "starts": len(runs)},
+            info={
+                "objective": self.objective,
+                "alignment": self.alignment,
+                "knots": self.K,
+                "weights": wv,
+                "cost": f,
+                "ipopt_status": stats.get("return_status"),
+                "runs": runs,
+                "x": xs,
+            },
+        )
+
+    def _knots(self, q: np.ndarray) -> list[Knot]:
+        out = []
+        points = self.problem.path.points
+        for j, k in enumerate(self.point_index):
+            sens = sensitivity(self.robot, q[k])
+            out.append(Knot(index=j, t=float(self.t[k]), point=points[j], q=q[k].copy(),
+                            deviation_deg=float(np.rad2deg(sens.deviation_angle(self.tangents[j]))),
+                            condition_number=sens.condition_number))
+        return out
+
+    def _violation(self, xs: np.ndarray) -> float:
+        gv = np.asarray(self._g_fn(xs)).ravel()
+        return float(max(np.max(np.maximum(self._lbg - gv, 0.0), initial=0.0),
+                         np.max(np.maximum(gv - self._ubg, 0.0), initial=0.0)))
+
+    def diagnose(self, xs: np.ndarray, ipopt_status: str) -> str:
+        """One line naming the most violated constraint (group, joint, knot) at ``xs``."""
+        gv = np.asarray(self._g_fn(xs)).ravel()
+        over = np.maximum(self._lbg - gv, 0.0) + np.maximum(gv - self._ubg, 0.0)
+        scale = np.where(np.isfinite(self._ubg) & (np.abs(self._ubg) > 0), np.abs(self._ubg), 1.0)
+        rel = over / scale
+        if not np.any(rel > 1e-8):
+            return f"Ipopt: {ipopt_status} (constraints satisfied at the last iterate)"
+        i = int(np.argmax(rel))
+        grp = next(gr for gr in self.groups if gr.start <= i < gr.stop)
+        row = i - grp.start
+        k = int(grp.knot[row])
+        jnt = int(grp.joint[row])
+        where = f"segment {k}-{k + 1} midpoint" if grp.midpoint else f"knot {k}"
+        tk = self.t[k] if not grp.midpoint else 0.5 * (self.t[k] + self.t[k + 1])
+        joint = f" of joint '{self.robot.joint_names[jnt]}'" if jnt >= 0 else ""
+        detail = ""
+        if grp.name == "torque limit":
+            detail = f": needs |tau| = {abs(gv[i]):.3g} N m > limit {self._ubg[i]:.3g} N m"
+        elif grp.name == "velocity limit":
+            detail = f": needs |qd| = {abs(gv[i]):.3g} rad/s > limit {self._ubg[i]:.3g} rad/s"
+        elif grp.name.startswith("path"):
+            detail = f": residual {over[i]:.3g}"
+        return (f"infeasible ({ipopt_status}): {grp.name}{joint} binds at {where} "
+                f"(t = {tk:.3f} s){detail}")
+
+
+# --- planner entry point -------------------------------------------------------------------------
+
+_STRUCTURAL = ("knots", "objective", "alignment", "midpoints", "torque_margin", "verbose", "max_iter", "tol")
+_CACHE: "weakref.WeakKeyDictionary[Problem, dict]" = weakref.WeakKeyDictionary()
+
+
+def get_planner(problem: Problem, **structure) -> NLPPlanner:
+    """The built NLP for ``problem`` and these structural options (built once, then cached)."""
+    key = tuple(sorted(structure.items()))
+    per_problem = _CACHE.setdefault(problem, {})
+    if key not in per_problem:
+        per_problem[key] = NLPPlanner(problem, **structure)
+    return per_problem[key]
+
+
+def plan_nlp(problem: Problem, seed: int = 0, objective: str = "paper", **options) -> PlanResult:
+    """Plan with the NLP (see the module docstring), then post-check the result.
+
+    Options
+    -------
+    knots, objective, alignment, midpoints, torque_margin, verbose, max_iter, tol
+        Structure of the program (a change rebuilds it).
+    w_dev, w_cond, w_smooth, w_across
+        Weights (re-solve without rebuilding).
+    initial : PlanResult
+        Warm start from another plan's trajectory (e.g. the randomized planner's).
+    starts : int
+        Number of multi-start initial guesses when ``initial`` is not given (default 4).
+
+    The post-check (:func:`dynshape.check.post_check`) is applied by :func:`dynshape.plan`.
+    """
+    for key in options:
+        if key not in _OPTIONS:
+            raise ProblemError(f"unknown option 'planner.nlp.{key}' (allowed: {', '.join(sorted(_OPTIONS))})")
+    structure = {k: options[k] for k in _STRUCTURAL if k in options}
+    structure["objective"] = objective
+    weights = {k: options[k] for k in DEFAULT_WEIGHTS if k in options}
+    t0 = time.perf_counter()
+    unreachable = check_reachable(problem.robot, problem.path.points, seed=seed)
+    if unreachable:
+        pts = ", ".join(f"{i} at {np.round(problem.path.points[i], 4).tolist()}" for i in unreachable)
+        return PlanResult("nlp", False, f"path point {pts} out of reach of robot '{problem.robot.name}'",
+                          solve_time_s=time.perf_counter() - t0)
+    planner = get_planner(problem, **structure)
+    result = planner.solve(initial=options.get("initial"), seed=seed, starts=int(options.get("starts", 4)),
+                           **weights)
+    return result
+
+
+# --- IK tracking for initial guesses ---------------------------------------------------------------
+
+def _newton_ik(robot: Robot, p: np.ndarray, q: np.ndarray, iters: int = 50, tol: float = 1e-12,
+               damping: float = 1e-6) -> tuple[np.ndarray, bool]:
+    """Damped least-squares Newton steps to put the tool at ``p`` (m); minimum-norm steps."""
+    for _ in range(iters):
+        err = p - robot.position(q)
+        if np.linalg.norm(err) < tol:
+            return q, True
+        J = robot.jacobian(q)
+        dq = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(robot.m), err)
+        q = q + dq
+    return q, bool(np.linalg.norm(p - robot.position(q)) < 1e-10)
+
+
+def _ik_track(robot: Robot, rng: np.random.Generator, t: np.ndarray, p_des: np.ndarray,
+              v_des: np.ndarray, a_des: np.ndarray):
+    """One IK track of the motion from a random start posture, or None if it leaves the limits."""
+    lo, hi = robot.position_limits.T
+    lo_s = np.where(np.isfinite(lo), lo, -np.pi)
+    hi_s = np.where(np.isfinite(hi), hi, np.pi)
+    q, ok = _newton_ik(robot, p_des[0], rng.uniform(lo_s, hi_s))
+    if not ok:
+        return None
+    K = len(t)
+    Q = np.empty((K, robot.n))
+    QD = np.empty_like(Q)
+    QDD = np.empty_like(Q)
+    for k in range(K):
+        if k > 0:
+            q, ok = _newton_ik(robot, p_des[k], q)
+            if not ok:
+                return None
+        if np.any(q < lo - 1e-9) or np.any(q > hi + 1e-9):
+            return None
+        J = robot.jacobian(q)
+        Jp = np.linalg.pinv(J)
+        qd = Jp @ v_des[k]
+        eps = 1e-6
+        jdot_qd = (robot.jacobian(q + eps * qd) - robot.jacobian(q - eps * qd)) @ qd / (2 * eps)
+        qdd = Jp @ (a_des[k] - jdot_qd)
+        Q[k], QD[k], QDD[k] = q, qd, qdd
+    QD[0] = QD[-1] = 0.0
+    QDD[0] = QDD[-1] = 0.0
+    return Q, QD, QDD

@@ -1,0 +1,63 @@
+"""Shared fixtures: the project's robots and problems."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import dynshape
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+ROOT = Path(__file__).resolve().parent.parent
+PROBLEMS = ROOT / "problems"
+ROBOTS = PROBLEMS / "robots"
+DATA = Path(__file__).resolve().parent / "data"
+
+PAPER_POSTURE_A = np.deg2rad([127.3, -73.9, -12.6])  # Fig. 3, c = 5.76
+PAPER_POSTURE_B = np.deg2rad([73.1, 43.9, -93.3])  # Fig. 4, c = 3.30
+
+
+@pytest.fixture(scope="session")
+def paper_robot() -> dynshape.Robot:
+    return dynshape.Robot.from_urdf(ROBOTS / "paper_3r.urdf")
+
+
+@pytest.fixture(scope="session")
+def arm7() -> dynshape.Robot:
+    return dynshape.Robot.from_urdf(ROBOTS / "arm7.urdf")
+
+
+@pytest.fixture(scope="session")
+def planar4() -> dynshape.Robot:
+    return dynshape.Robot.from_urdf(ROBOTS / "planar_4r.urdf")
+
+
+@pytest.fixture(scope="session")
+def sample_manipulator() -> dynshape.Robot:
+    return dynshape.Robot.from_model(pin.buildSampleModelManipulator())
+
+
+@pytest.fixture(scope="session")
+def mixed_robot() -> dynshape.Robot:
+    return dynshape.Robot.from_urdf(DATA / "mixed_joints.urdf")
+
+
+@pytest.fixture(scope="session")
+def paper_problem() -> dynshape.Problem:
+    return dynshape.load_problem(PROBLEMS / "paper_3r.toml")
+
+
+def random_states(robot: dynshape.Robot, count: int, seed: int = 0):
+    """Random (q, v, a, tau) inside the joint limits (finite ranges), seeded."""
+    rng = np.random.default_rng(seed)
+    lo, hi = robot.position_limits.T
+    lo = np.where(np.isfinite(lo), lo, -np.pi)
+    hi = np.where(np.isfinite(hi), hi, np.pi)
+    for _ in range(count):
+        yield (rng.uniform(lo, hi), rng.normal(size=robot.n), rng.normal(size=robot.n),
+               rng.normal(size=robot.n) * 5)
