@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from .planners import plan as plan_raw
-from .planners.nlp import NLPPlanner
+from .planners.nlp import DEFAULT_STARTS, NLPPlanner
 from .problem import Problem
 from .robot import Robot
 from .sensitivity import symbolic_measure
@@ -37,7 +37,7 @@ def bench_knots(problem: Problem, knots=(40, 80, 160, 320), repeats: int = 3, se
     opts = {**problem.options("nlp"), **(nlp_options or {})}
     structure = {k: opts[k] for k in ("objective", "alignment", "midpoints", "torque_margin") if k in opts}
     weights = {k: opts[k] for k in ("w_dev", "w_cond", "w_smooth", "w_across") if k in opts}
-    starts = int(opts.get("starts", 4))
+    starts = int(opts.get("starts", DEFAULT_STARTS))
     rows = []
     for K in knots:
         builds, solves, iters, ok = [], [], [], []

@@ -48,6 +48,7 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
+import scipy.sparse as sp
 
 from ..errors import DynshapeError, InfeasibleError, ProblemError
 from ..kinematics import check_reachable
@@ -56,13 +57,15 @@ from ..robot import Robot
 from ..sensitivity import normal_basis, sensitivity, symbolic_measure
 from ..trajectory import Trajectory
 from .base import Knot, PlanResult
+from .seeding import chain_to_knots, pointwise_cost, roadmap_chain, sample_postures
 
 __all__ = ["NLPPlanner", "plan_nlp", "DEFAULT_WEIGHTS", "knot_times"]
 
 DEFAULT_WEIGHTS = {"w_dev": 100.0, "w_cond": 1.0, "w_smooth": 1e-3, "w_across": 1.0}
+DEFAULT_STARTS = 3  # the roadmap guess and two IK tracks
 DEFAULT_SUBDIVISIONS = 4  # knots per path interval: K = 4 (P - 1) + 1 (37 for the paper's 10 points)
 _OPTIONS = {"knots", "objective", "alignment", "initial", "starts", "verbose", "max_iter", "tol",
-            "midpoints", "torque_margin", *DEFAULT_WEIGHTS}
+            "midpoints", "torque_margin", "graph", *DEFAULT_WEIGHTS}
 _WEIGHT_ORDER = ("w_dev", "w_cond", "w_smooth", "w_across")
 
 
@@ -131,6 +134,13 @@ def knot_times(point_times: np.ndarray, knots: int | None) -> tuple[np.ndarray, 
     return np.array(t), np.array(idx)
 
 
+def _sparse_dm(rows, cols, vals, nrows: int, ncols: int) -> ca.DM:
+    """A sparse casadi matrix from triplets (duplicates summed)."""
+    mat = sp.coo_matrix((vals, (rows, cols)), shape=(nrows, ncols)).tocsc()
+    mat.sum_duplicates()
+    return ca.DM(ca.Sparsity(nrows, ncols, mat.indptr.tolist(), mat.indices.tolist()), mat.data.tolist())
+
+
 # --- the transcription -------------------------------------------------------------------------
 
 @dataclass
@@ -175,15 +185,21 @@ class NLPPlanner:
     verbose : bool
         Let Ipopt print.
     max_iter, tol : Ipopt settings.
+    graph : {"sx", "mx"}
+        Expression graph: ``"sx"`` (default) evaluates fastest; ``"mx"`` builds several times
+        faster (for many knots or joints) and evaluates about two times slower.
     """
 
     def __init__(self, problem: Problem, knots: int | None = None, objective: str = "paper",
                  alignment: str = "penalty", midpoints: bool = True, torque_margin: float = 0.0,
-                 verbose: bool = False, max_iter: int = 1000, tol: float = 1e-8):
+                 verbose: bool = False, max_iter: int = 1000, tol: float = 1e-8, graph: str = "sx"):
         if objective not in ("paper", "across"):
             raise ProblemError(f"planner.nlp.objective must be 'paper' or 'across', got {objective!r}")
         if alignment not in ("penalty", "constraint"):
             raise ProblemError(f"planner.nlp.alignment must be 'penalty' or 'constraint', got {alignment!r}")
+        if graph not in ("sx", "mx"):
+            raise ProblemError(f"planner.nlp.graph must be 'sx' or 'mx', got {graph!r}")
+        self.graph = graph
         t0 = time.perf_counter()
         self.problem = problem
         self.robot: Robot = problem.robot
@@ -201,98 +217,117 @@ class NLPPlanner:
         self.tangents = problem.path.tangent(s_pts)
         # Normals along the motion (for the across objective) at the knots' path positions.
         self.knot_tangents = problem.path.tangent(law.s(self.t))
+        self.roadmap_samples = 256
         self._build(midpoints, torque_margin, verbose, max_iter, tol)
         self.build_time_s = time.perf_counter() - t0
 
     # ..........................................................................................
     def _build(self, midpoints: bool, torque_margin: float, verbose: bool, max_iter: int, tol: float):
+        """Build the program from per-knot SX functions mapped over the knots (MX graph).
+
+        Every per-knot function (kinematics residuals, RNEA, the measure) is built and
+        differentiated once, then mapped over K knots, so building costs almost nothing per
+        knot; the linear (midpoints) and quadratic (smoothness) parts are constant sparse
+        matrices.
+        """
         robot, lay, K, n, m = self.robot, self.layout, self.K, self.robot.n, self.robot.m
         sym = robot.symbolic
         meas = symbolic_measure(robot)
-        x = ca.SX.sym("x", lay.size)
-        wsym = ca.SX.sym("w", len(_WEIGHT_ORDER))
-        vref = ca.SX.sym("vref")
+        # SX inlines the mapped per-knot functions into one expression graph: slower to build
+        # (symbolic Hessian of the whole program) but the fastest to evaluate. MX keeps them as
+        # mapped calls: builds in a fraction of the time, evaluates its Hessian ~2x slower.
+        kind = ca.SX if self.graph == "sx" else ca.MX
+        x = kind.sym("x", lay.size)
+        wsym = kind.sym("w", len(_WEIGHT_ORDER))
+        vref = kind.sym("vref")
         w = dict(zip(_WEIGHT_ORDER, ca.vertsplit(wsym)))
+        X = ca.reshape(x, 3 * n, K)
+        Q, V, A = X[:n, :], X[n:2 * n, :], X[2 * n:, :]
 
-        # Per-knot kinematics as one SX function, inlined at every knot.
         qs, vs, as_ = ca.SX.sym("q", n), ca.SX.sym("qd", n), ca.SX.sym("qdd", n)
-        p = sym.position(qs)
+        pd, vd, ad = ca.SX.sym("pd", m), ca.SX.sym("vd", m), ca.SX.sym("ad", m)
         J = sym.jacobian(qs)
         jv = J @ vs
         acc = J @ as_ + ca.jtimes(jv, qs, vs)
-        kin = ca.Function("kin", [qs, vs, as_], [p, jv, acc])
-        tau_fn = sym.inverse_dynamics
-
-        def knot(k):
-            sq, sv, sa = lay.slices(k)
-            return x[sq], x[sv], x[sa]
+        kin = ca.Function("kin", [qs, vs, as_, pd, vd, ad],
+                          [ca.vertcat(sym.position(qs) - pd, jv - vd, acc - ad)])
 
         g, lbg, ubg, groups = [], [], [], []
+        offset = [0]
 
-        def add(name, expr, lo, hi, knots_idx, joints_idx, midpoint=False):
-            start = sum(int(e.numel()) for e in g)
-            g.append(expr)
-            lbg.append(np.broadcast_to(lo, (expr.numel(),)).astype(float))
-            ubg.append(np.broadcast_to(hi, (expr.numel(),)).astype(float))
-            groups.append(_ConstraintGroup(name, start, start + expr.numel(), np.asarray(knots_idx),
-                                           np.asarray(joints_idx), midpoint))
+        def add(name, block, lo, hi, rows_knot, rows_joint, midpoint=False):
+            """``block`` (rows, cols) is flattened column by column (knot-major)."""
+            size = block.numel()
+            g.append(ca.reshape(block, size, 1))
+            lbg.append(np.broadcast_to(lo, (size,)).astype(float))
+            ubg.append(np.broadcast_to(hi, (size,)).astype(float))
+            groups.append(_ConstraintGroup(name, offset[0], offset[0] + size, np.asarray(rows_knot),
+                                           np.asarray(rows_joint), midpoint))
+            offset[0] += size
+
+        def per_col(rows, cols):
+            return np.repeat(np.arange(cols), rows), np.tile(np.arange(rows), cols)
 
         tau_lim = robot.torque_limits * (1.0 - torque_margin)
         vel_lim = robot.velocity_limits
-        for k in range(K):
-            q, qd, qdd = knot(k)
-            pk, vk, ak = kin(q, qd, qdd)
-            add("path position", pk - self.p_des[k], 0.0, 0.0, [k] * m, [-1] * m)
-            add("path velocity", vk - self.v_des[k], 0.0, 0.0, [k] * m, [-1] * m)
-            add("path acceleration", ak - self.a_des[k], 0.0, 0.0, [k] * m, [-1] * m)
+        lo, hi = robot.position_limits.T
+        res = kin.map(K)(Q, V, A, self.p_des.T, self.v_des.T, self.a_des.T)  # (3m, K)
+        kk, ii = per_col(3 * m, K)
+        for part, label in enumerate(("path position", "path velocity", "path acceleration")):
+            block = res[part * m:(part + 1) * m, :]
+            kk, _ = per_col(m, K)
+            add(label, block, 0.0, 0.0, kk, np.full(kk.size, -1))
+        tau_map = sym.inverse_dynamics.map(K)
+        if np.any(np.isfinite(tau_lim)):
+            kk, jj = per_col(n, K)
+            add("torque limit", tau_map(Q, V, A), np.tile(-tau_lim, K), np.tile(tau_lim, K), kk, jj)
+        if midpoints and K > 1:
+            Mq, Mv, Ma = self._midpoint_maps()
+            Qm = ca.reshape(ca.mtimes(Mq, x), n, K - 1)
+            Vm = ca.reshape(ca.mtimes(Mv, x), n, K - 1)
+            Am = ca.reshape(ca.mtimes(Ma, x), n, K - 1)
+            kk, jj = per_col(n, K - 1)
             if np.any(np.isfinite(tau_lim)):
-                add("torque limit", tau_fn(q, qd, qdd), -tau_lim, tau_lim, [k] * n, range(n))
-        smooth = 0
-        for k in range(K - 1):
-            h = self.t[k + 1] - self.t[k]
-            q0, v0, a0 = knot(k)
-            q1, v1, a1 = knot(k + 1)
-            data = ca.horzcat(q0, v0 * h, a0 * h ** 2, q1, v1 * h, a1 * h ** 2).T  # (6, n)
-            smooth += ca.trace(data.T @ ca.DM(_ACC_GRAM) @ data) / h ** 3
-            if midpoints:
-                qm = (ca.DM(_MID_VAL).T @ data).T
-                vm = (ca.DM(_MID_D1).T @ data).T / h
-                am = (ca.DM(_MID_D2).T @ data).T / h ** 2
-                if np.any(np.isfinite(tau_lim)):
-                    add("torque limit", tau_fn(qm, vm, am), -tau_lim, tau_lim, [k] * n, range(n), True)
-                if np.any(np.isfinite(vel_lim)):
-                    add("velocity limit", vm, -vel_lim, vel_lim, [k] * n, range(n), True)
-                lo, hi = robot.position_limits.T
-                if np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)):
-                    add("position limit", qm, lo, hi, [k] * n, range(n), True)
+                add("torque limit", sym.inverse_dynamics.map(K - 1)(Qm, Vm, Am),
+                    np.tile(-tau_lim, K - 1), np.tile(tau_lim, K - 1), kk, jj, True)
+            if np.any(np.isfinite(vel_lim)):
+                add("velocity limit", Vm, np.tile(-vel_lim, K - 1), np.tile(vel_lim, K - 1), kk, jj, True)
+            if np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)):
+                add("position limit", Qm, np.tile(lo, K - 1), np.tile(hi, K - 1), kk, jj, True)
 
-        cost = w["w_smooth"] * smooth
+        cost = w["w_smooth"] * ca.bilin(self._smoothness_gram(), x, x)
+        P = len(self.point_index)
+        Qp = Q[:, self.point_index.tolist()]
+        tangents = ca.DM(self.tangents.T)  # (m, P)
         if self.objective == "paper":
-            for j, k in enumerate(self.point_index):
-                q = knot(k)[0]
-                t = ca.DM(self.tangents[j])
-                if self.alignment == "penalty":
-                    cost += w["w_dev"] * meas.sin2_deviation(q, t)
-                cost -= w["w_cond"] * meas.log_condition(q)
+            qv, tv = ca.SX.sym("q", n), ca.SX.sym("t", m)
+            pt = ca.Function("point_cost", [qv, tv], [meas.sin2_deviation(qv, tv), meas.log_condition(qv)])
+            s2, logc = pt.map(P)(Qp, tangents)
+            if self.alignment == "penalty":
+                cost += w["w_dev"] * ca.sum2(s2)
+            cost -= w["w_cond"] * ca.sum2(logc)
         else:
-            S = ca.DM(np.diag(self.problem.disturbance.variance))
-            across = 0
-            for k in range(K):
-                q = knot(k)[0]
-                Nb = ca.DM(normal_basis(self.knot_tangents[k]))
-                JM = meas.jminv(q)
-                h = 0.5 * ((self.t[min(k + 1, K - 1)] - self.t[k]) + (self.t[k] - self.t[max(k - 1, 0)]))
-                across += (h / self.t[-1]) * ca.trace(Nb.T @ JM @ S @ JM.T @ Nb)
+            S = np.diag(self.problem.disturbance.variance)
+            qv, nb = ca.SX.sym("q", n), ca.SX.sym("nb", m, m - 1)
+            JM = meas.jminv(qv)
+            across_knot = ca.Function("across_knot", [qv, nb], [ca.trace(nb.T @ JM @ ca.DM(S) @ JM.T @ nb)])
+            normals = np.hstack([normal_basis(tk) for tk in self.knot_tangents])  # (m, K (m-1))
+            vals = across_knot.map(K)(Q, ca.DM(normals))
+            dt = np.diff(self.t)
+            hw = 0.5 * (np.r_[dt, 0.0] + np.r_[0.0, dt]) / self.t[-1]  # trapezoid weights
+            across = ca.dot(ca.DM(hw), vals.T)
             self._across_fn = ca.Function("across", [x], [across])
             cost += w["w_across"] * across / vref
         if self.alignment == "constraint":
-            for j, k in enumerate(self.point_index):
-                q = knot(k)[0]
-                t = self.tangents[j]
-                res, margin = meas.alignment(q, t, normal_basis(t))
-                tr = ca.trace(meas.gram(q))
-                add("alignment", res / tr, 0.0, 0.0, [k] * (m - 1), [-1] * (m - 1))
-                add("alignment margin", margin / tr, 0.0, np.inf, [k], [-1])
+            qv, tv, nb = ca.SX.sym("q", n), ca.SX.sym("t", m), ca.SX.sym("nb", m, m - 1)
+            r, margin = meas.alignment(qv, tv, nb)
+            tr = ca.trace(meas.gram(qv))
+            al = ca.Function("align", [qv, tv, nb], [r / tr, margin / tr])
+            normals = np.hstack([normal_basis(tj) for tj in self.tangents])
+            rr, mm = al.map(P)(Qp, tangents, ca.DM(normals))
+            pk = np.asarray(self.point_index)
+            add("alignment", rr, 0.0, 0.0, np.repeat(pk, m - 1), np.full(P * (m - 1), -1))
+            add("alignment margin", mm, 0.0, np.inf, pk, np.full(P, -1))
 
         self.groups = groups
         self._g = ca.vertcat(*g)
@@ -321,6 +356,9 @@ class NLPPlanner:
             "ipopt.constr_viol_tol": 1e-10,
             "ipopt.acceptable_tol": 1e-6,
             "ipopt.mu_strategy": "adaptive",
+            # Initial guesses are feasible (on the path, inside the limits): keep them there.
+            "ipopt.bound_push": 1e-6,
+            "ipopt.bound_frac": 1e-6,
             "error_on_fail": False,
         }
         self.solver = ca.nlpsol("dynshape_nlp", "ipopt", {"x": x, "p": params, "f": cost, "g": self._g}, opts)
@@ -328,19 +366,93 @@ class NLPPlanner:
         self._g_fn = ca.Function("g", [x], [self._g])
 
     # ..........................................................................................
-    def initial_guesses(self, initial: PlanResult | None, starts: int, seed: int) -> list[np.ndarray]:
-        """Initial decision vectors: from a previous plan, or multi-start IK tracking of the path."""
+    def _segment_coefficients(self, k: int, row: np.ndarray, order: int) -> list[tuple[int, float]]:
+        """Decision-vector indices and coefficients of a quintic-piece quantity on segment k.
+
+        ``row`` (6,) weights the scaled data ``[q0, v0 h, a0 h^2, q1, v1 h, a1 h^2]``; the
+        result is divided by ``h^order`` (derivative order in time).
+        """
+        h = self.t[k + 1] - self.t[k]
+        scale = [1.0, h, h ** 2, 1.0, h, h ** 2]
+        out = []
+        for r in range(6):
+            knot = k if r < 3 else k + 1
+            part = r % 3  # 0: q, 1: qd, 2: qdd
+            out.append((knot, part, row[r] * scale[r] / h ** order))
+        return out
+
+    def _midpoint_maps(self) -> tuple[ca.DM, ca.DM, ca.DM]:
+        """Sparse matrices mapping the decision vector to midpoint q, qd, qdd (n (K-1), 3nK)."""
+        n, K = self.robot.n, self.K
+        mats = []
+        for order, row in enumerate((_MID_VAL, _MID_D1, _MID_D2)):
+            r, c, v = [], [], []
+            for k in range(K - 1):
+                for knot, part, coef in self._segment_coefficients(k, row, order):
+                    for j in range(n):
+                        r.append(k * n + j)
+                        c.append(3 * n * knot + part * n + j)
+                        v.append(coef)
+            mats.append(_sparse_dm(r, c, v, n * (K - 1), self.layout.size))
+        return tuple(mats)
+
+    def _smoothness_gram(self) -> ca.DM:
+        """Sparse ``Qs`` with ``x^T Qs x = int |qdd|^2 dt`` exactly for the quintic pieces."""
+        n, K = self.robot.n, self.K
+        r, c, v = [], [], []
+        for k in range(K - 1):
+            h = self.t[k + 1] - self.t[k]
+            scale = np.array([1.0, h, h ** 2, 1.0, h, h ** 2])
+            G = _ACC_GRAM * np.outer(scale, scale) / h ** 3
+            for j in range(n):
+                idx = [3 * n * (k + (i >= 3)) + (i % 3) * n + j for i in range(6)]
+                for a in range(6):
+                    for b in range(6):
+                        r.append(idx[a])
+                        c.append(idx[b])
+                        v.append(G[a, b])
+        return _sparse_dm(r, c, v, self.layout.size, self.layout.size)
+
+    def initial_guesses(self, initial: PlanResult | None, starts: int, seed: int,
+                        weights: dict | None = None) -> list[np.ndarray]:
+        """Initial decision vectors: a previous plan's trajectory, or ``starts`` global guesses.
+
+        Without ``initial``: the roadmap guess (dynamic programming over sampled self-motion
+        postures for this objective and ``weights``, see :mod:`.seeding`) first, then IK
+        tracks spread over the self-motion (:meth:`_ranked_ik_tracks`).
+        """
         if initial is not None:
             if initial.trajectory is None:
                 raise DynshapeError(f"initial plan ({initial.planner}) has no trajectory to start from")
             traj = initial.trajectory
             return [self._pack(traj(self.t, 0), traj(self.t, 1), traj(self.t, 2))]
         guesses = []
-        for q, qd, qdd in self._ranked_ik_tracks(starts, seed):
+        roadmap = self._roadmap_guess(seed, weights or DEFAULT_WEIGHTS)
+        if roadmap is not None:
+            guesses.append(self._pack(*roadmap))
+        for q, qd, qdd in self._ranked_ik_tracks(max(starts - len(guesses), 0), seed):
             guesses.append(self._pack(q, qd, qdd))
         if not guesses:
             raise InfeasibleError("no inverse-kinematics path found along the whole motion for an initial guess")
         return guesses
+
+    def _roadmap_guess(self, seed: int, weights: dict):
+        rng = np.random.default_rng([seed, 7])
+        points = self.problem.path.points
+        samples = sample_postures(self.robot, points, self.roadmap_samples, rng)
+        variance = self.problem.disturbance.variance
+        costs = []
+        for j, Q in enumerate(samples):
+            c = pointwise_cost(self.robot, Q, self.tangents[j], self.objective, weights, variance) if len(Q) else Q[:, 0]
+            costs.append(c)
+        if self.objective == "across":  # dimensionless, as in the program
+            scale = np.median(np.concatenate([c for c in costs if len(c)])) if any(len(c) for c in costs) else 1.0
+            costs = [c / scale for c in costs]
+        chain = roadmap_chain(self.robot, samples, costs, self.point_times)
+        if chain is None:
+            return None
+        return chain_to_knots(self.robot, chain, self.point_index, self.t, self.p_des, self.v_des,
+                              self.a_des, _newton_ik)
 
     def _ranked_ik_tracks(self, starts: int, seed: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Multi-start: IK tracks of the path from random start postures, best ``starts`` first.
@@ -353,12 +465,12 @@ class NLPPlanner:
         """
         rng = np.random.default_rng(seed)
         tracks = []
-        tries = max(8 * starts, 24)
+        tries = 4 * starts + 4
         for _ in range(tries):
             track = _ik_track(self.robot, rng, self.t, self.p_des, self.v_des, self.a_des)
             if track is not None:
                 tracks.append(track)
-        if not tracks:
+        if not tracks or starts <= 0:
             return []
         pvec = np.array([DEFAULT_WEIGHTS[k] for k in _WEIGHT_ORDER] + [1.0])
         scored = []
@@ -366,13 +478,17 @@ class NLPPlanner:
             x0 = self._pack(q, qd, qdd)
             scored.append((float(self._cost_fn(x0, pvec)) + 1e3 * self._violation(x0), q, qd, qdd))
         scored.sort(key=lambda item: item[0])
-        # Keep distinct tracks: two starts on the same branch converge to the same local optimum.
-        chosen = []
-        for item in scored:
-            if all(np.abs(item[1][0] - c[1][0]).max() > 1e-2 for c in chosen):
-                chosen.append(item)
-            if len(chosen) == starts:
+        # The best-ranked track first, then greedily the track farthest (in joint space, over the
+        # whole motion) from those chosen: starts spread over the self-motion and its branches,
+        # where the local optima are, instead of crowding around one.
+        chosen = [scored[0]]
+        rest = scored[1:]
+        while rest and len(chosen) < starts:
+            gaps = [min(np.abs(item[1] - c[1]).max() for c in chosen) for item in rest]
+            i = int(np.argmax(gaps))
+            if gaps[i] < 1e-2:
                 break
+            chosen.append(rest.pop(i))
         return [(q, qd, qdd) for _, q, qd, qdd in chosen]
 
     def _pack(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
@@ -388,9 +504,12 @@ class NLPPlanner:
         return X[:, 0], X[:, 1], X[:, 2]
 
     # ..........................................................................................
-    def solve(self, initial: PlanResult | None = None, seed: int = 0, starts: int = 4,
-              **weights: float) -> PlanResult:
+    def solve(self, initial: PlanResult | None = None, seed: int = 0, starts: int | None = None,
+              v_ref: float | None = None, **weights: float) -> PlanResult:
         """Solve for the given weights (defaults: :data:`DEFAULT_WEIGHTS`) from ``initial``.
+
+        ``v_ref`` fixes the normalization of the across objective (default: its value at the
+        first initial guess); pass the same value to compare solutions from different starts.
 
         Returns a PlanResult whose ``success`` is Ipopt's success; :func:`plan_nlp` adds the
         post-check.
@@ -399,18 +518,21 @@ class NLPPlanner:
             if key not in DEFAULT_WEIGHTS:
                 raise ProblemError(f"unknown weight 'planner.nlp.{key}' (allowed: {', '.join(DEFAULT_WEIGHTS)})")
         wv = {**DEFAULT_WEIGHTS, **{k: float(v) for k, v in weights.items()}}
+        starts = DEFAULT_STARTS if starts is None else int(starts)
         t0 = time.perf_counter()
         try:
-            guesses = self.initial_guesses(initial, starts, seed)
+            guesses = self.initial_guesses(initial, starts, seed, wv)
         except InfeasibleError as exc:
             return PlanResult("nlp", False, str(exc), solve_time_s=time.perf_counter() - t0,
                               build_time_s=self.build_time_s)
         best = None
         runs = []
+        # One normalization for every start, so that their costs compare.
+        if v_ref is not None:
+            vref = float(v_ref)
+        else:
+            vref = max(float(self._across_fn(guesses[0])), 1e-300) if self.objective == "across" else 1.0
         for x0 in guesses:
-            vref = 1.0
-            if self.objective == "across":
-                vref = max(float(self._across_fn(x0)), 1e-300)
             pvec = np.array([wv[k] for k in _WEIGHT_ORDER] + [vref])
             try:
                 sol = self.solver(x0=x0, p=pvec, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
@@ -453,6 +575,7 @@ class NLPPlanner:
                 "knots": self.K,
                 "weights": wv,
                 "cost": f,
+                "v_ref": vref,
                 "ipopt_status": stats.get("return_status"),
                 "runs": runs,
                 "x": xs,
@@ -503,7 +626,8 @@ class NLPPlanner:
 
 # --- planner entry point -------------------------------------------------------------------------
 
-_STRUCTURAL = ("knots", "objective", "alignment", "midpoints", "torque_margin", "verbose", "max_iter", "tol")
+_STRUCTURAL = ("knots", "objective", "alignment", "midpoints", "torque_margin", "verbose", "max_iter", "tol",
+               "graph")
 _CACHE: "weakref.WeakKeyDictionary[Problem, dict]" = weakref.WeakKeyDictionary()
 
 
@@ -521,14 +645,15 @@ def plan_nlp(problem: Problem, seed: int = 0, objective: str = "paper", **option
 
     Options
     -------
-    knots, objective, alignment, midpoints, torque_margin, verbose, max_iter, tol
+    knots, objective, alignment, midpoints, torque_margin, verbose, max_iter, tol, graph
         Structure of the program (a change rebuilds it).
     w_dev, w_cond, w_smooth, w_across
         Weights (re-solve without rebuilding).
     initial : PlanResult
         Warm start from another plan's trajectory (e.g. the randomized planner's).
     starts : int
-        Number of multi-start initial guesses when ``initial`` is not given (default 4).
+        Number of initial guesses when ``initial`` is not given (default 3: the roadmap guess
+        and two IK tracks).
 
     The post-check (:func:`dynshape.check.post_check`) is applied by :func:`dynshape.plan`.
     """
@@ -545,7 +670,7 @@ def plan_nlp(problem: Problem, seed: int = 0, objective: str = "paper", **option
         return PlanResult("nlp", False, f"path point {pts} out of reach of robot '{problem.robot.name}'",
                           solve_time_s=time.perf_counter() - t0)
     planner = get_planner(problem, **structure)
-    result = planner.solve(initial=options.get("initial"), seed=seed, starts=int(options.get("starts", 4)),
+    result = planner.solve(initial=options.get("initial"), seed=seed, starts=int(options.get("starts", DEFAULT_STARTS)),
                            **weights)
     return result
 

@@ -1,0 +1,206 @@
+"""The paper's comparison trajectory (Sec. IV-A): the same path and time law, no sensitivity measure.
+
+The paper only says the comparison motion has "the same end-effector path" and is "expressed by a
+fifth order polynomial about a time". The reading taken here is the one a robotics engineer would
+program without the measure:
+
+* the tool follows the problem's path under the problem's time law (``problem.time_law``, a
+  rest-to-rest quintic in time for ``s``), exactly as the randomized planner's path points do;
+* the start posture is the IK solution closest to a neutral reference posture (option
+  ``q0_deg``; default ``robot.mid_configuration()``), found by :func:`closest_ik`;
+* the joint motion is resolved-rate minimum-norm IK, ``qd = J^+ v_des`` (for a non-redundant
+  arm ``J^+ = J^-1``), integrated with RK4 on a fine grid (option ``dt``, default 2 ms) with a
+  Newton correction (minimum-norm steps ``J^+ (p_des - f(q))``) after every step, so the tool is
+  on the path to ~1e-12 m at every grid point;
+* the joint accelerations are the exact time derivative of that velocity law::
+
+      qdd = J^+ (a_des - Jdot qd) + (I - J^+ J) Jdot^T (J J^T)^-1 v_des
+
+  (the first term is the minimum-norm acceleration; the second, zero for a square ``J``, is the
+  null-space part that keeps ``qdd`` consistent with the velocity law on a redundant arm);
+* the motion is the quintic Hermite interpolant (:meth:`Trajectory.hermite`) of ``q, qd, qdd``
+  on that grid; it starts and ends at rest because ``v_des`` and ``a_des`` vanish there.
+
+The knots at the path points carry the deviation angle and condition number of
+:func:`dynshape.sensitivity.sensitivity` for information only.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pinocchio as pin
+
+from ..errors import ProblemError
+from ..kinematics import check_reachable, closest_ik, limit_violation, unreachable_message
+from ..problem import Problem
+from ..robot import Robot
+from ..sensitivity import sensitivity
+from ..trajectory import Trajectory
+from .base import Knot, PlanResult
+from .randomized import check_limits
+
+__all__ = ["plan_quintic", "DEFAULT_OPTIONS", "jacobian_derivative"]
+
+DEFAULT_OPTIONS: dict = {
+    "q0_deg": None,  # neutral reference posture for the start IK, deg (None: mid configuration)
+    "dt": 0.002,     # resolved-rate grid step, s
+}
+
+_PATH_TOL = 1e-6        # m: largest allowed distance of the tool from the path on the 1 ms grid
+_NEWTON_TOL = 1e-12     # m: Newton correction tolerance at the grid points
+_SINGULAR_SIGMA = 1e-6  # m/rad: smallest singular value of J accepted along the motion
+
+
+def jacobian_derivative(robot: Robot, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+    """Time derivative of the tool position Jacobian ``dJ/dt`` at ``(q, qd)``, shape (m, n).
+
+    Pinocchio's ``getFrameJacobianTimeVariation`` in the LOCAL_WORLD_ALIGNED frame.
+    """
+    pin.computeJointJacobiansTimeVariation(robot.model, robot.data, q, qd)
+    pin.updateFramePlacement(robot.model, robot.data, robot.frame_id)
+    dJ = pin.getFrameJacobianTimeVariation(robot.model, robot.data, robot.frame_id,
+                                           pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+    return dJ[robot.rows, :].copy()
+
+
+def _resolve_options(robot: Robot, options: dict) -> dict:
+    for key in options:
+        if key not in DEFAULT_OPTIONS:
+            raise ProblemError(f"unknown option 'planner.quintic.{key}' (allowed: {', '.join(DEFAULT_OPTIONS)})")
+    opts = {**DEFAULT_OPTIONS, **{k: v for k, v in options.items() if v is not None}}
+    dt = opts["dt"]
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not (math.isfinite(dt) and 0 < dt <= 0.05):
+        raise ProblemError(f"planner.quintic.dt must be a number of seconds in (0, 0.05], got {dt!r}")
+    q0 = opts["q0_deg"]
+    if q0 is None:
+        q_ref = robot.mid_configuration()
+    else:
+        if (not isinstance(q0, (list, tuple)) or len(q0) != robot.n
+                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in q0)):
+            raise ProblemError(f"planner.quintic.q0_deg must be a list of {robot.n} numbers (deg), got {q0!r}")
+        q_ref = np.deg2rad(np.asarray(q0, dtype=float))
+    return {"dt": float(dt), "q_ref": q_ref}
+
+
+def _rates(robot: Robot, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """``(J^+ v, J^+, sigma_min(J))`` at ``q``."""
+    J = robot.jacobian(q)
+    U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    Jp = (Vt.T / s) @ U.T
+    return Jp @ v, Jp, float(s[-1])
+
+
+def plan_quintic(problem: Problem, seed: int = 0, **options) -> PlanResult:
+    """The comparison trajectory: min-norm resolved-rate IK along the path (module docstring).
+
+    Parameters
+    ----------
+    problem : Problem
+    seed : int
+        Seeds the extra starts of the start-posture IK (the result is otherwise deterministic).
+    **options
+        ``q0_deg`` (reference posture for the start IK, deg; default the mid configuration),
+        ``dt`` (grid step, s; default 0.002).
+
+    Returns
+    -------
+    PlanResult
+        ``success`` when the tool stays within 1e-6 m of the path on the 1 ms grid and the torque,
+        velocity and position limits hold; ``status`` names the time and joint otherwise.
+    """
+    robot = problem.robot
+    opts = _resolve_options(robot, options)
+    t_start = time.perf_counter()
+    law = problem.time_law
+    path = problem.path
+    points = path.points
+    info: dict = {"options": {"dt": opts["dt"], "q0_deg": np.rad2deg(opts["q_ref"]).tolist()}}
+
+    bad = check_reachable(robot, points, seed=int(seed))
+    if bad:
+        return PlanResult("quintic", False, unreachable_message(robot, points, bad),
+                          solve_time_s=time.perf_counter() - t_start, info=info)
+    start = closest_ik(robot, points[0], opts["q_ref"], tol=_NEWTON_TOL, seed=int(seed))
+    if not start.success:
+        return PlanResult("quintic", False, f"no start posture reaches path point 0: {start.message}",
+                          solve_time_s=time.perf_counter() - t_start, info=info)
+
+    T = problem.duration
+    steps = max(2, int(math.ceil(T / opts["dt"] - 1e-9)))
+    t = np.linspace(0.0, T, steps + 1)
+    h = t[1] - t[0]
+    t_half = t[:-1] + 0.5 * h
+    P, V, A = law.position(t), law.velocity(t), law.acceleration(t)
+    V_half = law.velocity(t_half)
+
+    n = robot.n
+    Q = np.empty((steps + 1, n))
+    QD = np.empty_like(Q)
+    QDD = np.empty_like(Q)
+    q = start.q.copy()
+    corrections = 0
+    failure = ""
+    for k in range(steps + 1):
+        if k > 0:
+            # RK4 on qd = J^+(q) v(t), then Newton back onto the path point p_des(t_k).
+            k1 = _rates(robot, q, V[k - 1])[0]
+            k2 = _rates(robot, q + 0.5 * h * k1, V_half[k - 1])[0]
+            k3 = _rates(robot, q + 0.5 * h * k2, V_half[k - 1])[0]
+            k4 = _rates(robot, q + h * k3, V[k])[0]
+            q = q + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        for _ in range(20):
+            e = P[k] - robot.position(q)
+            if math.sqrt(float(e @ e)) <= _NEWTON_TOL:
+                break
+            corrections += 1
+            q = q + _rates(robot, q, e)[0]
+        qd, Jp, smin = _rates(robot, q, V[k])
+        if smin < _SINGULAR_SIGMA:
+            failure = f"the arm reaches a singular posture at t = {t[k]:.3f} s (sigma_min(J) = {smin:.2g})"
+            break
+        J = robot.jacobian(q)
+        dJ = jacobian_derivative(robot, q, qd)
+        qdd = Jp @ (A[k] - dJ @ qd)
+        if robot.m < n:
+            qdd += (np.eye(n) - Jp @ J) @ (dJ.T @ np.linalg.solve(J @ J.T, V[k]))
+        Q[k], QD[k], QDD[k] = q, qd, qdd
+        msg = limit_violation(robot, q)
+        if msg:
+            failure = f"position limit exceeded at t = {t[k]:.3f} s: {msg}"
+            break
+    info["newton_corrections"] = corrections
+    info["start_q_deg"] = np.rad2deg(start.q).tolist()
+    iterations = {"grid_steps": steps, "newton_corrections": corrections}
+    if failure:
+        return PlanResult("quintic", False, failure, solve_time_s=time.perf_counter() - t_start,
+                          iterations=iterations, info=info)
+    # v_des and a_des vanish at the ends; pin the rounding to exact rest.
+    QD[0] = QD[-1] = 0.0
+    QDD[0] = QDD[-1] = 0.0
+    traj = Trajectory.hermite(robot, t, Q, QD, QDD)
+
+    t_pts = problem.point_times()
+    knots = []
+    for k, (tk, pk, uk) in enumerate(zip(t_pts, points, path.tangent(path.point_s()))):
+        qk = traj(float(tk))
+        sens = sensitivity(robot, qk)
+        knots.append(Knot(index=k, t=float(tk), point=pk.copy(), q=qk, converged=True,
+                          deviation_deg=float(np.rad2deg(sens.deviation_angle(uk))),
+                          condition_number=float(sens.condition_number)))
+    _, dist = path.project(traj.tool_positions())
+    info["path_error_max_m"] = float(dist.max())
+    info["max_abs_torque"] = np.abs(traj.tau).max(axis=0).tolist()
+    info["max_abs_velocity"] = np.abs(traj.qd).max(axis=0).tolist()
+    info["torque_limits"] = robot.torque_limits.tolist()
+    parts = []
+    if dist.max() > _PATH_TOL:
+        k = int(np.argmax(dist))
+        parts.append(f"tool leaves the path by {dist[k]:.3g} m at t = {traj.t[k]:.3f} s")
+    parts.extend(check_limits(robot, traj))
+    success = not parts
+    status = (f"tool on the path (within {dist.max():.2g} m); limits respected" if success else "; ".join(parts))
+    return PlanResult("quintic", success, status, knots=knots, trajectory=traj,
+                      solve_time_s=time.perf_counter() - t_start, iterations=iterations, info=info)

@@ -1,0 +1,110 @@
+"""Reports of a solve: ``result.json``, the paper-style figures and a plain-text summary.
+
+:func:`solve_report` writes into a directory; the CLI calls it inside
+:class:`dynshape.io.AtomicOutputDir` so that a run either publishes all its files or none.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from . import __version__
+from .io import save_figure, write_json_atomic
+
+if TYPE_CHECKING:
+    from .planners.base import PlanResult
+    from .problem import Problem
+    from .simulate import SimulationResult
+
+__all__ = ["solve_report", "result_record", "summary_lines", "FIGURES"]
+
+#: File name -> what the figure shows (paper figure it mirrors).
+FIGURES = {
+    "postures.png": "arm postures at the path points with u_max (Fig. 6a/b)",
+    "joints.png": "joint angles vs time with the planned postures (Fig. 6c)",
+    "tool_x.png": "tool x position and velocity vs time, planned and prescribed (Fig. 7)",
+    "torque.png": "joint-1 nominal torque and one disturbed input (Fig. 8)",
+    "loci.png": "tool loci of all disturbed trials and the desired path (Figs. 9/10)",
+    "knot_measures.png": "deviation angle and condition number at the path points",
+}
+
+
+def result_record(problem: Problem, result: PlanResult, simulation: SimulationResult | None,
+                  meta: dict | None = None) -> dict:
+    """The content of ``result.json``: ``PlanResult.to_dict()`` plus problem, simulation, meta.
+
+    NaN and infinite numbers are written as ``null`` (:func:`dynshape.io.write_json_atomic`).
+    """
+    rec: dict[str, Any] = {"dynshape_version": __version__}
+    if meta:
+        rec.update(meta)
+    rec.update(result.to_dict())
+    rec["problem"] = problem.to_dict()
+    rec["simulation"] = None if simulation is None else simulation.to_dict()
+    return rec
+
+
+def solve_report(problem: Problem, result: PlanResult, simulation: SimulationResult | None,
+                 out_dir: str | os.PathLike, figures: bool = True, meta: dict | None = None) -> list[Path]:
+    """Write ``result.json`` and (with ``figures``) the PNGs of :data:`FIGURES` into ``out_dir``.
+
+    Figures that need a trajectory or a simulation are skipped when the plan has none.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written, ``result.json`` first.
+    """
+    from . import plot  # matplotlib only when figures are drawn
+
+    out = Path(out_dir)
+    written = [write_json_atomic(out / "result.json", result_record(problem, result, simulation, meta))]
+    if not figures:
+        return written
+
+    def save(name: str, fig) -> None:
+        written.append(save_figure(fig, out / name))
+
+    if result.knots:
+        save("postures.png", plot.phase_postures(result, problem))
+    if result.trajectory is not None:
+        save("joints.png", plot.joint_trajectory(result))
+        save("tool_x.png", plot.tool_x(result, problem))
+        save("torque.png", plot.joint_torque(result, simulation, joint=0))
+    if simulation is not None:
+        save("loci.png", plot.loci(problem, simulation, title=(
+            f"{result.planner}: {simulation.trials} disturbed trials, across-path RMS "
+            f"{simulation.across_rms_m * 1e3:.2f} mm, max {simulation.across_max_m * 1e3:.2f} mm")))
+    if result.knots:
+        save("knot_measures.png", plot.knot_measures({result.planner: result}))
+    return written
+
+
+def summary_lines(problem: Problem, result: PlanResult, simulation: SimulationResult | None) -> list[str]:
+    """A short plain-text summary: the plan, a table of its path points, the simulation."""
+    robot = problem.robot
+    lines = [f"problem {problem.name}: robot {robot.name} ({robot.n} joints), "
+             f"{problem.path.kind} path of {problem.path.length:.3g} m, {problem.duration:g} s",
+             f"planner {result.planner}: {'success' if result.success else 'FAILED'} - {result.status}",
+             f"solve time {result.solve_time_s:.3f} s (build {result.build_time_s:.3f} s)"]
+    if result.knots:
+        qh = " ".join(f"{'q' + str(j + 1):>8}" for j in range(robot.n))
+        lines.append(f"{'point':>5} {'t [s]':>7} {qh} {'dev [deg]':>10} {'c':>7} {'ok':>3}")
+        for k in result.knots:
+            qs = " ".join(f"{v:8.2f}" for v in np.rad2deg(k.q))
+            lines.append(f"{k.index:>5} {k.t:7.3f} {qs} {k.deviation_deg:10.3g} "
+                         f"{k.condition_number:7.3f} {'y' if k.converged else 'n':>3}")
+        lines.append(f"max deviation {result.max_deviation_deg:.3g} deg, "
+                     f"min condition number {result.min_condition_number:.3g}")
+    if result.check is not None and hasattr(result.check, "summary"):
+        lines.append(f"post-check: {result.check.summary}")
+    if simulation is not None:
+        lines.append(f"simulation ({simulation.trials} trials): across-path RMS "
+                     f"{simulation.across_rms_m * 1e3:.3f} mm, max {simulation.across_max_m * 1e3:.3f} mm; "
+                     f"along RMS {simulation.along_rms_m * 1e3:.3f} mm; noise-free across max "
+                     f"{simulation.nominal_across_max_m * 1e3:.3f} mm")
+    return lines

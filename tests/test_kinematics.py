@@ -1,0 +1,183 @@
+"""Position IK: against Pinocchio's forward kinematics, branches, limits, reachability."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+import dynshape
+from dynshape.errors import DynshapeError, InfeasibleError
+from dynshape.kinematics import (branch_sign, check_reachable, closest_ik, default_free_joints,
+                                 ik_branches, require_reachable, solve_ik)
+
+from conftest import PAPER_POSTURE_A, PAPER_POSTURE_B, ROBOTS, random_states
+
+
+def _random_postures(robot, count, seed):
+    """Random postures strictly inside the joint limits (at most [-pi, pi] per revolute joint)."""
+    lo, hi = robot.position_limits.T
+    lo = np.maximum(np.where(np.isfinite(lo), lo, -np.pi), -np.pi) + 0.05
+    hi = np.minimum(np.where(np.isfinite(hi), hi, np.pi), np.pi) - 0.05
+    return np.random.default_rng(seed).uniform(lo, hi, size=(count, robot.n))
+
+
+def _well_posed_free(robot) -> list[int]:
+    """Free joints whose complement (the solved joints) has the best-conditioned square Jacobian.
+
+    For the planar arms that is the default (first n - m); a wrist's last joint may not move the
+    tool point at all, so the arm7 may need other solved joints.
+    """
+    postures = _random_postures(robot, 5, seed=12)
+    best = max(itertools.combinations(range(robot.n), robot.m),
+               key=lambda s: min(np.linalg.svd(robot.jacobian(q)[:, list(s)], compute_uv=False)[-1]
+                                 for q in postures))
+    return [j for j in range(robot.n) if j not in best]
+
+
+@pytest.mark.parametrize("robot_name", ["paper_robot", "planar4", "arm7"])
+def test_square_ik_reaches_fk_point(request, robot_name):
+    """Free joints held, the other m joints solved from a perturbed seed: FK of the result is p."""
+    robot = request.getfixturevalue(robot_name)
+    free = default_free_joints(robot) if robot.m == 2 else _well_posed_free(robot)
+    solved = [j for j in range(robot.n) if j not in free]
+    rng = np.random.default_rng(1)
+    solved_count = same = 0
+    for q in _random_postures(robot, 20, seed=3):
+        p = robot.position(q)
+        seed = q.copy()
+        seed[solved] += rng.normal(scale=0.05, size=robot.m)
+        res = solve_ik(robot, p, seed, free=free)
+        if not res.success:  # a perturbed seed near a singularity may legitimately fail
+            continue
+        solved_count += 1
+        np.testing.assert_allclose(robot.position(res.q), p, atol=1e-10)
+        assert res.error_m <= 1e-10
+        np.testing.assert_array_equal(res.q[free], q[free])
+        # The seed is close, so Newton stays on the seed's branch: it returns q itself
+        # (unless q is close to a singularity of the solved joints).
+        same += bool(np.abs(res.q - q).max() < 1e-7)
+    assert solved_count >= 18 and same >= 17
+
+
+@pytest.mark.parametrize("robot_name", ["paper_robot", "planar4", "arm7"])
+def test_full_ik_from_far_seed(request, robot_name):
+    """All joints solved (damped least squares) from the mid configuration."""
+    robot = request.getfixturevalue(robot_name)
+    hits = 0
+    for q in _random_postures(robot, 10, seed=4):
+        p = robot.position(q)
+        res = solve_ik(robot, p, robot.mid_configuration(), max_iter=200)
+        if res.success:
+            hits += 1
+            np.testing.assert_allclose(robot.position(res.q), p, atol=1e-10)
+            lo, hi = robot.position_limits.T
+            assert np.all(res.q >= lo) and np.all(res.q <= hi)
+    assert hits >= 7
+    # Multi-start never misses a point that a posture inside the limits reaches.
+    assert check_reachable(robot, [robot.position(q) for q in _random_postures(robot, 10, seed=5)]) == []
+
+
+def test_both_elbow_branches(paper_robot):
+    """theta_1 fixed: the planar 2R remainder has two solutions, elbow angles of opposite sign."""
+    for q_true in (PAPER_POSTURE_A, PAPER_POSTURE_B):
+        p = paper_robot.position(q_true)
+        sols = ik_branches(paper_robot, p, q_true[:1])
+        assert len(sols) == 2
+        assert [branch_sign(paper_robot, q) for q in sols] == [1, -1]
+        for q in sols:
+            assert q[0] == q_true[0]
+            np.testing.assert_allclose(paper_robot.position(q), p, atol=1e-10)
+        # Links along x at q = 0 (test_robot): the two elbow angles are opposite.
+        assert sols[0][2] == pytest.approx(-sols[1][2], abs=1e-8)
+        assert min(np.abs(q - q_true).max() for q in sols) < 1e-8
+
+
+def test_seed_decides_branch(paper_robot):
+    p = paper_robot.position(PAPER_POSTURE_A)
+    sols = ik_branches(paper_robot, p, PAPER_POSTURE_A[:1])
+    for q in sols:
+        seed = q.copy()
+        seed[1:] += 0.1
+        res = solve_ik(paper_robot, p, seed, free=[0])
+        assert res.success
+        assert branch_sign(paper_robot, res.q) == branch_sign(paper_robot, q)
+        np.testing.assert_allclose(res.q, q, atol=1e-8)
+
+
+def test_arm7_branches_contain_the_posture(arm7):
+    free = _well_posed_free(arm7)
+    for q in _random_postures(arm7, 3, seed=8):
+        p = arm7.position(q)
+        sols = ik_branches(arm7, p, q, free=free)
+        assert sols
+        for s in sols:
+            np.testing.assert_allclose(arm7.position(s), p, atol=1e-10)
+            np.testing.assert_array_equal(s[free], q[free])
+        assert min(np.abs(np.angle(np.exp(1j * (s - q)))).max() for s in sols) < 1e-7
+
+
+def test_solution_outside_limits_is_a_failure():
+    robot = dynshape.Robot.from_urdf(ROBOTS / "paper_3r.urdf")
+    p = robot.position(PAPER_POSTURE_A)
+    robot.position_limits = robot.position_limits.copy()
+    robot.position_limits[2] = [-0.1, 0.1]  # PAPER_POSTURE_A has theta_3 = -12.6 deg
+    res = solve_ik(robot, p, PAPER_POSTURE_A + [0.0, 0.01, 0.01], free=[0])
+    assert not res.success
+    assert res.error_m < 1e-10
+    assert "outside its limits" in res.message and robot.joint_names[2] in res.message
+
+
+def test_unreachable_point_detected(paper_robot):
+    path = dynshape.Path.line([0.15, 0.45], [-0.15, 0.45], 10)
+    points = path.points.copy()
+    points[3] = [0.5, 0.5]  # |p| = 0.71 m > l1 + l2 + l3 = 0.6 m
+    assert check_reachable(paper_robot, path.points) == []
+    assert check_reachable(paper_robot, points) == [3]
+    with pytest.raises(InfeasibleError, match=r"path point 3 at \(0\.5, 0\.5\) m is out of reach of robot 'paper_3r'"):
+        require_reachable(paper_robot, points)
+    require_reachable(paper_robot, path.points)  # no error
+
+
+def test_unreachable_within_limits_detected():
+    """Inside the chain's length but outside what the joint limits allow: found by the IK starts."""
+    robot = dynshape.Robot.from_urdf(ROBOTS / "paper_3r.urdf")
+    robot.position_limits = np.tile([-0.1, 0.1], (3, 1))
+    points = np.array([robot.position(np.full(3, 0.05)), [0.0, 0.45], robot.position(np.zeros(3))])
+    assert check_reachable(robot, points) == [1]
+
+
+def test_closest_ik_is_locally_closest(paper_robot):
+    q_ref = np.deg2rad([60.0, 60.0, -30.0])
+    p = np.array([0.15, 0.45])
+    res = closest_ik(paper_robot, p, q_ref)
+    assert res.success
+    np.testing.assert_allclose(paper_robot.position(res.q), p, atol=1e-10)
+    J = paper_robot.jacobian(res.q)
+    null = np.eye(3) - np.linalg.pinv(J) @ J
+    # Stationary distance along the self-motion: q - q_ref has no null-space component.
+    assert np.linalg.norm(null @ (res.q - q_ref)) < 1e-6
+    # ... and it is a minimum: nearby postures on the self-motion are farther from q_ref.
+    for dz in (-0.02, 0.02):
+        seed = res.q.copy()
+        seed[0] += dz
+        other = solve_ik(paper_robot, p, seed, free=[0])
+        assert np.linalg.norm(other.q - q_ref) > np.linalg.norm(res.q - q_ref)
+
+
+def test_bad_arguments(paper_robot):
+    with pytest.raises(DynshapeError, match="coordinates"):
+        solve_ik(paper_robot, [0.1, 0.2, 0.3], np.zeros(3))
+    with pytest.raises(DynshapeError, match="free"):
+        solve_ik(paper_robot, [0.1, 0.2], np.zeros(3), free=[0, 1])
+    with pytest.raises(DynshapeError, match="not a joint"):
+        solve_ik(paper_robot, [0.1, 0.2], np.zeros(3), free=[5])
+
+
+def test_random_states_helper_consistent(paper_robot):
+    """IK recovers the postures of the shared random states (same generator as other tests)."""
+    for q, *_ in random_states(paper_robot, 5, seed=11):
+        p = paper_robot.position(q)
+        sols = ik_branches(paper_robot, p, q)
+        assert any(np.abs(np.angle(np.exp(1j * (s - q)))).max() < 1e-7 for s in sols)

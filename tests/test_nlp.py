@@ -1,0 +1,177 @@
+"""The NLP planner: known answers on the paper's task, re-solves, failures, other arms."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import dynshape
+from dynshape.check import plan, post_check
+from dynshape.planners.nlp import NLPPlanner, get_planner, knot_times
+
+from conftest import PROBLEMS, ROBOTS
+
+
+@pytest.fixture(scope="module")
+def randomized(paper_problem):
+    return plan(paper_problem, planner="randomized", seed=0)
+
+
+@pytest.fixture(scope="module")
+def nlp_constraint(paper_problem):
+    return plan(paper_problem, planner="nlp", alignment="constraint", check_baseline=False)
+
+
+def test_knot_times_include_path_points():
+    pts = np.array([0.0, 0.2, 0.5, 1.2])
+    t, idx = knot_times(pts, 10)
+    assert len(t) == 10
+    np.testing.assert_allclose(t[idx], pts)
+    assert np.all(np.diff(t) > 0)
+    t_def, idx_def = knot_times(pts, None)
+    assert len(t_def) == 4 * 3 + 1
+    with pytest.raises(dynshape.ProblemError, match="planner.nlp.knots"):
+        knot_times(pts, 3)
+
+
+def test_constraint_alignment_on_paper_task(nlp_constraint, randomized):
+    r = nlp_constraint
+    assert r.success, r.status
+    assert r.check.passed, r.check.failures
+    # Aligned to the randomized planner's standard at every path point, and exactly on the path.
+    assert r.max_deviation_deg <= 1e-3
+    assert r.check.figures["nominal_path_error_m"] <= 1e-4
+    # The NLP maximizes the sum of log condition numbers on the same aligned roots the random
+    # search lands on: its smallest condition number is at least the baseline's (1e-3 slack for
+    # the baseline's 0.001 deg tolerance).
+    assert r.min_condition_number >= randomized.min_condition_number - 1e-3
+    for knot, point in zip(r.knots, dynshape.load_problem(PROBLEMS / "paper_3r.toml").path.points):
+        np.testing.assert_allclose(r.trajectory.robot.position(knot.q), point, atol=1e-9)
+
+
+def test_penalty_default_and_weights_resolve_without_rebuild(paper_problem):
+    nlp = get_planner(paper_problem, objective="paper")
+    assert get_planner(paper_problem, objective="paper") is nlp
+    soft = nlp.solve(w_dev=1.0, w_cond=1.0)
+    hard = nlp.solve(w_dev=1e4, w_cond=1.0, initial=soft)
+    assert soft.success and hard.success
+    # A heavier deviation weight aligns better (monotone trade-off), from a warm start.
+    assert hard.max_deviation_deg < soft.max_deviation_deg
+    assert hard.iterations["starts"] == 1
+    assert nlp.build_time_s > 0 and hard.build_time_s == nlp.build_time_s
+
+
+def test_across_objective_lowers_across_sensitivity(paper_problem):
+    paper = plan(paper_problem, planner="nlp", check_baseline=False)
+    across = plan(paper_problem, planner="nlp", objective="across", check_baseline=False)
+    assert across.success, across.status
+
+    def across_gain(res):
+        robot = paper_problem.robot
+        law = paper_problem.time_law
+        t = res.trajectory.grid(0.01)
+        normals = np.array([[-v[1], v[0]] for v in paper_problem.path.tangent(law.s(t))])
+        q = res.trajectory(t)
+        return np.mean([np.sum((nv @ robot.jacobian(qi) @ np.linalg.inv(robot.mass_matrix(qi))) ** 2)
+                        for nv, qi in zip(normals, q)])
+
+    assert across_gain(across) < across_gain(paper)
+
+
+def test_warm_start_from_randomized(paper_problem, randomized):
+    warm = plan(paper_problem, planner="nlp", alignment="constraint", initial=randomized,
+                check_baseline=False)
+    assert warm.success, warm.status
+    assert warm.iterations["starts"] == 1
+    assert warm.max_deviation_deg <= 1e-3
+
+
+def test_check_reports_baseline_side_by_side(paper_problem):
+    res = plan(paper_problem, planner="nlp", alignment="constraint")
+    base = res.check.baseline
+    assert base["planner"] == "randomized"
+    # The spline through isolated postures leaves the path; the NLP does not.
+    assert base["nominal_path_error_m"] > res.check.figures["nominal_path_error_m"]
+
+
+def test_tight_torque_limits_name_joint_and_knot(paper_problem):
+    tight = paper_problem.robot
+    robot = dynshape.Robot.from_urdf(ROBOTS / "paper_3r.urdf")
+    robot.torque_limits = np.array([0.05, 0.01, 0.002])
+    problem = paper_problem.with_changes(robot=robot, duration=0.3)
+    res = plan(problem, planner="nlp", starts=1, max_iter=300, check_baseline=False)
+    assert not res.success
+    assert "torque limit" in res.status and "joint" in res.status and ("knot" in res.status or "segment" in res.status)
+    assert tight is paper_problem.robot
+
+
+def test_unreachable_point_caught_before_ipopt(paper_problem):
+    far = paper_problem.with_changes(path=dynshape.Path.line([0.15, 0.45], [0.9, 0.45], 10))
+    res = plan(far, planner="nlp")
+    assert not res.success
+    assert "path point" in res.status and "reach" in res.status
+    assert res.trajectory is None and res.build_time_s == 0.0
+
+
+def test_ipopt_failure_never_raises(paper_problem):
+    res = plan(paper_problem, planner="nlp", max_iter=1, starts=1, check_baseline=False)
+    assert not res.success
+    assert res.trajectory is not None
+    assert "Maximum_Iterations" in res.status or "infeasible" in res.status or "post-check" in res.status
+
+
+def test_failed_check_is_not_success(paper_problem):
+    res = plan(paper_problem, planner="nlp", check_baseline=False)
+    assert res.success
+    # Loosen nothing: make the path check impossible and see the verdict flip.
+    report = post_check(paper_problem, res, baseline=False, path_tol=0.0)
+    assert not report.passed and "leaves the path" in report.summary
+
+
+def test_unknown_option(paper_problem):
+    with pytest.raises(dynshape.ProblemError, match="planner.nlp.wdev"):
+        plan(paper_problem, planner="nlp", wdev=3)
+
+
+def test_planar_4r_two_dimensional_self_motion(tmp_path):
+    f = tmp_path / "p4.toml"
+    f.write_text(f"""
+[robot]
+urdf = "{ROBOTS / 'planar_4r.urdf'}"
+[path]
+kind = "arc"
+center = [0.3, 0.0]
+start = [0.4, 0.0]
+sweep_deg = 90
+points = 6
+[timing]
+duration = 1.0
+""")
+    problem = dynshape.load_problem(f)
+    res = plan(problem, planner="nlp", alignment="constraint", check_baseline=False)
+    assert res.success, res.status
+    assert res.max_deviation_deg <= 1e-3
+    assert res.check.figures["nominal_path_error_m"] <= 1e-4
+
+
+def test_arm7_spatial_line(tmp_path):
+    f = tmp_path / "a7.toml"
+    f.write_text(f"""
+[robot]
+urdf = "{ROBOTS / 'arm7.urdf'}"
+[path]
+kind = "line"
+start = [0.5, -0.1, 0.4]
+end = [0.5, 0.1, 0.4]
+points = 4
+[timing]
+duration = 1.0
+[planner.nlp]
+knots = 10
+starts = 1
+""")
+    problem = dynshape.load_problem(f)
+    res = plan(problem, planner="nlp", check_baseline=False)
+    assert res.success, res.status
+    assert res.check.figures["nominal_path_error_m"] <= 1e-4
+    assert len(res.knots) == 4
