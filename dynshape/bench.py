@@ -16,7 +16,7 @@ from .planners import plan as plan_raw
 from .planners.nlp import DEFAULT_STARTS, NLPPlanner
 from .problem import Problem
 from .robot import Robot
-from .sensitivity import symbolic_measure
+from .measure import symbolic_measure
 
 __all__ = ["bench_knots", "bench_symbolic", "loglog_slope", "format_table"]
 

@@ -20,7 +20,7 @@ import numpy as np
 from .planners import PlanResult
 from .planners import plan as _plan_raw
 from .problem import Problem
-from .sensitivity import sensitivity
+from .measure import sensitivity
 from .trajectory import DEFAULT_DT
 
 __all__ = ["CheckReport", "post_check", "plan", "trajectory_figures"]

@@ -6,13 +6,15 @@ Usage::
                          [--out PNG] [--sweep]
     dynshape solve PROBLEM --planner {randomized,quintic,nlp} [--seed S] [--trials N]
                    --out DIR [--no-figures]
+    dynshape compare [PROBLEM] [--trials N] [--seed S] [--out DIR] [--planners LIST]
+    dynshape bench [PROBLEM] [--knots 40,80,160,320] [--repeats R] [--symbolic] [--out DIR]
 
 Exit status: 0 success, 1 the plan did not succeed (its result is still written), 2 bad input
 (one ``dynshape: error: ...`` line on stderr, never a traceback). Any other exception is a bug and
 keeps its traceback.
 
 Subcommands live in a registry (:data:`COMMANDS`). Modules listed in :data:`EXTENSION_MODULES`
-(``dynshape.compare``, ``dynshape.bench``) are added when importable: each provides
+are added when importable: each provides
 ``add_arguments(parser)`` and ``run(args) -> int``, optionally ``COMMAND`` (the subcommand name,
 default the module's last name) and ``HELP`` (default the first docstring line).
 """
@@ -34,7 +36,7 @@ from .problem import Problem, default_problem_path, load_problem
 
 __all__ = ["main", "build_parser", "Command", "COMMANDS", "register", "EXTENSION_MODULES"]
 
-EXTENSION_MODULES = ("dynshape.compare", "dynshape.bench")
+EXTENSION_MODULES: tuple[str, ...] = ()  # modules registering further subcommands
 PLANNERS = ("randomized", "quintic", "nlp")
 
 
@@ -243,7 +245,7 @@ def _point_from_args(args: argparse.Namespace, problem: Problem) -> np.ndarray:
 
 
 def _print_posture(problem: Problem, q: np.ndarray) -> None:
-    from .sensitivity import normal_basis, sensitivity
+    from .measure import normal_basis, sensitivity
 
     robot = problem.robot
     sens = sensitivity(robot, q)
@@ -327,7 +329,7 @@ def _run_solve(args: argparse.Namespace) -> int:
     from .check import plan  # planners.plan + the Pinocchio post-check
     from .io import AtomicOutputDir
     from .report import solve_report, summary_lines
-    from .simulate import simulate
+    from .simulation import simulate
 
     problem = load_problem(args.problem)
     trials = problem.disturbance.trials if args.trials is None else args.trials
@@ -353,3 +355,125 @@ def _run_solve(args: argparse.Namespace) -> int:
 
 register(Command("solve", "Plan a motion, simulate it under the disturbance and write result.json "
                  "and figures.", _solve_arguments, _run_solve))
+
+
+def _compare_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("problem", metavar="PROBLEM", nargs="?", default=None,
+                   help="problem file (TOML); default: the paper's task")
+    p.add_argument("--trials", type=int, default=None,
+                   help="Monte Carlo trials (default: the problem's disturbance.trials)")
+    p.add_argument("--seed", type=int, default=0, help="seed of planners and disturbance (default 0)")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="write compare.json and figures to DIR (replaced only when the run succeeds)")
+    p.add_argument("--planners", default="nlp,randomized,quintic",
+                   help="comma-separated planners (default nlp,randomized,quintic)")
+    p.add_argument("--no-figures", action="store_true", help="write compare.json only")
+
+
+def _run_compare(args: argparse.Namespace) -> int:
+    from .comparison import compare
+    from .io import AtomicOutputDir
+    from .report import compare_report
+
+    problem = _load(args.problem)
+    if args.trials is not None and args.trials < 1:
+        raise DynshapeError(f"--trials must be >= 1, got {args.trials}")
+    planners = tuple(p.strip() for p in args.planners.split(",") if p.strip())
+    for name in planners:
+        if name not in PLANNERS:
+            raise DynshapeError(f"--planners: unknown planner {name!r} (available: {', '.join(PLANNERS)})")
+    if args.out is None:
+        result = compare(problem, trials=args.trials, seed=args.seed, planners=planners)
+    else:
+        with AtomicOutputDir(args.out) as tmp:
+            result = compare(problem, trials=args.trials, seed=args.seed, planners=planners)
+            written = compare_report(result, tmp, figures=not args.no_figures)
+    print(f"problem {problem.name}: {result.trials} disturbed trials per planner, seed {result.seed}")
+    print(result.table())
+    for name, res in result.results.items():
+        if not res.success:
+            print(f"{name}: {res.status}")
+    if args.out is not None:
+        out = FsPath(args.out)
+        print(f"wrote {', '.join(str(out / p.name) for p in written)}")
+    failed = [name for name, res in result.results.items() if not res.success]
+    if failed:
+        print(f"dynshape: planners did not succeed: {', '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0
+
+
+register(Command("compare", "Run the NLP, the randomized baseline and the quintic comparison on one "
+                 "problem, simulate each under the same disturbance draws, print a table and write "
+                 "compare.json and figures.", _compare_arguments, _run_compare))
+
+
+def _int_list(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+    if not values or any(v < 2 for v in values):
+        raise argparse.ArgumentTypeError(f"expected knot counts >= 2, got {text!r}")
+    return values
+
+
+def _bench_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("problem", metavar="PROBLEM", nargs="?", default=None,
+                   help="problem file (TOML); default: the paper's task")
+    p.add_argument("--knots", type=_int_list, default=[40, 80, 160, 320],
+                   help="comma-separated knot counts (default 40,80,160,320)")
+    p.add_argument("--repeats", type=int, default=3, help="repeats per setting, median reported (default 3)")
+    p.add_argument("--graph", choices=("sx", "mx"), default=None, help="NLP expression graph")
+    p.add_argument("--symbolic", action="store_true",
+                   help="also time the CasADi mirror (build, evaluation) for the problem's robot and a 7-joint arm")
+    p.add_argument("--out", default=None, metavar="DIR", help="write bench.json to DIR")
+
+
+def _run_bench(args: argparse.Namespace) -> int:
+    from .bench import bench_knots, bench_symbolic, format_table
+    from .io import write_json_atomic
+
+    problem = _load(args.problem)
+    if args.repeats < 1:
+        raise DynshapeError(f"--repeats must be >= 1, got {args.repeats}")
+    options = {} if args.graph is None else {"graph": args.graph}
+    data = bench_knots(problem, knots=args.knots, repeats=args.repeats, nlp_options=options)
+    rows = [{"knots": k, "build": b, "solve": s, "iters": i, "ok": "yes" if ok else "NO",
+             "ratio": s / data["randomized_time_s"]}
+            for k, b, s, i, ok in zip(data["knots"], data["build_time_s"], data["solve_time_s"],
+                                      data["ipopt_iterations"], data["success"])]
+    print(f"problem {problem.name}: median of {args.repeats} repeats")
+    print(format_table(rows, [("knots", "knots", "{}"), ("build", "build s", "{:.3f}"),
+                              ("solve", "solve s", "{:.3f}"), ("iters", "Ipopt iters", "{}"),
+                              ("ratio", "solve / randomized", "{:.2f}"), ("ok", "ok", "{}")]))
+    print(f"randomized planner: {data['randomized_time_s']:.3f} s")
+    if "solve_loglog_slope" in data:
+        print(f"log-log slope of solve time vs knots: {data['solve_loglog_slope']:.2f} "
+              f"(build: {data['build_loglog_slope']:.2f})")
+    if args.symbolic:
+        from .robot import Robot
+
+        robots = {problem.robot.name: problem.robot}
+        arm7 = default_problem_path().parent / "robots" / "arm7.urdf"
+        if arm7.is_file():
+            robots["arm7"] = Robot.from_urdf(arm7)
+        sym = bench_symbolic(robots)
+        data["symbolic"] = sym
+        cols = [("n", "joints", "{}"), ("build_mirror_s", "build mirror s", "{:.3f}"),
+                ("build_measure_s", "build measure s", "{:.3f}"),
+                ("inverse_dynamics_call_us", "rnea call us", "{:.1f}"),
+                ("inverse_dynamics_mapped_us", "rnea mapped us", "{:.2f}"),
+                ("forward_dynamics_mapped_us", "fd mapped us", "{:.2f}"),
+                ("pinocchio_rnea_call_us", "pin rnea call us", "{:.1f}"), ("gram_call_us", "W(q) call us", "{:.1f}")]
+        print(format_table([{"name": k, **v} for k, v in sym.items()], [("name", "robot", "{}"), *cols]))
+    if args.out is not None:
+        FsPath(args.out).mkdir(parents=True, exist_ok=True)
+        path = write_json_atomic(FsPath(args.out) / "bench.json", data)
+        print(f"wrote {path}")
+    return 0
+
+
+register(Command("bench", "Benchmark the NLP (build and solve time against the number of knots) and "
+                 "the randomized planner in one run; print a table and write bench.json.",
+                 _bench_arguments, _run_bench))

@@ -29,12 +29,12 @@ from matplotlib.figure import Figure
 from .errors import DynshapeError
 from .robot import Robot
 from .selfmotion import self_motion
-from .sensitivity import sensitivity
+from .measure import sensitivity
 
 if TYPE_CHECKING:  # annotations only: plotting a robot must not import the planners
     from .planners.base import PlanResult
     from .problem import Problem
-    from .simulate import AtRestResult, SimulationResult
+    from .simulation import AtRestResult, SimulationResult
 
 __all__ = [
     "arm", "arm_points", "self_motion_sweep", "error_cloud", "phase_postures", "joint_trajectory",
@@ -265,7 +265,7 @@ def error_cloud(robot: Robot, q: np.ndarray, errors: np.ndarray | AtRestResult, 
         Posture at rest, rad.
     errors : ndarray (trials, m) or AtRestResult
         Tool position errors (disturbed minus rest position), m, or the result of
-        :func:`dynshape.simulate.simulate_at_rest` (then its linearized prediction is drawn too,
+        :func:`dynshape.simulation.simulate_at_rest` (then its linearized prediction is drawn too,
         as the 2-sigma ellipse of ``predicted``).
     unit : {"mm", "m"}
         Display unit.
@@ -467,7 +467,7 @@ def joint_torque(result: PlanResult, simulation: SimulationResult | None = None,
     Parameters
     ----------
     result : PlanResult
-    simulation : dynshape.simulate.SimulationResult, optional
+    simulation : dynshape.simulation.SimulationResult, optional
         When given, the input torque of trial ``trial`` is drawn: the nominal torque at the
         noise-period starts plus that trial's held disturbance samples (exactly what the
         simulation applied, as a step curve).
@@ -514,7 +514,7 @@ def loci(problem: Problem, simulation: SimulationResult, ax: Axes | None = None,
     Parameters
     ----------
     problem : Problem
-    simulation : dynshape.simulate.SimulationResult
+    simulation : dynshape.simulation.SimulationResult
     title : str, optional
         Defaults to the across-path error statistics.
     max_trials : int, optional

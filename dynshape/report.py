@@ -18,9 +18,9 @@ from .io import save_figure, write_json_atomic
 if TYPE_CHECKING:
     from .planners.base import PlanResult
     from .problem import Problem
-    from .simulate import SimulationResult
+    from .simulation import SimulationResult
 
-__all__ = ["solve_report", "result_record", "summary_lines", "FIGURES"]
+__all__ = ["solve_report", "compare_report", "result_record", "summary_lines", "FIGURES", "COMPARE_FIGURES"]
 
 #: File name -> what the figure shows (paper figure it mirrors).
 FIGURES = {
@@ -108,3 +108,60 @@ def summary_lines(problem: Problem, result: PlanResult, simulation: SimulationRe
                      f"along RMS {simulation.along_rms_m * 1e3:.3f} mm; noise-free across max "
                      f"{simulation.nominal_across_max_m * 1e3:.3f} mm")
     return lines
+
+
+#: compare.png-style figures of :func:`compare_report`.
+COMPARE_FIGURES = {
+    "loci.png": "tool loci of every planner under the same disturbance draws, side by side",
+    "knot_measures.png": "deviation angle and condition number at the path points, per planner",
+    "torques.png": "joint torques of every planner against the limits",
+}
+
+
+def compare_report(comparison, out_dir: str | os.PathLike, figures: bool = True) -> list[Path]:
+    """Write ``compare.json`` and the comparison figures into ``out_dir``.
+
+    Parameters
+    ----------
+    comparison : dynshape.comparison.ComparisonResult
+    """
+    from matplotlib.figure import Figure
+
+    from . import plot
+
+    out = Path(out_dir)
+    data = {"dynshape_version": __version__, **comparison.to_dict()}
+    written = [write_json_atomic(out / "compare.json", data)]
+    if not figures:
+        return written
+    problem = comparison.problem
+    sims = {k: v for k, v in comparison.simulations.items() if v is not None}
+    if sims:
+        fig = Figure(figsize=(5.0 * len(sims), 4.5), layout="constrained")
+        axes = fig.subplots(1, len(sims), squeeze=False)[0]
+        for ax, (name, sim) in zip(axes, sims.items()):
+            plot.loci(problem, sim, ax=ax, title=(
+                f"{name}: across RMS {sim.across_rms_m * 1e3:.2f} mm, max {sim.across_max_m * 1e3:.2f} mm"))
+        written.append(save_figure(fig, out / "loci.png"))
+    plans = {k: r for k, r in comparison.results.items() if r.knots}
+    if plans:
+        written.append(save_figure(plot.knot_measures(plans), out / "knot_measures.png"))
+    trajs = {k: r for k, r in comparison.results.items() if r.trajectory is not None}
+    if trajs:
+        robot = problem.robot
+        fig = Figure(figsize=(4.2 * robot.n, 3.6), layout="constrained")
+        axes = fig.subplots(1, robot.n, squeeze=False)[0]
+        for j, ax in enumerate(axes):
+            for name, res in trajs.items():
+                ax.plot(res.trajectory.t, res.trajectory.tau[:, j], label=name)
+            lim = robot.torque_limits[j]
+            if np.isfinite(lim):
+                for sign in (-1, 1):
+                    ax.axhline(sign * lim, color="0.5", ls="--", lw=0.8)
+            ax.set_title(f"joint '{robot.joint_names[j]}'")
+            ax.set_xlabel("t [s]")
+            ax.set_ylabel("torque [N m]")
+            ax.grid(alpha=0.3)
+        axes[0].legend()
+        written.append(save_figure(fig, out / "torques.png"))
+    return written

@@ -23,7 +23,7 @@ from scipy.optimize import minimize_scalar
 
 from .errors import DynshapeError, InfeasibleError
 from .robot import Robot
-from .sensitivity import deviation_angle, normal_basis, sensitivity
+from .measure import deviation_angle, normal_basis, sensitivity
 
 __all__ = ["SelfMotion", "PlanarGeometry", "self_motion", "planar_geometry", "planar_ik",
            "supports_self_motion"]

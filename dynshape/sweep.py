@@ -5,7 +5,7 @@ weight (``w_dev``, ``w_cond``, ``w_smooth`` or ``w_across``), the others held fi
 built once (the weights are NLP parameters, :func:`~dynshape.planners.nlp.get_planner` caches it)
 and every solve after the first is warm-started, so a sweep of 20-30 solves takes seconds. Every
 point is post-checked with Pinocchio numerics (:func:`dynshape.check.post_check`) and simulated
-under the same disturbance draws (the same ``seed``, :func:`dynshape.simulate.simulate`), so the
+under the same disturbance draws (the same ``seed``, :func:`dynshape.simulation.simulate`), so the
 points differ by their plans only.
 
 Warm starts (``warm``)
@@ -39,8 +39,8 @@ from .errors import DynshapeError, ProblemError
 from .planners.base import PlanResult
 from .planners.nlp import DEFAULT_WEIGHTS, get_planner
 from .problem import Problem
-from .sensitivity import normal_basis
-from .simulate import SimulationResult, simulate
+from .measure import normal_basis
+from .simulation import SimulationResult, simulate
 from .trajectory import Trajectory
 
 __all__ = [

@@ -81,18 +81,22 @@ class Bounds:
 
 # A direct-drive arm: link 1 carries the stator of motor 2 at its tip, link 2 that of
 # motor 3, so both proximal links are heavy with their COM in the distal half. A
-# rho_min of 2.5 cm is a solid cylinder of 7 cm diameter, the most compact a link
-# bridging two joint housings can be; 6 cm housings bound the spread from above.
+# rho_min of 4 cm is a solid cylinder of 11 cm diameter (a uniform 0.2 m rod has 5.8 cm):
+# a link bridging two motor housings is not more compact; 6 cm housings bound the spread
+# from above. The printed condition numbers ask for a light, compact link 1 (a heavy one
+# makes joint 1 ineffective and raises the Fig. 3 condition number), so the fit ends on
+# the lower bounds of link 1.
 PLAUSIBLE = Bounds(
     mass_lo=(4.0, 1.0, 0.3),
     mass_hi=(40.0, 15.0, 6.0),
     com_lo=(0.5, 0.5, 0.0),
     com_hi=(1.0, 1.0, 1.0),
-    rho_min=0.025,
+    rho_min=0.04,
     envelope=0.06,
 )
-# Only what physics demands (positive mass, COM on the link, I >= 0): used to show that
-# the targets conflict whatever the plausibility bounds.
+# Only what physics demands (positive mass, COM on the link, I >= 0; the 0.5 m envelope
+# is far looser than any fit needs): shows that the targets conflict whatever the
+# plausibility bounds.
 PHYSICAL = Bounds(
     mass_lo=(1e-3, 1e-3, 1e-3),
     mass_hi=(100.0, 100.0, 100.0),
@@ -108,10 +112,11 @@ PRIOR_COM = np.array([0.8, 0.7, 0.5])
 PRIOR_SPREAD = np.array([0.3, 0.3, 0.3])
 PRIOR_WEIGHT = 1e-3
 
-# Residual scales: an error of one scale unit costs 1. Condition numbers are matched to
-# the aim of 1e-4 (absolute), diagonals in units of a 2 % relative tolerance.
+# Residual scales (diagonal relative, condition number absolute): an error of one scale
+# unit costs 1. The calibration matches the condition numbers to the aim of 1e-4 and the
+# diagonals in units of a 2 % tolerance; the conflict check also runs the reverse.
 COND_FIRST = (0.02, 1e-4)
-DIAG_FIRST = (1e-4, 0.01)
+DIAG_FIRST = (1e-4, 1.0)
 
 
 @dataclass(frozen=True)
@@ -162,13 +167,25 @@ def _num(v: float) -> str:
     return f"{v:.10g}"
 
 
-def urdf_text(params: ArmParams) -> str:
+def urdf_text(params: ArmParams, reached: np.ndarray | None = None) -> str:
     """URDF of the arm with the given inertial parameters.
 
     Ixx and Iyy are not seen by planar motion; Iyy = Izz and Ixx = Izz / 2 correspond to
     positive second moments (3/4, 1/4, 1/4) Izz / m along (x, y, z), a link elongated
     along x, so the tensor is positive definite and meets the triangle inequalities.
+
+    Parameters
+    ----------
+    params : link parameters.
+    reached : optional (5,) values of the targets, quoted in the header comment only.
     """
+    if reached is None:
+        reached_lines = []
+    else:
+        reached_lines = [
+            "  Reached: max diag (" + ", ".join(f"{v:.4f}" for v in reached[:3])
+            + f") kg m^2, cond {reached[3]:.4f} and {reached[4]:.4f}.",
+        ]
     lines = [
         '<?xml version="1.0"?>',
         "<!--",
@@ -178,8 +195,9 @@ def urdf_text(params: ArmParams) -> str:
         "  Inertial parameters are fitted to the paper's printed numbers: max diagonal of M",
         "  over the joint limits (1.880, 0.200, 0.024) kg m^2, and cond(J M^-1) = 5.76 at",
         "  theta = (127.3, -73.9, -12.6) deg and 3.30 at (73.1, 43.9, -93.3) deg.",
-        "  These five cannot all be met (see the script); the condition numbers are matched",
-        "  and the diagonals only approximately: run the script to see the reached values.",
+        "  No arm of this form meets all five (see the script): the condition numbers are",
+        "  matched, the diagonals only approximately.",
+        *reached_lines,
         "  Effort limits 70/15/15 N m are the paper's; velocity limits 6/8/10 rad/s are not",
         "  printed and are plausible values for direct-drive motors.",
         "-->",
@@ -268,7 +286,7 @@ class Arm:
         """
         return np.diag(self.mass_matrix(np.zeros(3))).copy()
 
-    def max_diagonal_search(self, n_grid: int = 117) -> tuple[np.ndarray, np.ndarray]:
+    def max_diagonal_search(self, n_grid: int = 117) -> tuple[np.ndarray, float]:
         """Max diagonal of M over the joint limits by a dense grid and local refinement.
 
         M does not depend on q1, so M11 is searched over (q2, q3), M22 over q3 and M33
@@ -302,7 +320,7 @@ class Arm:
                        options={"ftol": 1e-15, "gtol": 1e-12})
         maxima[1] = max(-res.fun, d[0, j, 1])
         maxima[2] = d[:, :, 2].max()
-        return maxima, np.array(d[:, :, 2].max() - d[:, :, 2].min())
+        return maxima, float(d[:, :, 2].max() - d[:, :, 2].min())
 
     def targets(self) -> np.ndarray:
         """The five calibrated quantities, in the order of ``TARGET_NAMES``."""
@@ -416,7 +434,8 @@ def main(argv: list[str] | None = None) -> None:
 
     x = fit(PLAUSIBLE, COND_FIRST, args.starts)
     params = round_params(params_from_x(x, PLAUSIBLE))
-    text = urdf_text(params)
+    # The header comment quotes the reached values; the comment does not change the model.
+    text = urdf_text(params, Arm.from_params(params).targets())
     write_atomic(args.out, text)
 
     # Everything below is evaluated on the file as written.
@@ -435,7 +454,7 @@ def main(argv: list[str] | None = None) -> None:
     print("check of the max diagonals by grid + local refinement over the joint limits:")
     print(f"  search {np.array2string(search, precision=6)}  straight arm "
           f"{np.array2string(reached[:3], precision=6)}  max diff "
-          f"{np.abs(search - reached[:3]).max():.1e}; M33 spread {float(spread33):.1e}")
+          f"{np.abs(search - reached[:3]).max():.1e}; M33 spread {spread33:.1e}")
     for name, q in (("Fig.3", POSTURE_FIG3), ("Fig.4", POSTURE_FIG4)):
         p = arm.tool_xy(q)
         print(f"  tool at {name} posture: ({p[0]:.4f}, {p[1]:.4f}) m, "
@@ -443,7 +462,8 @@ def main(argv: list[str] | None = None) -> None:
               f"{np.linalg.norm(p - TOOL_POINT):.1e} m (angles rounded to 0.1 deg)")
 
     if not args.no_conflict_check:
-        print("conflict check (only physical bounds: m > 0, 0 <= c <= l, Izz >= 0):")
+        print("conflict check (only physical bounds: m > 0, 0 <= c <= l, Izz >= 0, mass"
+              " within 0.5 m of the link):")
         for label, scales in (("condition numbers first", COND_FIRST),
                               ("diagonals first", DIAG_FIRST)):
             xc = fit(PHYSICAL, scales, args.starts)

@@ -197,12 +197,12 @@ def test_solve_failure_midway_leaves_previous_result(tmp_path, monkeypatch, caps
     assert _snapshot(out) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
 
-    import dynshape.simulate
+    import dynshape.simulation
 
     def bad_sim(*args, **kwargs):
         raise dynshape.DynshapeError("simulation diverged (non-finite state) in trial 0")
 
-    monkeypatch.setattr(dynshape.simulate, "simulate", bad_sim)
+    monkeypatch.setattr(dynshape.simulation, "simulate", bad_sim)
     capsys.readouterr()
     assert main(argv) == 2
     assert "diverged" in _one_error_line(capsys.readouterr().err)

@@ -166,12 +166,12 @@ end = [0.5, 0.1, 0.4]
 points = 4
 [timing]
 duration = 1.0
-[planner.nlp]
-knots = 10
-starts = 1
 """)
     problem = dynshape.load_problem(f)
-    res = plan(problem, planner="nlp", check_baseline=False)
+    # The across objective works on J M^-1 alone; the paper's N stacks blocks J K^j M^-1 whose
+    # sizes span many orders of magnitude once gravity acts, which makes its log condition
+    # number a poorly scaled objective for a 7-joint arm.
+    res = plan(problem, planner="nlp", objective="across", check_baseline=False)
     assert res.success, res.status
     assert res.check.figures["nominal_path_error_m"] <= 1e-4
     assert len(res.knots) == 4

@@ -17,8 +17,8 @@ from dynshape.io import save_figure
 from dynshape.kinematics import solve_ik
 from dynshape.planners.base import Knot, PlanResult
 from dynshape.selfmotion import planar_geometry, planar_ik, self_motion
-from dynshape.sensitivity import deviation_angle, sensitivity
-from dynshape.simulate import simulate, simulate_at_rest
+from dynshape.measure import deviation_angle, sensitivity
+from dynshape.simulation import simulate, simulate_at_rest
 from dynshape.trajectory import Trajectory
 
 from conftest import PAPER_POSTURE_A, PAPER_POSTURE_B

@@ -8,7 +8,7 @@ import pytest
 from dynshape.errors import ProblemError
 from dynshape.planners import PlanResult, plan
 from dynshape.planners.quintic import jacobian_derivative
-from dynshape.sensitivity import sensitivity
+from dynshape.measure import sensitivity
 
 from conftest import random_states
 

@@ -10,7 +10,7 @@ from dynshape.errors import DynshapeError, ProblemError
 from dynshape.planners import PlanResult, plan
 from dynshape.planners.randomized import PostureMeasure, plan_randomized
 from dynshape.problem import problem_from_dict
-from dynshape.sensitivity import sensitivity
+from dynshape.measure import sensitivity
 
 from conftest import ROBOTS, random_states
 

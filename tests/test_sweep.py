@@ -13,8 +13,8 @@ from dynshape import Disturbance, Path, plot_sweep
 from dynshape.errors import DynshapeError, ProblemError
 from dynshape.io import to_jsonable
 from dynshape.planners.nlp import DEFAULT_WEIGHTS
-from dynshape.sensitivity import gravity_acts, normal_basis, sensitivity
-from dynshape.simulate import simulate
+from dynshape.measure import gravity_acts, normal_basis, sensitivity
+from dynshape.simulation import simulate
 from dynshape.sweep import across_gain, log_weights, pareto_front, records_table, resimulate, weight_sweep
 
 NAN = float("nan")

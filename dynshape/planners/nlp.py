@@ -18,10 +18,11 @@ Constraints
 * rest to rest: ``qd = qdd = 0`` at both ends;
 * torque limits on the inverse-dynamics torques ``rnea(q, qd, qdd)`` at every knot and at every
   segment midpoint (the midpoint state is a fixed linear combination of the two knots' data);
-* joint position limits (bounds) and velocity limits (bounds at knots, constraints at midpoints);
+* joint position and velocity limits: bounds at the knots, linear constraints at the
+  eighths of every segment (the post-check then verifies them on a 1 ms grid);
 * ``alignment="constraint"``: at each path point ``u_max`` along the tangent, as the regular
   equations ``Nb^T W t / tr W = 0`` plus the margin ``>= 0`` that selects ``u_max``
-  (see :mod:`dynshape.sensitivity`).
+  (see :mod:`dynshape.measure`).
 
 Objectives
 ----------
@@ -54,7 +55,7 @@ from ..errors import DynshapeError, InfeasibleError, ProblemError
 from ..kinematics import check_reachable
 from ..problem import Problem
 from ..robot import Robot
-from ..sensitivity import normal_basis, sensitivity, symbolic_measure
+from ..measure import normal_basis, sensitivity, symbolic_measure
 from ..trajectory import Trajectory
 from .base import Knot, PlanResult
 from .seeding import chain_to_knots, pointwise_cost, roadmap_chain, sample_postures
@@ -62,7 +63,7 @@ from .seeding import chain_to_knots, pointwise_cost, roadmap_chain, sample_postu
 __all__ = ["NLPPlanner", "plan_nlp", "DEFAULT_WEIGHTS", "knot_times"]
 
 DEFAULT_WEIGHTS = {"w_dev": 100.0, "w_cond": 1.0, "w_smooth": 1e-3, "w_across": 1.0}
-DEFAULT_STARTS = 3  # the roadmap guess and two IK tracks
+DEFAULT_STARTS = 1  # the roadmap guess (IK tracks are added when more starts are asked for)
 DEFAULT_SUBDIVISIONS = 4  # knots per path interval: K = 4 (P - 1) + 1 (37 for the paper's 10 points)
 _OPTIONS = {"knots", "objective", "alignment", "initial", "starts", "verbose", "max_iter", "tol",
             "midpoints", "torque_margin", "graph", *DEFAULT_WEIGHTS}
@@ -92,9 +93,20 @@ for _i in range(2, 6):
     for _j in range(2, 6):
         _Q2[_i, _j] = _i * (_i - 1) * _j * (_j - 1) / (_i + _j - 3)
 _ACC_GRAM = _H.T @ _Q2 @ _H  # in terms of the scaled data vector
-_MID_VAL = (0.5 ** _I) @ _H
-_MID_D1 = np.where(_I >= 1, _I * 0.5 ** np.maximum(_I - 1, 0), 0.0) @ _H
-_MID_D2 = np.where(_I >= 2, _I * (_I - 1) * 0.5 ** np.maximum(_I - 2, 0), 0.0) @ _H
+
+
+def _hermite_rows(r: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Weights on the scaled data giving value, d/dr and d^2/dr^2 of a quintic piece at ``r``."""
+    val = r ** _I
+    d1 = np.where(_I >= 1, _I * r ** np.maximum(_I - 1, 0), 0.0)
+    d2 = np.where(_I >= 2, _I * (_I - 1) * r ** np.maximum(_I - 2, 0), 0.0)
+    return val @ _H, d1 @ _H, d2 @ _H
+
+
+# Interior samples of every segment: torques at the midpoint; joint positions and velocities,
+# which are linear in the knot data and so cheap to constrain, at every eighth of a segment.
+_TORQUE_FRACTIONS = (0.5,)
+_LIMIT_FRACTIONS = tuple(np.arange(1, 8) / 8)
 
 
 def knot_times(point_times: np.ndarray, knots: int | None) -> tuple[np.ndarray, np.ndarray]:
@@ -282,18 +294,18 @@ class NLPPlanner:
             kk, jj = per_col(n, K)
             add("torque limit", tau_map(Q, V, A), np.tile(-tau_lim, K), np.tile(tau_lim, K), kk, jj)
         if midpoints and K > 1:
-            Mq, Mv, Ma = self._midpoint_maps()
-            Qm = ca.reshape(ca.mtimes(Mq, x), n, K - 1)
-            Vm = ca.reshape(ca.mtimes(Mv, x), n, K - 1)
-            Am = ca.reshape(ca.mtimes(Ma, x), n, K - 1)
             kk, jj = per_col(n, K - 1)
-            if np.any(np.isfinite(tau_lim)):
-                add("torque limit", sym.inverse_dynamics.map(K - 1)(Qm, Vm, Am),
-                    np.tile(-tau_lim, K - 1), np.tile(tau_lim, K - 1), kk, jj, True)
-            if np.any(np.isfinite(vel_lim)):
-                add("velocity limit", Vm, np.tile(-vel_lim, K - 1), np.tile(vel_lim, K - 1), kk, jj, True)
-            if np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)):
-                add("position limit", Qm, np.tile(lo, K - 1), np.tile(hi, K - 1), kk, jj, True)
+            for frac in _TORQUE_FRACTIONS:
+                if np.any(np.isfinite(tau_lim)):
+                    Mq, Mv, Ma = (ca.reshape(ca.mtimes(M, x), n, K - 1) for M in self._interior_maps(frac))
+                    add("torque limit", sym.inverse_dynamics.map(K - 1)(Mq, Mv, Ma),
+                        np.tile(-tau_lim, K - 1), np.tile(tau_lim, K - 1), kk, jj, True)
+            for frac in _LIMIT_FRACTIONS:
+                Mq, Mv, _ = (ca.reshape(ca.mtimes(M, x), n, K - 1) for M in self._interior_maps(frac))
+                if np.any(np.isfinite(vel_lim)):
+                    add("velocity limit", Mv, np.tile(-vel_lim, K - 1), np.tile(vel_lim, K - 1), kk, jj, True)
+                if np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)):
+                    add("position limit", Mq, np.tile(lo, K - 1), np.tile(hi, K - 1), kk, jj, True)
 
         cost = w["w_smooth"] * ca.bilin(self._smoothness_gram(), x, x)
         P = len(self.point_index)
@@ -381,11 +393,12 @@ class NLPPlanner:
             out.append((knot, part, row[r] * scale[r] / h ** order))
         return out
 
-    def _midpoint_maps(self) -> tuple[ca.DM, ca.DM, ca.DM]:
-        """Sparse matrices mapping the decision vector to midpoint q, qd, qdd (n (K-1), 3nK)."""
+    def _interior_maps(self, frac: float) -> tuple[ca.DM, ca.DM, ca.DM]:
+        """Sparse matrices mapping the decision vector to q, qd, qdd at fraction ``frac`` of
+        every segment, each (n (K-1), 3nK)."""
         n, K = self.robot.n, self.K
         mats = []
-        for order, row in enumerate((_MID_VAL, _MID_D1, _MID_D2)):
+        for order, row in enumerate(_hermite_rows(frac)):
             r, c, v = [], [], []
             for k in range(K - 1):
                 for knot, part, coef in self._segment_coefficients(k, row, order):
@@ -610,7 +623,7 @@ class NLPPlanner:
         row = i - grp.start
         k = int(grp.knot[row])
         jnt = int(grp.joint[row])
-        where = f"segment {k}-{k + 1} midpoint" if grp.midpoint else f"knot {k}"
+        where = f"segment {k}-{k + 1} interior" if grp.midpoint else f"knot {k}"
         tk = self.t[k] if not grp.midpoint else 0.5 * (self.t[k] + self.t[k + 1])
         joint = f" of joint '{self.robot.joint_names[jnt]}'" if jnt >= 0 else ""
         detail = ""
@@ -652,8 +665,8 @@ def plan_nlp(problem: Problem, seed: int = 0, objective: str = "paper", **option
     initial : PlanResult
         Warm start from another plan's trajectory (e.g. the randomized planner's).
     starts : int
-        Number of initial guesses when ``initial`` is not given (default 3: the roadmap guess
-        and two IK tracks).
+        Number of initial guesses when ``initial`` is not given (default 1: the roadmap guess;
+        more starts add IK tracks spread over the self-motion, and the best solution wins).
 
     The post-check (:func:`dynshape.check.post_check`) is applied by :func:`dynshape.plan`.
     """

@@ -22,7 +22,7 @@ program without the measure:
   on that grid; it starts and ends at rest because ``v_des`` and ``a_des`` vanish there.
 
 The knots at the path points carry the deviation angle and condition number of
-:func:`dynshape.sensitivity.sensitivity` for information only.
+:func:`dynshape.measure.sensitivity` for information only.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from ..errors import ProblemError
 from ..kinematics import check_reachable, closest_ik, limit_violation, unreachable_message
 from ..problem import Problem
 from ..robot import Robot
-from ..sensitivity import sensitivity
+from ..measure import sensitivity
 from ..trajectory import Trajectory
 from .base import Knot, PlanResult
 from .randomized import check_limits

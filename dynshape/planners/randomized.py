@@ -49,7 +49,7 @@ the largest departure is reported in ``info["path_error_max_m"]``.
 The sensitivity measure is evaluated with Pinocchio numerics and one small SVD per posture: for
 an arm with ``G = dg/dq = 0`` (horizontal plane) the SVD of ``J M^-1`` (m, n), which has the
 singular values and left singular vectors of N (the other blocks of N are zero); otherwise
-:func:`dynshape.sensitivity.sensitivity` itself.
+:func:`dynshape.measure.sensitivity` itself.
 """
 
 from __future__ import annotations
@@ -68,7 +68,7 @@ from ..kinematics import (check_reachable, default_free_joints, ik_branches, new
                           unreachable_message)
 from ..problem import Problem
 from ..robot import Robot
-from ..sensitivity import deviation_angle, gravity_acts, sensitivity
+from ..measure import deviation_angle, gravity_acts, sensitivity
 from ..trajectory import Trajectory
 from .base import Knot, PlanResult
 
@@ -95,7 +95,7 @@ _FALLBACK_DTHETA_DEG = 20.0
 class PostureMeasure:
     """Deviation angle and condition number of postures of one robot (Pinocchio + one SVD).
 
-    Equal to :func:`dynshape.sensitivity.sensitivity` (``u_max``, ``condition_number``), built
+    Equal to :func:`dynshape.measure.sensitivity` (``u_max``, ``condition_number``), built
     once per plan: whether gravity acts is decided here, not per posture. With ``G = 0`` the
     SVD is that of ``J M^-1`` (m, n) (LAPACK called directly: the NumPy wrappers' overhead is
     larger than the work for these sizes).

@@ -27,7 +27,7 @@ import casadi as ca
 import numpy as np
 
 from ..robot import Robot
-from ..sensitivity import normal_basis, symbolic_measure
+from ..measure import normal_basis, symbolic_measure
 
 __all__ = ["sample_postures", "roadmap_chain", "pointwise_cost", "chain_to_knots"]
 

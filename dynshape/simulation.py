@@ -45,7 +45,7 @@ from scipy.linalg import expm
 from .errors import DynshapeError
 from .problem import Problem
 from .robot import Robot
-from .sensitivity import output_gramian, sensitivity
+from .measure import output_gramian, sensitivity
 from .trajectory import Trajectory
 
 __all__ = [
@@ -547,7 +547,7 @@ def predicted_covariance(robot: Robot, q, duration: float = 0.2, variance=4.0,
 
     Held samples of variance ``s^2`` (N^2 m^2) and period ``h`` (s) approximate continuous white
     noise of intensity ``s^2 h`` (N^2 m^2 s), so the prediction is ``s^2 h C W(T) C^T`` with the
-    finite-horizon output Gramian (:func:`dynshape.sensitivity.output_gramian`); a per-joint
+    finite-horizon output Gramian (:func:`dynshape.measure.output_gramian`); a per-joint
     variance (n,) weights the inputs, ``C W_S(T) C^T`` with ``S = diag(s^2 h)``. The held-sample
     discretization changes it by O((h / T)^2) only.
     """

@@ -15,7 +15,7 @@ import numpy as np
 from .check import plan, trajectory_figures
 from .planners import PlanResult
 from .problem import Problem
-from .simulate import simulate
+from .simulation import simulate
 
 __all__ = ["ComparisonResult", "compare", "PLANNERS"]
 
