@@ -90,3 +90,19 @@ def test_massless_link_is_rejected(tmp_path):
 def test_wrong_joint_count(paper_robot):
     with pytest.raises(ValueError, match="expected 3 joint values"):
         paper_robot.position([0.0, 1.0])
+
+
+def test_paper_arm_calibration(paper_robot):
+    """The calibrated URDF reaches the paper's condition numbers (5.76, 3.30) within 0.01.
+
+    The printed maximum diagonals (1.880, 0.200, 0.024) kg m^2 cannot be met together with the
+    condition numbers by a plausible arm of this form (see problems/calibrate_paper_3r.py); the
+    URDF keeps the values its header states, checked here so that file and comment agree.
+    """
+    conds = [dynshape.sensitivity(paper_robot, np.deg2rad(q)).condition_number
+             for q in ([127.3, -73.9, -12.6], [73.1, 43.9, -93.3])]
+    np.testing.assert_allclose(conds, [5.76, 3.30], atol=0.01)
+    grid = np.linspace(-2.9, 2.9, 59)
+    diag = np.max([np.diag(paper_robot.mass_matrix([0.0, a, b])) for a in grid for b in grid], axis=0)
+    np.testing.assert_allclose(diag, [0.7400, 0.1955, 0.0297], rtol=2e-3)
+    assert abs(diag[1] - 0.200) / 0.200 < 0.025  # M22 is the one diagonal near its target

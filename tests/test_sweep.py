@@ -108,7 +108,8 @@ W_DEV = [1.0, 100.0, 1e4]
 
 @pytest.fixture(scope="module")
 def dev_sweep(paper_problem):
-    return weight_sweep(paper_problem, w_dev=W_DEV, trials=2, seed=3)
+    # The task file asks for the alignment constraint; a w_dev sweep needs the penalty form.
+    return weight_sweep(paper_problem, w_dev=W_DEV, trials=2, seed=3, alignment="penalty")
 
 
 def test_sweep_records(dev_sweep):

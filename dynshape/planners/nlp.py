@@ -458,7 +458,7 @@ class NLPPlanner:
         for j, Q in enumerate(samples):
             c = pointwise_cost(self.robot, Q, self.tangents[j], self.objective, weights, variance) if len(Q) else Q[:, 0]
             costs.append(c)
-        if self.objective == "across":  # dimensionless, as in the program
+        if self.objective.startswith("across"):  # dimensionless, as in the program
             scale = np.median(np.concatenate([c for c in costs if len(c)])) if any(len(c) for c in costs) else 1.0
             costs = [c / scale for c in costs]
         chain = roadmap_chain(self.robot, samples, costs, self.point_times)
@@ -544,7 +544,7 @@ class NLPPlanner:
         if v_ref is not None:
             vref = float(v_ref)
         else:
-            vref = max(float(self._across_fn(guesses[0])), 1e-300) if self.objective == "across" else 1.0
+            vref = max(float(self._across_fn(guesses[0])), 1e-300) if self.objective.startswith("across") else 1.0
         for x0 in guesses:
             pvec = np.array([wv[k] for k in _WEIGHT_ORDER] + [vref])
             try:

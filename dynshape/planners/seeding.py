@@ -130,7 +130,7 @@ def pointwise_cost(robot: Robot, Q: np.ndarray, tangent: np.ndarray, objective: 
                    weights: dict, variance: np.ndarray) -> np.ndarray:
     """The NLP's per-point objective for postures ``Q`` (S, n) at a path point with ``tangent``."""
     batch = _batch(robot, _bucket(len(Q)))
-    if objective == "across":
+    if objective.startswith("across"):
         JM = batch.jminvs(Q)
         Nb = normal_basis(tangent)
         G = Nb.T @ JM  # (S, m-1, n)

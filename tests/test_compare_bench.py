@@ -1,0 +1,66 @@
+"""The compare and bench commands: files written, keys present, numbers consistent."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from dynshape.cli import main
+from dynshape.comparison import compare
+
+from conftest import PROBLEMS
+
+REQUIRED = ("success", "status", "solve_time_s", "max_deviation_deg", "min_condition_number",
+            "nominal_path_error_m", "check", "monte_carlo")
+
+
+def test_compare_writes_json_and_figures(tmp_path, capsys):
+    out = tmp_path / "cmp"
+    code = main(["compare", str(PROBLEMS / "paper_3r_small_noise.toml"), "--trials", "4", "--out", str(out)])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "across rms mm" in printed and "randomized" in printed
+    data = json.loads((out / "compare.json").read_text())
+    assert set(data["planners"]) == {"nlp", "randomized", "quintic"}
+    for name, rec in data["planners"].items():
+        for key in REQUIRED:
+            assert key in rec, (name, key)
+        assert rec["check"]["passed"] in (True, False)
+        assert rec["monte_carlo"]["trials"] == 4
+        for key in ("across_rms_m", "across_max_m", "along_rms_m"):
+            assert rec["monte_carlo"][key] >= 0
+    nlp, rnd = data["planners"]["nlp"], data["planners"]["randomized"]
+    # The paper's task file asks for the alignment constraint: exactly aligned and on the path,
+    # where the spline through isolated postures is not.
+    assert nlp["max_deviation_deg"] <= 1e-3
+    assert nlp["nominal_path_error_m"] <= 1e-4 < rnd["nominal_path_error_m"]
+    assert {p.name for p in out.iterdir()} >= {"compare.json", "loci.png", "knot_measures.png", "torques.png"}
+
+
+def test_compare_uses_the_same_disturbance_draws(paper_problem):
+    res = compare(paper_problem, trials=3, seed=4, planners=("quintic", "randomized"))
+    noise = [res.simulations[name].noise for name in ("quintic", "randomized")]
+    np.testing.assert_array_equal(noise[0], noise[1])
+
+
+def test_compare_bad_planner_name(capsys):
+    assert main(["compare", "--planners", "nlp,magic", "--trials", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "magic" in err[0]
+
+
+def test_bench_writes_json(tmp_path, capsys):
+    out = tmp_path / "bench"
+    assert main(["bench", "--knots", "10,19", "--repeats", "1", "--out", str(out)]) == 0
+    data = json.loads((out / "bench.json").read_text())
+    assert data["knots"] == [10, 19]
+    for key in ("solve_time_s", "build_time_s"):
+        assert len(data[key]) == 2 and all(v > 0 for v in data[key])
+    assert data["randomized_time_s"] > 0
+    assert "solve / randomized" in capsys.readouterr().out
+
+
+def test_bench_rejects_bad_knots(capsys):
+    assert main(["bench", "--knots", "ten"]) == 2
+    assert "knots" in capsys.readouterr().err
