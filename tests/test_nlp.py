@@ -7,7 +7,7 @@ import pytest
 
 import dynshape
 from dynshape.check import plan, post_check
-from dynshape.planners.nlp import NLPPlanner, get_planner, knot_times
+from dynshape.planners.nlp import get_planner, knot_times
 
 from conftest import PROBLEMS, ROBOTS
 

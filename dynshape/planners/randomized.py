@@ -56,7 +56,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -68,7 +68,7 @@ from ..kinematics import (check_reachable, default_free_joints, ik_branches, new
                           unreachable_message)
 from ..problem import Problem
 from ..robot import Robot
-from ..measure import deviation_angle, gravity_acts, sensitivity
+from ..measure import gravity_acts, sensitivity
 from ..trajectory import Trajectory
 from .base import Knot, PlanResult
 
