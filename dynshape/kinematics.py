@@ -26,6 +26,7 @@ from .errors import DynshapeError, InfeasibleError
 from .robot import Robot
 
 __all__ = [
+    "jacobian_derivative",
     "IKResult",
     "solve_ik",
     "ik_branches",
@@ -511,3 +512,15 @@ def unreachable_message(robot: Robot, points: np.ndarray, bad: Sequence[int]) ->
     more = f" ({len(bad) - 1} more: {', '.join(str(b) for b in bad[1:])})" if len(bad) > 1 else ""
     return (f"path point {i} at ({coords}) m is out of reach of robot '{robot.name}' "
             f"(no IK solution inside the joint limits){more}")
+
+
+def jacobian_derivative(robot: Robot, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+    """Time derivative of the tool position Jacobian ``dJ/dt`` at ``(q, qd)``, shape (m, n).
+
+    Pinocchio's ``getFrameJacobianTimeVariation`` in the LOCAL_WORLD_ALIGNED frame.
+    """
+    pin.computeJointJacobiansTimeVariation(robot.model, robot.data, q, qd)
+    pin.updateFramePlacement(robot.model, robot.data, robot.frame_id)
+    dJ = pin.getFrameJacobianTimeVariation(robot.model, robot.data, robot.frame_id,
+                                           pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+    return dJ[robot.rows, :].copy()

@@ -7,7 +7,7 @@ import pytest
 
 from dynshape.errors import ProblemError
 from dynshape.planners import PlanResult, plan
-from dynshape.planners.quintic import jacobian_derivative
+from dynshape.kinematics import jacobian_derivative
 from dynshape.measure import sensitivity
 
 from conftest import random_states

@@ -58,7 +58,7 @@ from ..robot import Robot
 from ..measure import normal_basis, sensitivity, symbolic_measure
 from ..trajectory import Trajectory
 from .base import Knot, PlanResult
-from .seeding import chain_to_knots, pointwise_cost, roadmap_chain, sample_postures
+from .seeding import chain_to_knots, ik_track, pointwise_cost, roadmap_chain, sample_postures
 
 __all__ = ["NLPPlanner", "plan_nlp", "DEFAULT_WEIGHTS", "knot_times"]
 
@@ -465,7 +465,7 @@ class NLPPlanner:
         if chain is None:
             return None
         return chain_to_knots(self.robot, chain, self.point_index, self.t, self.p_des, self.v_des,
-                              self.a_des, _newton_ik)
+                              self.a_des)
 
     def _ranked_ik_tracks(self, starts: int, seed: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Multi-start: IK tracks of the path from random start postures, best ``starts`` first.
@@ -480,7 +480,7 @@ class NLPPlanner:
         tracks = []
         tries = 4 * starts + 4
         for _ in range(tries):
-            track = _ik_track(self.robot, rng, self.t, self.p_des, self.v_des, self.a_des)
+            track = ik_track(self.robot, rng, self.t, self.p_des, self.v_des, self.a_des)
             if track is not None:
                 tracks.append(track)
         if not tracks or starts <= 0:
@@ -686,50 +686,3 @@ def plan_nlp(problem: Problem, seed: int = 0, objective: str = "paper", **option
     result = planner.solve(initial=options.get("initial"), seed=seed, starts=int(options.get("starts", DEFAULT_STARTS)),
                            **weights)
     return result
-
-
-# --- IK tracking for initial guesses ---------------------------------------------------------------
-
-def _newton_ik(robot: Robot, p: np.ndarray, q: np.ndarray, iters: int = 50, tol: float = 1e-12,
-               damping: float = 1e-6) -> tuple[np.ndarray, bool]:
-    """Damped least-squares Newton steps to put the tool at ``p`` (m); minimum-norm steps."""
-    for _ in range(iters):
-        err = p - robot.position(q)
-        if np.linalg.norm(err) < tol:
-            return q, True
-        J = robot.jacobian(q)
-        dq = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(robot.m), err)
-        q = q + dq
-    return q, bool(np.linalg.norm(p - robot.position(q)) < 1e-10)
-
-
-def _ik_track(robot: Robot, rng: np.random.Generator, t: np.ndarray, p_des: np.ndarray,
-              v_des: np.ndarray, a_des: np.ndarray):
-    """One IK track of the motion from a random start posture, or None if it leaves the limits."""
-    lo, hi = robot.position_limits.T
-    lo_s = np.where(np.isfinite(lo), lo, -np.pi)
-    hi_s = np.where(np.isfinite(hi), hi, np.pi)
-    q, ok = _newton_ik(robot, p_des[0], rng.uniform(lo_s, hi_s))
-    if not ok:
-        return None
-    K = len(t)
-    Q = np.empty((K, robot.n))
-    QD = np.empty_like(Q)
-    QDD = np.empty_like(Q)
-    for k in range(K):
-        if k > 0:
-            q, ok = _newton_ik(robot, p_des[k], q)
-            if not ok:
-                return None
-        if np.any(q < lo - 1e-9) or np.any(q > hi + 1e-9):
-            return None
-        J = robot.jacobian(q)
-        Jp = np.linalg.pinv(J)
-        qd = Jp @ v_des[k]
-        eps = 1e-6
-        jdot_qd = (robot.jacobian(q + eps * qd) - robot.jacobian(q - eps * qd)) @ qd / (2 * eps)
-        qdd = Jp @ (a_des[k] - jdot_qd)
-        Q[k], QD[k], QDD[k] = q, qd, qdd
-    QD[0] = QD[-1] = 0.0
-    QDD[0] = QDD[-1] = 0.0
-    return Q, QD, QDD

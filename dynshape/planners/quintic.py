@@ -31,10 +31,10 @@ import math
 import time
 
 import numpy as np
-import pinocchio as pin
 
 from ..errors import ProblemError
-from ..kinematics import check_reachable, closest_ik, limit_violation, unreachable_message
+from ..kinematics import (check_reachable, closest_ik, jacobian_derivative, limit_violation,
+                          unreachable_message)
 from ..problem import Problem
 from ..robot import Robot
 from ..measure import sensitivity
@@ -42,7 +42,7 @@ from ..trajectory import Trajectory
 from .base import Knot, PlanResult
 from .randomized import check_limits
 
-__all__ = ["plan_quintic", "DEFAULT_OPTIONS", "jacobian_derivative"]
+__all__ = ["plan_quintic", "DEFAULT_OPTIONS"]
 
 DEFAULT_OPTIONS: dict = {
     "q0_deg": None,  # neutral reference posture for the start IK, deg (None: mid configuration)
@@ -52,18 +52,6 @@ DEFAULT_OPTIONS: dict = {
 _PATH_TOL = 1e-6        # m: largest allowed distance of the tool from the path on the 1 ms grid
 _NEWTON_TOL = 1e-12     # m: Newton correction tolerance at the grid points
 _SINGULAR_SIGMA = 1e-6  # m/rad: smallest singular value of J accepted along the motion
-
-
-def jacobian_derivative(robot: Robot, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-    """Time derivative of the tool position Jacobian ``dJ/dt`` at ``(q, qd)``, shape (m, n).
-
-    Pinocchio's ``getFrameJacobianTimeVariation`` in the LOCAL_WORLD_ALIGNED frame.
-    """
-    pin.computeJointJacobiansTimeVariation(robot.model, robot.data, q, qd)
-    pin.updateFramePlacement(robot.model, robot.data, robot.frame_id)
-    dJ = pin.getFrameJacobianTimeVariation(robot.model, robot.data, robot.frame_id,
-                                           pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-    return dJ[robot.rows, :].copy()
 
 
 def _resolve_options(robot: Robot, options: dict) -> dict:

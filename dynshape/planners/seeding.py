@@ -19,17 +19,17 @@ samples (``Function.map``), which is verified against Pinocchio to 1e-9.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import weakref
 
 import casadi as ca
 import numpy as np
 
+from ..kinematics import jacobian_derivative
 from ..robot import Robot
 from ..measure import normal_basis, symbolic_measure
 
-__all__ = ["sample_postures", "roadmap_chain", "pointwise_cost", "chain_to_knots"]
+__all__ = ["sample_postures", "roadmap_chain", "pointwise_cost", "chain_to_knots", "ik_track",
+           "newton_ik", "path_rates"]
 
 
 _BATCHES: "weakref.WeakKeyDictionary[Robot, dict]" = weakref.WeakKeyDictionary()
@@ -176,9 +176,71 @@ def roadmap_chain(robot: Robot, samples_per_point: list[np.ndarray], costs: list
     return np.array([samples_per_point[j][i] for j, i in enumerate(idx)])
 
 
+def newton_ik(robot: Robot, p: np.ndarray, q: np.ndarray, iters: int = 50, tol: float = 1e-12,
+              damping: float = 1e-6) -> tuple[np.ndarray, bool]:
+    """Damped least-squares Newton steps putting the tool at ``p`` (m,) from ``q`` (n,).
+
+    Minimum-norm steps (unlike :func:`dynshape.kinematics.solve_ik`, which projects onto the
+    limits), so a redundant arm moves as little as possible along its self-motion.
+    """
+    for _ in range(iters):
+        err = p - robot.position(q)
+        if np.linalg.norm(err) < tol:
+            return q, True
+        J = robot.jacobian(q)
+        q = q + J.T @ np.linalg.solve(J @ J.T + damping * np.eye(robot.m), err)
+    return q, bool(np.linalg.norm(p - robot.position(q)) < 1e-10)
+
+
+def path_rates(robot: Robot, Q: np.ndarray, t: np.ndarray, v_des: np.ndarray, a_des: np.ndarray,
+               self_motion: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Joint velocities and accelerations (K, n) for postures ``Q`` (K, n) on the path.
+
+    The path's own motion by the pseudo-inverse, ``qd = J^+ v`` and ``qdd = J^+ (a - Jdot qd)``;
+    with ``self_motion`` also the motion the postures make along the self-motion (finite
+    differences of ``Q`` projected onto the null space). Zero at both ends (rest to rest).
+    """
+    K, n = Q.shape
+    QD = np.empty_like(Q)
+    QDD = np.empty_like(Q)
+    pinvs = [np.linalg.pinv(robot.jacobian(q)) for q in Q]
+    nulls = [np.eye(n) - Jp @ robot.jacobian(q) for Jp, q in zip(pinvs, Q)]
+    qd_fd = np.gradient(Q, t, axis=0) if self_motion else np.zeros_like(Q)
+    for k in range(K):
+        QD[k] = pinvs[k] @ v_des[k] + nulls[k] @ qd_fd[k]
+    QD[0] = QD[-1] = 0.0
+    qdd_fd = np.gradient(QD, t, axis=0) if self_motion else np.zeros_like(Q)
+    for k in range(K):
+        jdot_qd = jacobian_derivative(robot, Q[k], QD[k]) @ QD[k]
+        QDD[k] = pinvs[k] @ (a_des[k] - jdot_qd) + nulls[k] @ qdd_fd[k]
+    QDD[0] = QDD[-1] = 0.0
+    return QD, QDD
+
+
+def ik_track(robot: Robot, rng: np.random.Generator, t: np.ndarray, p_des: np.ndarray,
+             v_des: np.ndarray, a_des: np.ndarray):
+    """One IK track of the motion from a random start posture: ``(q, qd, qdd)`` each (K, n),
+    or None when the start is unreachable or the track leaves the joint limits."""
+    lo, hi = robot.position_limits.T
+    lo_s = np.where(np.isfinite(lo), lo, -np.pi)
+    hi_s = np.where(np.isfinite(hi), hi, np.pi)
+    q, ok = newton_ik(robot, p_des[0], rng.uniform(lo_s, hi_s))
+    if not ok:
+        return None
+    Q = np.empty((len(t), robot.n))
+    for k in range(len(t)):
+        if k > 0:
+            q, ok = newton_ik(robot, p_des[k], q)
+            if not ok:
+                return None
+        if np.any(q < lo - 1e-9) or np.any(q > hi + 1e-9):
+            return None
+        Q[k] = q
+    return (Q, *path_rates(robot, Q, t, v_des, a_des, self_motion=False))
+
+
 def chain_to_knots(robot: Robot, chain: np.ndarray, point_index: np.ndarray, t: np.ndarray,
-                   p_des: np.ndarray, v_des: np.ndarray, a_des: np.ndarray,
-                   newton: Callable[[Robot, np.ndarray, np.ndarray], tuple[np.ndarray, bool]]):
+                   p_des: np.ndarray, v_des: np.ndarray, a_des: np.ndarray):
     """Fill the knots between chained path-point postures: interpolate, project onto the path.
 
     Returns ``(q, qd, qdd)`` each (K, n), or None when a projection fails.
@@ -190,28 +252,8 @@ def chain_to_knots(robot: Robot, chain: np.ndarray, point_index: np.ndarray, t: 
         for k in range(a, b + 1):
             r = (t[k] - t[a]) / (t[b] - t[a])
             guess = (1 - r) * chain[j] + r * chain[j + 1]
-            q, ok = newton(robot, p_des[k], guess)
+            q, ok = newton_ik(robot, p_des[k], guess)
             if not ok:
                 return None
             Q[k] = q
-    # Velocities: the path's own motion by the pseudo-inverse, plus the self-motion the chain
-    # makes (finite differences projected onto the null space); accelerations likewise.
-    QD = np.empty_like(Q)
-    QDD = np.empty_like(Q)
-    qd_fd = np.gradient(Q, t, axis=0)
-    for k in range(K):
-        J = robot.jacobian(Q[k])
-        Jp = np.linalg.pinv(J)
-        null = np.eye(robot.n) - Jp @ J
-        QD[k] = Jp @ v_des[k] + null @ qd_fd[k]
-    QD[0] = QD[-1] = 0.0
-    qdd_fd = np.gradient(QD, t, axis=0)
-    for k in range(K):
-        J = robot.jacobian(Q[k])
-        Jp = np.linalg.pinv(J)
-        null = np.eye(robot.n) - Jp @ J
-        eps = 1e-6
-        jdot_qd = (robot.jacobian(Q[k] + eps * QD[k]) - robot.jacobian(Q[k] - eps * QD[k])) @ QD[k] / (2 * eps)
-        QDD[k] = Jp @ (a_des[k] - jdot_qd) + null @ qdd_fd[k]
-    QDD[0] = QDD[-1] = 0.0
-    return Q, QD, QDD
+    return (Q, *path_rates(robot, Q, t, v_des, a_des, self_motion=True))
