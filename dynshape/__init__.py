@@ -1,21 +1,24 @@
 """dynshape: plan robot-arm tracking motions insusceptible to unknown torque disturbances.
 
-Data flows one way: robot model -> sensitivity measure -> problem -> planner -> trajectory ->
-simulation / evaluation -> plots and reports.
+Data flows one way, one subpackage per stage, each importing only from the stages before it:
+``model`` (robot, CasADi mirror, IK) -> ``measure`` (sensitivity measures) -> ``task`` (path,
+time law, problem files) -> ``trajectory`` -> ``planners`` -> ``evaluate`` (post-check,
+simulation) -> ``studies`` (compare, sweeps, benchmarks) -> ``output`` (files, tables, figures)
+-> ``cli``.
 """
 
 __version__ = "0.1.0"
 
-from .errors import DynshapeError, InfeasibleError, ModelError, ProblemError
-from .robot import Robot
-from .measure import Sensitivity, sensitivity, symbolic_measure
-from .path import Path, TimeLaw
-from .problem import Disturbance, Problem, default_problem_path, load_problem
-from .trajectory import Trajectory
-from .planners import Knot, PlanResult
-from .check import CheckReport, plan, post_check
-from .simulation import simulate, simulate_at_rest
-from .comparison import compare
+from dynshape.errors import DynshapeError, InfeasibleError, ModelError, ProblemError
+from dynshape.model.robot import Robot
+from dynshape.measure.sensitivity import Sensitivity, sensitivity, symbolic_measure
+from dynshape.task.path import Path, TimeLaw
+from dynshape.task.problem import Disturbance, Problem, default_problem_path, load_problem
+from dynshape.trajectory import Trajectory
+from dynshape.planners import Knot, PlanResult
+from dynshape.evaluate.check import CheckReport, plan, post_check
+from dynshape.evaluate.simulate import simulate, simulate_at_rest
+from dynshape.studies.compare import compare
 
 
 __all__ = [

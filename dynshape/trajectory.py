@@ -15,7 +15,7 @@ from functools import cached_property
 import numpy as np
 from scipy.interpolate import BPoly, CubicSpline
 
-from .robot import Robot
+from dynshape.model.robot import Robot
 
 __all__ = ["Trajectory", "DEFAULT_DT"]
 

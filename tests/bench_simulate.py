@@ -14,7 +14,7 @@ import numpy as np
 import pinocchio as pin
 
 import dynshape
-from dynshape.simulation import simulate
+from dynshape.evaluate.simulate import simulate
 from dynshape.trajectory import Trajectory
 
 

@@ -15,8 +15,8 @@ import pytest
 import dynshape
 from dynshape import cli
 from dynshape.cli import main
-from dynshape.problem import default_problem_path
-from dynshape.selfmotion import self_motion
+from dynshape.task.problem import default_problem_path
+from dynshape.measure.selfmotion import self_motion
 
 from conftest import PAPER_POSTURE_A, ROBOTS
 
@@ -24,7 +24,7 @@ from conftest import PAPER_POSTURE_A, ROBOTS
 
 def _planners_missing() -> bool:
     try:
-        return not hasattr(importlib.import_module("dynshape.check"), "plan")
+        return not hasattr(importlib.import_module("dynshape.evaluate.check"), "plan")
     except ModuleNotFoundError as exc:  # dynshape.planners (or a planner module) not written yet
         return bool(exc.name and exc.name.startswith("dynshape."))
 
@@ -186,23 +186,23 @@ def test_solve_failure_midway_leaves_previous_result(tmp_path, monkeypatch, caps
     assert [p.name for p in out.iterdir()] == ["result.json"]
     before = _snapshot(out)
 
-    import dynshape.plot
+    import dynshape.output.plot.plan
 
     def boom(*args, **kwargs):
         raise RuntimeError("figure crashed")
 
-    monkeypatch.setattr(dynshape.plot, "loci", boom)  # fails after result.json was written to the temp dir
+    monkeypatch.setattr(dynshape.output.plot.plan, "loci", boom)  # fails after result.json was written to the temp dir
     with pytest.raises(RuntimeError, match="figure crashed"):
         main(argv + ["--seed", "5"])
     assert _snapshot(out) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
 
-    import dynshape.simulation
+    import dynshape.evaluate.simulate
 
     def bad_sim(*args, **kwargs):
         raise dynshape.DynshapeError("simulation diverged (non-finite state) in trial 0")
 
-    monkeypatch.setattr(dynshape.simulation, "simulate", bad_sim)
+    monkeypatch.setattr(dynshape.evaluate.simulate, "simulate", bad_sim)
     capsys.readouterr()
     assert main(argv) == 2
     assert "diverged" in _one_error_line(capsys.readouterr().err)
@@ -211,9 +211,9 @@ def test_solve_failure_midway_leaves_previous_result(tmp_path, monkeypatch, caps
 
 @needs_planners
 def test_solve_failed_plan_is_written_exit_1(tmp_path, monkeypatch, capsys):
-    import dynshape.check
+    import dynshape.evaluate.check
 
-    real = dynshape.check.plan
+    real = dynshape.evaluate.check.plan
 
     def failing(*args, **kwargs):
         res = real(*args, **kwargs)
@@ -221,7 +221,7 @@ def test_solve_failed_plan_is_written_exit_1(tmp_path, monkeypatch, capsys):
         res.status = "path point 3: synthetic failure"
         return res
 
-    monkeypatch.setattr(dynshape.check, "plan", failing)
+    monkeypatch.setattr(dynshape.evaluate.check, "plan", failing)
     out = tmp_path / "run"
     assert main(["solve", str(default_problem_path()), "--planner", "quintic", "--trials", "2",
                  "--out", str(out), "--no-figures"]) == 1

@@ -11,7 +11,7 @@ import pytest
 from matplotlib.figure import Figure
 
 from dynshape.errors import DynshapeError
-from dynshape.io import AtomicOutputDir, save_figure, to_jsonable, write_json_atomic
+from dynshape.output.files import AtomicOutputDir, save_figure, to_jsonable, write_json_atomic
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

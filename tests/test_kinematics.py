@@ -9,7 +9,7 @@ import pytest
 
 import dynshape
 from dynshape.errors import DynshapeError, InfeasibleError
-from dynshape.kinematics import (branch_sign, check_reachable, closest_ik, default_free_joints,
+from dynshape.model.ik import (branch_sign, check_reachable, closest_ik, default_free_joints,
                                  ik_branches, require_reachable, solve_ik)
 
 from conftest import PAPER_POSTURE_A, PAPER_POSTURE_B, ROBOTS, random_states

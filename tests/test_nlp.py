@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import dynshape
-from dynshape.check import plan, post_check
+from dynshape.evaluate.check import plan, post_check
 from dynshape.planners.nlp import get_planner, knot_times
 
 from conftest import PROBLEMS, ROBOTS

@@ -11,14 +11,14 @@ import pinocchio as pin
 import pytest
 from matplotlib.figure import Figure
 
-from dynshape import plot
+from dynshape.output.plot import plan as plot
 from dynshape.errors import DynshapeError, InfeasibleError
-from dynshape.io import save_figure
-from dynshape.kinematics import solve_ik
-from dynshape.planners.base import Knot, PlanResult
-from dynshape.selfmotion import planar_geometry, planar_ik, self_motion
-from dynshape.measure import deviation_angle, sensitivity
-from dynshape.simulation import simulate, simulate_at_rest
+from dynshape.output.files import save_figure
+from dynshape.model.ik import solve_ik
+from dynshape.planners.result import Knot, PlanResult
+from dynshape.measure.selfmotion import planar_geometry, planar_ik, self_motion
+from dynshape.measure.sensitivity import deviation_angle, sensitivity
+from dynshape.evaluate.simulate import simulate, simulate_at_rest
 from dynshape.trajectory import Trajectory
 
 from conftest import PAPER_POSTURE_A, PAPER_POSTURE_B
@@ -298,7 +298,7 @@ def test_plot_without_trajectory_is_an_error(plan_and_sim):
 
 
 def test_plot_module_never_imports_pyplot():
-    code = ("import sys, numpy as np, pinocchio as pin, dynshape, dynshape.plot as p, dynshape.report\n"
+    code = ("import sys, numpy as np, pinocchio as pin, dynshape, dynshape.output.plot.plan as p, dynshape.output.report\n"
             "r = dynshape.Robot.from_model(pin.buildSampleModelManipulator())\n"
             "p.arm(r, np.zeros(r.n)).savefig(sys.argv[1])\n"
             "assert 'matplotlib.pyplot' not in sys.modules\n")

@@ -7,8 +7,8 @@ import pytest
 
 from dynshape.errors import ProblemError
 from dynshape.planners import PlanResult, plan
-from dynshape.kinematics import jacobian_derivative
-from dynshape.measure import sensitivity
+from dynshape.model.ik import jacobian_derivative
+from dynshape.measure.sensitivity import sensitivity
 
 from conftest import random_states
 

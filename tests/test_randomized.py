@@ -9,8 +9,8 @@ import dynshape
 from dynshape.errors import DynshapeError, ProblemError
 from dynshape.planners import PlanResult, plan
 from dynshape.planners.randomized import PostureMeasure, plan_randomized
-from dynshape.problem import problem_from_dict
-from dynshape.measure import sensitivity
+from dynshape.task.problem import problem_from_dict
+from dynshape.measure.sensitivity import sensitivity
 
 from conftest import ROBOTS, random_states
 

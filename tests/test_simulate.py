@@ -8,9 +8,9 @@ import pytest
 
 import dynshape
 from dynshape.errors import DynshapeError
-from dynshape.problem import problem_from_dict
-from dynshape.measure import output_gramian, sensitivity
-from dynshape.simulation import (_compiler, _weighted_gramian, noise_samples, predicted_covariance, principal_axes,
+from dynshape.task.problem import problem_from_dict
+from dynshape.measure.sensitivity import output_gramian, sensitivity
+from dynshape.evaluate.simulate import (_compiler, _weighted_gramian, noise_samples, predicted_covariance, principal_axes,
                                simulate, simulate_at_rest, time_grid)
 from dynshape.trajectory import Trajectory
 

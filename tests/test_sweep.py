@@ -9,13 +9,14 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
-from dynshape import Disturbance, Path, plot_sweep
+from dynshape import Disturbance, Path
+from dynshape.output.plot import sweep as plot_sweep
 from dynshape.errors import DynshapeError, ProblemError
-from dynshape.io import to_jsonable
+from dynshape.output.files import to_jsonable
 from dynshape.planners.nlp import DEFAULT_WEIGHTS
-from dynshape.measure import gravity_acts, normal_basis, sensitivity
-from dynshape.simulation import simulate
-from dynshape.sweep import across_gain, log_weights, pareto_front, records_table, resimulate, weight_sweep
+from dynshape.measure.sensitivity import gravity_acts, normal_basis, sensitivity
+from dynshape.evaluate.simulate import simulate
+from dynshape.studies.sweep import across_gain, log_weights, pareto_front, records_table, resimulate, weight_sweep
 
 NAN = float("nan")
 

@@ -10,22 +10,22 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from ..errors import DynshapeError
-from ..problem import Problem
-from .base import Knot, PlanResult
-from .quintic import plan_quintic
-from .randomized import plan_randomized
+from dynshape.errors import DynshapeError
+from dynshape.task.problem import Problem
+from dynshape.planners.result import Knot, PlanResult
+from dynshape.planners.resolved_rate import plan_quintic
+from dynshape.planners.randomized import plan_randomized
 
 __all__ = ["Knot", "PlanResult", "plan", "PLANNERS", "get_planner_function"]
 
 
 def _nlp(problem: Problem, seed: int = 0, **options) -> PlanResult:
     try:
-        from .nlp import plan_nlp
+        from dynshape.planners.nlp import plan_nlp
     except ModuleNotFoundError as exc:
-        if exc.name != f"{__name__}.nlp":
+        if exc.name not in (f"{__name__}.nlp", f"{__name__}.nlp.planner"):
             raise
-        raise DynshapeError("the NLP planner is not available (dynshape/planners/nlp.py is missing)") from None
+        raise DynshapeError("the NLP planner is not available (dynshape/planners/nlp is missing)") from None
     return plan_nlp(problem, seed=seed, **options)
 
 

@@ -63,14 +63,14 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg import lapack
 
-from ..errors import ProblemError
-from ..kinematics import (check_reachable, default_free_joints, ik_branches, newton_ik, solved_joints,
+from dynshape.errors import ProblemError
+from dynshape.model.ik import (check_reachable, default_free_joints, ik_branches, newton_ik, solved_joints,
                           unreachable_message)
-from ..problem import Problem
-from ..robot import Robot
-from ..measure import gravity_acts, sensitivity
-from ..trajectory import Trajectory
-from .base import Knot, PlanResult
+from dynshape.task.problem import Problem
+from dynshape.model.robot import Robot
+from dynshape.measure.sensitivity import gravity_acts, sensitivity
+from dynshape.trajectory import Trajectory
+from dynshape.planners.result import Knot, PlanResult
 
 __all__ = ["plan_randomized", "DEFAULT_OPTIONS", "PostureMeasure", "check_limits"]
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
-from .errors import ProblemError
+from dynshape.errors import ProblemError
 
 __all__ = ["Path", "TimeLaw", "quintic_blend"]
 

@@ -30,9 +30,9 @@ from pathlib import Path as FsPath
 
 import numpy as np
 
-from . import __version__
-from .errors import DynshapeError
-from .problem import Problem, default_problem_path, load_problem
+from dynshape import __version__
+from dynshape.errors import DynshapeError
+from dynshape.task.problem import Problem, default_problem_path, load_problem
 
 __all__ = ["main", "build_parser", "Command", "COMMANDS", "register", "EXTENSION_MODULES"]
 
@@ -198,7 +198,7 @@ def _q_from_args(args: argparse.Namespace, problem: Problem) -> np.ndarray:
 
 
 def _run_sensitivity(args: argparse.Namespace) -> int:
-    from .selfmotion import supports_self_motion
+    from dynshape.measure.selfmotion import supports_self_motion
 
     problem = _load(args.problem)
     robot = problem.robot
@@ -219,8 +219,8 @@ def _run_sensitivity(args: argparse.Namespace) -> int:
         point = _point_from_args(args, problem)
         q = _self_motion_report(problem, point, args.samples)
     if out is not None:
-        from . import plot  # matplotlib only when a figure is asked for
-        from .io import save_figure
+        from dynshape.output.plot import plan as plot  # matplotlib only when a figure is asked for
+        from dynshape.output.files import save_figure
 
         out.parent.mkdir(parents=True, exist_ok=True)
         save_figure(plot.arm(robot, q, path=problem.path), out)
@@ -245,7 +245,7 @@ def _point_from_args(args: argparse.Namespace, problem: Problem) -> np.ndarray:
 
 
 def _print_posture(problem: Problem, q: np.ndarray) -> None:
-    from .measure import normal_basis, sensitivity
+    from dynshape.measure.sensitivity import normal_basis, sensitivity
 
     robot = problem.robot
     sens = sensitivity(robot, q)
@@ -266,13 +266,13 @@ def _print_posture(problem: Problem, q: np.ndarray) -> None:
 
 def _self_motion_report(problem: Problem, point: np.ndarray, samples: int) -> np.ndarray:
     """Print the self-motion summary at ``point``; return the posture to draw (best aligned)."""
-    from .selfmotion import self_motion, supports_self_motion
+    from dynshape.measure.selfmotion import self_motion, supports_self_motion
 
     robot = problem.robot
     s, dist = problem.path.project(point[None, :])
     t = problem.path.tangent(s[0])
     if not supports_self_motion(robot):
-        from .kinematics import closest_ik
+        from dynshape.model.ik import closest_ik
 
         res = closest_ik(robot, point, robot.mid_configuration())
         if not res.success:
@@ -326,10 +326,10 @@ def _solve_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _run_solve(args: argparse.Namespace) -> int:
-    from .check import plan  # planners.plan + the Pinocchio post-check
-    from .io import AtomicOutputDir
-    from .report import solve_report, summary_lines
-    from .simulation import simulate
+    from dynshape.evaluate.check import plan  # planners.plan + the Pinocchio post-check
+    from dynshape.output.files import AtomicOutputDir
+    from dynshape.output.report import solve_report, summary_lines
+    from dynshape.evaluate.simulate import simulate
 
     problem = load_problem(args.problem)
     trials = problem.disturbance.trials if args.trials is None else args.trials
@@ -371,9 +371,9 @@ def _compare_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _run_compare(args: argparse.Namespace) -> int:
-    from .comparison import compare
-    from .io import AtomicOutputDir
-    from .report import compare_report
+    from dynshape.studies.compare import compare
+    from dynshape.output.files import AtomicOutputDir
+    from dynshape.output.report import compare_report
 
     problem = _load(args.problem)
     if args.trials is not None and args.trials < 1:
@@ -431,8 +431,8 @@ def _bench_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _run_bench(args: argparse.Namespace) -> int:
-    from .bench import bench_knots, bench_symbolic, format_table
-    from .io import write_json_atomic
+    from dynshape.studies.bench import bench_knots, bench_symbolic, format_table
+    from dynshape.output.files import write_json_atomic
 
     problem = _load(args.problem)
     if args.repeats < 1:
@@ -452,7 +452,7 @@ def _run_bench(args: argparse.Namespace) -> int:
         print(f"log-log slope of solve time vs knots: {data['solve_loglog_slope']:.2f} "
               f"(build: {data['build_loglog_slope']:.2f})")
     if args.symbolic:
-        from .robot import Robot
+        from dynshape.model.robot import Robot
 
         robots = {problem.robot.name: problem.robot}
         arm7 = default_problem_path().parent / "robots" / "arm7.urdf"

@@ -42,11 +42,11 @@ import casadi as ca
 import numpy as np
 from scipy.linalg import expm
 
-from .errors import DynshapeError
-from .problem import Problem
-from .robot import Robot
-from .measure import output_gramian, sensitivity
-from .trajectory import Trajectory
+from dynshape.errors import DynshapeError
+from dynshape.task.problem import Problem
+from dynshape.model.robot import Robot
+from dynshape.measure.sensitivity import output_gramian, sensitivity
+from dynshape.trajectory import Trajectory
 
 __all__ = [
     "SimulationResult",

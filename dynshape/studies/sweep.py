@@ -34,14 +34,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .check import plan, post_check
-from .errors import DynshapeError, ProblemError
-from .planners.base import PlanResult
-from .planners.nlp import DEFAULT_WEIGHTS, get_planner
-from .problem import Problem
-from .measure import normal_basis
-from .simulation import SimulationResult, simulate
-from .trajectory import Trajectory
+from dynshape.evaluate.check import plan, post_check
+from dynshape.errors import DynshapeError, ProblemError
+from dynshape.planners.result import PlanResult
+from dynshape.planners.nlp.planner import DEFAULT_WEIGHTS, get_planner
+from dynshape.task.problem import Problem
+from dynshape.measure.sensitivity import normal_basis
+from dynshape.evaluate.simulate import SimulationResult, simulate
+from dynshape.trajectory import Trajectory
 
 __all__ = [
     "WeightSweep", "weight_sweep", "resimulate", "log_weights", "pareto_front", "records_table", "across_gain",

@@ -22,8 +22,8 @@ import math
 import numpy as np
 import pinocchio as pin
 
-from .errors import DynshapeError, InfeasibleError
-from .robot import Robot
+from dynshape.errors import DynshapeError, InfeasibleError
+from dynshape.model.robot import Robot
 
 __all__ = [
     "jacobian_derivative",

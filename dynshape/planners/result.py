@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from ..trajectory import Trajectory
+from dynshape.trajectory import Trajectory
 
 __all__ = ["Knot", "PlanResult"]
 

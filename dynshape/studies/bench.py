@@ -12,11 +12,11 @@ import time
 
 import numpy as np
 
-from .planners import plan as plan_raw
-from .planners.nlp import DEFAULT_STARTS, NLPPlanner
-from .problem import Problem
-from .robot import Robot
-from .measure import symbolic_measure
+from dynshape.planners import plan as plan_raw
+from dynshape.planners.nlp.planner import DEFAULT_STARTS, NLPPlanner
+from dynshape.task.problem import Problem
+from dynshape.model.robot import Robot
+from dynshape.measure.sensitivity import symbolic_measure
 
 __all__ = ["bench_knots", "bench_symbolic", "loglog_slope", "format_table"]
 

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from .errors import DynshapeError, ModelError
-from .symbolic import SymbolicRobot, build_symbolic, joint_kinds
+from dynshape.errors import DynshapeError, ModelError
+from dynshape.model.symbolic import SymbolicRobot, build_symbolic, joint_kinds
 
 __all__ = ["Robot", "TASK_ROWS"]
 

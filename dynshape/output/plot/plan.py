@@ -26,15 +26,15 @@ from matplotlib.cm import ScalarMappable
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
-from .errors import DynshapeError
-from .robot import Robot
-from .selfmotion import self_motion
-from .measure import sensitivity
+from dynshape.errors import DynshapeError
+from dynshape.model.robot import Robot
+from dynshape.measure.selfmotion import self_motion
+from dynshape.measure.sensitivity import sensitivity
 
 if TYPE_CHECKING:  # annotations only: plotting a robot must not import the planners
-    from .planners.base import PlanResult
-    from .problem import Problem
-    from .simulation import AtRestResult, SimulationResult
+    from dynshape.planners.result import PlanResult
+    from dynshape.task.problem import Problem
+    from dynshape.evaluate.simulate import AtRestResult, SimulationResult
 
 __all__ = [
     "arm", "arm_points", "self_motion_sweep", "error_cloud", "phase_postures", "joint_trajectory",

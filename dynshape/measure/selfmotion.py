@@ -21,9 +21,9 @@ import numpy as np
 import pinocchio as pin
 from scipy.optimize import minimize_scalar
 
-from .errors import DynshapeError, InfeasibleError
-from .robot import Robot
-from .measure import deviation_angle, normal_basis, sensitivity
+from dynshape.errors import DynshapeError, InfeasibleError
+from dynshape.model.robot import Robot
+from dynshape.measure.sensitivity import deviation_angle, normal_basis, sensitivity
 
 __all__ = ["SelfMotion", "PlanarGeometry", "self_motion", "planar_geometry", "planar_ik",
            "supports_self_motion"]

@@ -28,7 +28,7 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from .errors import ModelError
+from dynshape.errors import ModelError
 
 __all__ = ["SymbolicRobot", "build_symbolic", "cholesky_solve", "joint_kinds"]
 

@@ -12,10 +12,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .check import plan, trajectory_figures
-from .planners import PlanResult
-from .problem import Problem
-from .simulation import simulate
+from dynshape.evaluate.check import plan, trajectory_figures
+from dynshape.planners import PlanResult
+from dynshape.task.problem import Problem
+from dynshape.evaluate.simulate import simulate
 
 __all__ = ["ComparisonResult", "compare", "PLANNERS"]
 

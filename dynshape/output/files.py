@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import DynshapeError
+from dynshape.errors import DynshapeError
 
 __all__ = ["write_json_atomic", "to_jsonable", "AtomicOutputDir", "save_figure"]
 

@@ -34,9 +34,9 @@ from typing import Any
 
 import numpy as np
 
-from .errors import DynshapeError, ProblemError
-from .path import Path, TimeLaw
-from .robot import Robot
+from dynshape.errors import DynshapeError, ProblemError
+from dynshape.task.path import Path, TimeLaw
+from dynshape.model.robot import Robot
 
 __all__ = ["Problem", "Disturbance", "load_problem", "default_problem_path", "PLANNER_NAMES"]
 
@@ -57,7 +57,7 @@ _PATH_OPTIONAL = {"line": set(), "polyline": set(), "arc": {"normal"}}
 
 def default_problem_path() -> FsPath:
     """The built-in default problem: the paper's tracking task, ``problems/paper_3r.toml``."""
-    return FsPath(__file__).resolve().parent.parent / "problems" / "paper_3r.toml"
+    return FsPath(__file__).resolve().parents[2] / "problems" / "paper_3r.toml"
 
 
 @dataclass(frozen=True, eq=False)

@@ -51,14 +51,14 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import DynshapeError, InfeasibleError, ProblemError
-from ..kinematics import check_reachable
-from ..problem import Problem
-from ..robot import Robot
-from ..measure import normal_basis, sensitivity, symbolic_measure
-from ..trajectory import Trajectory
-from .base import Knot, PlanResult
-from .seeding import chain_to_knots, ik_track, pointwise_cost, roadmap_chain, sample_postures
+from dynshape.errors import DynshapeError, InfeasibleError, ProblemError
+from dynshape.model.ik import check_reachable
+from dynshape.task.problem import Problem
+from dynshape.model.robot import Robot
+from dynshape.measure.sensitivity import normal_basis, sensitivity, symbolic_measure
+from dynshape.trajectory import Trajectory
+from dynshape.planners.result import Knot, PlanResult
+from dynshape.planners.nlp.guess import chain_to_knots, ik_track, pointwise_cost, roadmap_chain, sample_postures
 
 __all__ = ["NLPPlanner", "plan_nlp", "DEFAULT_WEIGHTS", "knot_times"]
 

@@ -24,9 +24,9 @@ import weakref
 import casadi as ca
 import numpy as np
 
-from ..kinematics import jacobian_derivative
-from ..robot import Robot
-from ..measure import normal_basis, symbolic_measure
+from dynshape.model.ik import jacobian_derivative
+from dynshape.model.robot import Robot
+from dynshape.measure.sensitivity import normal_basis, symbolic_measure
 
 __all__ = ["sample_postures", "roadmap_chain", "pointwise_cost", "chain_to_knots", "ik_track",
            "newton_ik", "path_rates"]

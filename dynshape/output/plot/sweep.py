@@ -22,11 +22,11 @@ from matplotlib.cm import ScalarMappable
 from matplotlib.colors import LogNorm, Normalize
 from matplotlib.figure import Figure
 
-from . import plot
-from .errors import DynshapeError
-from .planners.base import PlanResult
-from .problem import Problem
-from .sweep import DEFAULT_FRONT_KEYS, SENSE, WeightSweep, pareto_front
+from dynshape.output.plot import plan as plot
+from dynshape.errors import DynshapeError
+from dynshape.planners.result import PlanResult
+from dynshape.task.problem import Problem
+from dynshape.studies.sweep import DEFAULT_FRONT_KEYS, SENSE, WeightSweep, pareto_front
 
 __all__ = ["pareto", "pareto_panels", "trends", "postures", "joint_paths", "LABELS"]
 

@@ -32,15 +32,15 @@ import time
 
 import numpy as np
 
-from ..errors import ProblemError
-from ..kinematics import (check_reachable, closest_ik, jacobian_derivative, limit_violation,
+from dynshape.errors import ProblemError
+from dynshape.model.ik import (check_reachable, closest_ik, jacobian_derivative, limit_violation,
                           unreachable_message)
-from ..problem import Problem
-from ..robot import Robot
-from ..measure import sensitivity
-from ..trajectory import Trajectory
-from .base import Knot, PlanResult
-from .randomized import check_limits
+from dynshape.task.problem import Problem
+from dynshape.model.robot import Robot
+from dynshape.measure.sensitivity import sensitivity
+from dynshape.trajectory import Trajectory
+from dynshape.planners.result import Knot, PlanResult
+from dynshape.planners.randomized import check_limits
 
 __all__ = ["plan_quintic", "DEFAULT_OPTIONS"]
 

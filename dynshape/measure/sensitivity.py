@@ -44,8 +44,8 @@ import casadi as ca
 import numpy as np
 from scipy.linalg import expm
 
-from .robot import Robot
-from .symbolic import cholesky_solve
+from dynshape.model.robot import Robot
+from dynshape.model.symbolic import cholesky_solve
 
 __all__ = [
     "Sensitivity",

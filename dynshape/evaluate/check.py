@@ -17,11 +17,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .planners import PlanResult
-from .planners import plan as _plan_raw
-from .problem import Problem
-from .measure import sensitivity
-from .trajectory import DEFAULT_DT
+from dynshape.planners import PlanResult
+from dynshape.planners import plan as _plan_raw
+from dynshape.task.problem import Problem
+from dynshape.measure.sensitivity import sensitivity
+from dynshape.trajectory import DEFAULT_DT
 
 __all__ = ["CheckReport", "post_check", "plan", "trajectory_figures"]
 
