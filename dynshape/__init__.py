@@ -11,20 +11,19 @@ __version__ = "0.1.0"
 
 from dynshape.errors import DynshapeError, InfeasibleError, ModelError, ProblemError
 from dynshape.model.robot import Robot
-from dynshape.measure.sensitivity import Sensitivity, sensitivity, symbolic_measure
-from dynshape.task.path import Path, TimeLaw
-from dynshape.task.problem import Disturbance, Problem, default_problem_path, load_problem
+from dynshape.measure.numeric import Sensitivity, sensitivity
+from dynshape.measure.symbolic import symbolic_measure
+from dynshape.task import Disturbance, Path, Problem, TimeLaw, default_problem_path, load_problem
 from dynshape.trajectory import Trajectory
-from dynshape.planners import Knot, PlanResult
-from dynshape.evaluate.check import CheckReport, plan, post_check
-from dynshape.evaluate.simulate import simulate, simulate_at_rest
-from dynshape.studies.compare import compare
+from dynshape.planners import Knot, PlanResult, Status
+from dynshape.evaluate import CheckReport, plan, post_check, simulate, simulate_at_rest
+from dynshape.studies.comparison import compare
 
 
 __all__ = [
     "DynshapeError", "InfeasibleError", "ModelError", "ProblemError",
     "Robot", "Sensitivity", "sensitivity", "symbolic_measure",
     "Path", "TimeLaw", "Disturbance", "Problem", "default_problem_path", "load_problem",
-    "Trajectory", "Knot", "PlanResult", "CheckReport", "plan", "post_check",
+    "Trajectory", "Knot", "PlanResult", "Status", "CheckReport", "plan", "post_check",
     "simulate", "simulate_at_rest", "compare",
 ]

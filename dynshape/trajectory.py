@@ -10,6 +10,7 @@ model, so they are an independent figure.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
@@ -17,9 +18,33 @@ from scipy.interpolate import BPoly, CubicSpline
 
 from dynshape.model.robot import Robot
 
-__all__ = ["Trajectory", "DEFAULT_DT"]
+__all__ = ["Trajectory", "Samples", "DEFAULT_DT"]
 
 DEFAULT_DT = 1e-3  # s: the sampling grid of reports and post-checks (<= 1 ms).
+
+
+@dataclass(frozen=True)
+class Samples:
+    """A motion sampled at times ``t``.
+
+    Attributes
+    ----------
+    t : ndarray (T,)
+        s.
+    q, qd, qdd : ndarray (T, n)
+        Joint positions (rad), velocities (rad/s), accelerations (rad/s^2).
+    tau : ndarray (T, n)
+        Inverse-dynamics torques (Pinocchio RNEA), N m.
+    tool : ndarray (T, m)
+        Tool positions in the task coordinates, m.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    tau: np.ndarray
+    tool: np.ndarray
 
 
 class Trajectory:
@@ -94,6 +119,15 @@ class Trajectory:
         dt = self.dt if dt is None else dt
         steps = max(1, int(np.ceil(self.duration / dt - 1e-9)))
         return np.linspace(0.0, self.duration, steps + 1)
+
+    def sample(self, t) -> Samples:
+        """Positions, velocities, accelerations, torques and tool positions at times ``t`` (T,), s."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        q, qd, qdd = self(t, 0), self(t, 1), self(t, 2)
+        robot = self.robot
+        tau = np.array([robot.inverse_dynamics(q[i], qd[i], qdd[i]) for i in range(len(t))])
+        tool = np.array([robot.position(qi) for qi in q])
+        return Samples(t=t, q=q, qd=qd, qdd=qdd, tau=tau, tool=tool)
 
     def torques(self, t: np.ndarray) -> np.ndarray:
         """Inverse-dynamics torques along the motion at times ``t`` (T,), N m, shape (T, n)."""

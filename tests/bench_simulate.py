@@ -14,7 +14,7 @@ import numpy as np
 import pinocchio as pin
 
 import dynshape
-from dynshape.evaluate.simulate import simulate
+from dynshape.evaluate.monte_carlo import simulate
 from dynshape.trajectory import Trajectory
 
 

@@ -1,35 +1,24 @@
-"""Command line: outputs, exit codes, one-line errors, atomic output directories, extensions."""
+"""Command line: outputs, exit codes, one-line errors, atomic output directories."""
 
 from __future__ import annotations
 
-import importlib
 import json
 import re
 import subprocess
 import sys
-import types
 
 import numpy as np
 import pytest
 
 import dynshape
-from dynshape import cli
 from dynshape.cli import main
-from dynshape.task.problem import default_problem_path
+from dynshape.task import default_problem_path
 from dynshape.measure.selfmotion import self_motion
 
 from conftest import PAPER_POSTURE_A, ROBOTS
 
 
 
-def _planners_missing() -> bool:
-    try:
-        return not hasattr(importlib.import_module("dynshape.evaluate.check"), "plan")
-    except ModuleNotFoundError as exc:  # dynshape.planners (or a planner module) not written yet
-        return bool(exc.name and exc.name.startswith("dynshape."))
-
-
-PLANNERS_MISSING = _planners_missing()
 
 
 def _one_error_line(err: str) -> str:
@@ -132,34 +121,8 @@ def test_no_command_prints_help_exit_2(capsys):
     assert "usage: dynshape" in capsys.readouterr().err
 
 
-# --- extension registry ----------------------------------------------------------------------------
-
-def test_extension_modules_are_registered(monkeypatch, tmp_path, capsys):
-    calls = []
-    mod = types.ModuleType("fake_ext")
-    mod.__doc__ = "Fake extension for the test.\n\nMore text."
-    mod.add_arguments = lambda p: p.add_argument("--x", type=int, default=1)
-    mod.run = lambda args: calls.append(args.x) or 0
-    monkeypatch.setitem(sys.modules, "fake_ext", mod)
-    (tmp_path / "broken_ext.py").write_text("import no_such_module_for_dynshape\n")
-    monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setattr(cli, "COMMANDS", dict(cli.COMMANDS))
-    monkeypatch.setattr(cli, "EXTENSION_MODULES", ("fake_ext", "broken_ext", "missing_ext"))
-    assert main(["fake_ext", "--x", "7"]) == 0 and calls == [7]
-    assert "Fake extension for the test." in cli.build_parser().format_help()
-    assert "missing_ext" not in cli.COMMANDS
-    # A broken extension does not break the other commands; using it shows its bug.
-    assert main(["sensitivity", "--q", "127.3", "-73.9", "-12.6"]) == 0
-    with pytest.raises(ModuleNotFoundError, match="no_such_module_for_dynshape"):
-        main(["broken_ext"])
-
-
 # --- solve ------------------------------------------------------------------------------------------
 
-needs_planners = pytest.mark.skipif(PLANNERS_MISSING, reason="dynshape.planners.plan is not written yet")
-
-
-@needs_planners
 @pytest.mark.parametrize("planner", ["randomized", "quintic"])
 def test_solve_writes_result_and_figures(planner, tmp_path, capsys):
     out = tmp_path / "run"
@@ -178,7 +141,6 @@ def test_solve_writes_result_and_figures(planner, tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no temp dir left
 
 
-@needs_planners
 def test_solve_failure_midway_leaves_previous_result(tmp_path, monkeypatch, capsys):
     out = tmp_path / "run"
     argv = ["solve", str(default_problem_path()), "--planner", "quintic", "--trials", "2", "--out", str(out)]
@@ -186,42 +148,40 @@ def test_solve_failure_midway_leaves_previous_result(tmp_path, monkeypatch, caps
     assert [p.name for p in out.iterdir()] == ["result.json"]
     before = _snapshot(out)
 
-    import dynshape.output.plot.plan
+    import dynshape.output.plot
 
     def boom(*args, **kwargs):
         raise RuntimeError("figure crashed")
 
-    monkeypatch.setattr(dynshape.output.plot.plan, "loci", boom)  # fails after result.json was written to the temp dir
+    monkeypatch.setattr(dynshape.output.plot, "loci", boom)  # fails after result.json was written to the temp dir
     with pytest.raises(RuntimeError, match="figure crashed"):
         main(argv + ["--seed", "5"])
     assert _snapshot(out) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
 
-    import dynshape.evaluate.simulate
+    import dynshape.evaluate
 
     def bad_sim(*args, **kwargs):
         raise dynshape.DynshapeError("simulation diverged (non-finite state) in trial 0")
 
-    monkeypatch.setattr(dynshape.evaluate.simulate, "simulate", bad_sim)
+    monkeypatch.setattr(dynshape.evaluate, "simulate", bad_sim)
     capsys.readouterr()
     assert main(argv) == 2
     assert "diverged" in _one_error_line(capsys.readouterr().err)
     assert _snapshot(out) == before
 
 
-@needs_planners
 def test_solve_failed_plan_is_written_exit_1(tmp_path, monkeypatch, capsys):
-    import dynshape.evaluate.check
+    import dynshape.evaluate
 
-    real = dynshape.evaluate.check.plan
+    real = dynshape.evaluate.plan
 
     def failing(*args, **kwargs):
         res = real(*args, **kwargs)
-        res.success = False
-        res.status = "path point 3: synthetic failure"
+        res.fail(dynshape.Status.INFEASIBLE, "path point 3: synthetic failure")
         return res
 
-    monkeypatch.setattr(dynshape.evaluate.check, "plan", failing)
+    monkeypatch.setattr(dynshape.evaluate, "plan", failing)
     out = tmp_path / "run"
     assert main(["solve", str(default_problem_path()), "--planner", "quintic", "--trials", "2",
                  "--out", str(out), "--no-figures"]) == 1

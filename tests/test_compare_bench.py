@@ -7,7 +7,7 @@ import json
 import numpy as np
 
 from dynshape.cli import main
-from dynshape.studies.compare import compare
+from dynshape.studies.comparison import compare
 
 from conftest import PROBLEMS
 

@@ -9,8 +9,9 @@ import pytest
 
 import dynshape
 from dynshape.errors import DynshapeError, InfeasibleError
-from dynshape.model.ik import (branch_sign, check_reachable, closest_ik, default_free_joints,
-                                 ik_branches, require_reachable, solve_ik)
+from dynshape.model.ik import closest_ik, solve_ik
+from dynshape.model.reach import check_reachable, require_reachable
+from dynshape.model.redundancy import branch_sign, default_free_joints, ik_branches
 
 from conftest import PAPER_POSTURE_A, PAPER_POSTURE_B, ROBOTS, random_states
 

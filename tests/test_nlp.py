@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import dynshape
-from dynshape.evaluate.check import plan, post_check
+from dynshape.evaluate import plan, post_check
 from dynshape.planners.nlp import get_planner, knot_times
 
 from conftest import PROBLEMS, ROBOTS
@@ -124,7 +124,7 @@ def test_failed_check_is_not_success(paper_problem):
     res = plan(paper_problem, planner="nlp", check_baseline=False)
     assert res.success
     # Loosen nothing: make the path check impossible and see the verdict flip.
-    report = post_check(paper_problem, res, baseline=False, path_tol=0.0)
+    report = post_check(paper_problem, res, path_tol=0.0)
     assert not report.passed and "leaves the path" in report.summary
 
 

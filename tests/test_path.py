@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from dynshape.errors import ProblemError
-from dynshape.task.path import Path, TimeLaw, quintic_blend
+from dynshape.task.path import Path
+from dynshape.task.timelaw import TimeLaw, quintic_blend
 
 
 def test_line_points_and_tangent():

@@ -11,14 +11,15 @@ import pinocchio as pin
 import pytest
 from matplotlib.figure import Figure
 
-from dynshape.output.plot import plan as plot
+from dynshape.output import plot
 from dynshape.errors import DynshapeError, InfeasibleError
 from dynshape.output.files import save_figure
 from dynshape.model.ik import solve_ik
-from dynshape.planners.result import Knot, PlanResult
-from dynshape.measure.selfmotion import planar_geometry, planar_ik, self_motion
-from dynshape.measure.sensitivity import deviation_angle, sensitivity
-from dynshape.evaluate.simulate import simulate, simulate_at_rest
+from dynshape.planners.result import Knot, PlanResult, Status
+from dynshape.measure.selfmotion import self_motion
+from dynshape.model.planar import planar_geometry, planar_ik
+from dynshape.measure.numeric import deviation_angle, sensitivity
+from dynshape.evaluate import simulate, simulate_at_rest
 from dynshape.trajectory import Trajectory
 
 from conftest import PAPER_POSTURE_A, PAPER_POSTURE_B
@@ -63,8 +64,8 @@ def plan_and_sim(paper_problem):
                           sens.condition_number, converged=False))
     traj = Trajectory.cubic_spline(robot, t, np.array([kn.q for kn in knots]))
     history = np.array([PAPER_POSTURE_B, PAPER_POSTURE_A])
-    result = PlanResult("randomized", False, "synthetic", knots=knots, trajectory=traj,
-                        iterations={"phase1_trials": 2}, info={"phase1_history": history})
+    result = PlanResult("randomized", Status.NOT_CONVERGED, "synthetic", knots=knots, trajectory=traj,
+                        iterations={"phase1_trials": 2}, search_history=history)
     sim = simulate(problem, traj, trials=4, seed=0)
     return problem, result, sim
 
@@ -214,7 +215,7 @@ def test_phase_postures(plan_and_sim):
         np.testing.assert_allclose(0.5 * (a + b), knot.point, atol=1e-9)
         assert _same_line(b - a, sensitivity(problem.robot, knot.q).u_max)
     assert len(_gid(ax_b, "arm")) == len(result.knots)
-    other = PlanResult("nlp", True, "ok", knots=result.knots, trajectory=result.trajectory)
+    other = PlanResult("nlp", Status.SOLVED, "ok", knots=result.knots, trajectory=result.trajectory)
     assert len(plot.phase_postures(other, problem).axes) == 1
 
 
@@ -269,7 +270,7 @@ def test_loci(plan_and_sim):
 
 def test_knot_measures(plan_and_sim):
     _, result, _ = plan_and_sim
-    other = PlanResult("quintic", True, "ok", knots=result.knots[::-1])
+    other = PlanResult("quintic", Status.SOLVED, "ok", knots=result.knots[::-1])
     fig = plot.knot_measures({"a": result, "b": other})
     ax_d, ax_c = fig.axes
     assert len(ax_d.get_lines()) == len(ax_c.get_lines()) == 2
@@ -292,13 +293,13 @@ def test_all_figures_render(plan_and_sim, tmp_path):
 
 def test_plot_without_trajectory_is_an_error(plan_and_sim):
     _, result, _ = plan_and_sim
-    empty = PlanResult("nlp", False, "path point 3 out of reach")
+    empty = PlanResult("nlp", Status.UNREACHABLE, "path point 3 out of reach")
     with pytest.raises(DynshapeError, match="out of reach"):
         plot.joint_trajectory(empty)
 
 
 def test_plot_module_never_imports_pyplot():
-    code = ("import sys, numpy as np, pinocchio as pin, dynshape, dynshape.output.plot.plan as p, dynshape.output.report\n"
+    code = ("import sys, numpy as np, pinocchio as pin, dynshape, dynshape.output.plot as p, dynshape.output.report\n"
             "r = dynshape.Robot.from_model(pin.buildSampleModelManipulator())\n"
             "p.arm(r, np.zeros(r.n)).savefig(sys.argv[1])\n"
             "assert 'matplotlib.pyplot' not in sys.modules\n")

@@ -7,8 +7,7 @@ import pytest
 
 from dynshape.errors import ProblemError
 from dynshape.planners import PlanResult, plan
-from dynshape.model.ik import jacobian_derivative
-from dynshape.measure.sensitivity import sensitivity
+from dynshape.measure.numeric import sensitivity
 
 from conftest import random_states
 
@@ -90,7 +89,7 @@ def test_jacobian_derivative_matches_finite_differences(paper_robot, arm7):
         for q, v, *_ in random_states(robot, 3, seed=31):
             h = 1e-6
             fd = (robot.jacobian(q + h * v) - robot.jacobian(q - h * v)) / (2 * h)
-            np.testing.assert_allclose(jacobian_derivative(robot, q, v), fd, atol=1e-7)
+            np.testing.assert_allclose(robot.jacobian_derivative(q, v), fd, atol=1e-7)
 
 
 def test_reference_option(paper_problem):

@@ -8,9 +8,10 @@ import pytest
 import dynshape
 from dynshape.errors import DynshapeError, ProblemError
 from dynshape.planners import PlanResult, plan
-from dynshape.planners.randomized import PostureMeasure, plan_randomized
-from dynshape.task.problem import problem_from_dict
-from dynshape.measure.sensitivity import sensitivity
+from dynshape.measure.numeric import PostureMeasure
+from dynshape.planners.randomized import plan_randomized
+from dynshape.task import problem_from_dict
+from dynshape.measure.numeric import sensitivity
 
 from conftest import ROBOTS, random_states
 

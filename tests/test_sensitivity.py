@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import dynshape
-from dynshape.measure.sensitivity import (deviation_angle, gravity_acts, normal_basis, output_gramian,
-                                  sensitivity, symbolic_measure)
+from dynshape.measure import (deviation_angle, gravity_acts, normal_basis, output_gramian, sensitivity,
+                              symbolic_measure)
 
 from conftest import PAPER_POSTURE_A, random_states
 

@@ -8,10 +8,12 @@ import pytest
 
 import dynshape
 from dynshape.errors import DynshapeError
-from dynshape.task.problem import problem_from_dict
-from dynshape.measure.sensitivity import output_gramian, sensitivity
-from dynshape.evaluate.simulate import (_compiler, _weighted_gramian, noise_samples, predicted_covariance, principal_axes,
-                               simulate, simulate_at_rest, time_grid)
+from dynshape.task import problem_from_dict
+from dynshape.cache import compiler
+from dynshape.evaluate import simulate, simulate_at_rest
+from dynshape.evaluate.noise import noise_samples, time_grid
+from dynshape.measure.gramian import output_gramian, predicted_covariance, principal_axes
+from dynshape.measure.numeric import sensitivity
 from dynshape.trajectory import Trajectory
 
 from conftest import PAPER_POSTURE_A, PAPER_POSTURE_B, ROBOTS
@@ -102,7 +104,7 @@ def test_matches_pinocchio_aba_rk4(paper_problem, paper_trajectory):
                                                    res.t.size - 1, 2, 7))
 
 
-@pytest.mark.skipif(_compiler() is None, reason="no C compiler for CasADi's JIT")
+@pytest.mark.skipif(compiler() is None, reason="no C compiler for CasADi's JIT")
 def test_jit_equals_virtual_machine(paper_problem, paper_trajectory):
     a = simulate(paper_problem, paper_trajectory, trials=3, seed=1, jit=False)
     b = simulate(paper_problem, paper_trajectory, trials=3, seed=1, jit=True)
@@ -220,7 +222,7 @@ def test_arm7_at_rest_is_held_by_gravity_torque(arm7):
     C, P = res.covariance(), res.predicted
     assert np.linalg.norm(C - P) / np.linalg.norm(P) < 0.10
     # The per-joint weighted Gramian reduces to output_gramian for equal variances.
-    weighted = _weighted_gramian(arm7, q, 0.05, np.full(arm7.n, 0.25 * 1e-3))
+    weighted = output_gramian(arm7, q, 0.05, np.full(arm7.n, 0.25 * 1e-3))
     assert np.allclose(weighted, P, rtol=1e-10, atol=1e-14 * np.abs(P).max())
 
 

@@ -14,8 +14,8 @@ from dynshape.output.plot import sweep as plot_sweep
 from dynshape.errors import DynshapeError, ProblemError
 from dynshape.output.files import to_jsonable
 from dynshape.planners.nlp import DEFAULT_WEIGHTS
-from dynshape.measure.sensitivity import gravity_acts, normal_basis, sensitivity
-from dynshape.evaluate.simulate import simulate
+from dynshape.measure.numeric import gravity_acts, normal_basis, sensitivity
+from dynshape.evaluate import simulate
 from dynshape.studies.sweep import across_gain, log_weights, pareto_front, records_table, resimulate, weight_sweep
 
 NAN = float("nan")

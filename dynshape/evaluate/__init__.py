@@ -1,1 +1,9 @@
-"""TODO"""
+"""Evaluation of plans: the Pinocchio post-check, the randomized baseline, Monte Carlo simulation."""
+
+from dynshape.evaluate.at_rest import AtRestResult, simulate_at_rest
+from dynshape.evaluate.check import CheckReport, attach_check, post_check, trajectory_figures
+from dynshape.evaluate.planning import plan
+from dynshape.evaluate.monte_carlo import SimulationResult, simulate
+
+__all__ = ["CheckReport", "post_check", "attach_check", "trajectory_figures", "plan", "simulate",
+           "SimulationResult", "simulate_at_rest", "AtRestResult"]

@@ -1,16 +1,10 @@
-"""Self-motion of a planar 3R arm: every posture that puts the tool at one point, and its measure.
+"""Self-motion of a planar 3R arm with its sensitivity measure (paper Fig. 5).
 
-A planar arm with three revolute joints (all axes along world z) and a 2-D task has a one
-dimensional self-motion at each reachable tool point. It is parametrized here by the world angle
-``psi`` of the last link (tool link) and the elbow branch: for a given ``psi`` the wrist point is
-fixed and the first two links solve a 2R inverse kinematics in closed form with two branches
-(``+1``: positive relative angle between link 1 and link 2, ``-1``: negative). A dense sweep of
-``psi`` over both branches therefore covers *all* postures reaching the point, which is what the
-paper's Fig. 5 shows and what certifies a planner's per-point optimum.
-
-Link vectors, offsets and axis signs are read from the Pinocchio model at ``q = 0``, so any planar
-3R URDF works (links need not lie along x at zero); every posture is checked against the model's
-forward kinematics.
+:func:`self_motion` samples every posture that puts the tool at one point
+(:mod:`dynshape.model.planar`) and measures each: singular values and directions of N, condition
+number, deviation of ``u_max`` from a direction, across-path gain. A dense sweep over both elbow
+branches covers all postures reaching the point, which certifies a planner's per-point optimum;
+``refine=True`` returns the local minima of the deviation refined to machine precision.
 """
 
 from __future__ import annotations
@@ -18,151 +12,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pinocchio as pin
 from scipy.optimize import minimize_scalar
 
 from dynshape.errors import DynshapeError, InfeasibleError
+from dynshape.model.planar import PlanarGeometry, planar_geometry, planar_ik, shift_into_limits, wrap_angle
 from dynshape.model.robot import Robot
-from dynshape.measure.sensitivity import deviation_angle, normal_basis, sensitivity
+from dynshape.measure.numeric import deviation_angle, normal_basis, sensitivity
 
-__all__ = ["SelfMotion", "PlanarGeometry", "self_motion", "planar_geometry", "planar_ik",
-           "supports_self_motion"]
-
-
-@dataclass(frozen=True)
-class PlanarGeometry:
-    """Planar 3R link geometry read from a model at ``q = 0``.
-
-    Attributes
-    ----------
-    base : ndarray (2,)
-        World x-y position of joint 1, m.
-    links : ndarray (3, 2)
-        Vectors joint 1 -> joint 2, joint 2 -> joint 3, joint 3 -> tool at ``q = 0``, m.
-    signs : ndarray (3,)
-        +1 when a joint axis points along +z, -1 along -z.
-    """
-
-    base: np.ndarray
-    links: np.ndarray
-    signs: np.ndarray
-
-    @property
-    def lengths(self) -> np.ndarray:
-        """Link lengths (projected on the x-y plane), m (3,)."""
-        return np.linalg.norm(self.links, axis=1)
-
-    @property
-    def offsets(self) -> np.ndarray:
-        """World angle of each link vector at ``q = 0``, rad (3,)."""
-        return np.arctan2(self.links[:, 1], self.links[:, 0])
-
-
-def supports_self_motion(robot: Robot) -> bool:
-    """Whether :func:`self_motion` handles ``robot`` (a planar 3R arm with an x-y task)."""
-    return robot.task == "xy" and robot.n == 3 and all(k == "R" for k in robot.kinds) and _axes_z(robot)
-
-
-def _axes_z(robot: Robot) -> bool:
-    return _axis_signs(robot) is not None
-
-
-def _axis_signs(robot: Robot) -> np.ndarray | None:
-    model, data = robot.model, robot.model.createData()
-    pin.forwardKinematics(model, data, np.zeros(robot.n))
-    signs = []
-    for jid in range(1, model.njoints):
-        axis_local = _joint_axis(model, jid)
-        world = data.oMi[jid].rotation @ axis_local
-        if np.linalg.norm(world[:2]) > 1e-9:
-            return None
-        signs.append(np.sign(world[2]))
-    return np.array(signs)
-
-
-def _joint_axis(model: pin.Model, jid: int) -> np.ndarray:
-    """Rotation axis of joint ``jid`` in its own frame (zero for a joint that only translates)."""
-    data = model.createData()
-    v = np.zeros(model.nv)
-    v[model.joints[jid].idx_v] = 1.0
-    pin.forwardKinematics(model, data, pin.neutral(model), v)
-    return np.array(data.v[jid].angular)
-
-
-def planar_geometry(robot: Robot) -> PlanarGeometry:
-    """Link vectors and axis signs of a planar 3R ``robot`` (see :class:`PlanarGeometry`)."""
-    if not supports_self_motion(robot):
-        raise DynshapeError(
-            f"self-motion sampling needs a planar 3R arm with task 'xy'; robot '{robot.name}' has "
-            f"{robot.n} joints ({''.join(robot.kinds)}) and task '{robot.task}'")
-    model, data = robot.model, robot.data
-    q0 = np.zeros(robot.n)
-    pin.forwardKinematics(model, data, q0)
-    pin.updateFramePlacement(model, data, robot.frame_id)
-    origins = [np.array(data.oMi[j].translation[:2]) for j in range(1, model.njoints)]
-    origins.append(np.array(data.oMf[robot.frame_id].translation[:2]))
-    links = np.diff(np.array(origins), axis=0)
-    signs = _axis_signs(robot)
-    assert signs is not None
-    if np.any(np.linalg.norm(links, axis=1) < 1e-9):
-        raise DynshapeError(f"robot '{robot.name}': two joints (or the tool) coincide in the x-y plane")
-    return PlanarGeometry(base=origins[0], links=links, signs=signs)
-
-
-def planar_ik(geometry: PlanarGeometry, point: np.ndarray, psi: np.ndarray, branch: int) -> np.ndarray:
-    """Joint angles putting the tool at ``point`` with tool-link angle ``psi``.
-
-    Parameters
-    ----------
-    geometry : PlanarGeometry
-    point : ndarray (2,)
-        Tool position, m.
-    psi : ndarray (S,)
-        World angle of the tool link, rad.
-    branch : {+1, -1}
-        Sign of the angle between link 1 and link 2.
-
-    Returns
-    -------
-    ndarray (S, 3)
-        Joint angles in (-pi, pi], rad; rows are NaN where the wrist point is out of reach.
-    """
-    psi = np.atleast_1d(np.asarray(psi, float))
-    l1, l2, l3 = geometry.lengths
-    a1, a2, a3 = geometry.offsets
-    w = np.asarray(point, float)[None, :] - geometry.base - l3 * np.column_stack([np.cos(psi), np.sin(psi)])
-    d2 = np.sum(w * w, axis=1)
-    c = (d2 - l1 ** 2 - l2 ** 2) / (2 * l1 * l2)
-    ok = np.abs(c) <= 1.0
-    gamma = branch * np.arccos(np.clip(c, -1.0, 1.0))
-    phi1 = np.arctan2(w[:, 1], w[:, 0]) - np.arctan2(l2 * np.sin(gamma), l1 + l2 * np.cos(gamma))
-    phi2 = phi1 + gamma
-    # phi_i = offset_i + sum_{j <= i} s_j q_j (absolute world angle of link i).
-    rel = np.column_stack([phi1 - a1, phi2 - phi1 - (a2 - a1), psi - phi2 - (a3 - a2)])
-    q = _wrap(rel * geometry.signs)
-    q[~ok] = np.nan
-    return q
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return np.pi - np.mod(np.pi - a, 2 * np.pi)
-
-
-def _into_limits(q: np.ndarray, limits: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Shift angles by multiples of 2 pi into the joint limits where possible; (q, inside mask)."""
-    q = q.copy()
-    inside = np.ones(q.shape[0], dtype=bool)
-    for j, (lo, hi) in enumerate(limits):
-        for shift in (0.0, 2 * np.pi, -2 * np.pi):
-            cand = q[:, j] + shift
-            fits = (cand >= lo - 1e-12) & (cand <= hi + 1e-12) & ~_fits(q[:, j], lo, hi)
-            q[fits, j] = cand[fits]
-        inside &= _fits(q[:, j], lo, hi)
-    return q, inside
-
-
-def _fits(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    return (x >= lo - 1e-12) & (x <= hi + 1e-12)
+__all__ = ["SelfMotion", "self_motion"]
 
 
 @dataclass(frozen=True)
@@ -310,7 +167,7 @@ def self_motion(robot: Robot, point, samples: int = 360, direction=None,
     for b in (1, -1):
         q = planar_ik(geom, point, psi, b)
         ok = ~np.isnan(q[:, 0])
-        q, inside = _into_limits(q, robot.position_limits)
+        q, inside = shift_into_limits(q, robot.position_limits)
         keep = ok & inside if within_limits else ok
         Qs.append(q[keep])
         params.append(psi[keep])
@@ -356,19 +213,19 @@ def _refined_minima(robot: Robot, geom: PlanarGeometry, sm: SelfMotion, samples:
         # Neighbours on the circle only where the samples are adjacent (gaps: limits / reach).
         for k in range(idx.size):
             prev_k, next_k = (k - 1) % idx.size, (k + 1) % idx.size
-            adjacent = (np.isclose(_wrap(psi[k] - psi[prev_k]), step)
-                        and np.isclose(_wrap(psi[next_k] - psi[k]), step))
+            adjacent = (np.isclose(wrap_angle(psi[k] - psi[prev_k]), step)
+                        and np.isclose(wrap_angle(psi[next_k] - psi[k]), step))
             if not adjacent or not (dev[k] <= dev[prev_k] and dev[k] < dev[next_k]):
                 continue
             res = minimize_scalar(dev_at, bounds=(psi[k] - step, psi[k] + step), args=(b,),
                                   method="bounded", options={"xatol": 1e-12})
             p_best = float(res.x) if res.fun <= dev[k] else float(psi[k])
             q = planar_ik(geom, sm.point, np.array([p_best]), b)
-            q, inside = _into_limits(q, robot.position_limits)
+            q, inside = shift_into_limits(q, robot.position_limits)
             if within_limits and not inside[0]:
                 continue
             found_q.append(q[0])
-            found_psi.append(_wrap(p_best))
+            found_psi.append(wrap_angle(p_best))
             found_b.append(b)
     if not found_q:
         return sm.subset(np.array([int(np.argmin(sm.deviation_deg))]))

@@ -1,48 +1,36 @@
-"""Position inverse kinematics on Pinocchio numerics (``robot.position`` / ``robot.jacobian``).
+"""Position inverse kinematics and resolved rates, on Pinocchio numerics.
 
-The planners split the joints of a redundant arm (n joints, task dimension m < n) into *free*
-joints, the r = n - m redundancy coordinates that a search sets, and *solved* joints, the m joints
-that IK computes so that the tool reaches a point. With exactly m solved joints the Jacobian is
-square and IK is plain Newton (with step control); the seed decides the branch (e.g. elbow up or
-down of a planar 2R remainder), which is how the planners keep joint angles continuous from one
-path point to the next. With more solved joints than m (full IK of a redundant arm) the step is
-damped least squares and the joint limits are enforced by projection.
+One solver, :func:`solve_ik`, with the three step rules its callers need:
 
-Branches are told apart by the sign of ``det J_s`` (the square Jacobian of the solved joints):
-it can only change through a singularity, so it is the elbow sign of a 2R remainder.
+* **square Newton** when exactly m joints are solved (the others, the *free* joints, held at the
+  seed): the seed decides the IK branch, no clipping or wrapping, so the result stays continuous
+  with the seed (the randomized planner's inner loop uses the lean :func:`newton_ik` directly);
+* **damped least squares projected onto the joint limits** (``limits=True``, the default, with
+  more solved joints than m): full IK of a redundant arm that must stay inside its limits;
+* **minimum-norm Newton** (``limits=False``): damped pseudo-inverse steps that move a redundant
+  arm as little as possible along its self-motion (path tracking, initial guesses).
+
+:func:`solve_ik_batch` is the minimum-norm rule for many postures at once (CasADi mirror mapped
+over the batch). :func:`pseudo_inverse_rates` gives the joint velocities and accelerations that
+make the tool follow a prescribed velocity and acceleration.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from functools import lru_cache
-import math
 
 import numpy as np
 import pinocchio as pin
 
-from dynshape.errors import DynshapeError, InfeasibleError
+from dynshape.errors import DynshapeError
+from dynshape.model.limits import limit_violation
 from dynshape.model.robot import Robot
 
-__all__ = [
-    "jacobian_derivative",
-    "IKResult",
-    "solve_ik",
-    "ik_branches",
-    "closest_ik",
-    "branch_sign",
-    "default_free_joints",
-    "solved_joints",
-    "check_reachable",
-    "require_reachable",
-    "limit_violation",
-    "newton_ik",
-    "unreachable_message",
-]
+__all__ = ["IKResult", "solve_ik", "newton_ik", "solve_ik_batch", "closest_ik", "solved_joints",
+           "pseudo_inverse_rates"]
 
-_TWO_PI = 2.0 * np.pi
-_LIMIT_TOL = 1e-12  # rad: rounding slack when testing joint limits
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
@@ -55,11 +43,12 @@ class IKResult:
     q : ndarray (n,)
         Final posture, rad (m for prismatic joints); the best iterate when ``success`` is False.
     success : bool
-        Tool within ``tol`` of the target and every joint inside its limits.
+        Tool within ``tol`` of the target and (when limits are enforced) every solved joint
+        inside its limits.
     error_m : float
         Distance from the tool to the target, m.
     iterations : int
-        Newton / damped least-squares steps taken.
+        Steps taken.
     message : str
         Why it failed (empty on success), e.g. which joint left its limits.
     """
@@ -71,76 +60,25 @@ class IKResult:
     message: str = ""
 
 
-def default_free_joints(robot: Robot) -> list[int]:
-    """The first ``r = n - m`` joints: the planners' default redundancy coordinates."""
-    return list(range(robot.n - robot.m))
-
-
 def solved_joints(robot: Robot, free: Sequence[int] | None) -> list[int]:
-    """The joints IK solves for: all joints not in ``free`` (sorted)."""
+    """The joints IK solves for: all joints not in ``free`` (sorted).
+
+    Raises
+    ------
+    DynshapeError
+        A free joint that is not a joint index, or so many free joints that fewer than m remain.
+    """
     if free is None:
         return list(range(robot.n))
     key = tuple(free)
-    try:
-        return list(_solved_cached(robot.n, robot.m, key))
-    except (TypeError, ValueError):
-        pass
     for j in key:
         if isinstance(j, bool) or not isinstance(j, (int, np.integer)) or not 0 <= j < robot.n:
             raise DynshapeError(f"free joint index {j!r} is not a joint of robot '{robot.name}' (0..{robot.n - 1})")
-    raise DynshapeError(f"{len(set(key))} free joints leave {robot.n - len(set(key))} joints to solve for a "
-                        f"{robot.m}-D tool position; at most {robot.n - robot.m} joints can be free")
-
-
-@lru_cache(maxsize=256)
-def _solved_cached(n: int, m: int, free: tuple) -> tuple[int, ...]:
-    if any(isinstance(j, bool) or not isinstance(j, (int, np.integer)) or not 0 <= j < n for j in free):
-        raise ValueError("bad joint index")
-    solved = tuple(j for j in range(n) if j not in set(free))
-    if len(solved) < m:
-        raise ValueError("too many free joints")
+    solved = [j for j in range(robot.n) if j not in set(key)]
+    if len(solved) < robot.m:
+        raise DynshapeError(f"{len(set(key))} free joints leave {len(solved)} joints to solve for a "
+                            f"{robot.m}-D tool position; at most {robot.n - robot.m} joints can be free")
     return solved
-
-
-def limit_violation(robot: Robot, q: np.ndarray, joints: Sequence[int] | None = None) -> str:
-    """A one-line description of the first joint outside its limits, or ``""``."""
-    lo, hi = robot.position_limits.T
-    for j in range(robot.n) if joints is None else joints:
-        if q[j] < lo[j] - _LIMIT_TOL or q[j] > hi[j] + _LIMIT_TOL:
-            unit, scale = ("deg", 180.0 / np.pi) if robot.kinds[j] == "R" else ("m", 1.0)
-            return (f"joint '{robot.joint_names[j]}' at {q[j] * scale:.2f} {unit} is outside its limits "
-                    f"[{lo[j] * scale:.2f}, {hi[j] * scale:.2f}] {unit}")
-    return ""
-
-
-def branch_sign(robot: Robot, q: np.ndarray, free: Sequence[int] | None = None) -> int:
-    """Sign of ``det J_s`` at ``q`` (+1, -1, 0 at a singularity); ``free`` defaults to the first n - m.
-
-    ``J_s`` (m, m) is the Jacobian of the solved joints; its sign labels the IK branch.
-    """
-    free = default_free_joints(robot) if free is None else free
-    solved = solved_joints(robot, free)
-    if len(solved) != robot.m:
-        raise DynshapeError("branch_sign needs exactly m solved joints")
-    return int(np.sign(np.linalg.det(robot.jacobian(q)[:, solved])))
-
-
-def _wrap_into_limits(robot: Robot, q: np.ndarray, joints: Sequence[int]) -> np.ndarray:
-    """Shift revolute angles outside their limits by multiples of 2 pi into them, when possible.
-
-    Only for seed-independent solves (branch enumeration, reachability): the shifted posture is
-    physically the same, but it is not continuous with a seed.
-    """
-    q = q.copy()
-    lo, hi = robot.position_limits.T
-    for j in joints:
-        if robot.kinds[j] != "R" or lo[j] - _LIMIT_TOL <= q[j] <= hi[j] + _LIMIT_TOL:
-            continue
-        k = np.ceil((lo[j] - q[j]) / _TWO_PI - 1e-12)
-        shifted = q[j] + k * _TWO_PI
-        if shifted <= hi[j] + _LIMIT_TOL:
-            q[j] = shifted
-    return q
 
 
 def _solve_square(A: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -160,8 +98,16 @@ def _solve_square(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.linalg.lstsq(A, b, rcond=None)[0]
 
 
+def _as_slice(idx: list[int]) -> slice | list[int]:
+    """A slice for contiguous indices (cheaper than fancy indexing in the inner loops)."""
+    if idx and idx == list(range(idx[0], idx[-1] + 1)):
+        return slice(idx[0], idx[-1] + 1)
+    return idx
+
+
 def solve_ik(robot: Robot, p: np.ndarray, q_seed: np.ndarray, free: Sequence[int] | None = None,
-             tol: float = 1e-10, max_iter: int = 50, max_step: float = 0.5) -> IKResult:
+             tol: float = 1e-10, max_iter: int = 50, max_step: float = 0.5, limits: bool = True,
+             damping: float = 1e-6) -> IKResult:
     """Joint values that put the tool at ``p`` (m,), starting from ``q_seed`` (n,).
 
     Parameters
@@ -173,22 +119,26 @@ def solve_ik(robot: Robot, p: np.ndarray, q_seed: np.ndarray, free: Sequence[int
         Start posture, rad. The ``free`` joints keep their seed values; the seed decides the
         IK branch of the solved joints.
     free : sequence of int, optional
-        Joints held at their seed values (the redundancy coordinates). None: all joints are solved
-        (damped least squares, joint limits enforced by projection).
+        Joints held at their seed values (the redundancy coordinates). None: all joints solved.
     tol : float
         Tool position tolerance, m.
     max_iter : int
         Maximum number of steps.
     max_step : float
-        Largest change of any joint in one step, rad; longer Newton steps are scaled down.
+        Largest change of any joint in one step, rad; longer steps are scaled down (square and
+        limit-projected rules).
+    limits : bool
+        With more solved joints than m: project every step onto the joint limits (damped least
+        squares), or take unconstrained minimum-norm steps (``False``, ``damping`` absolute).
+        Either way ``success`` requires the solved joints inside their limits only when True.
+    damping : float
+        Levenberg-Marquardt damping of the minimum-norm rule (m^2).
 
     Returns
     -------
     IKResult
         ``success`` is False (with a message) when the tolerance is not met or when the solution
-        lies outside the joint limits. Square solves (exactly m solved joints) are plain Newton
-        and neither clip nor wrap joints, so the result stays on the seed's branch and
-        continuous with the seed.
+        lies outside the joint limits.
     """
     p = np.asarray(p, dtype=float).reshape(-1)
     if p.shape != (robot.m,):
@@ -199,10 +149,12 @@ def solve_ik(robot: Robot, p: np.ndarray, q_seed: np.ndarray, free: Sequence[int
     solved = solved_joints(robot, free)
     if len(solved) == robot.m:
         q, err, it, _, message = newton_ik(robot, p, q, solved, tol=tol, max_iter=max_iter, max_step=max_step)
-    else:
+    elif limits:
         q, err, it, message = _dls_ik(robot, p, q, solved, tol, max_iter, max_step)
+    else:
+        q, err, it, message = _min_norm_ik(robot, p, q, solved, tol, max_iter, damping)
     success = err <= tol
-    if success:
+    if success and limits:
         message = limit_violation(robot, q, solved)
         success = not message
     return IKResult(q=q, success=success, error_m=err, iterations=it, message=message)
@@ -247,7 +199,7 @@ def newton_ik(robot: Robot, p: np.ndarray, q: np.ndarray, solved: Sequence[int],
             alpha *= 0.5
             if alpha < 2.0 ** -12:
                 q = q_prev
-                return q, err_prev, it, _jac(robot, q), (
+                return q, err_prev, it, robot.jacobian(q), (
                     f"IK stalled {err_prev:.3g} m from the target (out of reach or at a singularity)")
             q = q_prev.copy()
             q[solved] += alpha * dq_prev
@@ -267,17 +219,6 @@ def newton_ik(robot: Robot, p: np.ndarray, q: np.ndarray, solved: Sequence[int],
         q_prev, err_prev, dq_prev, alpha = q, err, dq, 1.0
         q = q_prev.copy()
         q[solved] += dq
-
-
-def _as_slice(idx: list[int]) -> slice | list[int]:
-    """A slice for contiguous indices (cheaper than fancy indexing in the inner loops)."""
-    if idx and idx == list(range(idx[0], idx[-1] + 1)):
-        return slice(idx[0], idx[-1] + 1)
-    return idx
-
-
-def _jac(robot: Robot, q: np.ndarray) -> np.ndarray:
-    return pin.computeFrameJacobian(robot.model, robot.data, q, robot.frame_id, _LWA)[robot.rows]
 
 
 def _dls_ik(robot: Robot, p: np.ndarray, q: np.ndarray, solved: list[int], tol: float, max_iter: int,
@@ -328,76 +269,57 @@ def _dls_ik(robot: Robot, p: np.ndarray, q: np.ndarray, solved: list[int], tol: 
     return q, err, it, ""
 
 
-def _seed_values(robot: Robot, j: int, count: int) -> np.ndarray:
-    lo, hi = robot.position_limits[j]
-    if robot.kinds[j] == "R":
-        lo, hi = max(lo, -np.pi), min(hi, np.pi)
-    elif not (np.isfinite(lo) and np.isfinite(hi)):
-        lo, hi = max(lo, -1.0), min(hi, 1.0)
-    return lo + (hi - lo) * (np.arange(count) + 0.5) / count
+def _min_norm_ik(robot: Robot, p: np.ndarray, q: np.ndarray, solved: list[int], tol: float,
+                 max_iter: int, damping: float) -> tuple[np.ndarray, float, int, str]:
+    """Damped minimum-norm Newton steps, no limits: the least self-motion that reaches ``p``."""
+    eye = np.eye(robot.m)
+    for it in range(max_iter + 1):
+        e = p - robot.position(q)
+        err = math.sqrt(float(e @ e))
+        if err <= tol or it == max_iter:
+            break
+        Js = robot.jacobian(q)[:, solved]
+        q[solved] += Js.T @ np.linalg.solve(Js @ Js.T + damping * eye, e)
+    message = "" if err <= tol else f"IK did not converge in {max_iter} steps ({err:.3g} m from the target)"
+    return q, err, it, message
 
 
-def _same_posture(robot: Robot, a: np.ndarray, b: np.ndarray, tol: float) -> bool:
-    d = a - b
-    rev = np.array(robot.kinds) == "R"
-    d[rev] = (d[rev] + np.pi) % _TWO_PI - np.pi
-    return bool(np.abs(d).max() <= tol)
-
-
-def ik_branches(robot: Robot, p: np.ndarray, q_free: np.ndarray, free: Sequence[int] | None = None,
-                tol: float = 1e-10, seeds_per_joint: int = 3, max_iter: int = 50) -> list[np.ndarray]:
-    """The distinct IK solutions of the solved joints for fixed free joints.
+def solve_ik_batch(robot: Robot, p: np.ndarray, Q: np.ndarray, iters: int = 30, damping: float = 1e-8,
+                   tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """The minimum-norm rule of :func:`solve_ik` for many postures at once.
 
     Parameters
     ----------
     p : ndarray (m,)
-        Target tool position, m.
-    q_free : ndarray (r,) or (n,)
-        Values of the free joints, rad (or a full posture whose free entries are used).
-    free : sequence of int, optional
-        The free joints; default the first ``r = n - m`` (exactly m joints are solved).
-    seeds_per_joint : int
-        Newton is started from ``seeds_per_joint ** m`` deterministic seeds (a grid over the
-        solved joints' ranges, at most [-pi, pi]).
+        Target tool position, m (the same for every posture).
+    Q : ndarray (S, n)
+        Start postures, rad.
 
     Returns
     -------
-    list of ndarray (n,)
-        Solutions inside the joint limits (revolute angles shifted by 2 pi into the limits where
-        possible), duplicates removed, sorted by branch sign (+1 first) then joint values.
-        Empty when the point cannot be reached with these free joints.
+    Q : ndarray (S, n)
+        Final postures (not checked against the joint limits).
+    ok : ndarray (S,) bool
+        Tool within ``tol`` (m) of ``p``.
     """
-    free = default_free_joints(robot) if free is None else list(free)
-    solved = solved_joints(robot, free)
-    if len(solved) != robot.m:
-        raise DynshapeError(f"ik_branches needs exactly {robot.m} solved joints, got {len(solved)}")
-    q_free = np.asarray(q_free, dtype=float).reshape(-1)
-    base = robot.mid_configuration()
-    if q_free.size == robot.n:
-        base[free] = q_free[free]
-    elif q_free.size == len(free):
-        base[free] = q_free
-    else:
-        raise DynshapeError(f"q_free must have {len(free)} (free) or {robot.n} joint values, got {q_free.size}")
-    grids = np.meshgrid(*[_seed_values(robot, j, seeds_per_joint) for j in solved], indexing="ij")
-    seeds = np.column_stack([g.ravel() for g in grids])
-    found: list[np.ndarray] = []
-    for s in seeds:
-        q0 = base.copy()
-        q0[solved] = s
-        res = solve_ik(robot, p, q0, free=free, tol=tol, max_iter=max_iter)
-        q = res.q
-        if not res.success:
-            if res.error_m > tol:
-                continue
-            q = _wrap_into_limits(robot, q, solved)
-            if limit_violation(robot, q, solved):
-                continue
-        if not any(_same_posture(robot, q, f, 1e-6) for f in found):
-            found.append(q)
-    signs = [branch_sign(robot, q, free) for q in found]
-    order = sorted(range(len(found)), key=lambda i: (-signs[i], tuple(found[i][solved])))
-    return [found[i] for i in order]
+    Q = np.array(Q, dtype=float)
+    S, m = Q.shape[0], robot.m
+    if S == 0:
+        return Q, np.zeros(0, dtype=bool)
+    pos, jac = robot.mapped("position", S), robot.mapped("jacobian", S)
+
+    def positions(Q):
+        return np.asarray(pos(Q.T)).T
+
+    for _ in range(iters):
+        err = p - positions(Q)
+        if np.all(np.linalg.norm(err, axis=1) < 1e-11):
+            break
+        J = np.asarray(jac(Q.T)).reshape(m, S, robot.n).transpose(1, 0, 2)
+        JJt = J @ J.transpose(0, 2, 1) + damping * np.eye(m)
+        Q += (J.transpose(0, 2, 1) @ np.linalg.solve(JJt, err[:, :, None]))[:, :, 0]
+    ok = np.linalg.norm(p - positions(Q), axis=1) < tol
+    return Q, ok
 
 
 def closest_ik(robot: Robot, p: np.ndarray, q_ref: np.ndarray, tol: float = 1e-10,
@@ -412,7 +334,7 @@ def closest_ik(robot: Robot, p: np.ndarray, q_ref: np.ndarray, tol: float = 1e-1
     p = np.asarray(p, dtype=float).reshape(-1)
     q_ref = np.asarray(q_ref, dtype=float).reshape(-1)
     rng = np.random.default_rng(seed)
-    lo, hi = _finite_limits(robot)
+    lo, hi = robot.sampling_range()
     best: IKResult | None = None
     for k in range(starts):
         q0 = q_ref.copy() if k == 0 else rng.uniform(lo, hi)
@@ -443,84 +365,35 @@ def closest_ik(robot: Robot, p: np.ndarray, q_ref: np.ndarray, tol: float = 1e-1
     return best
 
 
-def _finite_limits(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
-    lo, hi = robot.position_limits.T
-    return np.where(np.isfinite(lo), lo, -np.pi), np.where(np.isfinite(hi), hi, np.pi)
+def pseudo_inverse_rates(robot: Robot, q: np.ndarray, v: np.ndarray, a: np.ndarray | None = None
+                         ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, float]:
+    """Minimum-norm joint rates making the tool move with velocity ``v`` and acceleration ``a``.
 
+    ``qd = J^+ v`` and ``qdd = J^+ (a - Jdot qd)`` (the minimum-norm acceleration; a redundant
+    arm may add any null-space motion to either).
 
-def _reach_bound(robot: Robot) -> tuple[np.ndarray, float]:
-    """Joint 1's origin (task coordinates) and an upper bound of the tool's distance from it, m.
+    Parameters
+    ----------
+    q : ndarray (n,)
+        Posture, rad.
+    v : ndarray (m,)
+        Tool velocity, m/s.
+    a : ndarray (m,), optional
+        Tool acceleration, m/s^2.
 
-    For an all-revolute chain the distances between consecutive joint origins (and from the last
-    joint to the tool) do not depend on q, so their sum bounds the reach; a point beyond it needs
-    no IK to be declared out of reach. Infinite with prismatic joints.
+    Returns
+    -------
+    qd : ndarray (n,)
+    qdd : ndarray (n,) or None
+        None without ``a``.
+    J_pinv : ndarray (n, m)
+        ``J^+`` at ``q``.
+    sigma_min : float
+        Smallest singular value of ``J`` (m/rad): how close ``q`` is to a singularity.
     """
-    if any(k != "R" for k in robot.kinds):
-        return np.zeros(robot.m), math.inf
-    q0 = np.zeros(robot.n)
-    pin.forwardKinematics(robot.model, robot.data, q0)
-    pin.updateFramePlacement(robot.model, robot.data, robot.frame_id)
-    origins = [robot.data.oMi[j].translation.copy() for j in range(1, robot.model.njoints)]
-    origins.append(robot.data.oMf[robot.frame_id].translation.copy())
-    reach = float(sum(np.linalg.norm(b - a) for a, b in zip(origins[:-1], origins[1:])))
-    return origins[0][robot.rows], reach * (1 + 1e-9) + 1e-12
-
-
-def check_reachable(robot: Robot, points: np.ndarray, seed: int = 0, starts: int = 8,
-                    tol: float = 1e-9) -> list[int]:
-    """Indices of the points (P, m) that no posture inside the joint limits reaches.
-
-    Points beyond the chain's total length are rejected at once; the others get multi-start full
-    IK (damped least squares projected onto the joint limits): the previous point's solution
-    first (points along a path are close), then the mid configuration, then seeded uniform random
-    postures, ``starts`` in all.
-    """
-    points = np.atleast_2d(np.asarray(points, dtype=float))
-    rng = np.random.default_rng(seed)
-    lo, hi = _finite_limits(robot)
-    base, reach = _reach_bound(robot)
-    randoms = rng.uniform(lo, hi, size=(max(starts, 1), robot.n))
-    last: np.ndarray | None = None
-    bad: list[int] = []
-    for i, p in enumerate(points):
-        if np.linalg.norm(p - base) > reach:
-            bad.append(i)
-            continue
-        seeds = ([] if last is None else [last]) + [robot.mid_configuration()] + list(randoms)
-        for q0 in seeds[:starts]:
-            res = solve_ik(robot, p, q0, tol=tol, max_iter=100)
-            if res.success:
-                last = res.q
-                break
-        else:
-            bad.append(i)
-    return bad
-
-
-def require_reachable(robot: Robot, points: np.ndarray, seed: int = 0) -> None:
-    """Raise :class:`InfeasibleError` naming the first path point (0-based) out of reach."""
-    points = np.atleast_2d(np.asarray(points, dtype=float))
-    bad = check_reachable(robot, points, seed=seed)
-    if bad:
-        raise InfeasibleError(unreachable_message(robot, points, bad))
-
-
-def unreachable_message(robot: Robot, points: np.ndarray, bad: Sequence[int]) -> str:
-    """``"path point 3 at (x, y) is out of reach of robot 'name' ..."`` for the first bad index."""
-    i = bad[0]
-    coords = ", ".join(f"{c:.4g}" for c in points[i])
-    more = f" ({len(bad) - 1} more: {', '.join(str(b) for b in bad[1:])})" if len(bad) > 1 else ""
-    return (f"path point {i} at ({coords}) m is out of reach of robot '{robot.name}' "
-            f"(no IK solution inside the joint limits){more}")
-
-
-def jacobian_derivative(robot: Robot, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-    """Time derivative of the tool position Jacobian ``dJ/dt`` at ``(q, qd)``, shape (m, n).
-
-    Pinocchio's ``getFrameJacobianTimeVariation`` in the LOCAL_WORLD_ALIGNED frame.
-    """
-    pin.computeJointJacobiansTimeVariation(robot.model, robot.data, q, qd)
-    pin.updateFramePlacement(robot.model, robot.data, robot.frame_id)
-    dJ = pin.getFrameJacobianTimeVariation(robot.model, robot.data, robot.frame_id,
-                                           pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-    return dJ[robot.rows, :].copy()
+    J = robot.jacobian(q)
+    U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    Jp = (Vt.T / s) @ U.T
+    qd = Jp @ v
+    qdd = None if a is None else Jp @ (a - robot.jacobian_derivative(q, qd) @ qd)
+    return qd, qdd, Jp, float(s[-1])

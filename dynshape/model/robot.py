@@ -1,53 +1,50 @@
 """Robot model: a serial arm loaded with Pinocchio, with Pinocchio-backed numerics.
 
 :class:`Robot` owns the numeric model (``pin.Model`` reduced to the chain that moves the tool
-frame) and lazily builds its CasADi mirror (:mod:`dynshape.symbolic`).
+frame) and lazily builds its CasADi mirror (:mod:`dynshape.model.symbolic`).
+
+Model/Data split (as in Pinocchio and crocoddyl): a ``Robot`` is immutable after construction
+(limits are read-only arrays; :meth:`Robot.with_limits` makes a new robot), and the scratch space
+of Pinocchio's algorithms, ``pin.Data``, is per thread (:attr:`Robot.data`), so one robot can be
+used from several threads at once. :attr:`Robot.fingerprint` is a digest of everything that
+defines the robot's numbers; caches key on it, never on the object.
 """
 
 from __future__ import annotations
 
-import math
 import os
-import xml.etree.ElementTree as ET
+import threading
 from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
+from dynshape.cache import content_key
 from dynshape.errors import DynshapeError, ModelError
 from dynshape.model.symbolic import SymbolicRobot, build_symbolic, joint_kinds
+from dynshape.model.urdf import all_axes_parallel_to_z, default_tip, load_urdf_model, reduce_to_chain
 
 __all__ = ["Robot", "TASK_ROWS"]
 
 TASK_ROWS = {"xy": [0, 1], "xyz": [0, 1, 2]}
 
-# Continuous joints become revolute joints with this range so that q stays one angle per joint
-# (Pinocchio's continuous joints use (cos, sin) with nq = 2).
-_CONTINUOUS_RANGE = 2.0 * math.pi
+# Sampling range of a joint without position limits: one turn for revolute joints, +-1 m for
+# prismatic ones (planners draw random postures there).
+_FREE_REVOLUTE = np.pi
+_FREE_PRISMATIC = 1.0
 
-_TIP_NAME_HINTS = ("tool", "tcp", "ee", "end_effector", "ee_link", "tool0", "flange")
+
+def _positive_or_inf(values) -> np.ndarray:
+    values = np.array(values, dtype=float)
+    values[~(values > 0)] = np.inf
+    return values
 
 
-def _urdf_text_without_continuous(path: Path) -> str:
-    try:
-        tree = ET.parse(path)
-    except ET.ParseError as exc:
-        raise ModelError(f"URDF '{path}' is not valid XML: {exc}") from None
-    root = tree.getroot()
-    if root.tag != "robot":
-        raise ModelError(f"URDF '{path}' has root element <{root.tag}>, expected <robot>")
-    for joint in root.iter("joint"):
-        if joint.get("type") == "continuous":
-            joint.set("type", "revolute")
-            limit = joint.find("limit")
-            if limit is None:
-                limit = ET.SubElement(joint, "limit")
-            limit.set("lower", repr(-_CONTINUOUS_RANGE))
-            limit.set("upper", repr(_CONTINUOUS_RANGE))
-            limit.set("effort", limit.get("effort", "0"))
-            limit.set("velocity", limit.get("velocity", "0"))
-    return ET.tostring(root, encoding="unicode")
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.flags.writeable = False
+    return a
 
 
 class Robot:
@@ -69,19 +66,24 @@ class Robot:
     frame : str
         Name of the tool frame.
     joint_names : list of str
+    kinds : list of str
+        ``"R"`` (revolute) or ``"P"`` (prismatic) per joint.
     torque_limits : ndarray (n,)
-        N m (N for prismatic joints); ``inf`` where the URDF gives none.
+        N m (N for prismatic joints); ``inf`` where the URDF gives none. Read-only.
     position_limits : ndarray (n, 2)
-        Lower and upper joint limits, rad (m).
+        Lower and upper joint limits, rad (m). Read-only.
     velocity_limits : ndarray (n,)
-        rad/s (m/s); ``inf`` where the URDF gives none.
+        rad/s (m/s); ``inf`` where the URDF gives none. Read-only.
     """
 
-    def __init__(self, model: pin.Model, frame: str, task: str, name: str = "robot"):
+    def __init__(self, model: pin.Model, frame: str, task: str, name: str = "robot",
+                 torque_limits=None, velocity_limits=None):
         if task not in TASK_ROWS:
             raise ModelError(f"task must be 'xy' or 'xyz', got {task!r}")
         self.model = model
-        self.data = model.createData()
+        self._local = threading.local()
+        self._memo: dict = {}
+        self._memo_lock = threading.RLock()
         self.name = name
         self.frame = frame
         self.frame_id = int(model.getFrameId(frame))
@@ -91,17 +93,13 @@ class Robot:
         self.m = len(self.rows)
         self.kinds = [k for k, _ in joint_kinds(model)]
         self.joint_names = [str(model.names[j]) for j in range(1, model.njoints)]
-
-        def limit(values: np.ndarray) -> np.ndarray:
-            values = np.asarray(values, dtype=float).copy()
-            values[~(values > 0)] = np.inf
-            return values
-
-        self.torque_limits = limit(model.effortLimit)
-        self.velocity_limits = limit(model.velocityLimit)
-        lo = np.asarray(model.lowerPositionLimit, dtype=float)
-        hi = np.asarray(model.upperPositionLimit, dtype=float)
-        self.position_limits = np.column_stack([lo, hi])
+        tau = model.effortLimit if torque_limits is None else torque_limits
+        vel = model.velocityLimit if velocity_limits is None else velocity_limits
+        self.torque_limits = _readonly(_positive_or_inf(tau))
+        self.velocity_limits = _readonly(_positive_or_inf(vel))
+        if self.torque_limits.shape != (self.n,) or self.velocity_limits.shape != (self.n,):
+            raise ModelError(f"robot '{name}': limits need {self.n} values, one per joint")
+        self.position_limits = _readonly(np.column_stack([model.lowerPositionLimit, model.upperPositionLimit]))
         if self.m > self.n:
             raise ModelError(f"robot '{name}' has {self.n} joints, fewer than the task dimension {self.m}")
         self._check_inertia()
@@ -120,29 +118,32 @@ class Robot:
         task : {"xy", "xyz"}, optional
             Defaults to ``"xy"`` when every joint axis is parallel to world z, else ``"xyz"``.
         """
-        path = Path(path)
-        if not path.is_file():
-            raise ModelError(f"URDF file not found: {path}")
-        text = _urdf_text_without_continuous(path)
-        try:
-            model = pin.buildModelFromXML(text)
-        except Exception as exc:  # Pinocchio raises bare RuntimeErrors on bad URDFs.
-            raise ModelError(f"Pinocchio cannot load URDF '{path}': {str(exc).splitlines()[0]}") from None
-        return cls.from_model(model, frame=frame, task=task, name=model.name or path.stem)
+        model = load_urdf_model(Path(path))
+        return cls.from_model(model, frame=frame, task=task, name=model.name)
 
     @classmethod
     def from_model(cls, model: pin.Model, frame: str | None = None, task: str | None = None,
                    name: str | None = None) -> "Robot":
         """Wrap a ``pin.Model``; joints that do not move ``frame`` are locked at neutral."""
         if frame is None:
-            frame = _default_tip(model)
+            frame = default_tip(model)
         if not model.existFrame(frame):
             names = [f.name for f in model.frames][1:]
             raise ModelError(f"frame '{frame}' not in the model (frames: {', '.join(names)})")
-        model = _reduce_to_chain(model, frame)
+        model = reduce_to_chain(model, frame)
         if task is None:
-            task = "xy" if _all_axes_parallel_to_z(model) else "xyz"
+            task = "xy" if all_axes_parallel_to_z(model) else "xyz"
         return cls(model, frame, task, name=name or model.name or "robot")
+
+    def with_limits(self, torque=None, velocity=None) -> "Robot":
+        """A new robot with other torque (N m) and/or velocity (rad/s) limits, (n,) each.
+
+        Robots are immutable: overriding a limit makes a new robot with its own fingerprint, so
+        nothing built for this one (a cached program, a compiled function) is reused by mistake.
+        """
+        return Robot(self.model, self.frame, self.task, self.name,
+                     torque_limits=self.torque_limits if torque is None else torque,
+                     velocity_limits=self.velocity_limits if velocity is None else velocity)
 
     def _check_inertia(self) -> None:
         q = self.mid_configuration()
@@ -156,16 +157,63 @@ class Robot:
                 "inertia (check the <inertial> elements of the links after it)"
             )
 
+    @property
+    def data(self) -> pin.Data:
+        """Pinocchio's scratch space for the calling thread (created on first use)."""
+        data = getattr(self._local, "data", None)
+        if data is None:
+            data = self._local.data = self.model.createData()
+        return data
+
+    @cached_property
+    def fingerprint(self) -> str:
+        """Digest of what defines the robot's numbers (kinematics, inertias, limits, tool, task)."""
+        model = self.model
+        joints = []
+        for j in range(1, model.njoints):
+            M, Y = model.jointPlacements[j], model.inertias[j]
+            joints.append([model.joints[j].shortname(), int(model.parents[j]), M.homogeneous,
+                           float(Y.mass), Y.lever, Y.inertia])
+        frame = model.frames[self.frame_id]
+        return content_key("robot", joints, model.gravity.linear, int(frame.parentJoint),
+                           frame.placement.homogeneous, self.rows, self.torque_limits,
+                           self.velocity_limits, self.position_limits, joint_kinds(model))
+
     def mid_configuration(self) -> np.ndarray:
         """Midpoint of the (finite) joint limits, zero where a limit is infinite, rad (n,)."""
         lo, hi = self.position_limits.T
         mid = 0.5 * (lo + hi)
         return np.where(np.isfinite(mid), mid, 0.0)
 
-    @cached_property
+    def sampling_range(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper bounds (n,) for drawing random postures, rad (m).
+
+        The joint limits, with an infinite limit replaced by one turn (revolute) or 1 m
+        (prismatic) around zero.
+        """
+        lo, hi = self.position_limits.T
+        free = np.where(np.array(self.kinds) == "R", _FREE_REVOLUTE, _FREE_PRISMATIC)
+        return np.where(np.isfinite(lo), lo, -free), np.where(np.isfinite(hi), hi, free)
+
+    def cached(self, key, build):
+        """``build()`` once per ``key`` for this robot, then the stored value (thread-safe).
+
+        For things derived from the robot alone (mapped CasADi functions, symbolic measures):
+        the robot is immutable, so they never go stale, and they live and die with it.
+        """
+        with self._memo_lock:
+            if key not in self._memo:
+                self._memo[key] = build()
+            return self._memo[key]
+
+    def mapped(self, name: str, size: int):
+        """The CasADi mirror's function ``name`` mapped over ``size`` inputs (built once)."""
+        return self.cached(("mapped", name, int(size)), lambda: getattr(self.symbolic, name).map(int(size)))
+
+    @property
     def symbolic(self) -> SymbolicRobot:
-        """The CasADi mirror (built on first access, then cached)."""
-        return build_symbolic(self.model, self.frame_id, self.rows)
+        """The CasADi mirror (built on first access, then kept with this immutable robot)."""
+        return self.cached("symbolic", lambda: build_symbolic(self.model, self.frame_id, self.rows))
 
     def __repr__(self) -> str:
         return f"Robot({self.name!r}, n={self.n}, task={self.task!r}, frame={self.frame!r})"
@@ -179,17 +227,25 @@ class Robot:
 
     def position(self, q) -> np.ndarray:
         """Tool position in the task coordinates, m, shape (m,)."""
-        q = self._q(q)
-        pin.forwardKinematics(self.model, self.data, q)
-        pin.updateFramePlacement(self.model, self.data, self.frame_id)
-        return self.data.oMf[self.frame_id].translation[self.rows].copy()
+        q, data = self._q(q), self.data
+        pin.forwardKinematics(self.model, data, q)
+        pin.updateFramePlacement(self.model, data, self.frame_id)
+        return data.oMf[self.frame_id].translation[self.rows].copy()
 
     def jacobian(self, q) -> np.ndarray:
         """Tool position Jacobian ``dp/dq``, shape (m, n)."""
-        q = self._q(q)
-        J = pin.computeFrameJacobian(self.model, self.data, q, self.frame_id,
+        J = pin.computeFrameJacobian(self.model, self.data, self._q(q), self.frame_id,
                                      pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
         return J[self.rows, :].copy()
+
+    def jacobian_derivative(self, q, qd) -> np.ndarray:
+        """Time derivative ``dJ/dt`` of the tool position Jacobian at ``(q, qd)``, shape (m, n)."""
+        data = self.data
+        pin.computeJointJacobiansTimeVariation(self.model, data, self._q(q), self._q(qd))
+        pin.updateFramePlacement(self.model, data, self.frame_id)
+        dJ = pin.getFrameJacobianTimeVariation(self.model, data, self.frame_id,
+                                               pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        return dJ[self.rows, :].copy()
 
     def mass_matrix(self, q) -> np.ndarray:
         """Joint-space inertia matrix ``M(q)``, shape (n, n)."""
@@ -212,56 +268,3 @@ class Robot:
     def forward_dynamics(self, q, v, tau) -> np.ndarray:
         """Joint accelerations for torques ``tau``, shape (n,)."""
         return pin.aba(self.model, self.data, self._q(q), self._q(v), self._q(tau)).copy()
-
-
-def _default_tip(model: pin.Model) -> str:
-    """The unique leaf frame of the model's frame tree (or one named like a tool)."""
-    parents = {int(f.parentFrame) for f in model.frames}
-    leaves = [f.name for i, f in enumerate(model.frames) if i > 0 and i not in parents
-              and f.type in (pin.FrameType.BODY, pin.FrameType.FIXED_JOINT, pin.FrameType.OP_FRAME)]
-    # A body frame and the fixed joint that creates it are both leaves only when the joint is
-    # the last element: keep the deepest joint's frames.
-    if not leaves:
-        raise ModelError("the model has no frames to use as a tool; pass frame=")
-    depth = {}
-    for f in model.frames:
-        j, d = int(f.parentJoint), 0
-        while j > 0:
-            j, d = int(model.parents[j]), d + 1
-        depth[f.name] = d
-    deepest = max(depth[name] for name in leaves)
-    tips = [name for name in leaves if depth[name] == deepest]
-    if len(tips) == 1:
-        return tips[0]
-    for hint in _TIP_NAME_HINTS:
-        if hint in tips:
-            return hint
-    chains = {int(model.frames[model.getFrameId(t)].parentJoint) for t in tips}
-    if len(chains) == 1:
-        return tips[-1]
-    raise ModelError(f"the model has several chain tips ({', '.join(tips)}); pass frame=")
-
-
-def _reduce_to_chain(model: pin.Model, frame: str) -> pin.Model:
-    j = int(model.frames[model.getFrameId(frame)].parentJoint)
-    keep = set()
-    while j > 0:
-        keep.add(j)
-        j = int(model.parents[j])
-    lock = [jid for jid in range(1, model.njoints) if jid not in keep]
-    if not lock:
-        return model
-    return pin.buildReducedModel(model, lock, pin.neutral(model))
-
-
-def _all_axes_parallel_to_z(model: pin.Model) -> bool:
-    data = model.createData()
-    q0 = pin.neutral(model)
-    pin.forwardKinematics(model, data, q0)
-    for jid, (kind, axis) in enumerate(joint_kinds(model), start=1):
-        if kind != "R":
-            return False
-        world_axis = data.oMi[jid].rotation @ axis
-        if np.linalg.norm(np.cross(world_axis, [0.0, 0.0, 1.0])) > 1e-9:
-            return False
-    return True

@@ -18,7 +18,7 @@ from dynshape.output.files import save_figure, write_json_atomic
 if TYPE_CHECKING:
     from dynshape.planners.result import PlanResult
     from dynshape.task.problem import Problem
-    from dynshape.evaluate.simulate import SimulationResult
+    from dynshape.evaluate.monte_carlo import SimulationResult
 
 __all__ = ["solve_report", "compare_report", "result_record", "summary_lines", "FIGURES", "COMPARE_FIGURES"]
 
@@ -59,7 +59,7 @@ def solve_report(problem: Problem, result: PlanResult, simulation: SimulationRes
     list of pathlib.Path
         The files written, ``result.json`` first.
     """
-    from dynshape.output.plot import plan as plot  # matplotlib only when figures are drawn
+    from dynshape.output import plot  # matplotlib only when figures are drawn
 
     out = Path(out_dir)
     written = [write_json_atomic(out / "result.json", result_record(problem, result, simulation, meta))]
@@ -127,7 +127,7 @@ def compare_report(comparison, out_dir: str | os.PathLike, figures: bool = True)
     """
     from matplotlib.figure import Figure
 
-    from dynshape.output.plot import plan as plot
+    from dynshape.output import plot
 
     out = Path(out_dir)
     data = {"dynshape_version": __version__, **comparison.to_dict()}

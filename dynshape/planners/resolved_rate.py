@@ -22,7 +22,7 @@ program without the measure:
   on that grid; it starts and ends at rest because ``v_des`` and ``a_des`` vanish there.
 
 The knots at the path points carry the deviation angle and condition number of
-:func:`dynshape.measure.sensitivity` for information only.
+:func:`dynshape.measure.numeric` for information only.
 """
 
 from __future__ import annotations
@@ -33,21 +33,17 @@ import time
 import numpy as np
 
 from dynshape.errors import ProblemError
-from dynshape.model.ik import (check_reachable, closest_ik, jacobian_derivative, limit_violation,
-                          unreachable_message)
-from dynshape.task.problem import Problem
+from dynshape.measure.numeric import sensitivity
+from dynshape.model.ik import closest_ik, pseudo_inverse_rates, solve_ik
+from dynshape.model.limits import limit_violation, motion_violations
+from dynshape.model.reach import check_reachable, unreachable_message
 from dynshape.model.robot import Robot
-from dynshape.measure.sensitivity import sensitivity
+from dynshape.planners.result import Knot, PlanResult, Status
+from dynshape.task.options import check_options, default_options
+from dynshape.task.problem import Problem
 from dynshape.trajectory import Trajectory
-from dynshape.planners.result import Knot, PlanResult
-from dynshape.planners.randomized import check_limits
 
-__all__ = ["plan_quintic", "DEFAULT_OPTIONS"]
-
-DEFAULT_OPTIONS: dict = {
-    "q0_deg": None,  # neutral reference posture for the start IK, deg (None: mid configuration)
-    "dt": 0.002,     # resolved-rate grid step, s
-}
+__all__ = ["plan_resolved_rate"]
 
 _PATH_TOL = 1e-6        # m: largest allowed distance of the tool from the path on the 1 ms grid
 _NEWTON_TOL = 1e-12     # m: Newton correction tolerance at the grid points
@@ -55,13 +51,9 @@ _SINGULAR_SIGMA = 1e-6  # m/rad: smallest singular value of J accepted along the
 
 
 def _resolve_options(robot: Robot, options: dict) -> dict:
-    for key in options:
-        if key not in DEFAULT_OPTIONS:
-            raise ProblemError(f"unknown option 'planner.quintic.{key}' (allowed: {', '.join(DEFAULT_OPTIONS)})")
-    opts = {**DEFAULT_OPTIONS, **{k: v for k, v in options.items() if v is not None}}
+    opts = {**default_options("quintic"), **{k: v for k, v in check_options("quintic", options).items()
+                                             if v is not None}}
     dt = opts["dt"]
-    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not (math.isfinite(dt) and 0 < dt <= 0.05):
-        raise ProblemError(f"planner.quintic.dt must be a number of seconds in (0, 0.05], got {dt!r}")
     q0 = opts["q0_deg"]
     if q0 is None:
         q_ref = robot.mid_configuration()
@@ -73,15 +65,7 @@ def _resolve_options(robot: Robot, options: dict) -> dict:
     return {"dt": float(dt), "q_ref": q_ref}
 
 
-def _rates(robot: Robot, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """``(J^+ v, J^+, sigma_min(J))`` at ``q``."""
-    J = robot.jacobian(q)
-    U, s, Vt = np.linalg.svd(J, full_matrices=False)
-    Jp = (Vt.T / s) @ U.T
-    return Jp @ v, Jp, float(s[-1])
-
-
-def plan_quintic(problem: Problem, seed: int = 0, **options) -> PlanResult:
+def plan_resolved_rate(problem: Problem, seed: int = 0, **options) -> PlanResult:
     """The comparison trajectory: min-norm resolved-rate IK along the path (module docstring).
 
     Parameters
@@ -105,15 +89,17 @@ def plan_quintic(problem: Problem, seed: int = 0, **options) -> PlanResult:
     law = problem.time_law
     path = problem.path
     points = path.points
+    record = dict(planner="quintic", claims_path=True)
     info: dict = {"options": {"dt": opts["dt"], "q0_deg": np.rad2deg(opts["q_ref"]).tolist()}}
 
     bad = check_reachable(robot, points, seed=int(seed))
     if bad:
-        return PlanResult("quintic", False, unreachable_message(robot, points, bad),
+        return PlanResult(**record, code=Status.UNREACHABLE, status=unreachable_message(robot, points, bad),
                           solve_time_s=time.perf_counter() - t_start, info=info)
     start = closest_ik(robot, points[0], opts["q_ref"], tol=_NEWTON_TOL, seed=int(seed))
     if not start.success:
-        return PlanResult("quintic", False, f"no start posture reaches path point 0: {start.message}",
+        return PlanResult(**record, code=Status.UNREACHABLE,
+                          status=f"no start posture reaches path point 0: {start.message}",
                           solve_time_s=time.perf_counter() - t_start, info=info)
 
     T = problem.duration
@@ -130,29 +116,25 @@ def plan_quintic(problem: Problem, seed: int = 0, **options) -> PlanResult:
     QDD = np.empty_like(Q)
     q = start.q.copy()
     corrections = 0
-    failure = ""
+    failure, failure_code = "", Status.LIMIT_VIOLATED
     for k in range(steps + 1):
         if k > 0:
             # RK4 on qd = J^+(q) v(t), then Newton back onto the path point p_des(t_k).
-            k1 = _rates(robot, q, V[k - 1])[0]
-            k2 = _rates(robot, q + 0.5 * h * k1, V_half[k - 1])[0]
-            k3 = _rates(robot, q + 0.5 * h * k2, V_half[k - 1])[0]
-            k4 = _rates(robot, q + h * k3, V[k])[0]
+            k1 = pseudo_inverse_rates(robot, q, V[k - 1])[0]
+            k2 = pseudo_inverse_rates(robot, q + 0.5 * h * k1, V_half[k - 1])[0]
+            k3 = pseudo_inverse_rates(robot, q + 0.5 * h * k2, V_half[k - 1])[0]
+            k4 = pseudo_inverse_rates(robot, q + h * k3, V[k])[0]
             q = q + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        for _ in range(20):
-            e = P[k] - robot.position(q)
-            if math.sqrt(float(e @ e)) <= _NEWTON_TOL:
-                break
-            corrections += 1
-            q = q + _rates(robot, q, e)[0]
-        qd, Jp, smin = _rates(robot, q, V[k])
+        # Minimum-norm Newton steps back onto the path point (undamped: J has full rank here).
+        ik = solve_ik(robot, P[k], q, tol=_NEWTON_TOL, max_iter=20, limits=False, damping=0.0)
+        q, corrections = ik.q, corrections + ik.iterations
+        qd, qdd, Jp, smin = pseudo_inverse_rates(robot, q, V[k], A[k])
         if smin < _SINGULAR_SIGMA:
             failure = f"the arm reaches a singular posture at t = {t[k]:.3f} s (sigma_min(J) = {smin:.2g})"
+            failure_code = Status.INFEASIBLE
             break
-        J = robot.jacobian(q)
-        dJ = jacobian_derivative(robot, q, qd)
-        qdd = Jp @ (A[k] - dJ @ qd)
         if robot.m < n:
+            J, dJ = robot.jacobian(q), robot.jacobian_derivative(q, qd)
             qdd += (np.eye(n) - Jp @ J) @ (dJ.T @ np.linalg.solve(J @ J.T, V[k]))
         Q[k], QD[k], QDD[k] = q, qd, qdd
         msg = limit_violation(robot, q)
@@ -163,7 +145,8 @@ def plan_quintic(problem: Problem, seed: int = 0, **options) -> PlanResult:
     info["start_q_deg"] = np.rad2deg(start.q).tolist()
     iterations = {"grid_steps": steps, "newton_corrections": corrections}
     if failure:
-        return PlanResult("quintic", False, failure, solve_time_s=time.perf_counter() - t_start,
+        return PlanResult(**record, code=failure_code, status=failure,
+                          solve_time_s=time.perf_counter() - t_start,
                           iterations=iterations, info=info)
     # v_des and a_des vanish at the ends; pin the rounding to exact rest.
     QD[0] = QD[-1] = 0.0
@@ -187,8 +170,8 @@ def plan_quintic(problem: Problem, seed: int = 0, **options) -> PlanResult:
     if dist.max() > _PATH_TOL:
         k = int(np.argmax(dist))
         parts.append(f"tool leaves the path by {dist[k]:.3g} m at t = {traj.t[k]:.3f} s")
-    parts.extend(check_limits(robot, traj))
-    success = not parts
-    status = (f"tool on the path (within {dist.max():.2g} m); limits respected" if success else "; ".join(parts))
-    return PlanResult("quintic", success, status, knots=knots, trajectory=traj,
+    parts.extend(motion_violations(robot, traj.t, traj.q, traj.qd, traj.tau))
+    code = Status.LIMIT_VIOLATED if parts else Status.SOLVED
+    status = "; ".join(parts) or f"tool on the path (within {dist.max():.2g} m); limits respected"
+    return PlanResult(**record, code=code, status=status, knots=knots, trajectory=traj,
                       solve_time_s=time.perf_counter() - t_start, iterations=iterations, info=info)

@@ -1,15 +1,40 @@
-"""Planner results: one record per path point and the whole motion."""
+"""Planner results: a return code with a message, one record per path point, the whole motion.
+
+As toppra's return codes do, :class:`Status` says *what kind* of outcome a plan is, and the message
+(``PlanResult.status``) says what happened in words, naming the path point, constraint or joint.
+Planning failures are results, never exceptions and never ``None``.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import Enum
 from typing import Any
 
 import numpy as np
 
-from dynshape.trajectory import Trajectory
+from dynshape.trajectory import Samples, Trajectory
 
-__all__ = ["Knot", "PlanResult"]
+__all__ = ["Status", "Knot", "PlanResult"]
+
+
+class Status(str, Enum):
+    """The kind of outcome of a plan."""
+
+    SOLVED = "solved"
+    """The planner met its criteria (and the post-check passed, when one ran)."""
+    NOT_CONVERGED = "not converged"
+    """A search or solver ran out of iterations before meeting its criterion."""
+    INFEASIBLE = "infeasible"
+    """The constraints cannot all be met; the message names the binding one."""
+    UNREACHABLE = "unreachable"
+    """A path point is out of reach: no motion at all."""
+    LIMIT_VIOLATED = "limit violated"
+    """A motion was produced but it breaks a torque, velocity or position limit."""
+    CHECK_FAILED = "check failed"
+    """The planner claimed success but the independent post-check failed."""
+    NUMERICAL_FAILURE = "numerical failure"
+    """A NaN or infinite number: a numerical failure, not a binding limit."""
 
 
 @dataclass
@@ -62,8 +87,8 @@ class PlanResult:
     Attributes
     ----------
     planner : str
-    success : bool
-        True only when the planner met its criteria (and, for the NLP, passed the post-check).
+    code : Status
+        The kind of outcome; ``success`` is ``code is Status.SOLVED``.
     status : str
         One line: what happened, naming the path points / constraint / joint that failed.
     knots : list of Knot
@@ -74,24 +99,59 @@ class PlanResult:
         Wall time of the solve (for the NLP: excluding building the program), s.
     build_time_s : float
         Wall time spent building the program (0 for planners that build nothing), s.
+    claims_path : bool
+        The planner promises the tool stays on the path between the path points (the
+        post-check then holds it to that).
+    alignment : str
+        ``"constraint"`` when the plan promises ``u_max`` exactly along the path at the path
+        points, ``"penalty"`` when it trades it, ``""`` when it does not say.
+    objective : float
+        The planner's own objective value at the result (NaN when it has none).
+    solver_iterations : int
+        Iterations of the numerical solver (Ipopt), summed over starts (0 if none).
+    starts : int
+        Initial guesses tried (NLP) or independent searches run.
+    search_history : ndarray (S, n) or None
+        Postures visited by the planner's initial search, rad (the randomized planner's phase 1,
+        paper Fig. 6a).
     iterations : dict
-        Planner-specific counts (phase trials, posture evaluations, Ipopt iterations...).
+        Planner-specific counts (phase trials, posture evaluations...), reported as they are.
     check : Any
-        The post-check report (NLP results), or None.
+        The post-check report, or None.
     info : dict
-        Further planner-specific figures (settings used, objective values...).
+        Further planner-specific figures for the report (settings used...); nothing outside
+        the planner reads them.
     """
 
     planner: str
-    success: bool
+    code: Status
     status: str
     knots: list[Knot] = field(default_factory=list)
     trajectory: Trajectory | None = None
     solve_time_s: float = 0.0
     build_time_s: float = 0.0
+    claims_path: bool = False
+    alignment: str = ""
+    objective: float = float("nan")
+    solver_iterations: int = 0
+    starts: int = 0
+    search_history: np.ndarray | None = None
     iterations: dict = field(default_factory=dict)
     check: Any = None
     info: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.code = Status(self.code)
+
+    @property
+    def success(self) -> bool:
+        """Whether the plan met every criterion (``code is Status.SOLVED``)."""
+        return self.code is Status.SOLVED
+
+    def fail(self, code: Status, message: str) -> None:
+        """Mark the plan as failed (e.g. by the post-check) with a new code and message."""
+        self.code = Status(code)
+        self.status = message
 
     @property
     def max_deviation_deg(self) -> float:
@@ -108,32 +168,41 @@ class PlanResult:
         """Postures at the path points, rad (K, n)."""
         return np.array([k.q for k in self.knots])
 
+    def sample(self, t) -> Samples:
+        """The motion at times ``t`` (T,), s: q, qd, qdd, tau (Pinocchio RNEA) and tool position.
+
+        Raises
+        ------
+        ValueError
+            When the plan has no trajectory (see ``status``).
+        """
+        if self.trajectory is None:
+            raise ValueError(f"plan '{self.planner}' has no trajectory to sample ({self.status})")
+        return self.trajectory.sample(t)
+
     def to_dict(self, trajectory_dt: float | None = 0.01) -> dict:
-        """The result as JSON-ready data (trajectory sampled every ``trajectory_dt`` s)."""
+        """The result as plain data (trajectory sampled every ``trajectory_dt`` s).
+
+        Numpy arrays are left as they are: :func:`dynshape.output.files.to_jsonable` turns any
+        nesting of them into JSON.
+        """
         check = self.check.to_dict() if hasattr(self.check, "to_dict") else self.check
         return {
             "planner": self.planner,
-            "success": bool(self.success),
+            "success": self.success,
+            "code": self.code.value,
             "status": self.status,
             "solve_time_s": self.solve_time_s,
             "build_time_s": self.build_time_s,
             "max_deviation_deg": self.max_deviation_deg,
             "min_condition_number": self.min_condition_number,
-            "iterations": _jsonable(self.iterations),
+            "alignment": self.alignment,
+            "objective": self.objective,
+            "solver_iterations": self.solver_iterations,
+            "starts": self.starts,
+            "iterations": self.iterations,
             "knots": [k.to_dict() for k in self.knots],
-            "check": _jsonable(check),
-            "info": _jsonable(self.info),
+            "check": check,
+            "info": self.info,
             "trajectory": None if self.trajectory is None else self.trajectory.to_dict(trajectory_dt),
         }
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, (np.floating, np.integer, np.bool_)):
-        return x.item()
-    return x

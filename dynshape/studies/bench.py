@@ -12,13 +12,14 @@ import time
 
 import numpy as np
 
-from dynshape.planners import plan as plan_raw
-from dynshape.planners.nlp.planner import DEFAULT_STARTS, NLPPlanner
-from dynshape.task.problem import Problem
+from dynshape.measure.symbolic import symbolic_measure
 from dynshape.model.robot import Robot
-from dynshape.measure.sensitivity import symbolic_measure
+from dynshape.planners import plan as plan_raw
+from dynshape.planners.nlp import DEFAULT_STARTS, NLPPlanner
+from dynshape.task.options import NLP_STRUCTURE, NLP_WEIGHTS
+from dynshape.task.problem import Problem
 
-__all__ = ["bench_knots", "bench_symbolic", "loglog_slope", "format_table"]
+__all__ = ["bench_knots", "bench_symbolic", "loglog_slope"]
 
 
 def loglog_slope(x, y) -> float:
@@ -35,8 +36,8 @@ def bench_knots(problem: Problem, knots=(40, 80, 160, 320), repeats: int = 3, se
     multi-start initial guesses (solve time, Ipopt plus the initial guesses).
     """
     opts = {**problem.options("nlp"), **(nlp_options or {})}
-    structure = {k: opts[k] for k in ("objective", "alignment", "midpoints", "torque_margin") if k in opts}
-    weights = {k: opts[k] for k in ("w_dev", "w_cond", "w_smooth", "w_across") if k in opts}
+    structure = {k: opts[k] for k in NLP_STRUCTURE if k in opts and k != "knots"}
+    weights = {k: opts[k] for k in NLP_WEIGHTS if k in opts}
     starts = int(opts.get("starts", DEFAULT_STARTS))
     rows = []
     for K in knots:
@@ -47,7 +48,7 @@ def bench_knots(problem: Problem, knots=(40, 80, 160, 320), repeats: int = 3, se
             builds.append(time.perf_counter() - t0)
             res = nlp.solve(seed=seed, starts=starts, **weights)
             solves.append(res.solve_time_s)
-            iters.append(res.iterations.get("ipopt", 0))
+            iters.append(res.solver_iterations)
             ok.append(res.success)
         rows.append({"knots": int(K), "build_time_s": statistics.median(builds),
                      "solve_time_s": statistics.median(solves), "ipopt_iterations": int(np.median(iters)),
@@ -116,13 +117,3 @@ def bench_symbolic(robots: dict[str, Robot], evaluations: int = 2000, seed: int 
         row["gram_call_us"] = 1e6 * (time.perf_counter() - t0) / evaluations
         out[name] = row
     return out
-
-
-def format_table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
-    """Plain-text table: ``columns`` are (key, header, format)."""
-    cells = [[fmt.format(r[key]) if r.get(key) is not None else "-" for key, _, fmt in columns] for r in rows]
-    heads = [h for _, h, _ in columns]
-    widths = [max(len(h), *(len(c[i]) for c in cells)) for i, h in enumerate(heads)]
-    lines = ["  ".join(h.rjust(w) for h, w in zip(heads, widths)), "  ".join("-" * w for w in widths)]
-    lines += ["  ".join(c.rjust(w) for c, w in zip(row, widths)) for row in cells]
-    return "\n".join(lines)

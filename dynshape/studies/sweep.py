@@ -34,13 +34,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dynshape.evaluate.check import plan, post_check
 from dynshape.errors import DynshapeError, ProblemError
+from dynshape.evaluate import SimulationResult, attach_check, plan, simulate
+from dynshape.measure.numeric import normal_basis
+from dynshape.planners.nlp import DEFAULT_WEIGHTS, get_planner
 from dynshape.planners.result import PlanResult
-from dynshape.planners.nlp.planner import DEFAULT_WEIGHTS, get_planner
+from dynshape.studies.pareto import DEFAULT_FRONT_KEYS, SENSE, as_float, pareto_front, records_table
+from dynshape.task.options import NLP_STRUCTURE, NLP_WEIGHTS, PLANNER_OPTIONS
 from dynshape.task.problem import Problem
-from dynshape.measure.sensitivity import normal_basis
-from dynshape.evaluate.simulate import SimulationResult, simulate
 from dynshape.trajectory import Trajectory
 
 __all__ = [
@@ -48,35 +49,11 @@ __all__ = [
     "SENSE", "DEFAULT_FRONT_KEYS", "WEIGHTS", "WARM_MODES",
 ]
 
-WEIGHTS = tuple(DEFAULT_WEIGHTS)
+WEIGHTS = NLP_WEIGHTS
 WARM_MODES = ("previous", "anchor", "cold")
-#: Structural options of the NLP (a change rebuilds the program); see :class:`NLPPlanner`.
-STRUCTURE_OPTIONS = ("knots", "alignment", "midpoints", "torque_margin", "max_iter", "tol", "verbose")
-_OBJECTIVES = ("paper", "across")
-
-#: Whether a smaller ("min") or larger ("max") value of a record's figure is better.
-SENSE = {
-    "max_deviation_deg": "min",
-    "min_condition_number": "max",
-    "across_rms_m": "min",
-    "across_max_m": "min",
-    "along_rms_m": "min",
-    "across_gain": "min",
-    "nominal_path_error_m": "min",
-    "max_torque_ratio": "min",
-    "solve_time_s": "min",
-    "cost": "min",
-}
-DEFAULT_FRONT_KEYS = ("max_deviation_deg", "min_condition_number", "across_rms_m")
-
-_TABLE_COLUMNS = ("label", "value", "success", "max_deviation_deg", "min_condition_number",
-                  "across_gain", "across_rms_m", "across_max_m", "solve_time_s", "ipopt_iterations")
-_HEAD = {"label": "sweep", "value": "weight", "success": "ok", "max_deviation_deg": "max dev deg",
-         "min_condition_number": "min cond", "across_gain": "across gain", "across_rms_m": "across rms mm",
-         "across_max_m": "across max mm", "along_rms_m": "along rms mm", "solve_time_s": "solve s",
-         "ipopt_iterations": "iter", "nominal_path_error_m": "path err mm",
-         "max_torque_ratio": "torque ratio", "cost": "cost", "index": "#"}
-
+#: Structural options of the NLP (a change rebuilds the program), except the objective (an argument).
+STRUCTURE_OPTIONS = tuple(k for k in NLP_STRUCTURE if k != "objective")
+_OBJECTIVES = PLANNER_OPTIONS["nlp"]["objective"].choices
 
 # --- inputs ---------------------------------------------------------------------------------------
 
@@ -126,7 +103,7 @@ def across_gain(problem: Problem, trajectory: Trajectory, samples: int = 121) ->
     to one disturbance sample, ``|| Nb(t)^T J M^-1 S^(1/2) ||_F`` (``Nb`` the path normals at the
     prescribed path position, ``S`` the disturbance variance, N^2 m^2, ``J`` and ``M`` from
     Pinocchio at ``q(t)``); the RMS over ``t``. Its square is what the NLP's ``"across"``
-    objective averages (the leading, short-horizon term of the error covariance; facts.md), so
+    objective averages (the leading, short-horizon term of the error covariance), so
     this is the linearized prediction to hold against the Monte Carlo across-path RMS.
     """
     robot = problem.robot
@@ -161,9 +138,9 @@ def _record(problem: Problem, result: PlanResult, sim: SimulationResult | None, 
         "across_rms_m": nan if sim is None else sim.across_rms_m,
         "across_max_m": nan if sim is None else sim.across_max_m,
         "along_rms_m": nan if sim is None else sim.along_rms_m,
-        "cost": result.info.get("cost", nan),
-        "ipopt_iterations": int(result.iterations.get("ipopt", 0)),
-        "starts": int(result.iterations.get("starts", 0)),
+        "cost": result.objective,
+        "ipopt_iterations": result.solver_iterations,
+        "starts": result.starts,
         **times,
     })
     return rec
@@ -219,7 +196,7 @@ class WeightSweep:
 
     def column(self, name: str) -> np.ndarray:
         """One figure over the sweep as a float array (V,) (NaN where missing)."""
-        return np.array([_as_float(r.get(name)) for r in self.records])
+        return np.array([as_float(r.get(name)) for r in self.records])
 
     @property
     def solve_time_s(self) -> float:
@@ -245,9 +222,9 @@ class WeightSweep:
         idx = range(len(self.results)) if values is None else [self.nearest(v) for v in values]
         return {f"{self.label or self.key} = {self.values[i]:.3g}": self.results[i] for i in idx}
 
-    def table(self, columns: Sequence[str] = _TABLE_COLUMNS) -> str:
+    def table(self, columns: Sequence[str] | None = None) -> str:
         """A plain-text table of the records."""
-        return records_table(self.records, columns)
+        return records_table(self.records) if columns is None else records_table(self.records, columns)
 
     def to_dict(self) -> dict:
         """JSON-ready summary (numbers in SI units; NaN for figures not measured)."""
@@ -322,7 +299,7 @@ def weight_sweep(problem: Problem, w_dev=None, w_cond=None, w_smooth=None, w_acr
     file_opts = problem.options("nlp")
     objective = file_opts.get("objective", "paper") if objective is None else objective
     if objective not in _OBJECTIVES:
-        raise ProblemError(f"objective must be 'paper' or 'across', got {objective!r}")
+        raise ProblemError(f"objective must be one of {', '.join(map(repr, _OBJECTIVES))}, got {objective!r}")
     warm = ("anchor" if objective == "across" else "previous") if warm is None else warm
     if warm not in WARM_MODES:
         raise ProblemError(f"warm must be one of {', '.join(WARM_MODES)}, got {warm!r}")
@@ -377,11 +354,7 @@ def weight_sweep(problem: Problem, w_dev=None, w_cond=None, w_smooth=None, w_acr
             origin = "initial" if (warm == "previous" and start is initial) else warm
             result = nlp.solve(initial=start, seed=seed, **weights)
         t1 = time.perf_counter()
-        if result.trajectory is not None:
-            result.check = post_check(problem, result, baseline=False, seed=seed)
-            if result.success and not result.check.passed:
-                result.success = False
-                result.status = f"post-check failed: {result.check.summary}"
+        attach_check(problem, result)
         t2 = time.perf_counter()
         sim = None
         if run_simulation and result.success:
@@ -444,97 +417,3 @@ def resimulate(sweep: WeightSweep, problem: Problem, trials: int | None = None, 
     return out
 
 
-# --- Pareto front ---------------------------------------------------------------------------------
-
-def _as_float(v) -> float:
-    if v is None or isinstance(v, (bool, np.bool_)):
-        return float("nan") if v is None else float(v)
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        return float("nan")
-
-
-def _senses(keys: Sequence[str] | Mapping[str, str]) -> list[tuple[str, float]]:
-    items = keys.items() if isinstance(keys, Mapping) else ((k, SENSE.get(k)) for k in keys)
-    out = []
-    for k, sense in items:
-        if sense not in ("min", "max"):
-            raise DynshapeError(f"pareto_front: say whether '{k}' is to be minimized or maximized "
-                                f"(pass {{'{k}': 'min'}} or {{'{k}': 'max'}})")
-        out.append((k, 1.0 if sense == "min" else -1.0))
-    if not out:
-        raise DynshapeError("pareto_front needs at least one key")
-    return out
-
-
-def pareto_front(records: Sequence[Mapping], keys: Sequence[str] | Mapping[str, str] = DEFAULT_FRONT_KEYS,
-                 rtol: float = 0.0, include_failed: bool = False) -> list[int]:
-    """Indices of the non-dominated records, sorted by the first key (best first).
-
-    Parameters
-    ----------
-    records : sequence of dict
-        E.g. ``sweep.records`` or the records of several sweeps concatenated.
-    keys : sequence of str, or mapping name -> "min" / "max"
-        The figures to trade; names of :data:`SENSE` know their sense.
-    rtol : float
-        Relative tolerance: differences below ``rtol * |value|`` count as ties. Along a sweep the
-        figures often change in the fourth digit only; ``rtol = 0.01`` keeps the points that
-        trade at least 1 %.
-    include_failed : bool
-        Also consider records whose ``success`` is False (default: only successful ones).
-
-    Record ``a`` dominates ``b`` when, in every key, ``a`` is no worse than ``b`` by more than
-    the tolerance and, in at least one key, better by more than it. Records with a missing or
-    NaN value of a key are left out; records tied in every key are all kept.
-    """
-    if not (math.isfinite(rtol) and rtol >= 0):
-        raise DynshapeError(f"pareto_front: rtol must be a number >= 0, got {rtol!r}")
-    senses = _senses(keys)
-    rows, idx = [], []
-    for i, rec in enumerate(records):
-        if not include_failed and not rec.get("success", True):
-            continue
-        vals = [s * _as_float(rec.get(k)) for k, s in senses]
-        if all(math.isfinite(v) for v in vals):
-            rows.append(vals)
-            idx.append(i)
-    if not rows:
-        return []
-    F = np.array(rows)
-    keep = []
-    for a in range(len(F)):
-        tol = rtol * np.abs(F[a])
-        no_worse = np.all(F <= F[a] + tol, axis=1)
-        better = np.any(F < F[a] - tol, axis=1)
-        if not np.any(no_worse & better):
-            keep.append(a)
-    keep.sort(key=lambda a: tuple(F[a]))
-    return [idx[a] for a in keep]
-
-
-def records_table(records: Sequence[Mapping], columns: Sequence[str] = _TABLE_COLUMNS) -> str:
-    """A plain-text table of records; lengths in mm, NaN as ``-``."""
-    def cell(col: str, v) -> str:
-        if col in ("label", "status", "swept", "objective", "warm_start"):
-            return str(v)
-        if col == "success":
-            return "yes" if v else "NO"
-        x = _as_float(v)
-        if not math.isfinite(x):
-            return "-"
-        if col.endswith("_m"):
-            return f"{x * 1e3:.4g}"
-        if col in ("index", "ipopt_iterations", "starts"):
-            return str(int(x))
-        if col == "max_deviation_deg":
-            return f"{x:.3g}"
-        return f"{x:.4g}"
-
-    head = [_HEAD.get(c, c) for c in columns]
-    rows = [[cell(c, r.get(c)) for c in columns] for r in records]
-    widths = [max(len(h), *(len(r[j]) for r in rows)) if rows else len(h) for j, h in enumerate(head)]
-    lines = ["  ".join(h.rjust(w) for h, w in zip(head, widths)), "  ".join("-" * w for w in widths)]
-    lines += ["  ".join(v.rjust(w) for v, w in zip(r, widths)) for r in rows]
-    return "\n".join(lines)

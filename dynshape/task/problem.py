@@ -1,63 +1,26 @@
-"""Problems: a robot, a tool path, its timing and the disturbance, read from TOML files.
+"""Problems: a robot, a tool path, its timing and the disturbance.
 
-Example (``problems/paper_3r.toml``)::
-
-    name = "paper_3r"
-    [robot]
-    urdf = "robots/paper_3r.urdf"   # relative to the problem file, or absolute
-    frame = "tool"
-    task = "xy"
-    [path]
-    kind = "line"                   # or "polyline" (vertices = [[x, y], ...]) or "arc"
-    start = [0.15, 0.45]
-    end = [-0.15, 0.45]
-    points = 10
-    [timing]
-    duration = 1.2
-    [disturbance]
-    variance = 4.0
-    period = 0.001
-    trials = 50
-    [planner.randomized]            # options of dynshape.plan(..., planner="randomized")
-    [planner.nlp]                   # options of dynshape.plan(..., planner="nlp")
-
-Every error names the offending key (``path.start``) or file.
+A :class:`Problem` is immutable: a change (another duration, other limits) is a new problem
+(:meth:`Problem.with_changes`), and :attr:`Problem.fingerprint` digests its content for caches.
+Problem files are read by :mod:`dynshape.task.loader`.
 """
 
 from __future__ import annotations
 
-import os
-import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from functools import cached_property
 from pathlib import Path as FsPath
-from typing import Any
+from types import MappingProxyType
+from typing import Any, Mapping
 
 import numpy as np
 
-from dynshape.errors import DynshapeError, ProblemError
-from dynshape.task.path import Path, TimeLaw
+from dynshape.cache import content_key
 from dynshape.model.robot import Robot
+from dynshape.task.path import Path
+from dynshape.task.timelaw import TimeLaw
 
-__all__ = ["Problem", "Disturbance", "load_problem", "default_problem_path", "PLANNER_NAMES"]
-
-PLANNER_NAMES = ("randomized", "nlp", "quintic")
-
-_SCHEMA: dict[str, dict[str, tuple]] = {
-    "robot": {"urdf": (str,), "frame": (str,), "task": (str,), "torque_limits": (list,)},
-    "path": {"kind": (str,), "start": (list,), "end": (list,), "vertices": (list,),
-             "center": (list,), "sweep_deg": (int, float), "normal": (list,), "points": (int,)},
-    "timing": {"duration": (int, float)},
-    "disturbance": {"variance": (int, float, list), "period": (int, float), "trials": (int,)},
-}
-_TOP = {"name": (str,), "description": (str,), "robot": (dict,), "path": (dict,), "timing": (dict,),
-        "disturbance": (dict,), "planner": (dict,)}
-_PATH_KEYS = {"line": {"start", "end"}, "polyline": {"vertices"}, "arc": {"center", "start", "sweep_deg"}}
-_PATH_OPTIONAL = {"line": set(), "polyline": set(), "arc": {"normal"}}
-
-
-def default_problem_path() -> FsPath:
-    """The built-in default problem: the paper's tracking task, ``problems/paper_3r.toml``."""
-    return FsPath(__file__).resolve().parents[2] / "problems" / "paper_3r.toml"
+__all__ = ["Problem", "Disturbance"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -87,6 +50,12 @@ class Disturbance:
         return {"variance": self.variance.tolist(), "period": self.period, "trials": self.trials}
 
 
+
+
+def _frozen_options(planner: Mapping[str, Mapping[str, Any]]) -> Mapping[str, Mapping[str, Any]]:
+    return MappingProxyType({str(k): MappingProxyType(dict(v)) for k, v in planner.items()})
+
+
 @dataclass(frozen=True, eq=False)
 class Problem:
     """A planning problem.
@@ -98,11 +67,9 @@ class Problem:
     path : Path
     duration : float
         Motion time ``t_f``, s.
-    time_law : TimeLaw
-        Prescribed ``s(t)`` along the path.
     disturbance : Disturbance
-    planner : dict
-        Planner name -> option dict from ``[planner.NAME]``.
+    planner : mapping
+        Planner name -> options from ``[planner.NAME]`` (read-only).
     source : pathlib.Path or None
         The problem file.
     """
@@ -112,16 +79,26 @@ class Problem:
     path: Path
     duration: float
     disturbance: Disturbance
-    planner: dict = field(default_factory=dict)
+    planner: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     source: FsPath | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "planner", _frozen_options(self.planner))
 
     @property
     def time_law(self) -> TimeLaw:
+        """Prescribed ``s(t)`` along the path."""
         return TimeLaw(self.path, self.duration)
+
+    @cached_property
+    def _point_times(self) -> np.ndarray:
+        t = self.time_law.time_at(self.path.point_s())
+        t.flags.writeable = False
+        return t
 
     def point_times(self) -> np.ndarray:
         """Times at which the prescribed motion passes the path points, s (K,)."""
-        return self.time_law.time_at(self.path.point_s())
+        return self._point_times.copy()
 
     def options(self, planner: str) -> dict:
         """Options for ``planner`` from the problem file (a copy)."""
@@ -129,9 +106,18 @@ class Problem:
 
     def with_changes(self, **changes) -> "Problem":
         """A copy with some fields replaced (e.g. ``duration=0.3``)."""
-        from dataclasses import replace
-
         return replace(self, **changes)
+
+    @cached_property
+    def fingerprint(self) -> str:
+        """Digest of the problem's content: robot, path, duration, disturbance, planner options.
+
+        Options that are not plain data (a previous plan passed as ``initial``) are left out.
+        """
+        opts = {k: {o: v for o, v in d.items() if isinstance(v, (int, float, str, bool, list, tuple))}
+                for k, d in self.planner.items()}
+        return content_key("problem", self.robot.fingerprint, self.path.to_dict(), self.duration,
+                           self.disturbance.to_dict(), opts)
 
     def to_dict(self) -> dict:
         return {
@@ -144,150 +130,3 @@ class Problem:
             "duration_s": self.duration,
             "disturbance": self.disturbance.to_dict(),
         }
-
-
-def _check_type(key: str, value: Any, types: tuple) -> None:
-    if isinstance(value, bool) or not isinstance(value, types):
-        names = " or ".join("number" if t in (int, float) else {str: "string", list: "array",
-                                                                 dict: "table"}.get(t, t.__name__)
-                            for t in types)
-        raise ProblemError(f"{key} must be a {names}, got {type(value).__name__} {value!r}")
-
-
-def _vector(key: str, value: Any, m: int | None = None) -> np.ndarray:
-    _check_type(key, value, (list,))
-    if not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value):
-        raise ProblemError(f"{key} must be an array of numbers, got {value!r}")
-    v = np.asarray(value, dtype=float)
-    if m is not None and v.size != m:
-        raise ProblemError(f"{key} has {v.size} coordinates but the robot's task has {m}")
-    if not np.all(np.isfinite(v)):
-        raise ProblemError(f"{key} must be finite numbers, got {value!r}")
-    return v
-
-
-def load_problem(path: str | os.PathLike) -> Problem:
-    """Read a problem file (TOML).
-
-    Raises
-    ------
-    ProblemError
-        Naming the key or file when the file is missing, malformed or inconsistent.
-    """
-    path = FsPath(path)
-    if not path.is_file():
-        raise ProblemError(f"problem file not found: {path}")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ProblemError(f"problem file {path} is not valid TOML: {exc}") from None
-    except UnicodeDecodeError:
-        raise ProblemError(f"problem file {path} is not a text file") from None
-    return problem_from_dict(data, base_dir=path.parent, name=path.stem, source=path.resolve())
-
-
-def problem_from_dict(data: dict, base_dir: str | os.PathLike = ".", name: str = "problem",
-                      source: FsPath | None = None) -> Problem:
-    """Build a :class:`Problem` from parsed TOML data (see :func:`load_problem`)."""
-    base_dir = FsPath(base_dir)
-    for key, value in data.items():
-        if key not in _TOP:
-            raise ProblemError(f"unknown key '{key}' (allowed: {', '.join(_TOP)})")
-        _check_type(key, value, _TOP[key])
-    for section in ("robot", "path", "timing"):
-        if section not in data:
-            raise ProblemError(f"missing section [{section}]")
-    for section, schema in _SCHEMA.items():
-        for key, value in data.get(section, {}).items():
-            if key not in schema:
-                raise ProblemError(f"unknown key '{section}.{key}' (allowed: {', '.join(schema)})")
-            _check_type(f"{section}.{key}", value, schema[key])
-
-    rob = data["robot"]
-    if "urdf" not in rob:
-        raise ProblemError("missing key 'robot.urdf'")
-    urdf = FsPath(os.path.expanduser(rob["urdf"]))
-    if not urdf.is_absolute():
-        urdf = base_dir / urdf
-    if not urdf.is_file():
-        raise ProblemError(f"robot.urdf: file not found: {urdf}")
-    task = rob.get("task")
-    if task is not None and task not in ("xy", "xyz"):
-        raise ProblemError(f"robot.task must be 'xy' or 'xyz', got {task!r}")
-    try:
-        robot = Robot.from_urdf(urdf, frame=rob.get("frame"), task=task)
-    except DynshapeError as exc:
-        raise ProblemError(f"robot: {exc}") from None
-    if "torque_limits" in rob:
-        limits = _vector("robot.torque_limits", rob["torque_limits"], robot.n)
-        if np.any(limits <= 0):
-            raise ProblemError("robot.torque_limits must be positive")
-        robot.torque_limits = limits
-
-    p = data["path"]
-    kind = p.get("kind")
-    if kind is None:
-        raise ProblemError("missing key 'path.kind'")
-    if kind not in _PATH_KEYS:
-        raise ProblemError(f"path.kind must be one of {', '.join(_PATH_KEYS)}, got {kind!r}")
-    extra = set(p) - _PATH_KEYS[kind] - _PATH_OPTIONAL[kind] - {"kind", "points"}
-    if extra:
-        raise ProblemError(f"key 'path.{sorted(extra)[0]}' does not apply to path.kind = {kind!r}")
-    for key in sorted(_PATH_KEYS[kind]):
-        if key not in p:
-            raise ProblemError(f"missing key 'path.{key}' for path.kind = {kind!r}")
-    n_points = p.get("points", 10)
-    if n_points < 2:
-        raise ProblemError(f"path.points must be >= 2, got {n_points}")
-    m = robot.m
-    if kind == "line":
-        geo = Path.line(_vector("path.start", p["start"], m), _vector("path.end", p["end"], m), n_points)
-        if geo.length < 1e-9:
-            raise ProblemError("path.start and path.end coincide")
-    elif kind == "polyline":
-        verts = p["vertices"]
-        if len(verts) < 2:
-            raise ProblemError("path.vertices needs at least 2 points")
-        geo = Path.polyline([_vector(f"path.vertices[{i}]", v, m) for i, v in enumerate(verts)], n_points)
-    else:
-        normal = _vector("path.normal", p["normal"], 3) if "normal" in p else None
-        if normal is not None and m != 3:
-            raise ProblemError("path.normal applies to 3-D (task 'xyz') arcs only")
-        geo = Path.arc(_vector("path.center", p["center"], m), _vector("path.start", p["start"], m),
-                       p["sweep_deg"], n_points, normal)
-
-    timing = data["timing"]
-    if "duration" not in timing:
-        raise ProblemError("missing key 'timing.duration'")
-    duration = float(timing["duration"])
-    if not (np.isfinite(duration) and duration > 0):
-        raise ProblemError(f"timing.duration must be positive, got {duration}")
-
-    dist = data.get("disturbance", {})
-    var = dist.get("variance", 4.0)
-    variance = (_vector("disturbance.variance", var, robot.n) if isinstance(var, list)
-                else np.full(robot.n, float(var)))
-    if np.any(variance < 0):
-        raise ProblemError("disturbance.variance must be >= 0")
-    period = float(dist.get("period", 1e-3))
-    if not period > 0:
-        raise ProblemError(f"disturbance.period must be positive, got {period}")
-    trials = dist.get("trials", 50)
-    if trials < 1:
-        raise ProblemError(f"disturbance.trials must be >= 1, got {trials}")
-
-    planner = data.get("planner", {})
-    for key, value in planner.items():
-        if key not in PLANNER_NAMES:
-            raise ProblemError(f"unknown planner section [planner.{key}] (allowed: {', '.join(PLANNER_NAMES)})")
-        _check_type(f"planner.{key}", value, (dict,))
-
-    return Problem(
-        name=data.get("name", name),
-        robot=robot,
-        path=geo,
-        duration=duration,
-        disturbance=Disturbance(variance=variance, period=period, trials=int(trials)),
-        planner={k: dict(v) for k, v in planner.items()},
-        source=source,
-    )

@@ -22,11 +22,13 @@ from matplotlib.cm import ScalarMappable
 from matplotlib.colors import LogNorm, Normalize
 from matplotlib.figure import Figure
 
-from dynshape.output.plot import plan as plot
 from dynshape.errors import DynshapeError
+from dynshape.output.plot import plan as plot
+from dynshape.output.plot.common import new_axes_grid
 from dynshape.planners.result import PlanResult
+from dynshape.studies.pareto import DEFAULT_FRONT_KEYS, SENSE, pareto_front
+from dynshape.studies.sweep import WeightSweep
 from dynshape.task.problem import Problem
-from dynshape.studies.sweep import DEFAULT_FRONT_KEYS, SENSE, WeightSweep, pareto_front
 
 __all__ = ["pareto", "pareto_panels", "trends", "postures", "joint_paths", "LABELS"]
 
@@ -81,23 +83,6 @@ def _values(recs: Sequence[Mapping], key: str) -> np.ndarray:
     return np.array(out) * _scale(key)
 
 
-def _new_axes(axes, count: int, figsize, nrows: int = 1) -> tuple[Figure, list[Axes]]:
-    if axes is not None:
-        axes = [axes] if isinstance(axes, Axes) else list(np.ravel(axes))
-        if len(axes) != count:
-            raise DynshapeError(f"expected {count} axes, got {len(axes)}")
-        fig = axes[0].figure
-        while not isinstance(fig, Figure):
-            fig = fig.figure
-        return fig, axes
-    fig = Figure(figsize=figsize, layout="constrained")
-    ncols = math.ceil(count / nrows)
-    grid = np.ravel(fig.subplots(nrows, ncols, squeeze=False))
-    for extra in grid[count:]:
-        extra.remove()
-    return fig, list(grid[:count])
-
-
 def _maybe_log(ax: Axes, values: np.ndarray, axis: str) -> None:
     v = values[np.isfinite(values) & (values > 0)]
     if v.size and v.max() / v.min() > 100:
@@ -123,7 +108,7 @@ def pareto(groups, x: str = "min_condition_number", y: str = "max_deviation_deg"
     annotate : bool
         Write the weight next to the first and last point of each group.
     """
-    fig, (ax,) = _new_axes(ax, 1, (6.4, 4.8))
+    fig, (ax,) = new_axes_grid(ax, 1, (6.4, 4.8))
     data = _groups(groups)
     keys = [k for k in (x, y, color) if k] if front_keys is None else list(front_keys)
     every = [r for _, recs, _ in data for r in recs]
@@ -185,7 +170,7 @@ def pareto_panels(groups, keys: Sequence[str] = DEFAULT_FRONT_KEYS, axes: Sequen
     if len(keys) != 3:
         raise DynshapeError(f"pareto_panels needs three keys, got {len(keys)}")
     a, b, c = keys
-    fig, axs = _new_axes(axes, 3, (17.0, 5.0))
+    fig, axs = new_axes_grid(axes, 3, (17.0, 5.0))
     for ax, (xk, yk, ck) in zip(axs, ((b, a, c), (b, c, a), (a, c, b))):
         pareto(groups, x=xk, y=yk, color=ck, ax=ax, front_keys=keys, rtol=rtol, annotate=annotate)
         if xk == "max_deviation_deg":
@@ -200,7 +185,7 @@ def trends(groups, keys: Sequence[str] = ("max_deviation_deg", "min_condition_nu
            axes: Sequence[Axes] | None = None) -> Figure:
     """Each figure in ``keys`` against the swept weight (log scale), one panel per figure."""
     data = _groups(groups)
-    fig, axs = _new_axes(axes, len(keys), (4.2 * len(keys), 3.8))
+    fig, axs = new_axes_grid(axes, len(keys), (4.2 * len(keys), 3.8))
     swept = sorted({k for _, _, k in data})
     for ax, key in zip(axs, keys):
         for g, (label, recs, _) in enumerate(data):
@@ -238,7 +223,7 @@ def postures(problem: Problem, plans: Mapping[str, PlanResult], axes: Sequence[A
     """
     items = _plans(plans)
     nrows = math.ceil(len(items) / ncols)
-    fig, axs = _new_axes(axes, len(items), (5.0 * min(ncols, len(items)), 4.6 * nrows), nrows=nrows)
+    fig, axs = new_axes_grid(axes, len(items), (5.0 * min(ncols, len(items)), 4.6 * nrows), nrows=nrows)
     for ax, (label, res) in zip(axs, items):
         if not res.knots:
             raise DynshapeError(f"plan {label!r} has no postures to draw ({res.status})")
@@ -255,7 +240,7 @@ def joint_paths(plans: Mapping[str, PlanResult], axes: Sequence[Axes] | None = N
         if res.trajectory is None:
             raise DynshapeError(f"plan {label!r} has no trajectory to draw ({res.status})")
     n = items[0][1].trajectory.robot.n
-    fig, axs = _new_axes(axes, n, (3.6 * n, 3.4))
+    fig, axs = new_axes_grid(axes, n, (3.6 * n, 3.4))
     names = items[0][1].trajectory.robot.joint_names
     for j, ax in enumerate(axs):
         for g, (label, res) in enumerate(items):

@@ -1,5 +1,11 @@
-"""The NLP planner (CasADi direct transcription over joint knots, solved by Ipopt)."""
+"""The NLP planner: CasADi direct transcription over joint knots, solved by Ipopt.
 
-from dynshape.planners.nlp.planner import DEFAULT_WEIGHTS, NLPPlanner, get_planner, knot_times, plan_nlp
+:mod:`.hermite` (quintic pieces between knots), :mod:`.transcription` (symbols and grids),
+:mod:`.terms` (one class per constraint and cost), :mod:`.guess` (global initial guesses),
+:mod:`.planner` (the program: build, solve, decode, diagnose).
+"""
 
-__all__ = ["DEFAULT_WEIGHTS", "NLPPlanner", "get_planner", "knot_times", "plan_nlp"]
+from dynshape.planners.nlp.planner import (DEFAULT_STARTS, DEFAULT_WEIGHTS, NLPPlanner, get_planner, knot_times,
+                                           plan_nlp)
+
+__all__ = ["DEFAULT_STARTS", "DEFAULT_WEIGHTS", "NLPPlanner", "get_planner", "knot_times", "plan_nlp"]

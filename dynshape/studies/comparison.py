@@ -10,16 +10,21 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numpy as np
 
-from dynshape.evaluate.check import plan, trajectory_figures
+from dynshape.evaluate import plan, simulate, trajectory_figures
 from dynshape.planners import PlanResult
+from dynshape.tables import format_table, mm
 from dynshape.task.problem import Problem
-from dynshape.evaluate.simulate import simulate
 
 __all__ = ["ComparisonResult", "compare", "PLANNERS"]
 
+#: The planners compared by default, in table order.
 PLANNERS = ("nlp", "randomized", "quintic")
+
+_COLUMNS = [("planner", "planner", "{}"), ("ok", "ok", "{}"), ("solve_time_s", "solve s", "{:.3f}"),
+            ("max_deviation_deg", "max dev deg", "{:.2e}"), ("min_condition_number", "min cond", "{:.3f}"),
+            ("path_error_mm", "path err mm", "{:.4f}"), ("across_rms_mm", "across rms mm", "{:.3f}"),
+            ("across_max_mm", "across max mm", "{:.3f}"), ("along_rms_mm", "along rms mm", "{:.3f}")]
 
 
 @dataclass
@@ -39,40 +44,22 @@ class ComparisonResult:
 
     def table(self) -> str:
         """A plain-text table of the main figures, one row per planner."""
-        cols = [("planner", "{}"), ("ok", "{}"), ("solve s", "{:.3f}"), ("max dev deg", "{:.2e}"),
-                ("min cond", "{:.3f}"), ("path err mm", "{:.4f}"), ("across rms mm", "{:.3f}"),
-                ("across max mm", "{:.3f}"), ("along rms mm", "{:.3f}")]
         rows = []
         for name, rec in self.records.items():
             mc = rec.get("monte_carlo") or {}
-            vals = [name, "yes" if rec["success"] else "NO", rec["solve_time_s"], rec["max_deviation_deg"],
-                    rec["min_condition_number"], _mm(rec["nominal_path_error_m"]),
-                    _mm(mc.get("across_rms_m")), _mm(mc.get("across_max_m")), _mm(mc.get("along_rms_m"))]
-            rows.append([_fmt(f, v) for (_, f), v in zip(cols, vals)])
-        head = [c for c, _ in cols]
-        widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(head)]
-        lines = ["  ".join(h.rjust(w) for h, w in zip(head, widths)),
-                 "  ".join("-" * w for w in widths)]
-        lines += ["  ".join(v.rjust(w) for v, w in zip(r, widths)) for r in rows]
-        return "\n".join(lines)
-
-
-def _mm(x):
-    return None if x is None else 1e3 * x
-
-
-def _fmt(f: str, v) -> str:
-    if v is None or (isinstance(v, float) and not np.isfinite(v)):
-        return "-"
-    try:
-        return f.format(v)
-    except (TypeError, ValueError):
-        return str(v)
+            rows.append({"planner": name, "ok": "yes" if rec["success"] else "NO",
+                         "solve_time_s": rec["solve_time_s"], "max_deviation_deg": rec["max_deviation_deg"],
+                         "min_condition_number": rec["min_condition_number"],
+                         "path_error_mm": mm(rec["nominal_path_error_m"]),
+                         "across_rms_mm": mm(mc.get("across_rms_m")), "across_max_mm": mm(mc.get("across_max_m")),
+                         "along_rms_mm": mm(mc.get("along_rms_m"))})
+        return format_table(rows, _COLUMNS)
 
 
 def _record(problem: Problem, result: PlanResult, sim) -> dict:
     rec = {
         "success": bool(result.success),
+        "code": result.code.value,
         "status": result.status,
         "solve_time_s": result.solve_time_s,
         "build_time_s": result.build_time_s,

@@ -1,0 +1,81 @@
+"""``dynshape bench``: NLP build and solve time against knots, the randomized planner, the mirror."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path as FsPath
+
+from dynshape.cli.common import load
+from dynshape.errors import DynshapeError
+from dynshape.task import default_problem_path
+
+NAME = "bench"
+HELP = ("Benchmark the NLP (build and solve time against the number of knots) and the randomized planner "
+        "in one run; print a table and write bench.json.")
+
+
+def _int_list(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+    if not values or any(v < 2 for v in values):
+        raise argparse.ArgumentTypeError(f"expected knot counts >= 2, got {text!r}")
+    return values
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("problem", metavar="PROBLEM", nargs="?", default=None,
+                   help="problem file (TOML); default: the paper's task")
+    p.add_argument("--knots", type=_int_list, default=[40, 80, 160, 320],
+                   help="comma-separated knot counts (default 40,80,160,320)")
+    p.add_argument("--repeats", type=int, default=3, help="repeats per setting, median reported (default 3)")
+    p.add_argument("--graph", choices=("sx", "mx"), default=None, help="NLP expression graph")
+    p.add_argument("--symbolic", action="store_true",
+                   help="also time the CasADi mirror (build, evaluation) for the problem's robot and a 7-joint arm")
+    p.add_argument("--out", default=None, metavar="DIR", help="write bench.json to DIR")
+
+
+def run(args: argparse.Namespace) -> int:
+    from dynshape.studies.bench import bench_knots, bench_symbolic
+    from dynshape.tables import format_table
+    from dynshape.output.files import write_json_atomic
+
+    problem = load(args.problem)
+    if args.repeats < 1:
+        raise DynshapeError(f"--repeats must be >= 1, got {args.repeats}")
+    options = {} if args.graph is None else {"graph": args.graph}
+    data = bench_knots(problem, knots=args.knots, repeats=args.repeats, nlp_options=options)
+    rows = [{"knots": k, "build": b, "solve": s, "iters": i, "ok": "yes" if ok else "NO",
+             "ratio": s / data["randomized_time_s"]}
+            for k, b, s, i, ok in zip(data["knots"], data["build_time_s"], data["solve_time_s"],
+                                      data["ipopt_iterations"], data["success"])]
+    print(f"problem {problem.name}: median of {args.repeats} repeats")
+    print(format_table(rows, [("knots", "knots", "{}"), ("build", "build s", "{:.3f}"),
+                              ("solve", "solve s", "{:.3f}"), ("iters", "Ipopt iters", "{}"),
+                              ("ratio", "solve / randomized", "{:.2f}"), ("ok", "ok", "{}")]))
+    print(f"randomized planner: {data['randomized_time_s']:.3f} s")
+    if "solve_loglog_slope" in data:
+        print(f"log-log slope of solve time vs knots: {data['solve_loglog_slope']:.2f} "
+              f"(build: {data['build_loglog_slope']:.2f})")
+    if args.symbolic:
+        from dynshape.model.robot import Robot
+
+        robots = {problem.robot.name: problem.robot}
+        arm7 = default_problem_path().parent / "robots" / "arm7.urdf"
+        if arm7.is_file():
+            robots["arm7"] = Robot.from_urdf(arm7)
+        sym = bench_symbolic(robots)
+        data["symbolic"] = sym
+        cols = [("n", "joints", "{}"), ("build_mirror_s", "build mirror s", "{:.3f}"),
+                ("build_measure_s", "build measure s", "{:.3f}"),
+                ("inverse_dynamics_call_us", "rnea call us", "{:.1f}"),
+                ("inverse_dynamics_mapped_us", "rnea mapped us", "{:.2f}"),
+                ("forward_dynamics_mapped_us", "fd mapped us", "{:.2f}"),
+                ("pinocchio_rnea_call_us", "pin rnea call us", "{:.1f}"), ("gram_call_us", "W(q) call us", "{:.1f}")]
+        print(format_table([{"name": k, **v} for k, v in sym.items()], [("name", "robot", "{}"), *cols]))
+    if args.out is not None:
+        FsPath(args.out).mkdir(parents=True, exist_ok=True)
+        path = write_json_atomic(FsPath(args.out) / "bench.json", data)
+        print(f"wrote {path}")
+    return 0

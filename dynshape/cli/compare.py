@@ -1,0 +1,62 @@
+"""``dynshape compare``: every planner on one problem under the same disturbance draws."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path as FsPath
+
+from dynshape.cli.common import load
+from dynshape.errors import DynshapeError
+from dynshape.studies.comparison import PLANNERS as DEFAULT_PLANNERS
+from dynshape.task import PLANNER_NAMES
+
+NAME = "compare"
+HELP = ("Run the NLP, the randomized baseline and the quintic comparison on one problem, simulate each "
+        "under the same disturbance draws, print a table and write compare.json and figures.")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("problem", metavar="PROBLEM", nargs="?", default=None,
+                   help="problem file (TOML); default: the paper's task")
+    p.add_argument("--trials", type=int, default=None,
+                   help="Monte Carlo trials (default: the problem's disturbance.trials)")
+    p.add_argument("--seed", type=int, default=0, help="seed of planners and disturbance (default 0)")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="write compare.json and figures to DIR (replaced only when the run succeeds)")
+    p.add_argument("--planners", default=",".join(DEFAULT_PLANNERS),
+                   help="comma-separated planners (default: nlp,randomized,quintic)")
+    p.add_argument("--no-figures", action="store_true", help="write compare.json only")
+
+
+def run(args: argparse.Namespace) -> int:
+    from dynshape.studies.comparison import compare
+    from dynshape.output.files import AtomicOutputDir
+    from dynshape.output.report import compare_report
+
+    problem = load(args.problem)
+    if args.trials is not None and args.trials < 1:
+        raise DynshapeError(f"--trials must be >= 1, got {args.trials}")
+    planners = tuple(p.strip() for p in args.planners.split(",") if p.strip())
+    for name in planners:
+        if name not in PLANNER_NAMES:
+            raise DynshapeError(f"--planners: unknown planner {name!r} (available: {', '.join(PLANNER_NAMES)})")
+    if args.out is None:
+        result = compare(problem, trials=args.trials, seed=args.seed, planners=planners)
+    else:
+        with AtomicOutputDir(args.out) as tmp:
+            result = compare(problem, trials=args.trials, seed=args.seed, planners=planners)
+            written = compare_report(result, tmp, figures=not args.no_figures)
+    print(f"problem {problem.name}: {result.trials} disturbed trials per planner, seed {result.seed}")
+    print(result.table())
+    for name, res in result.results.items():
+        if not res.success:
+            print(f"{name}: {res.status}")
+    if args.out is not None:
+        out = FsPath(args.out)
+        print(f"wrote {', '.join(str(out / p.name) for p in written)}")
+    failed = [name for name, res in result.results.items() if not res.success]
+    if failed:
+        print(f"dynshape: planners did not succeed: {', '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0

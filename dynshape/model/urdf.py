@@ -1,0 +1,124 @@
+"""Reading serial arms from URDF with Pinocchio: continuous joints, the tool frame, the chain.
+
+Pinocchio's continuous joints use ``(cos, sin)`` (``nq = 2``); dynshape keeps one angle per joint,
+so they are read as revolute joints on ``[-2 pi, 2 pi]``. The tool frame defaults to the tip of
+the chain; joints that do not move the tool frame (gripper fingers, other branches) are locked at
+their neutral value.
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from dynshape.errors import ModelError
+from dynshape.model.symbolic import joint_kinds
+
+__all__ = ["load_urdf_model", "default_tip", "reduce_to_chain", "all_axes_parallel_to_z",
+           "CONTINUOUS_RANGE"]
+
+# Continuous joints become revolute joints with this range so that q stays one angle per joint.
+CONTINUOUS_RANGE = 2.0 * math.pi
+
+_TIP_NAME_HINTS = ("tool", "tcp", "ee", "end_effector", "ee_link", "tool0", "flange")
+
+
+def _urdf_text_without_continuous(path: Path) -> str:
+    try:
+        tree = ET.parse(path)
+    except ET.ParseError as exc:
+        raise ModelError(f"URDF '{path}' is not valid XML: {exc}") from None
+    root = tree.getroot()
+    if root.tag != "robot":
+        raise ModelError(f"URDF '{path}' has root element <{root.tag}>, expected <robot>")
+    for joint in root.iter("joint"):
+        if joint.get("type") == "continuous":
+            joint.set("type", "revolute")
+            limit = joint.find("limit")
+            if limit is None:
+                limit = ET.SubElement(joint, "limit")
+            limit.set("lower", repr(-CONTINUOUS_RANGE))
+            limit.set("upper", repr(CONTINUOUS_RANGE))
+            limit.set("effort", limit.get("effort", "0"))
+            limit.set("velocity", limit.get("velocity", "0"))
+    return ET.tostring(root, encoding="unicode")
+
+
+def load_urdf_model(path: Path) -> pin.Model:
+    """The ``pin.Model`` of a URDF file, continuous joints read as revolute (module docstring).
+
+    Raises
+    ------
+    ModelError
+        Missing file, invalid XML, or a URDF Pinocchio rejects (one line).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ModelError(f"URDF file not found: {path}")
+    text = _urdf_text_without_continuous(path)
+    try:
+        model = pin.buildModelFromXML(text)
+    except Exception as exc:  # Pinocchio raises bare RuntimeErrors on bad URDFs.
+        raise ModelError(f"Pinocchio cannot load URDF '{path}': {str(exc).splitlines()[0]}") from None
+    if not model.name:
+        model.name = path.stem
+    return model
+
+
+def default_tip(model: pin.Model) -> str:
+    """The unique leaf frame of the model's frame tree (or one named like a tool)."""
+    parents = {int(f.parentFrame) for f in model.frames}
+    leaves = [f.name for i, f in enumerate(model.frames) if i > 0 and i not in parents
+              and f.type in (pin.FrameType.BODY, pin.FrameType.FIXED_JOINT, pin.FrameType.OP_FRAME)]
+    # A body frame and the fixed joint that creates it are both leaves only when the joint is
+    # the last element: keep the deepest joint's frames.
+    if not leaves:
+        raise ModelError("the model has no frames to use as a tool; pass frame=")
+    depth = {}
+    for f in model.frames:
+        j, d = int(f.parentJoint), 0
+        while j > 0:
+            j, d = int(model.parents[j]), d + 1
+        depth[f.name] = d
+    deepest = max(depth[name] for name in leaves)
+    tips = [name for name in leaves if depth[name] == deepest]
+    if len(tips) == 1:
+        return tips[0]
+    for hint in _TIP_NAME_HINTS:
+        if hint in tips:
+            return hint
+    chains = {int(model.frames[model.getFrameId(t)].parentJoint) for t in tips}
+    if len(chains) == 1:
+        return tips[-1]
+    raise ModelError(f"the model has several chain tips ({', '.join(tips)}); pass frame=")
+
+
+def reduce_to_chain(model: pin.Model, frame: str) -> pin.Model:
+    """``model`` with every joint that does not move ``frame`` locked at its neutral value."""
+    j = int(model.frames[model.getFrameId(frame)].parentJoint)
+    keep = set()
+    while j > 0:
+        keep.add(j)
+        j = int(model.parents[j])
+    lock = [jid for jid in range(1, model.njoints) if jid not in keep]
+    if not lock:
+        return model
+    return pin.buildReducedModel(model, lock, pin.neutral(model))
+
+
+def all_axes_parallel_to_z(model: pin.Model) -> bool:
+    """Whether every joint is revolute about an axis parallel to world z (at ``q = neutral``)."""
+    data = model.createData()
+    q0 = pin.neutral(model)
+    pin.forwardKinematics(model, data, q0)
+    for jid, (kind, axis) in enumerate(joint_kinds(model), start=1):
+        if kind != "R":
+            return False
+        world_axis = data.oMi[jid].rotation @ axis
+        if np.linalg.norm(np.cross(world_axis, [0.0, 0.0, 1.0])) > 1e-9:
+            return False
+    return True

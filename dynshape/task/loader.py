@@ -1,0 +1,209 @@
+"""Problem files: a robot, a tool path, its timing and the disturbance, read from TOML.
+
+Example (``problems/paper_3r.toml``)::
+
+    name = "paper_3r"
+    [robot]
+    urdf = "robots/paper_3r.urdf"   # relative to the problem file, or absolute
+    frame = "tool"
+    task = "xy"
+    [path]
+    kind = "line"                   # or "polyline" (vertices = [[x, y], ...]) or "arc"
+    start = [0.15, 0.45]
+    end = [-0.15, 0.45]
+    points = 10
+    [timing]
+    duration = 1.2
+    [disturbance]
+    variance = 4.0
+    period = 0.001
+    trials = 50
+    [planner.randomized]            # options of dynshape.plan(..., planner="randomized")
+    [planner.nlp]                   # options of dynshape.plan(..., planner="nlp")
+
+Every error names the offending key (``path.start``) or file. Planner sections are checked
+against the registry :mod:`dynshape.task.options`.
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from pathlib import Path as FsPath
+from typing import Any
+
+import numpy as np
+
+from dynshape.errors import DynshapeError, ProblemError
+from dynshape.model.robot import Robot
+from dynshape.task.options import PLANNER_NAMES, check_options
+from dynshape.task.path import Path
+from dynshape.task.problem import Disturbance, Problem
+
+__all__ = ["load_problem", "problem_from_dict", "default_problem_path"]
+
+_SCHEMA: dict[str, dict[str, tuple]] = {
+    "robot": {"urdf": (str,), "frame": (str,), "task": (str,), "torque_limits": (list,)},
+    "path": {"kind": (str,), "start": (list,), "end": (list,), "vertices": (list,),
+             "center": (list,), "sweep_deg": (int, float), "normal": (list,), "points": (int,)},
+    "timing": {"duration": (int, float)},
+    "disturbance": {"variance": (int, float, list), "period": (int, float), "trials": (int,)},
+}
+_TOP = {"name": (str,), "description": (str,), "robot": (dict,), "path": (dict,), "timing": (dict,),
+        "disturbance": (dict,), "planner": (dict,)}
+_PATH_KEYS = {"line": {"start", "end"}, "polyline": {"vertices"}, "arc": {"center", "start", "sweep_deg"}}
+_PATH_OPTIONAL = {"line": set(), "polyline": set(), "arc": {"normal"}}
+
+
+def default_problem_path() -> FsPath:
+    """The built-in default problem: the paper's tracking task, ``problems/paper_3r.toml``."""
+    return FsPath(__file__).resolve().parents[2] / "problems" / "paper_3r.toml"
+
+
+
+def _check_type(key: str, value: Any, types: tuple) -> None:
+    if isinstance(value, bool) or not isinstance(value, types):
+        names = " or ".join("number" if t in (int, float) else {str: "string", list: "array",
+                                                                 dict: "table"}.get(t, t.__name__)
+                            for t in types)
+        raise ProblemError(f"{key} must be a {names}, got {type(value).__name__} {value!r}")
+
+
+def _vector(key: str, value: Any, m: int | None = None) -> np.ndarray:
+    _check_type(key, value, (list,))
+    if not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value):
+        raise ProblemError(f"{key} must be an array of numbers, got {value!r}")
+    v = np.asarray(value, dtype=float)
+    if m is not None and v.size != m:
+        raise ProblemError(f"{key} has {v.size} coordinates but the robot's task has {m}")
+    if not np.all(np.isfinite(v)):
+        raise ProblemError(f"{key} must be finite numbers, got {value!r}")
+    return v
+
+
+def load_problem(path: str | os.PathLike) -> Problem:
+    """Read a problem file (TOML).
+
+    Raises
+    ------
+    ProblemError
+        Naming the key or file when the file is missing, malformed or inconsistent.
+    """
+    path = FsPath(path)
+    if not path.is_file():
+        raise ProblemError(f"problem file not found: {path}")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ProblemError(f"problem file {path} is not valid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise ProblemError(f"problem file {path} is not a text file") from None
+    return problem_from_dict(data, base_dir=path.parent, name=path.stem, source=path.resolve())
+
+
+def problem_from_dict(data: dict, base_dir: str | os.PathLike = ".", name: str = "problem",
+                      source: FsPath | None = None) -> Problem:
+    """Build a :class:`Problem` from parsed TOML data (see :func:`load_problem`)."""
+    base_dir = FsPath(base_dir)
+    for key, value in data.items():
+        if key not in _TOP:
+            raise ProblemError(f"unknown key '{key}' (allowed: {', '.join(_TOP)})")
+        _check_type(key, value, _TOP[key])
+    for section in ("robot", "path", "timing"):
+        if section not in data:
+            raise ProblemError(f"missing section [{section}]")
+    for section, schema in _SCHEMA.items():
+        for key, value in data.get(section, {}).items():
+            if key not in schema:
+                raise ProblemError(f"unknown key '{section}.{key}' (allowed: {', '.join(schema)})")
+            _check_type(f"{section}.{key}", value, schema[key])
+
+    rob = data["robot"]
+    if "urdf" not in rob:
+        raise ProblemError("missing key 'robot.urdf'")
+    urdf = FsPath(os.path.expanduser(rob["urdf"]))
+    if not urdf.is_absolute():
+        urdf = base_dir / urdf
+    if not urdf.is_file():
+        raise ProblemError(f"robot.urdf: file not found: {urdf}")
+    task = rob.get("task")
+    if task is not None and task not in ("xy", "xyz"):
+        raise ProblemError(f"robot.task must be 'xy' or 'xyz', got {task!r}")
+    try:
+        robot = Robot.from_urdf(urdf, frame=rob.get("frame"), task=task)
+    except DynshapeError as exc:
+        raise ProblemError(f"robot: {exc}") from None
+    if "torque_limits" in rob:
+        limits = _vector("robot.torque_limits", rob["torque_limits"], robot.n)
+        if np.any(limits <= 0):
+            raise ProblemError("robot.torque_limits must be positive")
+        robot = robot.with_limits(torque=limits)
+
+    p = data["path"]
+    kind = p.get("kind")
+    if kind is None:
+        raise ProblemError("missing key 'path.kind'")
+    if kind not in _PATH_KEYS:
+        raise ProblemError(f"path.kind must be one of {', '.join(_PATH_KEYS)}, got {kind!r}")
+    extra = set(p) - _PATH_KEYS[kind] - _PATH_OPTIONAL[kind] - {"kind", "points"}
+    if extra:
+        raise ProblemError(f"key 'path.{sorted(extra)[0]}' does not apply to path.kind = {kind!r}")
+    for key in sorted(_PATH_KEYS[kind]):
+        if key not in p:
+            raise ProblemError(f"missing key 'path.{key}' for path.kind = {kind!r}")
+    n_points = p.get("points", 10)
+    if n_points < 2:
+        raise ProblemError(f"path.points must be >= 2, got {n_points}")
+    m = robot.m
+    if kind == "line":
+        geo = Path.line(_vector("path.start", p["start"], m), _vector("path.end", p["end"], m), n_points)
+        if geo.length < 1e-9:
+            raise ProblemError("path.start and path.end coincide")
+    elif kind == "polyline":
+        verts = p["vertices"]
+        if len(verts) < 2:
+            raise ProblemError("path.vertices needs at least 2 points")
+        geo = Path.polyline([_vector(f"path.vertices[{i}]", v, m) for i, v in enumerate(verts)], n_points)
+    else:
+        normal = _vector("path.normal", p["normal"], 3) if "normal" in p else None
+        if normal is not None and m != 3:
+            raise ProblemError("path.normal applies to 3-D (task 'xyz') arcs only")
+        geo = Path.arc(_vector("path.center", p["center"], m), _vector("path.start", p["start"], m),
+                       p["sweep_deg"], n_points, normal)
+
+    timing = data["timing"]
+    if "duration" not in timing:
+        raise ProblemError("missing key 'timing.duration'")
+    duration = float(timing["duration"])
+    if not (np.isfinite(duration) and duration > 0):
+        raise ProblemError(f"timing.duration must be positive, got {duration}")
+
+    dist = data.get("disturbance", {})
+    var = dist.get("variance", 4.0)
+    variance = (_vector("disturbance.variance", var, robot.n) if isinstance(var, list)
+                else np.full(robot.n, float(var)))
+    if np.any(variance < 0):
+        raise ProblemError("disturbance.variance must be >= 0")
+    period = float(dist.get("period", 1e-3))
+    if not period > 0:
+        raise ProblemError(f"disturbance.period must be positive, got {period}")
+    trials = dist.get("trials", 50)
+    if trials < 1:
+        raise ProblemError(f"disturbance.trials must be >= 1, got {trials}")
+
+    planner = data.get("planner", {})
+    for key, value in planner.items():
+        if key not in PLANNER_NAMES:
+            raise ProblemError(f"unknown planner section [planner.{key}] (allowed: {', '.join(PLANNER_NAMES)})")
+        _check_type(f"planner.{key}", value, (dict,))
+        check_options(key, value, from_file=True)
+
+    return Problem(
+        name=data.get("name", name),
+        robot=robot,
+        path=geo,
+        duration=duration,
+        disturbance=Disturbance(variance=variance, period=period, trials=int(trials)),
+        planner={k: dict(v) for k, v in planner.items()},
+        source=source,
+    )
