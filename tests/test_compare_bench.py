@@ -26,10 +26,15 @@ def test_compare_writes_json_and_figures(tmp_path, capsys):
     for name, rec in data["planners"].items():
         for key in REQUIRED:
             assert key in rec, (name, key)
-        assert rec["check"]["passed"] in (True, False)
-        assert rec["monte_carlo"]["trials"] == 4
-        for key in ("across_rms_m", "across_max_m", "along_rms_m"):
-            assert rec["monte_carlo"][key] >= 0
+        # Every planner succeeds on the paper task, and the independent check agrees.
+        assert rec["success"] and rec["check"]["passed"], (name, rec["status"], rec["check"]["failures"])
+        mc = rec["monte_carlo"]
+        assert mc["trials"] == 4
+        assert 0 < mc["across_rms_m"] <= mc["across_max_m"] < 0.05, name
+        assert mc["along_rms_m"] > 0, name
+    # Same draws for every planner: aligning u_max with the path (NLP) beats the quintic trajectory.
+    planners = data["planners"]
+    assert planners["nlp"]["monte_carlo"]["across_rms_m"] < planners["quintic"]["monte_carlo"]["across_rms_m"]
     nlp, rnd = data["planners"]["nlp"], data["planners"]["randomized"]
     # The paper's task file asks for the alignment constraint: exactly aligned and on the path,
     # where the spline through isolated postures is not.

@@ -122,8 +122,9 @@ def test_arm7_branches_contain_the_posture(arm7):
 def test_solution_outside_limits_is_a_failure():
     robot = dynshape.Robot.from_urdf(ROBOTS / "paper_3r.urdf")
     p = robot.position(PAPER_POSTURE_A)
-    robot.position_limits = robot.position_limits.copy()
-    robot.position_limits[2] = [-0.1, 0.1]  # PAPER_POSTURE_A has theta_3 = -12.6 deg
+    limits = robot.position_limits.copy()
+    limits[2] = [-0.1, 0.1]  # PAPER_POSTURE_A has theta_3 = -12.6 deg
+    robot = robot.with_limits(position=limits)
     res = solve_ik(robot, p, PAPER_POSTURE_A + [0.0, 0.01, 0.01], free=[0])
     assert not res.success
     assert res.error_m < 1e-10
@@ -143,8 +144,7 @@ def test_unreachable_point_detected(paper_robot):
 
 def test_unreachable_within_limits_detected():
     """Inside the chain's length but outside what the joint limits allow: found by the IK starts."""
-    robot = dynshape.Robot.from_urdf(ROBOTS / "paper_3r.urdf")
-    robot.position_limits = np.tile([-0.1, 0.1], (3, 1))
+    robot = dynshape.Robot.from_urdf(ROBOTS / "paper_3r.urdf").with_limits(position=np.tile([-0.1, 0.1], (3, 1)))
     points = np.array([robot.position(np.full(3, 0.05)), [0.0, 0.45], robot.position(np.zeros(3))])
     assert check_reachable(robot, points) == [1]
 

@@ -95,14 +95,18 @@ def test_check_reports_baseline_side_by_side(paper_problem):
 
 
 def test_tight_torque_limits_name_joint_and_knot(paper_problem):
-    tight = paper_problem.robot
-    robot = dynshape.Robot.from_urdf(ROBOTS / "paper_3r.urdf")
-    robot.torque_limits = np.array([0.05, 0.01, 0.002])
+    robot = paper_problem.robot.with_limits(torque=[0.05, 0.01, 0.002])
     problem = paper_problem.with_changes(robot=robot, duration=0.3)
     res = plan(problem, planner="nlp", starts=1, max_iter=300, check_baseline=False)
-    assert not res.success
+    assert res.code is dynshape.Status.INFEASIBLE
     assert "torque limit" in res.status and "joint" in res.status and ("knot" in res.status or "segment" in res.status)
-    assert tight is paper_problem.robot
+    # Overriding limits makes a new robot: the original and everything built for it are untouched.
+    np.testing.assert_array_equal(paper_problem.robot.torque_limits, [70.0, 15.0, 15.0])
+    assert robot.fingerprint != paper_problem.robot.fingerprint
+    with pytest.raises(AttributeError):
+        paper_problem.robot.torque_limits = robot.torque_limits
+    with pytest.raises(ValueError):
+        paper_problem.robot.torque_limits[0] = 1.0
 
 
 def test_unreachable_point_caught_before_ipopt(paper_problem):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import casadi as ca
 import numpy as np
 import pytest
 
@@ -74,4 +73,7 @@ def test_symbolic_graph_is_compact(arm7):
     """Solves, not symbolic inverses: forward dynamics for 7 joints stays a small graph."""
     fd = arm7.symbolic.forward_dynamics
     assert fd.n_instructions() < 20000
-    assert isinstance(fd, ca.Function)
+    # ... and that small graph is still Pinocchio's ABA.
+    q, v, _, tau = next(random_states(arm7, 1, seed=11))
+    np.testing.assert_allclose(np.asarray(fd(q, v, tau)).ravel(), arm7.forward_dynamics(q, v, tau),
+                               rtol=1e-10, atol=1e-10)

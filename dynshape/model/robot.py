@@ -77,7 +77,7 @@ class Robot:
     """
 
     def __init__(self, model: pin.Model, frame: str, task: str, name: str = "robot",
-                 torque_limits=None, velocity_limits=None):
+                 torque_limits=None, velocity_limits=None, position_limits=None):
         if task not in TASK_ROWS:
             raise ModelError(f"task must be 'xy' or 'xyz', got {task!r}")
         self.model = model
@@ -95,11 +95,15 @@ class Robot:
         self.joint_names = [str(model.names[j]) for j in range(1, model.njoints)]
         tau = model.effortLimit if torque_limits is None else torque_limits
         vel = model.velocityLimit if velocity_limits is None else velocity_limits
-        self.torque_limits = _readonly(_positive_or_inf(tau))
-        self.velocity_limits = _readonly(_positive_or_inf(vel))
-        if self.torque_limits.shape != (self.n,) or self.velocity_limits.shape != (self.n,):
+        self._torque_limits = _readonly(_positive_or_inf(tau))
+        self._velocity_limits = _readonly(_positive_or_inf(vel))
+        if self._torque_limits.shape != (self.n,) or self._velocity_limits.shape != (self.n,):
             raise ModelError(f"robot '{name}': limits need {self.n} values, one per joint")
-        self.position_limits = _readonly(np.column_stack([model.lowerPositionLimit, model.upperPositionLimit]))
+        pos = (np.column_stack([model.lowerPositionLimit, model.upperPositionLimit]) if position_limits is None
+               else position_limits)
+        self._position_limits = _readonly(pos)
+        if self._position_limits.shape != (self.n, 2) or np.any(self._position_limits[:, 0] > self._position_limits[:, 1]):
+            raise ModelError(f"robot '{name}': position limits need {self.n} pairs (lower <= upper)")
         if self.m > self.n:
             raise ModelError(f"robot '{name}' has {self.n} joints, fewer than the task dimension {self.m}")
         self._check_inertia()
@@ -135,15 +139,31 @@ class Robot:
             task = "xy" if all_axes_parallel_to_z(model) else "xyz"
         return cls(model, frame, task, name=name or model.name or "robot")
 
-    def with_limits(self, torque=None, velocity=None) -> "Robot":
-        """A new robot with other torque (N m) and/or velocity (rad/s) limits, (n,) each.
+    @property
+    def torque_limits(self) -> np.ndarray:
+        """N m (N for prismatic joints), (n,); ``inf`` where the URDF gives none. Read-only."""
+        return self._torque_limits
+
+    @property
+    def velocity_limits(self) -> np.ndarray:
+        """rad/s (m/s), (n,); ``inf`` where the URDF gives none. Read-only."""
+        return self._velocity_limits
+
+    @property
+    def position_limits(self) -> np.ndarray:
+        """Lower and upper joint limits, rad (m), (n, 2). Read-only."""
+        return self._position_limits
+
+    def with_limits(self, torque=None, velocity=None, position=None) -> "Robot":
+        """A new robot with other torque (N m), velocity (rad/s) or position (rad, (n, 2)) limits.
 
         Robots are immutable: overriding a limit makes a new robot with its own fingerprint, so
         nothing built for this one (a cached program, a compiled function) is reused by mistake.
         """
         return Robot(self.model, self.frame, self.task, self.name,
                      torque_limits=self.torque_limits if torque is None else torque,
-                     velocity_limits=self.velocity_limits if velocity is None else velocity)
+                     velocity_limits=self.velocity_limits if velocity is None else velocity,
+                     position_limits=self.position_limits if position is None else position)
 
     def _check_inertia(self) -> None:
         q = self.mid_configuration()

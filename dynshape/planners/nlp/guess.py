@@ -24,8 +24,10 @@ from dynshape.measure.batch import across_variance, deviation_and_condition
 from dynshape.model.ik import pseudo_inverse_rates, solve_ik, solve_ik_batch
 from dynshape.model.limits import within_position_limits
 from dynshape.model.robot import Robot
+from dynshape.planners.nlp.transcription import Transcription
 
-__all__ = ["sample_postures", "roadmap_chain", "pointwise_cost", "chain_to_knots", "ik_track", "path_rates"]
+__all__ = ["roadmap_guess", "ik_tracks", "sample_postures", "roadmap_chain", "pointwise_cost", "chain_to_knots",
+           "ik_track", "path_rates"]
 
 
 def _onto(robot: Robot, p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -166,3 +168,31 @@ def chain_to_knots(robot: Robot, chain: np.ndarray, point_index: np.ndarray, t: 
                 return None
             Q[k] = q
     return (Q, *path_rates(robot, Q, t, v_des, a_des, self_motion=True))
+
+
+def roadmap_guess(tr: Transcription, objective: str, weights: dict, seed: int, samples: int = 256):
+    """The roadmap initial guess of a program: ``(q, qd, qdd)`` at its knots, or None.
+
+    Postures sampled at every path point (seeded), scored with the program's pointwise
+    ``objective`` at ``weights``, chained by dynamic programming, filled in between the points.
+    """
+    robot, problem = tr.robot, tr.problem
+    rng = np.random.default_rng([seed, 7])
+    postures = sample_postures(robot, problem.path.points, samples, rng)
+    variance = problem.disturbance.variance
+    costs = [pointwise_cost(robot, Q, tr.point_tangents[j], objective, weights, variance)
+             if len(Q) else Q[:, 0] for j, Q in enumerate(postures)]
+    if objective == "across" and any(len(c) for c in costs):  # dimensionless, as in the program
+        scale = np.median(np.concatenate([c for c in costs if len(c)]))
+        costs = [c / scale for c in costs]
+    chain = roadmap_chain(robot, postures, costs, tr.point_times)
+    if chain is None:
+        return None
+    return chain_to_knots(robot, chain, tr.point_index, tr.t, tr.p_des, tr.v_des, tr.a_des)
+
+
+def ik_tracks(tr: Transcription, tries: int, seed: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Up to ``tries`` IK tracks of a program's motion from seeded random start postures."""
+    rng = np.random.default_rng(seed)
+    tracks = (ik_track(tr.robot, rng, tr.t, tr.p_des, tr.v_des, tr.a_des) for _ in range(tries))
+    return [tk for tk in tracks if tk is not None]

@@ -33,13 +33,13 @@ from dynshape.errors import DynshapeError, InfeasibleError, ProblemError
 from dynshape.measure.numeric import sensitivity
 from dynshape.model.reach import check_reachable, unreachable_message
 from dynshape.planners.nlp import terms as T
-from dynshape.planners.nlp.guess import chain_to_knots, ik_track, pointwise_cost, roadmap_chain, sample_postures
+from dynshape.planners.nlp.guess import ik_tracks, roadmap_guess
 from dynshape.planners.nlp.hermite import knot_times
 from dynshape.planners.nlp.transcription import Transcription
 from dynshape.planners.result import Knot, PlanResult, Status
 from dynshape.task.options import NLP_STRUCTURE, NLP_WEIGHTS, check_options, default_options
 from dynshape.task.problem import Problem
-from dynshape.trajectory import Trajectory
+from dynshape.trajectory import DEFAULT_DT, Trajectory
 
 __all__ = ["NLPPlanner", "plan_nlp", "get_planner", "knot_times", "DEFAULT_WEIGHTS", "DEFAULT_STARTS"]
 
@@ -47,6 +47,8 @@ _DEFAULTS = default_options("nlp")
 DEFAULT_WEIGHTS = {k: _DEFAULTS[k] for k in NLP_WEIGHTS}
 DEFAULT_STARTS = _DEFAULTS["starts"]
 _ROADMAP_SAMPLES = 256
+_REFINE_ROUNDS = 6  # dense-grid limit refinements (warm re-solves) at most
+_DENSE_TOL = 1e-7  # relative: a limit exceeded by less on the dense grid counts as respected
 
 
 def select_terms(objective: str, alignment: str, midpoints: bool,
@@ -176,7 +178,7 @@ class NLPPlanner:
             traj = initial.trajectory
             return [self._pack(traj(self.t, 0), traj(self.t, 1), traj(self.t, 2))]
         guesses = []
-        roadmap = self._roadmap_guess(seed, weights or DEFAULT_WEIGHTS)
+        roadmap = roadmap_guess(self.tr, self.objective, weights or DEFAULT_WEIGHTS, seed, _ROADMAP_SAMPLES)
         if roadmap is not None:
             guesses.append(self._pack(*roadmap))
         for q, qd, qdd in self._ranked_ik_tracks(max(starts - len(guesses), 0), seed):
@@ -184,21 +186,6 @@ class NLPPlanner:
         if not guesses:
             raise InfeasibleError("no inverse-kinematics path found along the whole motion for an initial guess")
         return guesses
-
-    def _roadmap_guess(self, seed: int, weights: dict):
-        tr = self.tr
-        rng = np.random.default_rng([seed, 7])
-        samples = sample_postures(self.robot, self.problem.path.points, _ROADMAP_SAMPLES, rng)
-        variance = self.problem.disturbance.variance
-        costs = [pointwise_cost(self.robot, Q, tr.point_tangents[j], self.objective, weights, variance)
-                 if len(Q) else Q[:, 0] for j, Q in enumerate(samples)]
-        if self.objective == "across" and any(len(c) for c in costs):  # dimensionless, as in the program
-            scale = np.median(np.concatenate([c for c in costs if len(c)]))
-            costs = [c / scale for c in costs]
-        chain = roadmap_chain(self.robot, samples, costs, tr.point_times)
-        if chain is None:
-            return None
-        return chain_to_knots(self.robot, chain, self.point_index, self.t, tr.p_des, tr.v_des, tr.a_des)
 
     def _ranked_ik_tracks(self, starts: int, seed: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Multi-start: IK tracks of the path from random start postures, best ``starts`` first.
@@ -213,9 +200,7 @@ class NLPPlanner:
         if starts <= 0:
             return []
         tr = self.tr
-        rng = np.random.default_rng(seed)
-        tracks = [tk for tk in (ik_track(self.robot, rng, self.t, tr.p_des, tr.v_des, tr.a_des)
-                                for _ in range(4 * starts + 4)) if tk is not None]
+        tracks = ik_tracks(tr, 4 * starts + 4, seed)
         if not tracks:
             return []
         scored = []
@@ -267,23 +252,27 @@ class NLPPlanner:
         scales = self._scales(guesses[0], v_ref)
         pvec = self.tr.parameter_values(wv, scales)
         best, runs = None, []
+        bounds = (self._lbx, self._ubx, self._lbg, self._ubg)
         with self._lock:  # one Ipopt run at a time per built program
             for x0 in guesses:
-                try:
-                    sol = self.solver(x0=x0, p=pvec, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
-                except RuntimeError as exc:  # casadi wraps evaluation crashes (NaN in a function...)
-                    runs.append({"status": f"Ipopt error: {str(exc).splitlines()[0]}", "success": False})
-                    continue
-                stats = self.solver.stats()
-                xs = np.asarray(sol["x"]).ravel()
-                f = float(sol["f"])
-                viol = self._violation(xs)
-                ok = bool(stats.get("success", False)) and np.all(np.isfinite(xs))
-                runs.append({"status": stats.get("return_status", "?"), "success": ok, "f": f,
-                             "iterations": int(stats.get("iter_count", 0)), "max_violation": viol})
-                key = (ok, -viol if not ok else 0.0, -f)
-                if best is None or key > best[0]:
-                    best = (key, xs, stats, f)
+                run = self._run(x0, pvec, bounds)
+                runs.append(run[0])
+                if run[1] is not None and (best is None or run[1][0] > best[0]):
+                    best = run[1]
+            # Limits are sampled on a grid; check them on the dense grid and tighten where the
+            # motion exceeds them between samples (at most a few rounds, each a warm re-solve).
+            refinements = 0
+            while best is not None and best[0][0] and refinements < _REFINE_ROUNDS:
+                tightened = self._tighten(best[1], bounds)
+                if tightened is None:
+                    break
+                bounds = tightened
+                refinements += 1
+                run = self._run(best[1], pvec, bounds)
+                runs.append(run[0])
+                if run[1] is None:
+                    break
+                best = run[1]
         solve_time = time.perf_counter() - t0
         if best is None:
             return PlanResult(**record, code=Status.NUMERICAL_FAILURE, status=f"numerical failure: {runs[-1]['status']}",
@@ -301,12 +290,54 @@ class NLPPlanner:
             knots=self._knots(q) if finite else [],
             trajectory=Trajectory.hermite(self.robot, self.t, q, qd, qdd) if finite else None,
             solve_time_s=solve_time, objective=f,
-            solver_iterations=sum(r["iterations"] for r in runs), starts=len(runs),
-            iterations={"ipopt": sum(r["iterations"] for r in runs), "starts": len(runs)},
+            solver_iterations=sum(r.get("iterations", 0) for r in runs), starts=len(guesses),
+            iterations={"ipopt": sum(r.get("iterations", 0) for r in runs), "starts": len(guesses)},
             info={"objective": self.objective, "knots": self.K, "weights": wv, "cost": f,
+                  "limit_refinements": refinements,
                   "scales": scales, "terms": self.term_values(xs) if finite else {},
                   "ipopt_status": ipopt_status, "runs": runs},
         )
+
+    def _run(self, x0: np.ndarray, pvec: np.ndarray, bounds: tuple):
+        """One Ipopt run within ``bounds = (lbx, ubx, lbg, ubg)``: ``(record, best-key tuple or None)``."""
+        lbx, ubx, lbg, ubg = bounds
+        try:
+            sol = self.solver(x0=np.clip(x0, lbx, ubx), p=pvec, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        except RuntimeError as exc:  # casadi wraps evaluation crashes (NaN in a function...)
+            return {"status": f"Ipopt error: {str(exc).splitlines()[0]}", "success": False}, None
+        stats = self.solver.stats()
+        xs = np.asarray(sol["x"]).ravel()
+        f = float(sol["f"])
+        viol = self._violation(xs, lbg, ubg)
+        ok = bool(stats.get("success", False)) and bool(np.all(np.isfinite(xs)))
+        record = {"status": stats.get("return_status", "?"), "success": ok, "f": f,
+                  "iterations": int(stats.get("iter_count", 0)), "max_violation": viol}
+        return record, ((ok, -viol if not ok else 0.0, -f), xs, stats, f)
+
+    def _tighten(self, xs: np.ndarray, bounds: tuple):
+        """``bounds = (lbx, ubx, lbg, ubg)`` tightened where the motion of ``xs`` exceeds a limit
+        on the dense grid (the post-check's), or None when it exceeds none."""
+        lbx, ubx, lbg, ubg = (b.copy() for b in bounds)
+        q, qd, qdd = self.unpack(xs)
+        traj = Trajectory.hermite(self.robot, self.t, q, qd, qdd)
+        samples = traj.sample(traj.grid(DEFAULT_DT))
+        factor = np.ones_like(lbg)
+        for term in self.constraints:
+            if not isinstance(term, T.SymmetricLimit):
+                continue
+            # Per joint, the worst overshoot over all segments: a motion riding the limit would
+            # otherwise just move its overshoot to the next segment at every round.
+            ratio = term.dense_ratio(self.tr, samples).max(axis=0)  # (n,)
+            scale = np.where(ratio > 1.0 + _DENSE_TOL, (1.0 - _DENSE_TOL) / np.maximum(ratio, 1e-300), 1.0)
+            if np.all(scale == 1.0):
+                continue
+            term.scale_bounds(self.tr, lbx, ubx, scale)
+            for b, block in enumerate(self.blocks):
+                if block.term is term:
+                    factor[self._starts[b]:self._starts[b] + block.size] = scale[block.joint]
+        if np.all(factor == 1.0):
+            return None
+        return lbx, ubx, lbg * factor, ubg * factor
 
     def _knots(self, q: np.ndarray) -> list[Knot]:
         out = []
@@ -318,10 +349,12 @@ class NLPPlanner:
                             condition_number=sens.condition_number))
         return out
 
-    def _violation(self, xs: np.ndarray) -> float:
+    def _violation(self, xs: np.ndarray, lbg: np.ndarray | None = None, ubg: np.ndarray | None = None) -> float:
         gv = np.asarray(self._g_fn(xs)).ravel()
-        return float(max(np.max(np.maximum(self._lbg - gv, 0.0), initial=0.0),
-                         np.max(np.maximum(gv - self._ubg, 0.0), initial=0.0)))
+        lbg = self._lbg if lbg is None else lbg
+        ubg = self._ubg if ubg is None else ubg
+        return float(max(np.max(np.maximum(lbg - gv, 0.0), initial=0.0),
+                         np.max(np.maximum(gv - ubg, 0.0), initial=0.0)))
 
     def _locate(self, i: int) -> tuple[T.Block, int, float]:
         """The block of constraint row ``i``, the row's knot (segment) and its time, s."""

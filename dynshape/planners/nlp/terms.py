@@ -25,7 +25,7 @@ from dynshape.planners.nlp.hermite import smoothness_gram
 from dynshape.planners.nlp.transcription import Transcription
 
 __all__ = ["Block", "ConstraintTerm", "CostTerm", "PathConstraint", "RestToRest", "TorqueLimit",
-           "VelocityLimit", "PositionLimit", "AlignmentConstraint", "Smoothness", "DeviationCost",
+           "VelocityLimit", "PositionLimit", "SymmetricLimit", "AlignmentConstraint", "Smoothness", "DeviationCost",
            "ConditionCost", "AcrossCost"]
 
 # Interior samples of every segment: torques at the midpoint; joint positions and velocities,
@@ -105,6 +105,34 @@ class ConstraintTerm:
         return f": residual {excess:.3g}"
 
 
+class SymmetricLimit(ConstraintTerm):
+    """``|value| <= limit`` per joint, sampled on a grid; checked again on a dense grid.
+
+    A limit sampled at a few points of every segment can still be exceeded between the samples.
+    :meth:`dense_ratio` measures the motion on the post-check's dense grid, and the planner
+    tightens the rows of the segments that exceed and re-solves (adaptive constraint sampling),
+    so that a plan the NLP calls solved also passes the independent check.
+    """
+
+    def limit(self, tr: Transcription) -> np.ndarray:
+        raise NotImplementedError
+
+    def dense_values(self, samples) -> np.ndarray:
+        """The limited quantity on the dense grid, (T, n)."""
+        raise NotImplementedError
+
+    def scale_bounds(self, tr: Transcription, lbx: np.ndarray, ubx: np.ndarray, scale: np.ndarray) -> None:
+        """Scale the variable bounds this term set by ``scale`` (n,) per joint (default: none)."""
+
+    def dense_ratio(self, tr: Transcription, samples) -> np.ndarray:
+        """``max |value| / limit`` over every segment and joint on the dense grid, (K - 1, n)."""
+        seg = np.clip(np.searchsorted(tr.t, samples.t, side="right") - 1, 0, tr.K - 2)
+        ratio = np.abs(self.dense_values(samples)) / self.limit(tr)
+        out = np.zeros((tr.K - 1, tr.n))
+        np.maximum.at(out, seg, ratio)
+        return out
+
+
 class CostTerm:
     """A cost of the program: an unweighted scalar, multiplied by its weight parameter.
 
@@ -158,7 +186,7 @@ class RestToRest(ConstraintTerm):
             lbx[sa] = ubx[sa] = 0.0
 
 
-class TorqueLimit(ConstraintTerm):
+class TorqueLimit(SymmetricLimit):
     """``|rnea(q, qd, qdd)| <= (1 - margin) tau_max`` at every knot and segment midpoint."""
 
     name = "torque limit"
@@ -167,9 +195,15 @@ class TorqueLimit(ConstraintTerm):
         self.margin = float(margin)
         self.interior = interior
 
+    def limit(self, tr):
+        return tr.robot.torque_limits * (1.0 - self.margin)
+
+    def dense_values(self, samples):
+        return samples.tau
+
     def blocks(self, tr):
         robot, n, K = tr.robot, tr.n, tr.K
-        lim = robot.torque_limits * (1.0 - self.margin)
+        lim = self.limit(tr)
         if not np.any(np.isfinite(lim)):
             return []
         rnea = robot.symbolic.inverse_dynamics
@@ -186,13 +220,25 @@ class TorqueLimit(ConstraintTerm):
         return f": needs |tau| = {abs(value):.3g} N m > limit {abs(bound):.3g} N m"
 
 
-class VelocityLimit(ConstraintTerm):
+class VelocityLimit(SymmetricLimit):
     """``|qd| <= qd_max``: bounds at the knots, linear rows at every eighth of a segment."""
 
     name = "velocity limit"
 
     def __init__(self, interior: bool = True):
         self.interior = interior
+
+    def limit(self, tr):
+        return tr.robot.velocity_limits
+
+    def dense_values(self, samples):
+        return samples.qd
+
+    def scale_bounds(self, tr, lbx, ubx, scale):
+        for k in range(tr.K):
+            _, sv, _ = tr.layout.slices(k)
+            lbx[sv] *= scale
+            ubx[sv] *= scale
 
     def bounds(self, tr, lbx, ubx):
         vel = tr.robot.velocity_limits
