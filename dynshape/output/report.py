@@ -14,6 +14,7 @@ import numpy as np
 
 from dynshape import __version__
 from dynshape.output.files import save_figure, write_json_atomic
+from dynshape.tables import format_table
 
 if TYPE_CHECKING:
     from dynshape.planners.result import PlanResult
@@ -92,12 +93,13 @@ def summary_lines(problem: Problem, result: PlanResult, simulation: SimulationRe
              f"planner {result.planner}: {'success' if result.success else 'FAILED'} - {result.status}",
              f"solve time {result.solve_time_s:.3f} s (build {result.build_time_s:.3f} s)"]
     if result.knots:
-        qh = " ".join(f"{'q' + str(j + 1):>8}" for j in range(robot.n))
-        lines.append(f"{'point':>5} {'t [s]':>7} {qh} {'dev [deg]':>10} {'c':>7} {'ok':>3}")
-        for k in result.knots:
-            qs = " ".join(f"{v:8.2f}" for v in np.rad2deg(k.q))
-            lines.append(f"{k.index:>5} {k.t:7.3f} {qs} {k.deviation_deg:10.3g} "
-                         f"{k.condition_number:7.3f} {'y' if k.converged else 'n':>3}")
+        rows = [{"point": k.index, "t": k.t, **{f"q{j + 1}": v for j, v in enumerate(np.rad2deg(k.q))},
+                 "dev": k.deviation_deg, "c": k.condition_number, "ok": "y" if k.converged else "n"}
+                for k in result.knots]
+        cols = ([("point", "point", "{}"), ("t", "t [s]", "{:.3f}")]
+                + [(f"q{j + 1}", f"q{j + 1}", "{:.2f}") for j in range(robot.n)]
+                + [("dev", "dev [deg]", "{:.3g}"), ("c", "c", "{:.3f}"), ("ok", "ok", "{}")])
+        lines.extend(format_table(rows, cols).splitlines())
         lines.append(f"max deviation {result.max_deviation_deg:.3g} deg, "
                      f"min condition number {result.min_condition_number:.3g}")
     if result.check is not None and hasattr(result.check, "summary"):
