@@ -31,6 +31,8 @@ class Expect:
         Upper bound of the largest deviation angle at the path points, deg.
     min_condition : tuple (low, high) or None
         Range of the smallest condition number at the path points.
+    sum_log_condition : tuple (low, high) or None
+        Range of the sum of log condition numbers over the path points (the paper objective).
     path_error_m : float or None
         Upper bound of the noise-free distance from the path on the check's 1 ms grid, m.
     status_contains : str
@@ -40,6 +42,7 @@ class Expect:
     code: Status = Status.SOLVED
     max_deviation_deg: float | None = None
     min_condition: tuple[float, float] | None = None
+    sum_log_condition: tuple[float, float] | None = None
     path_error_m: float | None = None
     status_contains: str = ""
 
@@ -59,7 +62,8 @@ def paper_3r() -> Case:
     return Case("paper_3r", problem, expect={
         "randomized": Expect(max_deviation_deg=1e-3, min_condition=(3.533, 3.535), path_error_m=1e-3),
         "quintic": Expect(min_condition=(9.47, 9.48), path_error_m=1e-9),
-        "nlp": Expect(max_deviation_deg=1e-13, min_condition=(3.5341, 3.5343), path_error_m=1e-8),
+        "nlp": Expect(max_deviation_deg=1e-13, min_condition=(3.5341, 3.5343), sum_log_condition=(13.5550, 13.5552),
+                      path_error_m=1e-8),
     })
 
 
@@ -70,7 +74,7 @@ def planar_4r_arc() -> Case:
     return Case("planar_4r_arc", problem, options={"nlp": {"alignment": "constraint"}}, expect={
         "randomized": Expect(max_deviation_deg=1e-3, min_condition=(5.80, 5.82), path_error_m=1e-3),
         "quintic": Expect(path_error_m=1e-9),
-        "nlp": Expect(max_deviation_deg=1e-12, min_condition=(6.10, 6.20), path_error_m=1e-4),
+        "nlp": Expect(max_deviation_deg=1e-12, sum_log_condition=(30.0, 40.0), path_error_m=1e-4),
     })
 
 

@@ -37,6 +37,9 @@ def test_known_answer(factory, planner):
     if exp.min_condition is not None:
         lo, hi = exp.min_condition
         assert lo <= res.min_condition_number <= hi
+    if exp.sum_log_condition is not None:
+        lo, hi = exp.sum_log_condition
+        assert lo <= sum(np.log(k.condition_number) for k in res.knots) <= hi
     if exp.path_error_m is not None:
         assert res.check.figures["nominal_path_error_m"] <= exp.path_error_m
 

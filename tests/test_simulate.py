@@ -55,10 +55,16 @@ def test_noise_free_run_reproduces_the_trajectory(paper_problem, paper_trajector
     # Statistics of the noise-free run, from the line's own geometry.
     path = paper_problem.path
     assert np.allclose(res.desired, paper_problem.time_law.position(res.t))
-    across = _segment_distance(res.nominal, path.start, path.end)
+    # Across: the normal component (distance from the line extended past its ends); the
+    # distance from the segment itself also counts overshoot and is reported apart.
+    u = (path.end - path.start) / np.linalg.norm(path.end - path.start)
+    rel = res.nominal - path.start
+    across = np.linalg.norm(rel - (rel @ u)[:, None] * u, axis=1)
     assert np.allclose(res.nominal_across, across, atol=1e-12)
     assert np.isclose(res.nominal_across_max_m, across.max())
     assert np.isclose(res.nominal_across_rms_m, np.sqrt(np.mean(across ** 2)))
+    np.testing.assert_allclose(res.distance, _segment_distance(res.positions, path.start, path.end), atol=1e-12)
+    assert np.all(res.distance >= res.across - 1e-15)
     u = (path.end - path.start) / np.linalg.norm(path.end - path.start)
     assert np.allclose(res.nominal_along, (res.nominal - res.desired) @ u, atol=1e-12)
     d = res.to_dict()

@@ -9,6 +9,7 @@ import numpy as np
 from dynshape.errors import DynshapeError
 from dynshape.evaluate.integrate import integrate
 from dynshape.evaluate.noise import check_substeps, check_trials, noise_samples, time_grid, variance_vector
+from dynshape.model.control import OPEN_LOOP
 from dynshape.measure.gramian import predicted_covariance, principal_axes
 from dynshape.model.robot import Robot
 
@@ -100,10 +101,12 @@ def simulate_at_rest(robot: Robot, q, duration: float = 0.2, trials: int = 50, v
     var = variance_vector(variance, robot.n)
     t = time_grid(duration, period)
     K = t.size - 1
-    stage_tau = np.broadcast_to(robot.gravity(q), (K, substeps, 3, robot.n))
+    # Held at q by its static torque g(q), open loop: the reference is the posture itself.
+    z = np.zeros(robot.n)
+    ref = np.broadcast_to(np.concatenate([q, z, z, robot.gravity(q)]), (K, substeps, 3, 4 * robot.n))
     noise = noise_samples(var, K, trials, seed)
     x0 = np.concatenate([q, np.zeros(robot.n)])
-    run = integrate(robot, x0, t, stage_tau, noise, progress, jit, desc="at rest")
+    run = integrate(robot, OPEN_LOOP.law(robot), x0, t, ref, noise, progress, jit, desc="at rest")
     p0 = run.p[0, 0]
     errors = run.p[:, -1] - p0
     return AtRestResult(q=q, position=p0, errors=errors,

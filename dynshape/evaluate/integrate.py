@@ -1,4 +1,4 @@
-"""Fixed-step RK4 over all Monte Carlo trials at once, with the CasADi mirror's dynamics.
+"""Fixed-step RK4 over all Monte Carlo trials at once, the tracking controller inside the step.
 
 The disturbance is a sequence of samples, each held constant for one period ``h``; every period is
 integrated with ``substeps`` RK4 steps of ``h / substeps`` (default 1: the step equals the
@@ -7,8 +7,10 @@ the input. The nominal torque is evaluated at the RK4 stage times (step start, m
 When the duration is not a multiple of ``h`` the last period is shortened to end at the duration.
 
 The forward dynamics are the CasADi mirror ``robot.symbolic.forward_dynamics`` (checked against
-Pinocchio's ABA to 1e-12): one RK4 step is a ``casadi.Function`` mapped over all trials, so each
-time step costs one call for the whole batch. Long runs compile the step to C (CasADi's JIT, into
+Pinocchio's ABA to 1e-12) driven by the controller's torque (:mod:`dynshape.model.control`,
+saturated at the torque limits; open loop is the controller ``"none"``): one RK4 step is a
+``casadi.Function`` mapped over all trials, so each time step costs one call for the whole
+batch. Long runs compile the step to C (CasADi's JIT, into
 the per-user cache directory, :mod:`dynshape.cache`).
 """
 
@@ -22,9 +24,10 @@ import numpy as np
 
 from dynshape.cache import compiler, jit_options
 from dynshape.errors import DynshapeError
+from dynshape.model.control import ControlLaw, closed_loop_field
 from dynshape.model.robot import Robot
 
-__all__ = ["integrate", "stage_times", "tool_positions", "Run"]
+__all__ = ["integrate", "stage_times", "tool_positions", "reference_samples", "Run"]
 
 # trials x RK4 steps above which a progress bar is shown (when stderr is a terminal).
 _PROGRESS_WORK = 200_000
@@ -43,34 +46,36 @@ def stage_times(t: np.ndarray, substeps: int) -> np.ndarray:
 
 
 
-def _rk4_step(robot: Robot, jit: bool) -> ca.Function:
-    """``(x, tau0, tau_mid, tau1, d, h) -> (x(t + h), p(t + h))``: one RK4 step of ``x = [q; v]``.
+def _rk4_step(robot: Robot, kind: str, jit: bool) -> ca.Function:
+    """One RK4 step of the arm under controller ``kind``, built once per robot, controller, jit.
 
-    ``p`` is the tool position at the new state. Built once per robot (and per ``jit``).
+    ``(x, r0, rm, r1, d, h, kp, kd, lim) -> (x_next, p_next, sat)``: ``r0, rm, r1`` the reference
+    samples ``[q_ref, qd_ref, qdd_ref, tau_ff]`` (4n,) at the step's start, midpoint and end;
+    ``d`` (n,) the held noise; ``sat`` (n,) how many of the four stages clipped each joint's
+    command at its torque limit. Outputs are dense: the buffer interface exchanges nonzeros only.
     """
-    return robot.cached(("rk4_step", bool(jit)), lambda: _build_rk4_step(robot, jit))
+    return robot.cached(("rk4_step", kind, bool(jit)), lambda: _build_rk4_step(robot, kind, jit))
 
 
-def _build_rk4_step(robot: Robot, jit: bool) -> ca.Function:
+def _build_rk4_step(robot: Robot, kind: str, jit: bool) -> ca.Function:
     n = robot.n
-    sym = robot.symbolic
-    fd = sym.forward_dynamics
-    x = ca.SX.sym("x", 2 * n)
-    tau0, tau_mid, tau1 = ca.SX.sym("tau0", n), ca.SX.sym("tau_mid", n), ca.SX.sym("tau1", n)
-    d = ca.SX.sym("d", n)
+    x, r0, d, kp, kd, lim, field = closed_loop_field(robot, kind)
+    rm, r1 = ca.SX.sym("rm", 4 * n), ca.SX.sym("r1", 4 * n)
     h = ca.SX.sym("h")
 
-    def f(xs, tau):
-        return ca.vertcat(xs[n:], fd(xs[:n], xs[n:], tau + d))
+    def f(xs, rs):
+        fx, _, sat = field(xs, rs)
+        return fx, sat
 
-    k1 = f(x, tau0)
-    k2 = f(x + 0.5 * h * k1, tau_mid)
-    k3 = f(x + 0.5 * h * k2, tau_mid)
-    k4 = f(x + h * k3, tau1)
+    k1, s1 = f(x, r0)
+    k2, s2 = f(x + 0.5 * h * k1, rm)
+    k3, s3 = f(x + 0.5 * h * k2, rm)
+    k4, s4 = f(x + h * k3, r1)
     x_next = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    outs = [ca.densify(o) for o in (x_next, robot.symbolic.position(x_next[:n]), s1 + s2 + s3 + s4)]
     opts = {"cse": True, **(jit_options() if jit else {})}
-    return ca.Function("rk4_step", [x, tau0, tau_mid, tau1, d, h], [x_next, sym.position(x_next[:n])],
-                       ["x", "tau0", "tau_mid", "tau1", "d", "h"], ["x_next", "p"], opts)
+    return ca.Function("rk4_step", [x, r0, rm, r1, d, h, kp, kd, lim], outs,
+                       ["x", "r0", "rm", "r1", "d", "h", "kp", "kd", "lim"], ["x_next", "p", "sat"], opts)
 
 
 def _use_jit(jit: bool | None, work: int) -> bool:
@@ -94,53 +99,73 @@ class Run:
     q: np.ndarray  # (B, K + 1, n) rad
     v: np.ndarray  # (B, K + 1, n) rad/s
     p: np.ndarray  # (B, K + 1, m) m
+    saturated: np.ndarray  # (B, n): fraction of RK4 stages at which each joint's command was clipped
     backend: str
 
 
-def integrate(robot: Robot, x0: np.ndarray, t: np.ndarray, stage_tau: np.ndarray,
-               noise: np.ndarray, progress=None, jit: bool | None = None,
-               desc: str = "simulate") -> Run:
-    """RK4 over all trials at once.
+def reference_samples(robot: Robot, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+    """``[q_ref, qd_ref, qdd_ref, tau_ff]`` (T, 4n) for reference samples (T, n) each.
+
+    ``tau_ff`` is the inverse dynamics along the reference (the CasADi RNEA, equal to Pinocchio's
+    to ~1e-12), one mapped call.
+    """
+    T = q.shape[0]
+    tau = np.asarray(robot.mapped("inverse_dynamics", T)(q.T, qd.T, qdd.T)).T
+    return np.hstack([q, qd, qdd, tau])
+
+
+def integrate(robot: Robot, law: ControlLaw, x0: np.ndarray, t: np.ndarray, stage_ref: np.ndarray,
+              noise: np.ndarray, progress=None, jit: bool | None = None, desc: str = "simulate") -> Run:
+    """RK4 over all trials at once, the controller inside the step.
 
     Parameters
     ----------
+    law : ControlLaw
+        Controller and gains (``"none"``: open loop, the reference's ``tau_ff`` only).
     x0 : (2n,)
         Initial state ``[q; v]`` shared by all trials.
     t : (K + 1,)
         Noise-period boundaries, s.
-    stage_tau : (K, S, 3, n)
-        Nominal torque at the stage times of every substep (start, midpoint, end), N m.
+    stage_ref : (K, S, 3, 4n)
+        Reference samples (:func:`reference_samples`) at the stage times of every substep
+        (start, midpoint, end).
     noise : (B, K, n)
         Held disturbance of every trial and period, N m.
     """
     B, K, n = noise.shape
-    S = stage_tau.shape[1]
+    S = stage_ref.shape[1]
     work = B * K * S
     use_jit = _use_jit(jit, work)
     try:
-        step = _rk4_step(robot, use_jit)
+        step = _rk4_step(robot, law.kind, use_jit)
     except Exception:  # noqa: BLE001 - a broken compiler set-up only costs speed
         if jit:
             raise
-        use_jit, step = False, _rk4_step(robot, False)
-    # The nominal torque and the step length are shared by the whole batch (not mapped).
-    batch = step.map("rk4_batch", "serial", B, [1, 2, 3, 5], [])
+        use_jit, step = False, _rk4_step(robot, law.kind, False)
+    # Reference, step length, gains and limits are shared by the whole batch (not mapped).
+    batch = step.map("rk4_batch", "serial", B, [1, 2, 3, 5, 6, 7, 8], [])
     buf, evaluate = batch.buffer()
     # CasADi matrices are column-major: a C-ordered (B, k) array is the (k, B) matrix it expects.
+    # The buffers pass raw bytes: every array must be float64 and C-contiguous.
     X = np.empty((B, 2 * n))
     X[:] = x0
     X_next = np.empty_like(X)
     P = np.empty((B, robot.m))
-    tau = [np.empty(n) for _ in range(3)]
+    SAT = np.empty((B, n))
+    ref = [np.empty(4 * n) for _ in range(3)]
     D = np.empty((B, n))
     h = np.empty(1)
-    for i, arg in enumerate([X, *tau, D, h]):
+    lim = robot.torque_limits if law.saturate else np.full(n, np.inf)
+    fixed = [np.array(law.kp, dtype=float), np.array(law.kd, dtype=float),
+             np.where(np.isfinite(lim), lim, 1e300).astype(float)]
+    for i, arg in enumerate([X, *ref, D, h, *fixed]):
         buf.set_arg(i, memoryview(arg))
-    buf.set_res(0, memoryview(X_next))
-    buf.set_res(1, memoryview(P))
+    for i, res in enumerate((X_next, P, SAT)):
+        buf.set_res(i, memoryview(res))
 
     states = np.empty((B, K + 1, 2 * n))
     positions = np.empty((B, K + 1, robot.m))
+    saturated = np.zeros((B, n))
     states[:, 0] = X
     positions[:, 0] = tool_positions(robot, x0[None, :n])[0]
     h_all = np.diff(t) / S
@@ -154,17 +179,18 @@ def integrate(robot: Robot, x0: np.ndarray, t: np.ndarray, stage_tau: np.ndarray
         h[0] = h_all[k]
         for s in range(S):
             for j in range(3):
-                tau[j][:] = stage_tau[k, s, j]
+                ref[j][:] = stage_ref[k, s, j]
             evaluate()
             X[:] = X_next
+            saturated += SAT
         states[:, k + 1] = X
         positions[:, k + 1] = P
     finite = np.all(np.isfinite(states[:, -1]), axis=1)
     if not np.all(finite):
-        raise DynshapeError(f"simulation diverged (non-finite state) in trial {int(np.flatnonzero(~finite)[0])}")
-    return Run(q=states[..., :n], v=states[..., n:], p=positions,
-                backend="casadi-jit" if use_jit else "casadi")
-
+        raise DynshapeError(f"numerical failure: the simulation diverged (non-finite state) in trial "
+                            f"{int(np.flatnonzero(~finite)[0])}")
+    return Run(q=states[..., :n], v=states[..., n:], p=positions, saturated=saturated / (4.0 * K * S),
+               backend="casadi-jit" if use_jit else "casadi")
 
 
 def tool_positions(robot: Robot, q: np.ndarray) -> np.ndarray:

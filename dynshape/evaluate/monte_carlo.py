@@ -1,9 +1,11 @@
-"""Monte Carlo simulation of a planned trajectory under white-noise joint torques (Sec. IV-A).
+"""Monte Carlo simulation of a planned trajectory under white-noise joint torques.
 
-The arm is driven by the nominal torque of the trajectory (Pinocchio's RNEA along it) plus
-zero-mean white-noise joint torques (:mod:`.noise`) and integrated with its full nonlinear forward
-dynamics (:mod:`.integrate`), open loop (no feedback), as in the paper. :func:`simulate` measures
-how far the tool strays across and along the desired path.
+The arm follows the plan with the problem's tracking controller (``[tracking]``;
+:mod:`dynshape.model.control`): open loop (the nominal RNEA torque only, the paper's Sec. IV-A),
+joint PD with inverse-dynamics feedforward, or computed torque, commanded torques saturated at the
+limits. Zero-mean white-noise joint torques (:mod:`.noise`) are added and the full nonlinear
+dynamics integrated (:mod:`.integrate`); :func:`simulate` measures the tool's across- and
+along-path errors (:mod:`.tracking_error`).
 """
 
 from __future__ import annotations
@@ -13,13 +15,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dynshape.errors import DynshapeError
-from dynshape.evaluate.integrate import integrate, stage_times
+from dynshape.evaluate.integrate import integrate, reference_samples, stage_times
 from dynshape.evaluate.noise import check_substeps, check_trials, noise_samples, time_grid, variance_vector
+from dynshape.evaluate.tracking_error import tracking_errors
+from dynshape.model.control import Tracking
 from dynshape.model.robot import Robot
 from dynshape.task.problem import Problem
 from dynshape.trajectory import Trajectory
 
-__all__ = ["SimulationResult", "simulate"]
+__all__ = ["SimulationResult", "simulate", "check_trajectory"]
 
 
 def _same_robot(a: Robot, b: Robot) -> bool:
@@ -33,6 +37,19 @@ def _same_robot(a: Robot, b: Robot) -> bool:
             and np.allclose(a.gravity(q), b.gravity(q), rtol=1e-9, atol=1e-12))
 
 
+def check_trajectory(problem: Problem, trajectory: Trajectory) -> None:
+    """DynshapeError unless ``trajectory`` is a Trajectory of the problem's robot and duration."""
+    robot = problem.robot
+    if not isinstance(trajectory, Trajectory):
+        raise DynshapeError(f"trajectory must be a dynshape Trajectory, got {type(trajectory).__name__}")
+    if not _same_robot(trajectory.robot, robot):
+        raise DynshapeError(f"trajectory is for robot '{trajectory.robot.name}' ({trajectory.robot.n} joints) "
+                            f"but the problem's robot is '{robot.name}' ({robot.n} joints)")
+    if abs(trajectory.duration - problem.duration) > 1e-9 * max(1.0, problem.duration):
+        raise DynshapeError(f"trajectory lasts {trajectory.duration:g} s but the problem's duration is "
+                            f"{problem.duration:g} s")
+
+
 @dataclass(eq=False)
 class SimulationResult:
     """Monte Carlo runs of a trajectory under white-noise joint torques.
@@ -44,13 +61,15 @@ class SimulationResult:
     positions : ndarray (trials, T, m)
         Tool loci (task rows of the tool frame), m.
     nominal : ndarray (T, m)
-        Tool locus of the noise-free run (same integrator), m.
+        Tool locus of the noise-free run (same integrator and controller), m.
     desired : ndarray (T, m)
         ``problem.time_law.position(t)``, m.
     across : ndarray (trials, T)
-        Distance of each tool position from the path geometry (``problem.path.project``), m.
+        Distance from the path extended by its end tangents, m (:mod:`.tracking_error`).
     along : ndarray (trials, T)
         Component of ``p - desired(t)`` along the path tangent at ``desired(t)``, m (signed).
+    distance : ndarray (trials, T)
+        Distance from the path as drawn (overshooting its ends counts), m.
     nominal_across, nominal_along : ndarray (T,)
         The same for the noise-free run, m.
     q : ndarray (trials, T, n)
@@ -58,9 +77,16 @@ class SimulationResult:
     nominal_q : ndarray (T, n)
         Joint positions of the noise-free run, rad.
     torque : ndarray (T, n)
-        Nominal torque at ``t`` (Pinocchio RNEA along the trajectory), N m.
+        Nominal (feedforward) torque at ``t``, RNEA along the trajectory, N m.
     noise : ndarray (trials, K, n)
         Held disturbance samples, N m; sample k acts on ``[t[k], t[k+1])``.
+    tracking : Tracking
+        The controller the plan was run with.
+    gains : dict
+        Its gains for this robot (``controller``, ``kp``, ``kd``, ``saturate``).
+    saturated_fraction : ndarray (n,)
+        Fraction of the RK4 stage evaluations (all trials and steps) at which each joint's
+        command was clipped at its torque limit.
     period : float
         Noise period, s.
     substeps : int
@@ -75,12 +101,16 @@ class SimulationResult:
     desired: np.ndarray
     across: np.ndarray
     along: np.ndarray
+    distance: np.ndarray
     nominal_across: np.ndarray
     nominal_along: np.ndarray
     q: np.ndarray
     nominal_q: np.ndarray
     torque: np.ndarray
     noise: np.ndarray = field(repr=False)
+    tracking: Tracking = field(default_factory=Tracking)
+    gains: dict = field(default_factory=dict)
+    saturated_fraction: np.ndarray = field(default_factory=lambda: np.zeros(0))
     period: float = 1e-3
     substeps: int = 1
     backend: str = "casadi"
@@ -91,18 +121,23 @@ class SimulationResult:
 
     @property
     def across_rms_m(self) -> float:
-        """RMS distance from the path over all trials and times, m."""
+        """RMS across-path error over all trials and times, m."""
         return float(np.sqrt(np.mean(self.across ** 2)))
 
     @property
     def across_max_m(self) -> float:
-        """Largest distance from the path over all trials and times, m."""
+        """Largest across-path error over all trials and times, m."""
         return float(np.max(self.across))
 
     @property
     def along_rms_m(self) -> float:
         """RMS along-path lag/lead over all trials and times, m."""
         return float(np.sqrt(np.mean(self.along ** 2)))
+
+    @property
+    def distance_max_m(self) -> float:
+        """Largest distance from the path as drawn (overshoot beyond its ends included), m."""
+        return float(np.max(self.distance))
 
     @property
     def nominal_across_rms_m(self) -> float:
@@ -128,17 +163,21 @@ class SimulationResult:
 
     def to_dict(self, arrays: bool = False) -> dict:
         """Statistics (m) and settings; with ``arrays`` also t, desired, nominal and the loci."""
+        loop = "open loop" if self.tracking.controller == "none" else f"{self.tracking.controller} tracking"
         d = {
             "trials": self.trials,
             "duration_s": float(self.t[-1]),
             "period_s": self.period,
             "steps": int(self.t.size - 1),
             "substeps": self.substeps,
-            "integrator": "fixed-step RK4, open loop, noise held per period",
+            "integrator": f"fixed-step RK4, {loop}, noise held per period",
             "backend": self.backend,
+            "tracking": {**self.tracking.to_dict(), **self.gains},
+            "saturated_fraction": self.saturated_fraction.tolist(),
             "across_rms_m": self.across_rms_m,
             "across_max_m": self.across_max_m,
             "along_rms_m": self.along_rms_m,
+            "distance_max_m": self.distance_max_m,
             "nominal_across_rms_m": self.nominal_across_rms_m,
             "nominal_across_max_m": self.nominal_across_max_m,
             "nominal_along_rms_m": self.nominal_along_rms_m,
@@ -151,80 +190,71 @@ class SimulationResult:
 
 
 def simulate(problem: Problem, trajectory: Trajectory, trials: int | None = None, seed=0,
-             progress: bool | None = None, substeps: int = 1,
-             jit: bool | None = None) -> SimulationResult:
-    """Run ``trajectory`` open loop under the problem's white-noise torque disturbance.
+             progress: bool | None = None, substeps: int = 1, jit: bool | None = None,
+             tracking: Tracking | None = None) -> SimulationResult:
+    """Run ``trajectory`` under the problem's white-noise torque disturbance and controller.
 
-    The input torque is the nominal ``tau(t)`` of the trajectory (Pinocchio RNEA, evaluated at
-    the RK4 stage times) plus held Gaussian samples of variance ``problem.disturbance.variance``
-    (N^2 m^2), one per period ``problem.disturbance.period``; no feedback. Every trial starts at
-    the trajectory's initial state ``(q(0), qd(0))`` and is integrated with fixed-step RK4,
-    ``substeps`` steps per noise period (the noise is constant over each step).
+    The arm follows the trajectory with ``tracking`` (default: the problem's ``[tracking]``
+    section; open loop when it has none): the nominal torque ``rnea(q_ref, qd_ref, qdd_ref)``
+    plus, in closed loop, the controller's feedback, saturated at the torque limits; plus held
+    Gaussian samples of variance ``problem.disturbance.variance`` (N^2 m^2), one per period
+    ``problem.disturbance.period``. Every trial starts at the trajectory's initial state and is
+    integrated with fixed-step RK4, ``substeps`` steps per noise period (the noise is constant
+    over each step).
 
     Parameters
     ----------
     problem : Problem
-        Gives the robot, the desired path and time law, and the disturbance.
+        Gives the robot, the desired path and time law, the disturbance and the controller.
     trajectory : Trajectory
         For ``problem.robot`` and lasting ``problem.duration``.
     trials : int, optional
         Defaults to ``problem.disturbance.trials``.
     seed : int, numpy.random.Generator or numpy.random.SeedSequence
-        Root of the per-trial noise streams (see :func:`noise_samples`); a Generator gives one
-        draw of root entropy (reproducible when it is seeded).
+        Root of the per-trial noise streams (see :func:`noise_samples`): every trajectory and
+        controller meets the same draws for the same seed.
     progress : bool, optional
         Progress bar on stderr; ``None`` shows it only for long runs on a terminal.
     substeps : int
         RK4 steps per noise period.
     jit : bool, optional
         Compile the RK4 step to C with CasADi's JIT (needs a C compiler); ``None`` does so for
-        long runs when a compiler is found. Both evaluate the same expression graph (results
-        agree to rounding, ~1e-15).
+        long runs when a compiler is found. Both evaluate the same expression graph.
+    tracking : Tracking, optional
+        Overrides the problem's controller.
 
     Raises
     ------
     DynshapeError
-        For ``trials < 1``, a trajectory of another robot or of another duration.
+        For ``trials < 1``, a trajectory of another robot or of another duration, or a numerical
+        failure (a diverging trial).
     """
     robot = problem.robot
-    trials = problem.disturbance.trials if trials is None else trials
-    trials = check_trials(trials)
+    trials = check_trials(problem.disturbance.trials if trials is None else trials)
     substeps = check_substeps(substeps)
-    if not isinstance(trajectory, Trajectory):
-        raise DynshapeError(f"trajectory must be a dynshape Trajectory, got {type(trajectory).__name__}")
-    if not _same_robot(trajectory.robot, robot):
-        raise DynshapeError(f"trajectory is for robot '{trajectory.robot.name}' ({trajectory.robot.n} joints) "
-                            f"but the problem's robot is '{robot.name}' ({robot.n} joints)")
-    if abs(trajectory.duration - problem.duration) > 1e-9 * max(1.0, problem.duration):
-        raise DynshapeError(f"trajectory lasts {trajectory.duration:g} s but the problem's duration is "
-                            f"{problem.duration:g} s")
+    check_trajectory(problem, trajectory)
+    tracking = problem.tracking if tracking is None else tracking
+    law = tracking.law(robot)
     dist = problem.disturbance
     variance = variance_vector(dist.variance, robot.n)
     t = time_grid(problem.duration, dist.period)
     K = t.size - 1
 
-    stages = stage_times(t, substeps)  # (K, S, 3)
-    stage_tau = trajectory.torques(stages.reshape(-1)).reshape(K, substeps, 3, robot.n)
+    st = stage_times(t, substeps).reshape(-1)  # (K S 3,)
+    ref = reference_samples(robot, trajectory(st, 0), trajectory(st, 1), trajectory(st, 2))
     noise = noise_samples(variance, K, trials, seed)
     x0 = np.concatenate([trajectory(0.0, 0), trajectory(0.0, 1)])
     # The noise-free run is one more column of the same batch.
     batch = np.concatenate([noise, np.zeros((1, K, robot.n))], axis=0)
-    run = integrate(robot, x0, t, stage_tau, batch, progress, jit)
-    q_all, p_all = run.q, run.p  # (B + 1, T, n), (B + 1, T, m)
-
-    law = problem.time_law
-    desired = law.position(t)
-    tangent = problem.path.tangent(law.s(t))
-    _, dist_all = problem.path.project(p_all.reshape(-1, robot.m))
-    across_all = dist_all.reshape(p_all.shape[:2])
-    along_all = np.einsum("btm,tm->bt", p_all - desired, tangent)
-    torque = np.concatenate([stage_tau[:, 0, 0], stage_tau[-1:, -1, 2]], axis=0)
+    run = integrate(robot, law, x0, t, ref.reshape(K, substeps, 3, 4 * robot.n), batch, progress, jit)
+    err = tracking_errors(problem, t, run.p)
+    torque = ref.reshape(K, substeps, 3, 4 * robot.n)[..., 3 * robot.n:]
+    torque = np.concatenate([torque[:, 0, 0], torque[-1:, -1, 2]], axis=0)
     return SimulationResult(
-        t=t, positions=p_all[:-1], nominal=p_all[-1], desired=desired,
-        across=across_all[:-1], along=along_all[:-1],
-        nominal_across=across_all[-1], nominal_along=along_all[-1],
-        q=q_all[:-1], nominal_q=q_all[-1], torque=torque, noise=noise,
+        t=t, positions=run.p[:-1], nominal=run.p[-1], desired=problem.time_law.position(t),
+        across=err.across[:-1], along=err.along[:-1], distance=err.distance[:-1],
+        nominal_across=err.across[-1], nominal_along=err.along[-1],
+        q=run.q[:-1], nominal_q=run.q[-1], torque=torque, noise=noise,
+        tracking=tracking, gains=law.to_dict(), saturated_fraction=run.saturated[:-1].mean(axis=0),
         period=dist.period, substeps=substeps, backend=run.backend,
     )
-
-

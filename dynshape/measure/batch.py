@@ -10,11 +10,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from dynshape.measure.closed_loop import stationary_covariance_function
 from dynshape.measure.numeric import normal_basis
+from dynshape.model.control import ControlLaw
 from dynshape.measure.symbolic import symbolic_measure
 from dynshape.model.robot import Robot
 
-__all__ = ["batch_gram", "batch_jminv", "deviation_and_condition", "across_variance"]
+__all__ = ["batch_gram", "batch_jminv", "deviation_and_condition", "across_variance",
+           "closed_loop_across_variance", "batch_jacobian"]
 
 
 def _bucket(k: int) -> int:
@@ -54,3 +57,35 @@ def across_variance(robot: Robot, Q: np.ndarray, tangent: np.ndarray, variance: 
     """``sum over the path normals n of n^T J M^-1 S M^-T J^T n``, S = diag(variance), (S,)."""
     G = normal_basis(tangent).T @ batch_jminv(robot, Q)  # (S, m-1, n)
     return np.einsum("sij,j,sij->s", G, variance, G)
+
+
+def closed_loop_across_variance(robot: Robot, Q: np.ndarray, tangent: np.ndarray, law: ControlLaw,
+                                intensity: np.ndarray) -> np.ndarray:
+    """Stationary closed-loop across-path variance at postures ``Q`` (S, n), m^2 (S,).
+
+    ``tr(Nb^T J X J^T Nb)`` with ``X`` the position block of the stationary covariance
+    (:func:`dynshape.measure.closed_loop.stationary_covariance_function`); ``inf`` where the closed
+    loop is not stable (no stationary covariance, or a covariance that is not positive).
+    """
+    S, n = Q.shape
+    if S == 0:
+        return np.zeros(0)
+    size = _bucket(S)
+    fn = robot.cached(("stationary_map", law.kind, size),
+                      lambda: stationary_covariance_function(robot, law.kind, "lapacklu").map(size))
+    pad = np.vstack([Q, np.repeat(Q[-1:], size - S, axis=0)]) if S < size else Q
+    X = np.asarray(fn(pad.T, law.kp, law.kd, np.asarray(intensity, float))[1]).reshape(n, size, n).transpose(1, 0, 2)[:S]
+    Nb = normal_basis(tangent)
+    G = Nb.T @ batch_jacobian(robot, Q)  # (S, m-1, n)
+    out = np.einsum("sij,sjk,sik->s", G, X, G)
+    ok = np.all(np.linalg.eigvalsh(0.5 * (X + np.swapaxes(X, 1, 2))) > -1e-15, axis=1) & np.isfinite(out)
+    return np.where(ok, out, np.inf)
+
+
+def batch_jacobian(robot: Robot, Q: np.ndarray) -> np.ndarray:
+    """Tool Jacobians at postures ``Q`` (S, n), (S, m, n), one mapped call."""
+    S = Q.shape[0]
+    size = _bucket(S)
+    pad = np.vstack([Q, np.repeat(Q[-1:], size - S, axis=0)]) if S < size else Q
+    J = np.asarray(robot.mapped("jacobian", size)(pad.T)).reshape(robot.m, size, robot.n).transpose(1, 0, 2)
+    return J[:S]

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from dynshape.errors import DynshapeError, ProblemError
+from dynshape.model.control import Tracking
 from dynshape.model.robot import Robot
 from dynshape.task.options import PLANNER_NAMES, check_options
 from dynshape.task.path import Path
@@ -48,9 +49,11 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
              "center": (list,), "sweep_deg": (int, float), "normal": (list,), "points": (int,)},
     "timing": {"duration": (int, float)},
     "disturbance": {"variance": (int, float, list), "period": (int, float), "trials": (int,)},
+    "tracking": {"controller": (str,), "bandwidth": (int, float), "damping": (int, float), "gains": (str,),
+                 "kp": (list,), "kd": (list,), "saturate": (bool,)},
 }
 _TOP = {"name": (str,), "description": (str,), "robot": (dict,), "path": (dict,), "timing": (dict,),
-        "disturbance": (dict,), "planner": (dict,)}
+        "disturbance": (dict,), "tracking": (dict,), "planner": (dict,)}
 _PATH_KEYS = {"line": {"start", "end"}, "polyline": {"vertices"}, "arc": {"center", "start", "sweep_deg"}}
 _PATH_OPTIONAL = {"line": set(), "polyline": set(), "arc": {"normal"}}
 
@@ -62,9 +65,9 @@ def default_problem_path() -> FsPath:
 
 
 def _check_type(key: str, value: Any, types: tuple) -> None:
-    if isinstance(value, bool) or not isinstance(value, types):
-        names = " or ".join("number" if t in (int, float) else {str: "string", list: "array",
-                                                                 dict: "table"}.get(t, t.__name__)
+    if (isinstance(value, bool) and bool not in types) or not isinstance(value, types):
+        names = " or ".join("number" if t in (int, float) else {str: "string", list: "array", dict: "table",
+                                                                 bool: "true or false"}.get(t, t.__name__)
                             for t in types)
         raise ProblemError(f"{key} must be a {names}, got {type(value).__name__} {value!r}")
 
@@ -191,6 +194,8 @@ def problem_from_dict(data: dict, base_dir: str | os.PathLike = ".", name: str =
     if trials < 1:
         raise ProblemError(f"disturbance.trials must be >= 1, got {trials}")
 
+    tracking = _tracking(data.get("tracking", {}), robot.n)
+
     planner = data.get("planner", {})
     for key, value in planner.items():
         if key not in PLANNER_NAMES:
@@ -204,6 +209,23 @@ def problem_from_dict(data: dict, base_dir: str | os.PathLike = ".", name: str =
         path=geo,
         duration=duration,
         disturbance=Disturbance(variance=variance, period=period, trials=int(trials)),
+        tracking=tracking,
         planner={k: dict(v) for k, v in planner.items()},
         source=source,
     )
+
+
+def _tracking(section: dict, n: int) -> Tracking:
+    """The ``[tracking]`` section as a :class:`Tracking` (open loop when the section is absent)."""
+    opts = dict(section)
+    if opts and "controller" not in opts:
+        raise ProblemError("missing key 'tracking.controller' (\"none\", \"pd\" or \"computed-torque\")")
+    for key in ("kp", "kd"):
+        if key in opts:
+            opts[key] = tuple(_vector(f"tracking.{key}", opts[key], n))
+    if ("kp" in opts or "kd" in opts) and "gains" not in opts:
+        opts["gains"] = "explicit"  # explicit gains need no second word
+    try:
+        return Tracking(**opts)
+    except DynshapeError as exc:
+        raise ProblemError(str(exc)) from None

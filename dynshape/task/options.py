@@ -71,10 +71,11 @@ PLANNER_OPTIONS: dict[str, dict[str, Option]] = {
     "nlp": {
         "knots": Option(None, "integer", "number of knots K (default 4 (P - 1) + 1), >= the path points",
                         minimum=2),
-        "objective": Option("paper", "choice", "cost: the paper's criterion or the across-path variance",
-                            choices=("paper", "across")),
-        "alignment": Option("penalty", "choice", "u_max along the path as a weighted penalty or as a constraint",
-                            choices=("penalty", "constraint")),
+        "objective": Option("paper", "choice", "cost: the paper's criterion, the open-loop across-path variance, "
+                            "or the closed-loop across-path covariance under the problem's controller",
+                            choices=("paper", "across", "covariance")),
+        "alignment": Option("penalty", "choice", "paper objective: u_max along the path as a weighted penalty or "
+                            "as a constraint (the other objectives do not use it)", choices=("penalty", "constraint")),
         "midpoints": Option(True, "bool", "also constrain torques and velocities inside the segments"),
         "torque_margin": Option(0.0, "fraction", "fraction of the torque limit kept free"),
         "graph": Option("sx", "choice", "expression graph: sx evaluates fastest, mx builds faster",
@@ -85,7 +86,8 @@ PLANNER_OPTIONS: dict[str, dict[str, Option]] = {
         "w_dev": Option(100.0, "nonnegative", "weight of sum sin^2(deviation) (paper objective, penalty form)"),
         "w_cond": Option(1.0, "nonnegative", "weight of -sum log(condition number) (paper objective)"),
         "w_smooth": Option(1e-3, "nonnegative", "weight of int |qdd|^2 dt, s^3/rad^2"),
-        "w_across": Option(1.0, "nonnegative", "weight of the normalized across-path variance (across objective)"),
+        "w_across": Option(1.0, "nonnegative", "weight of the normalized across-path variance (across and "
+                           "covariance objectives)"),
         "starts": Option(1, "integer", "initial guesses without 'initial' (1: the roadmap; more add IK tracks)"),
         "initial": Option(None, "object", "a previous plan to start from (API only)"),
     },

@@ -223,6 +223,43 @@ class Path:
             best_s = np.where(better, cum[k] + r * L, best_s)
         return best_s, best_d
 
+    def project_extended(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Closest point on the path extended by its end tangents, for positions ``p`` (P, m).
+
+        The across-path error of a tool that overshoots the end of a seam (or lags behind its
+        start) is its distance from the seam's line continued past the end, not its distance
+        from the end point: the part along the tangent is along-path error.
+
+        Returns
+        -------
+        s : ndarray (P,)
+            Arc length of the closest point, m; below 0 before the start, above ``length``
+            beyond the end.
+        offset : ndarray (P, m)
+            ``p`` minus the closest point, m (orthogonal to the path's tangent there).
+        """
+        p = np.atleast_2d(np.asarray(p, float))
+        L = self.length
+        S, E = self.start, self.end
+        T0, T1 = self.tangent(0.0), self.tangent(L)
+        u0 = (p - S) @ T0  # before the start: along the start tangent, negative
+        u1 = (p - E) @ T1  # beyond the end: along the end tangent, positive
+        cands_s, cands_x = [], []
+        cands_s.append(np.where(u0 < 0, u0, np.inf))
+        cands_x.append(S + np.minimum(u0, 0.0)[:, None] * T0)
+        cands_s.append(np.where(u1 > 0, L + u1, np.inf))
+        cands_x.append(E + np.maximum(u1, 0.0)[:, None] * T1)
+        s_in, _ = self.project(p)  # on the path as drawn (ends included)
+        cands_s.append(s_in)
+        cands_x.append(self.point(s_in))
+        S_all = np.stack(cands_s)  # (3, P)
+        X_all = np.stack(cands_x)  # (3, P, m)
+        d = np.linalg.norm(p[None] - X_all, axis=2)
+        d[~np.isfinite(S_all)] = np.inf
+        best = np.argmin(d, axis=0)
+        idx = np.arange(p.shape[0])
+        return S_all[best, idx], p - X_all[best, idx]
+
     def to_dict(self) -> dict:
         d = {"kind": self.kind, "points": self.n_points, "length_m": self.length,
              "vertices": self.vertices.tolist()}

@@ -16,6 +16,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from dynshape.cache import content_key
+from dynshape.model.control import OPEN_LOOP, Tracking
 from dynshape.model.robot import Robot
 from dynshape.task.path import Path
 from dynshape.task.timelaw import TimeLaw
@@ -72,6 +73,8 @@ class Problem:
         Planner name -> options from ``[planner.NAME]`` (read-only).
     source : pathlib.Path or None
         The problem file.
+    tracking : Tracking
+        The controller that tracks the plan (``[tracking]``; open loop by default).
     """
 
     name: str
@@ -81,6 +84,7 @@ class Problem:
     disturbance: Disturbance
     planner: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     source: FsPath | None = None
+    tracking: Tracking = OPEN_LOOP
 
     def __post_init__(self):
         object.__setattr__(self, "planner", _frozen_options(self.planner))
@@ -117,7 +121,7 @@ class Problem:
         opts = {k: {o: v for o, v in d.items() if isinstance(v, (int, float, str, bool, list, tuple))}
                 for k, d in self.planner.items()}
         return content_key("problem", self.robot.fingerprint, self.path.to_dict(), self.duration,
-                           self.disturbance.to_dict(), opts)
+                           self.disturbance.to_dict(), self.tracking.to_dict(), opts)
 
     def to_dict(self) -> dict:
         return {
@@ -129,4 +133,5 @@ class Problem:
             "path": self.path.to_dict(),
             "duration_s": self.duration,
             "disturbance": self.disturbance.to_dict(),
+            "tracking": self.tracking.to_dict(),
         }

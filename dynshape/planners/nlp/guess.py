@@ -20,11 +20,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from dynshape.measure.batch import across_variance, deviation_and_condition
+from dynshape.measure.batch import across_variance, closed_loop_across_variance, deviation_and_condition
 from dynshape.model.ik import pseudo_inverse_rates, solve_ik, solve_ik_batch
 from dynshape.model.limits import within_position_limits
 from dynshape.model.robot import Robot
 from dynshape.planners.nlp.transcription import Transcription
+from dynshape.task.problem import Problem
 
 __all__ = ["roadmap_guess", "ik_tracks", "sample_postures", "roadmap_chain", "pointwise_cost", "chain_to_knots",
            "ik_track", "path_rates"]
@@ -62,21 +63,28 @@ def sample_postures(robot: Robot, points: np.ndarray, samples: int, rng: np.rand
     return out
 
 
-def pointwise_cost(robot: Robot, Q: np.ndarray, tangent: np.ndarray, objective: str,
-                   weights: dict, variance: np.ndarray) -> np.ndarray:
+def pointwise_cost(problem: Problem, Q: np.ndarray, tangent: np.ndarray, objective: str,
+                   weights: dict) -> np.ndarray:
     """The NLP's per-point objective for postures ``Q`` (S, n) at a path point with ``tangent``."""
-    if objective.startswith("across"):
-        return across_variance(robot, Q, tangent, variance)
+    robot, dist = problem.robot, problem.disturbance
+    if objective == "across":
+        return across_variance(robot, Q, tangent, dist.variance)
+    if objective == "covariance":
+        return closed_loop_across_variance(robot, Q, tangent, problem.tracking.law(robot),
+                                           dist.variance * dist.period)
     sin2, logc = deviation_and_condition(robot, Q, tangent)
     return weights["w_dev"] * sin2 - weights["w_cond"] * logc
 
 
 def roadmap_chain(robot: Robot, samples_per_point: list[np.ndarray], costs: list[np.ndarray],
-                  times: np.ndarray, motion_weight: float = 1e-3, speed_factor: float = 0.8) -> np.ndarray | None:
+                  times: np.ndarray, motion_weight: float = 1e-3, speed_factor: float = 0.8,
+                  rest_factor: float = 0.5) -> np.ndarray | None:
     """Viterbi over the sampled postures: one posture per point, (P, n), or None if no chain.
 
     A transition between consecutive points is allowed when no joint moves faster, on average,
-    than ``speed_factor`` times its velocity limit; its cost is ``motion_weight * |dq|^2 / dt``.
+    than ``speed_factor`` times its velocity limit (times ``rest_factor`` more on the first and
+    last interval: the motion starts and ends at rest, so it cannot cover a full-speed step
+    there); its cost is ``motion_weight * |dq|^2 / dt``.
     """
     vmax = np.where(np.isfinite(robot.velocity_limits), robot.velocity_limits, 1e3)
     P = len(samples_per_point)
@@ -88,7 +96,8 @@ def roadmap_chain(robot: Robot, samples_per_point: list[np.ndarray], costs: list
         A, B = samples_per_point[j - 1], samples_per_point[j]
         dt = times[j] - times[j - 1]
         dq = B[None, :, :] - A[:, None, :]  # (SA, SB, n)
-        too_fast = np.any(np.abs(dq) > speed_factor * vmax * dt, axis=2)
+        factor = speed_factor * (rest_factor if j in (1, P - 1) else 1.0)
+        too_fast = np.any(np.abs(dq) > factor * vmax * dt, axis=2)
         edge = motion_weight * np.sum(dq ** 2, axis=2) / dt
         total = value[:, None] + edge
         total[too_fast] = np.inf
@@ -179,10 +188,9 @@ def roadmap_guess(tr: Transcription, objective: str, weights: dict, seed: int, s
     robot, problem = tr.robot, tr.problem
     rng = np.random.default_rng([seed, 7])
     postures = sample_postures(robot, problem.path.points, samples, rng)
-    variance = problem.disturbance.variance
-    costs = [pointwise_cost(robot, Q, tr.point_tangents[j], objective, weights, variance)
+    costs = [pointwise_cost(problem, Q, tr.point_tangents[j], objective, weights)
              if len(Q) else Q[:, 0] for j, Q in enumerate(postures)]
-    if objective == "across" and any(len(c) for c in costs):  # dimensionless, as in the program
+    if objective in ("across", "covariance") and any(len(c) for c in costs):  # dimensionless, as in the program
         scale = np.median(np.concatenate([c for c in costs if len(c)]))
         costs = [c / scale for c in costs]
     chain = roadmap_chain(robot, postures, costs, tr.point_times)

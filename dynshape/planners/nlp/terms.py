@@ -20,13 +20,15 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from dynshape.errors import ProblemError
+from dynshape.measure.closed_loop import stationary_covariance_function
 from dynshape.measure.symbolic import symbolic_measure
 from dynshape.planners.nlp.hermite import smoothness_gram
 from dynshape.planners.nlp.transcription import Transcription
 
 __all__ = ["Block", "ConstraintTerm", "CostTerm", "PathConstraint", "RestToRest", "TorqueLimit",
            "VelocityLimit", "PositionLimit", "SymmetricLimit", "AlignmentConstraint", "Smoothness", "DeviationCost",
-           "ConditionCost", "AcrossCost"]
+           "ConditionCost", "AcrossCost", "CovarianceCost", "time_weights"]
 
 # Interior samples of every segment: torques at the midpoint; joint positions and velocities,
 # which are linear in the knot data and so cheap to constrain, at every eighth of a segment.
@@ -364,6 +366,43 @@ class AcrossCost(CostTerm):
         JM = meas.jminv(qv)
         across_knot = ca.Function("across_knot", [qv, nb], [ca.trace(nb.T @ JM @ ca.DM(S) @ JM.T @ nb)])
         vals = across_knot.map(K)(tr.Q, ca.DM(tr.normals(tr.knot_tangents)))
-        dt = np.diff(tr.t)
-        hw = 0.5 * (np.r_[dt, 0.0] + np.r_[0.0, dt]) / tr.t[-1]  # trapezoid weights
-        return ca.dot(ca.DM(hw), vals.T)
+        return ca.dot(ca.DM(time_weights(tr.t)), vals.T)
+
+
+def time_weights(t: np.ndarray) -> np.ndarray:
+    """Trapezoid weights (K,) of a time average over the knots ``t`` (K,): they sum to 1."""
+    dt = np.diff(t)
+    return 0.5 * (np.r_[dt, 0.0] + np.r_[0.0, dt]) / (t[-1] - t[0])
+
+
+class CovarianceCost(CostTerm):
+    """Time-averaged closed-loop across-path variance under the problem's controller, normalized.
+
+    ``sum_k w_k tr(Nb_k^T J X(q_k) J^T Nb_k) / v_ref`` over the knots (trapezoid weights ``w_k``):
+    ``X`` the position block of the stationary covariance of the arm held at ``q_k`` by the
+    tracking controller under the problem's noise intensity (:mod:`dynshape.measure.closed_loop`),
+    ``Nb_k`` the path normals at the knot. The stationary covariance at each posture predicts the
+    Monte Carlo's across RMS within a few percent (it ignores the start-from-rest transient) and
+    ranks plans as the time-varying prediction does; it is algebraic and per knot, so smooth and
+    cheap for the optimizer. ``v_ref`` (the ``"covariance"`` scale) is its value at the initial
+    guess.
+    """
+
+    name, weight, normalize = "covariance", "w_across", True
+
+    def expression(self, tr):
+        problem, robot = tr.problem, tr.robot
+        law = problem.tracking.law(robot)
+        if not law.closed_loop:
+            raise ProblemError("planner.nlp.objective = 'covariance' needs a tracking controller "
+                               "([tracking] controller = 'pd' or 'computed-torque'); open loop, use 'across'")
+        n, m, K = tr.n, tr.m, tr.K
+        intensity = problem.disturbance.variance * problem.disturbance.period
+        F = stationary_covariance_function(robot, law.kind, None if tr.graph == "sx" else "lapacklu")
+        kind = ca.SX if tr.graph == "sx" else ca.MX
+        qv, nb = kind.sym("q", n), kind.sym("nb", m, m - 1)
+        J = robot.symbolic.jacobian(qv)
+        X = F(qv, ca.DM(law.kp), ca.DM(law.kd), ca.DM(intensity))[1]
+        knot = ca.Function("covariance_knot", [qv, nb], [ca.trace(nb.T @ J @ X @ J.T @ nb)])
+        vals = knot.map(K)(tr.Q, ca.DM(tr.normals(tr.knot_tangents)))
+        return ca.dot(ca.DM(time_weights(tr.t)), vals.T)

@@ -1,0 +1,235 @@
+"""The linearized tool-error covariance of the arm with its tracking controller, along a plan.
+
+About the reference ``x_ref(t) = [q_ref; qd_ref]`` the tracking error ``dx`` obeys
+``dx' = A(t) dx + B(t) d`` with ``A = df/dx`` of the closed-loop dynamics (every dependence of
+``M``, ``h``, ``g`` and of the control law on ``q`` and ``qd``; :func:`dynshape.model.control.linearization`)
+and ``B = [0; M^-1]``, both at the reference. The noise is held over each period ``h``, so the
+exact discrete model is ``dx_{k+1} = Phi_k dx_k + Gamma_k d_k`` and the covariance obeys the
+discrete Lyapunov recursion::
+
+    P_{k+1} = Phi_k P_k Phi_k^T + Gamma_k Sigma Gamma_k^T,   P_0 = 0,   Sigma = diag(variance)
+
+(every trial starts on the reference). ``Phi_k``, ``Gamma_k`` are RK4 steps of the linear system,
+the Monte Carlo's own integrator, so the prediction matches the held-noise simulation to first
+order exactly; ``dP/dt = A P + P A^T + B S B^T`` with ``S = variance * period`` is its white-noise
+limit. The tool error ``e_p = J dq`` has covariance ``J P_qq J^T``; its across-path part is the
+projection on the plane normal to the path, its along-path part the tangential one
+(:mod:`.tracking_error`'s definitions to first order).
+
+How it relates to the paper's measure: open loop with ``G = 0`` and a short horizon ``T`` from
+rest, ``P_qq(T) = (T^3/3) M^-1 S M^-1`` (:mod:`dynshape.measure.gramian`), so the tool covariance is
+``(T^3/3) J M^-1 S M^-T J^T``: its principal axis is the paper's ``u_max`` of
+``N = [0, J M^-1, 0, ...]`` and its axis ratio the condition number (for ``S`` proportional to
+``I``). With a controller, or with gravity, the same recursion stays well posed and unit
+consistent, where the paper's ``N`` is not.
+
+First order only: it agrees with the Monte Carlo where the errors are small (closed loop; open
+loop at small noise) and not where they are not (open loop at the paper's noise, where the tool
+wanders decimetres): :attr:`Prediction.linear` says which, from the predicted joint errors.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dynshape.evaluate.integrate import reference_samples, stage_times
+from dynshape.evaluate.monte_carlo import check_trajectory
+from dynshape.evaluate.noise import check_substeps, time_grid, variance_vector
+from dynshape.model.control import Tracking, linearization
+from dynshape.task.problem import Problem
+from dynshape.trajectory import Trajectory
+
+__all__ = ["Prediction", "predict", "lyapunov_recursion"]
+
+# Joint-angle standard deviation (rad) above which the linearization is not to be trusted: at
+# ~0.1 rad (6 deg) second-order terms reach several percent of the first-order ones.
+_LINEAR_STD_RAD = 0.1
+
+
+@dataclass(eq=False)
+class Prediction:
+    """Linearized error statistics of a plan under its controller and the problem's noise.
+
+    Attributes
+    ----------
+    t : ndarray (T,)
+        Noise-period boundaries, s.
+    P : ndarray (T, 2n, 2n)
+        Covariance of ``dx = [dq; dqd]`` about the reference, rad^2 (rad^2/s, rad^2/s^2).
+    tool_cov : ndarray (T, m, m)
+        ``J P_qq J^T``, m^2.
+    across_var, along_var : ndarray (T,)
+        Across-path variance (the tool covariance projected on the plane normal to the path;
+        for m = 3 both normals) and along-path variance, m^2.
+    across_mean, along_mean : ndarray (T,)
+        The noise-free reference's own errors (its across distance and signed along error), m:
+        the mean of the linearized error, non-zero when the plan leaves the path (splines).
+    tracking : Tracking
+    gains : dict
+    elapsed_s : float
+        Wall time of the prediction, s (building the Jacobian function excluded).
+    """
+
+    t: np.ndarray
+    P: np.ndarray = field(repr=False)
+    tool_cov: np.ndarray = field(repr=False)
+    across_var: np.ndarray = field(repr=False)
+    along_var: np.ndarray = field(repr=False)
+    across_mean: np.ndarray = field(repr=False)
+    along_mean: np.ndarray = field(repr=False)
+    tracking: Tracking = field(default_factory=Tracking)
+    gains: dict = field(default_factory=dict)
+    elapsed_s: float = 0.0
+
+    @property
+    def across_rms_m(self) -> float:
+        """Predicted RMS across-path error over time, mean included: ``sqrt(mean_t(mu^2 + var))``, m.
+
+        The same statistic as :attr:`SimulationResult.across_rms_m` (all trials and times).
+        """
+        return float(np.sqrt(np.mean(self.across_mean ** 2 + self.across_var)))
+
+    @property
+    def along_rms_m(self) -> float:
+        """Predicted RMS along-path error over time, mean included, m."""
+        return float(np.sqrt(np.mean(self.along_mean ** 2 + self.along_var)))
+
+    @property
+    def across_std_m(self) -> np.ndarray:
+        """Across-path standard deviation over time, m (T,)."""
+        return np.sqrt(np.maximum(self.across_var, 0.0))
+
+    @property
+    def along_std_m(self) -> np.ndarray:
+        """Along-path standard deviation over time, m (T,)."""
+        return np.sqrt(np.maximum(self.along_var, 0.0))
+
+    @property
+    def joint_std_max_rad(self) -> float:
+        """Largest joint-angle standard deviation over the motion, rad."""
+        n = self.P.shape[1] // 2
+        return float(np.sqrt(np.max(np.diagonal(self.P[:, :n, :n], axis1=1, axis2=2))))
+
+    @property
+    def linear(self) -> bool:
+        """Whether the errors are small enough for the linearization to describe them
+        (largest joint standard deviation below 0.1 rad)."""
+        return self.joint_std_max_rad < _LINEAR_STD_RAD
+
+    def to_dict(self, arrays: bool = False) -> dict:
+        d = {"across_rms_m": self.across_rms_m, "along_rms_m": self.along_rms_m,
+             "joint_std_max_rad": self.joint_std_max_rad, "linear": self.linear,
+             "tracking": {**self.tracking.to_dict(), **self.gains}, "elapsed_s": self.elapsed_s}
+        if arrays:
+            d.update(t=self.t.tolist(), across_std_m=self.across_std_m.tolist(),
+                     along_std_m=self.along_std_m.tolist())
+        return d
+
+
+def _rk4_transition(A: np.ndarray, B: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """RK4 step of ``dx' = A(t) dx + B(t) d`` with ``d`` held: ``(Phi, Gamma)``, batched.
+
+    ``A`` (3, N, k, k) and ``B`` (3, N, k, n) at each step's start, midpoint and end; ``h`` (N,),
+    s. The held input is an extra state with zero derivative, so only the top ``k`` rows of the
+    augmented stage matrices are non-zero, ``K_i = [A_i, B_i] + c A_i K_{i-1}``, and
+    ``[Phi, Gamma] = [I, 0] + h/6 (K_1 + 2 K_2 + 2 K_3 + K_4)``. Shapes (N, k, k), (N, k, n).
+    """
+    k = A.shape[-1]
+    hh = h[:, None, None]
+    AB = np.concatenate([A, B], axis=-1)  # (3, N, k, k + n)
+    K1 = AB[0]
+    K2 = AB[1] + 0.5 * hh * (A[1] @ K1)
+    K3 = AB[1] + 0.5 * hh * (A[1] @ K2)
+    K4 = AB[2] + hh * (A[2] @ K3)
+    top = (hh / 6.0) * (K1 + 2.0 * K2 + 2.0 * K3 + K4)
+    top[:, :, :k] += np.eye(k)
+    return top[:, :, :k], top[:, :, k:]
+
+
+def lyapunov_recursion(Phi: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """All ``P_k`` of ``P_{k+1} = Phi_k P_k Phi_k^T + Q_k``, ``P_0 = 0``, shape (K + 1, r, r).
+
+    A plain loop of two small products per step (a few ms for K = 1200): measured faster than a
+    prefix scan of the associative maps in batched numpy and than a compiled CasADi accumulation.
+    """
+    K, r = Phi.shape[0], Phi.shape[1]
+    P = np.zeros((K + 1, r, r))
+    for k in range(K):
+        P[k + 1] = Phi[k] @ P[k] @ Phi[k].T + Q[k]
+    return 0.5 * (P + np.swapaxes(P, 1, 2))
+
+
+def _mapped_linearization(problem: Problem, kind: str, count: int):
+    robot = problem.robot
+    return robot.cached(("linearization_map", kind, count),
+                        lambda: linearization(robot, kind).map("linearization_map", "serial", count, [2, 3, 4], []))
+
+
+def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None = None,
+            substeps: int = 1) -> Prediction:
+    """Linearized across- and along-path errors of ``trajectory`` under the problem's noise.
+
+    Parameters
+    ----------
+    problem : Problem
+        Robot, path and time law, disturbance (variance, period) and controller.
+    trajectory : Trajectory
+        The plan (for ``problem.robot``, lasting ``problem.duration``).
+    tracking : Tracking, optional
+        Overrides the problem's controller.
+    substeps : int
+        RK4 steps per noise period, as in :func:`dynshape.simulate`.
+
+    Returns
+    -------
+    Prediction
+        Across/along RMS (the Monte Carlo's statistics), their histories and the covariances.
+    """
+    check_trajectory(problem, trajectory)
+    substeps = check_substeps(substeps)
+    robot = problem.robot
+    n, m = robot.n, robot.m
+    tracking = problem.tracking if tracking is None else tracking
+    law = tracking.law(robot)
+    variance = variance_vector(problem.disturbance.variance, n)
+    t = time_grid(problem.duration, problem.disturbance.period)
+    K, S = t.size - 1, substeps
+    N = K * S
+    stages = stage_times(t, S).reshape(N, 3)
+    # The end of a substep is the start of the next: 2N + 1 distinct reference samples.
+    times = np.concatenate([stages[:, 0], stages[-1:, 2], stages[:, 1]])
+    lin = _mapped_linearization(problem, law.kind, times.size)
+    t0 = time.perf_counter()
+    ref = reference_samples(robot, trajectory(times, 0), trajectory(times, 1), trajectory(times, 2))
+    lim = robot.torque_limits if law.saturate else np.full(n, np.inf)
+    A_all, B_all = lin(ref[:, :2 * n].T, ref.T, law.kp, law.kd, np.where(np.isfinite(lim), lim, 1e300))
+    A_all = np.asarray(A_all).reshape(2 * n, times.size, 2 * n).transpose(1, 0, 2)
+    B_all = np.asarray(B_all).reshape(2 * n, times.size, n).transpose(1, 0, 2)
+    A3 = np.stack([A_all[:N], A_all[N + 1:], A_all[1:N + 1]])
+    B3 = np.stack([B_all[:N], B_all[N + 1:], B_all[1:N + 1]])
+    Phi_s, Gam_s = _rk4_transition(A3, B3, stages[:, 2] - stages[:, 0])
+    # Chain the substeps of each period under the same held sample.
+    Phi_s, Gam_s = Phi_s.reshape(K, S, 2 * n, 2 * n), Gam_s.reshape(K, S, 2 * n, n)
+    Phi, Gam = Phi_s[:, 0], Gam_s[:, 0]
+    for s in range(1, S):
+        Phi, Gam = Phi_s[:, s] @ Phi, Phi_s[:, s] @ Gam + Gam_s[:, s]
+    P = lyapunov_recursion(Phi, (Gam * variance) @ np.swapaxes(Gam, 1, 2))
+
+    q_ref = trajectory(t, 0)
+    J = np.asarray(robot.mapped("jacobian", t.size)(q_ref.T)).reshape(m, t.size, n).transpose(1, 0, 2)
+    C = J @ P[:, :n, :n] @ np.swapaxes(J, 1, 2)
+    p_ref = np.asarray(robot.mapped("position", t.size)(q_ref.T)).T
+    s_foot, offset = problem.path.project_extended(p_ref)
+    u_foot = problem.path.tangent(np.clip(s_foot, 0.0, problem.path.length))
+    time_law = problem.time_law
+    u_des = problem.path.tangent(time_law.s(t))
+    proj = np.eye(m) - u_foot[:, :, None] * u_foot[:, None, :]
+    return Prediction(
+        t=t, P=P, tool_cov=C, across_var=np.einsum("tij,tji->t", proj, C),
+        along_var=np.einsum("ti,tij,tj->t", u_des, C, u_des),
+        across_mean=np.linalg.norm(offset, axis=1),
+        along_mean=np.einsum("tm,tm->t", p_ref - time_law.position(t), u_des),
+        tracking=tracking, gains=law.to_dict(), elapsed_s=time.perf_counter() - t0)

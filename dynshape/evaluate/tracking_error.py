@@ -1,0 +1,47 @@
+"""Across- and along-path tracking errors, defined as a seam needs them.
+
+* **across**: the tool's distance from the path extended by its end tangents
+  (:meth:`~dynshape.task.path.Path.project_extended`); on a straight path, the component of the
+  tracking error normal to the path. A tool that lags behind the start or overshoots the end is
+  not counted as off the seam for it.
+* **along**: the tangential component of the tracking error ``p - p_des(t)`` at the prescribed
+  position ``p_des(t)`` (signed, + ahead).
+* **distance**: the distance from the path as drawn (its end points included): it also counts
+  overshooting a seam's end. Reported separately, never under the name "across".
+
+The linearized prediction (:mod:`dynshape.evaluate.prediction`) uses the same definitions to first
+order: the across variance is the tool covariance projected on the plane normal to the path.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dynshape.task.problem import Problem
+
+__all__ = ["TrackingErrors", "tracking_errors"]
+
+
+@dataclass(frozen=True)
+class TrackingErrors:
+    """Errors of tool positions ``p`` (..., T, m) at times ``t`` (T,), each (..., T), m."""
+
+    across: np.ndarray
+    along: np.ndarray
+    distance: np.ndarray
+
+
+def tracking_errors(problem: Problem, t: np.ndarray, p: np.ndarray) -> TrackingErrors:
+    """Across, along and distance errors of positions ``p`` (..., T, m) at times ``t`` (T,)."""
+    p = np.asarray(p, dtype=float)
+    t = np.asarray(t, dtype=float).reshape(-1)
+    path, law = problem.path, problem.time_law
+    flat = p.reshape(-1, p.shape[-1])
+    _, offset = path.project_extended(flat)
+    _, distance = path.project(flat)
+    shape = p.shape[:-1]
+    along = np.einsum("...tm,tm->...t", p - law.position(t), path.tangent(law.s(t)))
+    return TrackingErrors(across=np.linalg.norm(offset, axis=1).reshape(shape), along=along,
+                          distance=distance.reshape(shape))

@@ -1,0 +1,197 @@
+"""The closed-loop measure: the stationary tool-error covariance of the arm held by its controller.
+
+At a posture ``q`` held still by a tracking controller (:mod:`dynshape.model.control`), the error
+``dx = [dq; dqd]`` under white-noise torques of intensity ``S = variance * period`` (N^2 m^2 s)
+settles to the covariance ``P`` of ``A P + P A^T + B S B^T = 0`` with::
+
+    PD:               A = [[0, I], [-M^-1 (Kp + G), -M^-1 Kd]]     (G = dg/dq)
+    computed torque:  A = [[0, I], [-Kp, -Kd]]
+    B = [0; M^-1]
+
+and the tool error ``J dq`` has covariance ``J P_qq J^T``: its across-path part (the plane normal
+to the path) is what the planner wants small. Unlike the paper's ``N`` it is unit consistent and
+well posed with gravity, and it accounts for the controller. Open loop there is no stationary
+covariance (``A`` is not Hurwitz): the finite-horizon Gramian (:mod:`.gramian`) is the measure.
+
+:func:`stationary_covariance` is the numeric reference (``scipy.linalg.solve_continuous_lyapunov``);
+:func:`stationary_covariance_function` its smooth CasADi counterpart, from an exact reduction of
+the Lyapunov equation to ``n^2`` unknowns (module function docstring).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+from scipy.linalg import solve_continuous_lyapunov
+
+from dynshape.errors import DynshapeError
+from dynshape.measure.numeric import normal_basis
+from dynshape.model.control import ControlLaw
+from dynshape.model.robot import Robot
+from dynshape.model.symbolic import cholesky_solve
+
+__all__ = ["ClosedLoopMeasure", "rest_matrices", "stationary_covariance", "closed_loop_measure",
+           "stationary_covariance_function"]
+
+
+def rest_matrices(robot: Robot, q, law: ControlLaw) -> tuple[np.ndarray, np.ndarray]:
+    """Closed-loop ``(A, B)`` of the arm held still at ``q`` (n,) by ``law``, (2n, 2n) and (2n, n)."""
+    q = np.asarray(q, dtype=float).reshape(-1)
+    n = robot.n
+    M = robot.mass_matrix(q)
+    Minv = np.linalg.solve(M, np.eye(n))
+    if law.kind == "pd":
+        Ka, Da = Minv @ (np.diag(law.kp) + robot.gravity_derivative(q)), Minv @ np.diag(law.kd)
+    elif law.kind == "computed-torque":
+        Ka, Da = np.diag(law.kp), np.diag(law.kd)
+    else:
+        raise DynshapeError("an open-loop arm has no stationary covariance (A is not Hurwitz): "
+                            "use a tracking controller, or the finite-horizon Gramian")
+    A = np.block([[np.zeros((n, n)), np.eye(n)], [-Ka, -Da]])
+    return A, np.vstack([np.zeros((n, n)), Minv])
+
+
+def stationary_covariance(robot: Robot, q, law: ControlLaw, intensity) -> np.ndarray:
+    """``P`` (2n, 2n) of ``A P + P A^T + B S B^T = 0`` at ``q``; ``S = diag(intensity)`` (N^2 m^2 s).
+
+    Raises
+    ------
+    DynshapeError
+        Open loop, or a closed loop that is not asymptotically stable at ``q`` (e.g. gravity
+        stiffer than the position gains).
+    """
+    A, B = rest_matrices(robot, q, law)
+    if np.max(np.linalg.eigvals(A).real) >= 0:
+        raise DynshapeError("the closed loop is not asymptotically stable at this posture: no stationary "
+                            "covariance (raise the gains)")
+    s = np.broadcast_to(np.asarray(intensity, float), (robot.n,))
+    P = solve_continuous_lyapunov(A, -(B * s) @ B.T)
+    return 0.5 * (P + P.T)
+
+
+@dataclass(frozen=True)
+class ClosedLoopMeasure:
+    """The stationary closed-loop tool-error covariance at a posture, next to :class:`Sensitivity`.
+
+    Attributes
+    ----------
+    q : ndarray (n,)
+    P : ndarray (2n, 2n)
+        State covariance, rad^2 (rad^2/s, rad^2/s^2).
+    tool_cov : ndarray (m, m)
+        ``J P_qq J^T``, m^2.
+    """
+
+    q: np.ndarray
+    P: np.ndarray
+    tool_cov: np.ndarray
+
+    @property
+    def principal_axes(self) -> tuple[np.ndarray, np.ndarray]:
+        """Directions (m, m) as columns and standard deviations (m,), m, descending."""
+        w, V = np.linalg.eigh(self.tool_cov)
+        return V[:, ::-1], np.sqrt(np.clip(w[::-1], 0.0, None))
+
+    def across_std(self, tangent: np.ndarray) -> float:
+        """Standard deviation of the tool error across ``tangent`` (the normal plane), m."""
+        Nb = normal_basis(tangent)
+        return float(np.sqrt(max(np.trace(Nb.T @ self.tool_cov @ Nb), 0.0)))
+
+    def along_std(self, tangent: np.ndarray) -> float:
+        """Standard deviation of the tool error along ``tangent``, m."""
+        t = np.asarray(tangent, float) / np.linalg.norm(tangent)
+        return float(np.sqrt(max(t @ self.tool_cov @ t, 0.0)))
+
+
+def closed_loop_measure(robot: Robot, q, law: ControlLaw, intensity) -> ClosedLoopMeasure:
+    """The stationary closed-loop measure of ``robot`` held at ``q`` by ``law`` (numeric)."""
+    q = np.asarray(q, dtype=float).reshape(-1)
+    P = stationary_covariance(robot, q, law, intensity)
+    J = robot.jacobian(q)
+    return ClosedLoopMeasure(q=q, P=P, tool_cov=J @ P[:robot.n, :robot.n] @ J.T)
+
+
+def _index(n: int) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
+    lower = [(i, j) for j in range(n) for i in range(j, n)]  # X: diagonal and below
+    strict = [(i, j) for j in range(n) for i in range(j + 1, n)]  # Y: strictly below
+    return lower, strict
+
+
+def stationary_covariance_function(robot: Robot, kind: str, linsol: str | None = None) -> ca.Function:
+    """Smooth CasADi stationary covariance: ``(q, kp, kd, s) -> (P, X)``, built once per robot.
+
+    ``q`` (n,) posture; ``kp``, ``kd`` (n,) gains; ``s`` (n,) noise intensity, N^2 m^2 s. Outputs
+    ``P`` (2n, 2n) and its position block ``X = P_qq`` (n, n), rad^2.
+
+    Exact reduced formulation. With ``A = [[0, I], [-Ka, -Da]]`` and ``B S B^T = [[0, 0], [0, W]]``,
+    ``W = M^-1 S M^-1``, write ``P = [[X, Y], [Y^T, Z]]``. The blocks of the Lyapunov equation give
+    (1,1) ``Y + Y^T = 0`` (Y skew), (1,2) ``Z = X Ka^T + Y Da^T``, and, with Z eliminated, two
+    equations in ``X`` (symmetric) and ``Y`` (skew) only::
+
+        Ka X Da^T + Da X Ka^T + Ka Y - Y Ka^T = W          (symmetric: n(n+1)/2 equations)
+        X Ka^T - Ka X + Y Da^T + Da Y = 0                  (skew, Z = Z^T: n(n-1)/2 equations)
+
+    an ``n^2 x n^2`` linear system (9 for n = 3, 49 for n = 7) instead of ``(2n)^2`` for the
+    Kronecker form ``(I kron A + A kron I) vec P = -vec(B S B^T)``. It is non-singular exactly when
+    no two eigenvalues of ``A`` sum to zero, e.g. whenever the closed loop is stable. One step of
+    iterative refinement follows the solve (the unpivoted symbolic solve loses ~3 digits near
+    instability; refined, it agrees with scipy to ~1e-13).
+
+    Parameters
+    ----------
+    kind : {"pd", "computed-torque"}
+    linsol : str, optional
+        ``None``: one SX graph with CasADi's symbolic ``solve`` (for SX programs; ~2e3 nodes for
+        n = 3, ~2.5e5 for n = 7). A linear-solver plugin (``"lapacklu"``, ``"qr"``...): an MX
+        function solving the ``n^2`` system numerically, differentiated through the solver (a
+        small graph for 7 joints; MX programs only).
+    """
+    if kind not in ("pd", "computed-torque"):
+        raise DynshapeError("an open-loop arm has no stationary covariance")
+
+    def build() -> ca.Function:
+        n = robot.n
+        sym = robot.symbolic
+        q, kp, kd, s = (ca.SX.sym(nm, n) for nm in ("q", "kp", "kd", "s"))
+        M = sym.mass_matrix(q)
+        if kind == "pd":
+            Ka = cholesky_solve(M, ca.diag(kp) + sym.gravity_derivative(q))
+            Da = cholesky_solve(M, ca.diag(kd))
+        else:
+            Ka, Da = ca.diag(kp), ca.diag(kd)
+        Minv = cholesky_solve(M, ca.SX.eye(n))
+        W = Minv @ ca.diag(s) @ Minv
+        lower, strict = _index(n)
+        z = ca.SX.sym("z", len(lower) + len(strict))
+        X, Y = ca.SX.zeros(n, n), ca.SX.zeros(n, n)
+        for k, (i, j) in enumerate(lower):
+            X[i, j] = X[j, i] = z[k]
+        for k, (i, j) in enumerate(strict):
+            Y[i, j] = z[len(lower) + k]
+            Y[j, i] = -z[len(lower) + k]
+        E1 = Ka @ X @ Da.T + Da @ X @ Ka.T + Ka @ Y - Y @ Ka.T - W
+        E2 = X @ Ka.T - Ka @ X + Y @ Da.T + Da @ Y
+        res = ca.vertcat(*[E1[i, j] for (i, j) in lower], *[E2[i, j] for (i, j) in strict])
+        L = ca.jacobian(res, z)  # the residual is affine in z: res = L z + r0
+        r0 = ca.substitute(res, z, ca.SX.zeros(z.shape[0]))
+        Zs = X @ Ka.T + Y @ Da.T
+        P = ca.vertcat(ca.horzcat(X, Y), ca.horzcat(Y.T, 0.5 * (Zs + Zs.T)))
+        names = (["q", "kp", "kd", "s"], ["P", "X"])
+        fname = "stationary_" + kind.replace("-", "_")
+        if linsol is None:
+            zs = ca.solve(L, -r0)
+            zs = zs + ca.solve(L, -r0 - L @ zs)
+            Ps = ca.substitute(P, z, zs)
+            return ca.Function(fname, [q, kp, kd, s], [Ps, Ps[:n, :n]], *names, {"cse": True})
+        system = ca.Function("system", [q, kp, kd, s], [L, r0], {"cse": True})
+        assemble = ca.Function("assemble", [z, q, kp, kd], [P], {"cse": True})
+        qm, kpm, kdm, sm = (ca.MX.sym(nm, n) for nm in ("q", "kp", "kd", "s"))
+        Lm, rm = system(qm, kpm, kdm, sm)
+        zm = ca.solve(Lm, -rm, linsol)
+        zm = zm + ca.solve(Lm, -rm - Lm @ zm, linsol)
+        Pm = assemble(zm, qm, kpm, kdm)
+        return ca.Function(fname, [qm, kpm, kdm, sm], [Pm, Pm[:n, :n]], *names)
+
+    return robot.cached(("stationary_covariance", kind, linsol), build)
