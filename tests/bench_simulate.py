@@ -1,35 +1,30 @@
-"""Benchmark of dynshape.simulate (not collected by pytest; no assertions on time).
+"""Benchmark of dynshape.simulate and dynshape.predict (not collected by pytest; no timed assertions).
 
-Run: ``python tests/bench_simulate.py [problem.toml]``. Prints the wall time of 50 and 1,000
-trials of the problem's task (compiled and virtual-machine RK4) and the largest difference of one
-noisy trial from an RK4 loop written with Pinocchio's ABA.
+Run: ``python tests/bench_simulate.py [problem.toml] [--out DIR]``. On the problem's NLP plan it
+prints the wall and CPU time of 50 and 1,000 Monte Carlo trials for open loop and for the problem's
+controller (compiled and virtual-machine RK4), the time of the linearized prediction, and the
+largest difference of one open-loop noisy trial from an RK4 loop written with Pinocchio's ABA;
+with ``--out`` it writes the table to ``bench_simulate.json``. Everything in one run: compare
+ratios, the machines are shared.
 """
 
 from __future__ import annotations
 
-import sys
+import argparse
 import time
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
 import dynshape
-from dynshape.evaluate.monte_carlo import simulate
-from dynshape.trajectory import Trajectory
+from dynshape import Tracking
+from dynshape.output.files import write_json_atomic
+from dynshape.tables import format_table
 
 
-def _trajectory(problem: dynshape.Problem) -> Trajectory:
-    a = np.deg2rad([127.3, -73.9, -12.6])
-    b = np.deg2rad([73.1, 43.9, -93.3])
-    if problem.robot.n != 3:
-        a = problem.robot.mid_configuration()
-        b = a + 0.1
-    t = [0.0, 0.5 * problem.duration, problem.duration]
-    return Trajectory.cubic_spline(problem.robot, t, [a, 0.5 * (a + b) + 0.1, b])
-
-
-def _aba_error(problem: dynshape.Problem, traj: Trajectory) -> float:
-    res = simulate(problem, traj, trials=1, seed=3, jit=False)
+def _aba_error(problem: dynshape.Problem, traj) -> float:
+    res = dynshape.simulate(problem, traj, trials=1, seed=3, jit=False, tracking=Tracking())
     robot = problem.robot
     model, data, n = robot.model, robot.model.createData(), robot.n
 
@@ -50,20 +45,45 @@ def _aba_error(problem: dynshape.Problem, traj: Trajectory) -> float:
     return err
 
 
-def main(path: str | None = None) -> None:
-    problem = dynshape.load_problem(path or dynshape.default_problem_path())
-    traj = _trajectory(problem)
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("problem", nargs="?", default=None)
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args(argv)
+    problem = dynshape.load_problem(args.problem or dynshape.default_problem_path())
+    traj = dynshape.plan(problem, planner="nlp", check=False).trajectory
     steps = int(round(problem.duration / problem.disturbance.period))
     print(f"{problem.name}: n = {problem.robot.n}, {problem.duration} s, {steps} noise periods")
-    for jit in (None, False):
-        for trials in (50, 1000):
-            start = time.perf_counter()
-            res = simulate(problem, traj, trials=trials, seed=0, jit=jit, progress=False)
-            wall = time.perf_counter() - start
-            print(f"  {trials:5d} trials, backend {res.backend:10s}: {wall:6.2f} s "
-                  f"(across rms {res.across_rms_m * 1e3:.2f} mm)")
-    print(f"  one noisy trial vs Pinocchio ABA RK4: max |dq| = {_aba_error(problem, traj):.2e} rad")
+    rows = []
+    controllers = {"none": Tracking()}
+    if problem.tracking.closed_loop:
+        controllers[problem.tracking.controller] = problem.tracking
+    for label, tracking in controllers.items():
+        for jit in (True, False):
+            dynshape.simulate(problem, traj, trials=2, seed=0, jit=jit, tracking=tracking)  # build / compile
+            for trials in (50, 1000):
+                w0, c0 = time.perf_counter(), time.process_time()
+                res = dynshape.simulate(problem, traj, trials=trials, seed=0, jit=jit, tracking=tracking,
+                                        progress=False)
+                rows.append({"what": f"simulate, {label}", "trials": trials, "backend": res.backend,
+                             "wall_s": time.perf_counter() - w0, "cpu_s": time.process_time() - c0,
+                             "across_mm": res.across_rms_m * 1e3})
+        dynshape.predict(problem, traj, tracking=tracking)  # build
+        w0, c0 = time.perf_counter(), time.process_time()
+        for _ in range(10):
+            pred = dynshape.predict(problem, traj, tracking=tracking)
+        rows.append({"what": f"predict, {label}", "trials": None, "backend": "numpy",
+                     "wall_s": (time.perf_counter() - w0) / 10, "cpu_s": (time.process_time() - c0) / 10,
+                     "across_mm": pred.across_rms_m * 1e3})
+    print(format_table(rows, [("what", "what", "{}"), ("trials", "trials", "{}"), ("backend", "backend", "{}"),
+                              ("wall_s", "wall s", "{:.3f}"), ("cpu_s", "CPU s", "{:.3f}"),
+                              ("across_mm", "across rms mm", "{:.3f}")]))
+    aba = _aba_error(problem, traj)
+    print(f"one open-loop noisy trial vs Pinocchio ABA RK4: max |dq| = {aba:.2e} rad")
+    if args.out:
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        print(f"wrote {write_json_atomic(Path(args.out) / 'bench_simulate.json', {'problem': problem.name, 'rows': rows, 'aba_error_rad': aba})}")
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:2])
+    main()

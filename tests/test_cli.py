@@ -132,7 +132,7 @@ def test_solve_writes_result_and_figures(planner, tmp_path, capsys):
     assert rc == (0 if data["success"] else 1)
     assert data["planner"] == planner and data["seed"] == 1 and data["trials"] == 3
     assert data["simulation"]["trials"] == 3
-    assert data["problem"]["name"] == "paper_3r"
+    assert data["problem"]["name"] == "paper_3r_pd"
     assert len(data["knots"]) == 10
     for name in ("postures", "joints", "tool_x", "torque", "loci", "knot_measures"):
         assert (out / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
@@ -171,9 +171,14 @@ def test_solve_failure_midway_leaves_previous_result(tmp_path, monkeypatch, caps
     assert _snapshot(out) == before
 
 
-def test_solve_failed_plan_is_written_exit_1(tmp_path, monkeypatch, capsys):
+def test_solve_failed_plan_never_replaces_a_result(tmp_path, monkeypatch, capsys):
     import dynshape.evaluate
 
+    out = tmp_path / "run"
+    argv = ["solve", str(default_problem_path()), "--planner", "quintic", "--trials", "2", "--out", str(out),
+            "--no-figures"]
+    assert main(argv) == 0
+    before = _snapshot(out)
     real = dynshape.evaluate.plan
 
     def failing(*args, **kwargs):
@@ -182,10 +187,21 @@ def test_solve_failed_plan_is_written_exit_1(tmp_path, monkeypatch, capsys):
         return res
 
     monkeypatch.setattr(dynshape.evaluate, "plan", failing)
-    out = tmp_path / "run"
-    assert main(["solve", str(default_problem_path()), "--planner", "quintic", "--trials", "2",
-                 "--out", str(out), "--no-figures"]) == 1
-    data = json.loads((out / "result.json").read_text())
-    assert data["success"] is False and data["status"] == "path point 3: synthetic failure"
+    assert main(argv) == 1
     err = capsys.readouterr().err
-    assert "path point 3: synthetic failure" in err and "Traceback" not in err
+    assert "path point 3: synthetic failure" in err and "Traceback" not in err and "left as it was" in err
+    failed = json.loads((out / "result.failed.json").read_text())
+    assert failed["success"] is False and failed["status"] == "path point 3: synthetic failure"
+    after = _snapshot(out)
+    assert after["result.json"] == before["result.json"]  # the earlier success is untouched
+    # The next success removes the stale failure.
+    monkeypatch.setattr(dynshape.evaluate, "plan", real)
+    assert main(argv) == 0 and not (out / "result.failed.json").exists()
+
+
+def test_solve_without_planner_uses_the_nlp(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["solve", str(default_problem_path()), "--trials", "2", "--out", str(out), "--no-figures"]) == 0
+    data = json.loads((out / "result.json").read_text())
+    assert data["planner"] == "nlp" and data["prediction"]["across_rms_m"] > 0
+    assert data["simulation"]["tracking"]["controller"] == "pd"

@@ -11,8 +11,8 @@ from dynshape.studies.comparison import compare
 
 from conftest import PROBLEMS
 
-REQUIRED = ("success", "status", "solve_time_s", "max_deviation_deg", "min_condition_number",
-            "nominal_path_error_m", "check", "monte_carlo")
+REQUIRED = ("success", "code", "status", "solve_time_s", "max_deviation_deg", "min_condition_number",
+            "nominal_path_error_m", "check", "prediction", "monte_carlo")
 
 
 def test_compare_writes_json_and_figures(tmp_path, capsys):
@@ -20,7 +20,7 @@ def test_compare_writes_json_and_figures(tmp_path, capsys):
     code = main(["compare", str(PROBLEMS / "paper_3r_small_noise.toml"), "--trials", "4", "--out", str(out)])
     assert code == 0
     printed = capsys.readouterr().out
-    assert "across rms mm" in printed and "randomized" in printed
+    assert "MC across mm" in printed and "pred across mm" in printed and "randomized" in printed
     data = json.loads((out / "compare.json").read_text())
     assert set(data["planners"]) == {"nlp", "randomized", "quintic"}
     for name, rec in data["planners"].items():
@@ -29,7 +29,8 @@ def test_compare_writes_json_and_figures(tmp_path, capsys):
         # Every planner succeeds on the paper task, and the independent check agrees.
         assert rec["success"] and rec["check"]["passed"], (name, rec["status"], rec["check"]["failures"])
         mc = rec["monte_carlo"]
-        assert mc["trials"] == 4
+        assert mc["trials"] == 4 and mc["tracking"]["controller"] == "none"
+        assert rec["prediction"]["across_rms_m"] > 0 and rec["prediction"]["linear"]
         assert 0 < mc["across_rms_m"] <= mc["across_max_m"] < 0.05, name
         assert mc["along_rms_m"] > 0, name
     # Same draws for every planner: aligning u_max with the path (NLP) beats the quintic trajectory.
@@ -69,3 +70,22 @@ def test_bench_writes_json(tmp_path, capsys):
 def test_bench_rejects_bad_knots(capsys):
     assert main(["bench", "--knots", "ten"]) == 2
     assert "knots" in capsys.readouterr().err
+
+
+def test_closed_loop_compare_records_prediction_and_gains(tmp_path):
+    """The default problem (PD tracking): the table has the covariance objective and its gains."""
+    out = tmp_path / "cmp"
+    assert main(["compare", "--trials", "3", "--out", str(out), "--no-figures",
+                 "--planners", "nlp:covariance,quintic"]) == 0
+    data = json.loads((out / "compare.json").read_text())
+    assert data["tracking"]["controller"] == "pd" and set(data["planners"]) == {"nlp:covariance", "quintic"}
+    recs = data["planners"]
+    gains = recs["quintic"]["monte_carlo"]["tracking"]
+    assert gains["controller"] == "pd" and len(gains["kp"]) == 3 and gains["bandwidth"] == 10.0
+    # The closed-loop covariance objective, predicted: well below the comparison trajectory.
+    assert recs["nlp:covariance"]["prediction"]["across_rms_m"] < 0.5 * recs["quintic"]["prediction"]["across_rms_m"]
+
+
+def test_compare_rejects_an_objective_for_the_random_search(capsys):
+    assert main(["compare", "--planners", "randomized:covariance", "--trials", "1"]) == 2
+    assert "only the NLP" in capsys.readouterr().err

@@ -19,7 +19,7 @@ from nbclient import NotebookClient
 ROOT = Path(__file__).resolve().parent.parent
 NOTEBOOKS = ROOT / "notebooks"
 #: Notebook -> figures it must render (cells whose value is a Figure).
-EXPECTED_FIGURES = {"01_sensitivity.ipynb": 3, "02_weights.ipynb": 6, "03_compare.ipynb": 9}
+EXPECTED_FIGURES = {"01_sensitivity.ipynb": 3, "02_weights.ipynb": 6, "03_compare.ipynb": 9, "04_closed_loop.ipynb": 2}
 CELL_TIMEOUT_S = 300
 
 
@@ -27,7 +27,7 @@ def _notebooks() -> list[str]:
     return sorted(p.name for p in NOTEBOOKS.glob("*.ipynb"))
 
 
-def test_the_three_notebooks_are_there():
+def test_the_notebooks_are_there():
     assert set(EXPECTED_FIGURES) <= set(_notebooks())
 
 

@@ -2,8 +2,11 @@
 
 from dynshape.evaluate.at_rest import AtRestResult, simulate_at_rest
 from dynshape.evaluate.check import CheckReport, attach_check, post_check, trajectory_figures
-from dynshape.evaluate.planning import plan
 from dynshape.evaluate.monte_carlo import SimulationResult, simulate
+from dynshape.evaluate.planning import plan
+from dynshape.evaluate.prediction import Prediction, predict
+from dynshape.evaluate.tracking_error import TrackingErrors, tracking_errors
 
 __all__ = ["CheckReport", "post_check", "attach_check", "trajectory_figures", "plan", "simulate",
-           "SimulationResult", "simulate_at_rest", "AtRestResult"]
+           "SimulationResult", "simulate_at_rest", "AtRestResult", "predict", "Prediction", "tracking_errors",
+           "TrackingErrors"]

@@ -39,9 +39,14 @@ def tracking_errors(problem: Problem, t: np.ndarray, p: np.ndarray) -> TrackingE
     t = np.asarray(t, dtype=float).reshape(-1)
     path, law = problem.path, problem.time_law
     flat = p.reshape(-1, p.shape[-1])
-    _, offset = path.project_extended(flat)
-    _, distance = path.project(flat)
+    s, offset = path.project_extended(flat)
+    across = np.sqrt(np.einsum("ij,ij->i", offset, offset))
+    if path.kind == "line":
+        # Beyond an end of a segment the closest point is that end: add the overshoot.
+        distance = np.hypot(across, np.maximum(-s, 0.0) + np.maximum(s - path.length, 0.0))
+    else:
+        _, distance = path.project(flat)
     shape = p.shape[:-1]
     along = np.einsum("...tm,tm->...t", p - law.position(t), path.tangent(law.s(t)))
-    return TrackingErrors(across=np.linalg.norm(offset, axis=1).reshape(shape), along=along,
+    return TrackingErrors(across=across.reshape(shape), along=along,
                           distance=distance.reshape(shape))

@@ -20,6 +20,7 @@ if TYPE_CHECKING:
     from dynshape.planners.result import PlanResult
     from dynshape.task.problem import Problem
     from dynshape.evaluate.monte_carlo import SimulationResult
+    from dynshape.evaluate.prediction import Prediction
 
 __all__ = ["solve_report", "compare_report", "result_record", "summary_lines", "FIGURES", "COMPARE_FIGURES"]
 
@@ -35,8 +36,8 @@ FIGURES = {
 
 
 def result_record(problem: Problem, result: PlanResult, simulation: SimulationResult | None,
-                  meta: dict | None = None) -> dict:
-    """The content of ``result.json``: ``PlanResult.to_dict()`` plus problem, simulation, meta.
+                  meta: dict | None = None, prediction: Prediction | None = None) -> dict:
+    """The content of ``result.json``: ``PlanResult.to_dict()`` plus problem, prediction, simulation, meta.
 
     NaN and infinite numbers are written as ``null`` (:func:`dynshape.io.write_json_atomic`).
     """
@@ -45,12 +46,14 @@ def result_record(problem: Problem, result: PlanResult, simulation: SimulationRe
         rec.update(meta)
     rec.update(result.to_dict())
     rec["problem"] = problem.to_dict()
+    rec["prediction"] = None if prediction is None else prediction.to_dict()
     rec["simulation"] = None if simulation is None else simulation.to_dict()
     return rec
 
 
 def solve_report(problem: Problem, result: PlanResult, simulation: SimulationResult | None,
-                 out_dir: str | os.PathLike, figures: bool = True, meta: dict | None = None) -> list[Path]:
+                 out_dir: str | os.PathLike, figures: bool = True, meta: dict | None = None,
+                 prediction: Prediction | None = None) -> list[Path]:
     """Write ``result.json`` and (with ``figures``) the PNGs of :data:`FIGURES` into ``out_dir``.
 
     Figures that need a trajectory or a simulation are skipped when the plan has none.
@@ -63,7 +66,7 @@ def solve_report(problem: Problem, result: PlanResult, simulation: SimulationRes
     from dynshape.output import plot  # matplotlib only when figures are drawn
 
     out = Path(out_dir)
-    written = [write_json_atomic(out / "result.json", result_record(problem, result, simulation, meta))]
+    written = [write_json_atomic(out / "result.json", result_record(problem, result, simulation, meta, prediction))]
     if not figures:
         return written
 
@@ -85,8 +88,9 @@ def solve_report(problem: Problem, result: PlanResult, simulation: SimulationRes
     return written
 
 
-def summary_lines(problem: Problem, result: PlanResult, simulation: SimulationResult | None) -> list[str]:
-    """A short plain-text summary: the plan, a table of its path points, the simulation."""
+def summary_lines(problem: Problem, result: PlanResult, simulation: SimulationResult | None,
+                  prediction: Prediction | None = None) -> list[str]:
+    """A short plain-text summary: the plan, a table of its path points, prediction and simulation."""
     robot = problem.robot
     lines = [f"problem {problem.name}: robot {robot.name} ({robot.n} joints), "
              f"{problem.path.kind} path of {problem.path.length:.3g} m, {problem.duration:g} s",
@@ -104,6 +108,10 @@ def summary_lines(problem: Problem, result: PlanResult, simulation: SimulationRe
                      f"min condition number {result.min_condition_number:.3g}")
     if result.check is not None and hasattr(result.check, "summary"):
         lines.append(f"post-check: {result.check.summary}")
+    if prediction is not None:
+        lines.append(f"prediction ({problem.tracking.controller}): across-path RMS {prediction.across_rms_m * 1e3:.3f} mm, "
+                     f"along RMS {prediction.along_rms_m * 1e3:.3f} mm"
+                     + ("" if prediction.linear else " (errors too large for the linearization: see the simulation)"))
     if simulation is not None:
         lines.append(f"simulation ({simulation.trials} trials): across-path RMS "
                      f"{simulation.across_rms_m * 1e3:.3f} mm, max {simulation.across_max_m * 1e3:.3f} mm; "
@@ -140,7 +148,8 @@ def compare_report(comparison, out_dir: str | os.PathLike, figures: bool = True)
     sims = {k: v for k, v in comparison.simulations.items() if v is not None}
     if sims:
         fig = Figure(figsize=(5.0 * len(sims), 4.5), layout="constrained")
-        axes = fig.subplots(1, len(sims), squeeze=False)[0]
+        # One scale for every panel: the spreads compare at a glance.
+        axes = fig.subplots(1, len(sims), squeeze=False, sharex=True, sharey=True)[0]
         for ax, (name, sim) in zip(axes, sims.items()):
             plot.loci(problem, sim, ax=ax, title=(
                 f"{name}: across RMS {sim.across_rms_m * 1e3:.2f} mm, max {sim.across_max_m * 1e3:.2f} mm"))

@@ -1,63 +1,101 @@
-"""Compare planners on one problem under the same disturbance draws.
+"""Compare planners on one problem under the same disturbance draws and the same controller.
 
-:func:`compare` plans with each planner (``nlp``, ``randomized``, ``quintic`` by default),
-post-checks every plan with Pinocchio numerics, simulates each under the problem's white-noise
-disturbance with the same seed (so every planner meets the same noise samples) and gathers one
-JSON-ready record per planner.
+:func:`compare` plans with each entry of ``planners``, post-checks every plan with Pinocchio
+numerics, predicts its tracking errors (:func:`dynshape.predict`) and simulates it under the
+problem's white-noise disturbance and tracking controller with the same seed (so every planner
+meets the same noise samples), gathering one JSON-ready record per entry.
+
+An entry is a planner name (``"nlp"``, ``"randomized"``, ``"quintic"``) or ``"nlp:OBJECTIVE"``
+for the NLP with another objective (``"nlp:covariance"``: the closed-loop across-path covariance).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-
+from dynshape.errors import DynshapeError
 from dynshape.evaluate import plan, simulate, trajectory_figures
+from dynshape.evaluate.prediction import Prediction, predict
+from dynshape.model.control import Tracking
 from dynshape.planners import PlanResult
 from dynshape.tables import format_table, mm
+from dynshape.task.options import PLANNER_NAMES, PLANNER_OPTIONS
 from dynshape.task.problem import Problem
 
-__all__ = ["ComparisonResult", "compare", "PLANNERS"]
+__all__ = ["ComparisonResult", "compare", "PLANNERS", "default_planners", "parse_entry"]
 
-#: The planners compared by default, in table order.
+#: The planners compared by default, in table order (closed loop adds "nlp:covariance").
 PLANNERS = ("nlp", "randomized", "quintic")
 
 _COLUMNS = [("planner", "planner", "{}"), ("ok", "ok", "{}"), ("solve_time_s", "solve s", "{:.3f}"),
             ("max_deviation_deg", "max dev deg", "{:.2e}"), ("min_condition_number", "min cond", "{:.3f}"),
-            ("path_error_mm", "path err mm", "{:.4f}"), ("across_rms_mm", "across rms mm", "{:.3f}"),
-            ("across_max_mm", "across max mm", "{:.3f}"), ("along_rms_mm", "along rms mm", "{:.3f}")]
+            ("path_error_mm", "path err mm", "{:.4f}"), ("pred_across_mm", "pred across mm", "{:.3f}"),
+            ("across_rms_mm", "MC across mm", "{:.3f}"), ("across_max_mm", "MC across max", "{:.3f}"),
+            ("pred_along_mm", "pred along mm", "{:.3f}"), ("along_rms_mm", "MC along mm", "{:.3f}")]
+
+
+def default_planners(problem: Problem) -> tuple[str, ...]:
+    """``PLANNERS``, with ``"nlp:covariance"`` after ``"nlp"`` when the problem has a controller."""
+    if problem.tracking.closed_loop:
+        return ("nlp", "nlp:covariance", "randomized", "quintic")
+    return PLANNERS
+
+
+def parse_entry(entry: str) -> tuple[str, dict]:
+    """``"nlp:covariance"`` -> ``("nlp", {"objective": "covariance"})``; a plain name -> no options.
+
+    Raises
+    ------
+    DynshapeError
+        Unknown planner or objective (naming the entry).
+    """
+    name, _, objective = str(entry).partition(":")
+    if name not in PLANNER_NAMES:
+        raise DynshapeError(f"unknown planner {name!r} in {entry!r} (available: {', '.join(PLANNER_NAMES)})")
+    if not objective:
+        return name, {}
+    choices = PLANNER_OPTIONS["nlp"]["objective"].choices
+    if name != "nlp" or objective not in choices:
+        raise DynshapeError(f"{entry!r}: only the NLP takes an objective after ':' ({', '.join(choices)})")
+    return name, {"objective": objective}
 
 
 @dataclass
 class ComparisonResult:
-    """Plans, simulations and per-planner records of :func:`compare`."""
+    """Plans, predictions, simulations and per-entry records of :func:`compare`."""
 
     problem: Problem
     results: dict[str, PlanResult]
     simulations: dict = field(default_factory=dict)
+    predictions: dict[str, Prediction | None] = field(default_factory=dict)
     records: dict[str, dict] = field(default_factory=dict)
     trials: int = 0
     seed: int = 0
+    tracking: Tracking = field(default_factory=Tracking)
 
     def to_dict(self) -> dict:
         return {"problem": self.problem.to_dict(), "trials": self.trials, "seed": self.seed,
-                "planners": self.records}
+                "tracking": self.tracking.to_dict(), "planners": self.records}
 
     def table(self) -> str:
-        """A plain-text table of the main figures, one row per planner."""
+        """A plain-text table of the main figures, one row per entry."""
         rows = []
         for name, rec in self.records.items():
             mc = rec.get("monte_carlo") or {}
+            pred = rec.get("prediction") or {}
             rows.append({"planner": name, "ok": "yes" if rec["success"] else "NO",
                          "solve_time_s": rec["solve_time_s"], "max_deviation_deg": rec["max_deviation_deg"],
                          "min_condition_number": rec["min_condition_number"],
                          "path_error_mm": mm(rec["nominal_path_error_m"]),
+                         "pred_across_mm": mm(pred.get("across_rms_m")), "pred_along_mm": mm(pred.get("along_rms_m")),
                          "across_rms_mm": mm(mc.get("across_rms_m")), "across_max_mm": mm(mc.get("across_max_m")),
                          "along_rms_mm": mm(mc.get("along_rms_m"))})
         return format_table(rows, _COLUMNS)
 
 
-def _record(problem: Problem, result: PlanResult, sim) -> dict:
+def _record(problem: Problem, result: PlanResult, prediction: Prediction | None, sim) -> dict:
     rec = {
+        "planner": result.planner,
         "success": bool(result.success),
         "code": result.code.value,
         "status": result.status,
@@ -65,11 +103,13 @@ def _record(problem: Problem, result: PlanResult, sim) -> dict:
         "build_time_s": result.build_time_s,
         "max_deviation_deg": result.max_deviation_deg,
         "min_condition_number": result.min_condition_number,
+        "objective": result.objective,
         "nominal_path_error_m": None,
         "iterations": result.iterations,
         "knots": [k.to_dict() for k in result.knots],
         "check": None,
-        "monte_carlo": None,
+        "prediction": None if prediction is None else prediction.to_dict(),
+        "monte_carlo": None if sim is None else sim.to_dict(),
     }
     if result.trajectory is not None:
         figs = result.check.figures if result.check is not None else trajectory_figures(problem, result)
@@ -77,15 +117,13 @@ def _record(problem: Problem, result: PlanResult, sim) -> dict:
         rec["max_torque_ratio"] = figs["max_torque_ratio"]
     if result.check is not None:
         rec["check"] = {"passed": result.check.passed, "failures": result.check.failures}
-    if sim is not None:
-        rec["monte_carlo"] = sim.to_dict()
     return rec
 
 
 def compare(problem: Problem, trials: int | None = None, seed: int = 0,
-            planners: tuple[str, ...] = PLANNERS, options: dict[str, dict] | None = None,
-            progress: bool | None = None) -> ComparisonResult:
-    """Plan with each of ``planners``, check, and simulate under the same disturbance draws.
+            planners: tuple[str, ...] | None = None, options: dict[str, dict] | None = None,
+            progress: bool | None = None, tracking: Tracking | None = None) -> ComparisonResult:
+    """Plan with each entry of ``planners``, check, predict and simulate under the same draws.
 
     Parameters
     ----------
@@ -93,18 +131,27 @@ def compare(problem: Problem, trials: int | None = None, seed: int = 0,
         Monte Carlo trials (default: the problem's ``disturbance.trials``).
     seed : int
         Seeds the planners and the disturbance (the same noise for every planner).
+    planners : tuple of str, optional
+        Entries (module docstring); default :func:`default_planners`.
     options : dict, optional
-        Planner name -> extra options for that planner.
+        Entry -> extra planner options.
+    tracking : Tracking, optional
+        Overrides the problem's controller (for planning, prediction and simulation alike).
     """
+    if tracking is not None:
+        problem = problem.with_changes(tracking=tracking)
+    planners = default_planners(problem) if planners is None else tuple(planners)
+    parsed = {entry: parse_entry(entry) for entry in planners}
     options = options or {}
     trials = problem.disturbance.trials if trials is None else int(trials)
-    results, sims, records = {}, {}, {}
-    for name in planners:
-        # The NLP's check runs the randomized baseline itself; here that is the next row.
-        res = plan(problem, planner=name, seed=seed, check_baseline=False, **options.get(name, {}))
-        sim = None
+    out = ComparisonResult(problem, {}, trials=trials, seed=seed, tracking=problem.tracking)
+    for entry, (name, opts) in parsed.items():
+        # The NLP's check would run the randomized baseline itself; here that is another row.
+        res = plan(problem, planner=name, seed=seed, check_baseline=False, **opts, **options.get(entry, {}))
+        sim = pred = None
         if res.trajectory is not None:
+            pred = predict(problem, res.trajectory)
             sim = simulate(problem, res.trajectory, trials=trials, seed=seed, progress=progress)
-        results[name], sims[name] = res, sim
-        records[name] = _record(problem, res, sim)
-    return ComparisonResult(problem, results, sims, records, trials, seed)
+        out.results[entry], out.predictions[entry], out.simulations[entry] = res, pred, sim
+        out.records[entry] = _record(problem, res, pred, sim)
+    return out

@@ -59,8 +59,8 @@ _PATH_OPTIONAL = {"line": set(), "polyline": set(), "arc": {"normal"}}
 
 
 def default_problem_path() -> FsPath:
-    """The built-in default problem: the paper's tracking task, ``problems/paper_3r.toml``."""
-    return FsPath(__file__).resolve().parents[2] / "problems" / "paper_3r.toml"
+    """The built-in default problem: the paper's tracking task with joint PD tracking, ``problems/paper_3r_pd.toml``."""
+    return FsPath(__file__).resolve().parents[2] / "problems" / "paper_3r_pd.toml"
 
 
 

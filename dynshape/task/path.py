@@ -242,6 +242,10 @@ class Path:
         L = self.length
         S, E = self.start, self.end
         T0, T1 = self.tangent(0.0), self.tangent(L)
+        if self.kind == "line":  # the infinite line: one projection (the Monte Carlo's hot path)
+            rel = p - S
+            s = rel @ T0
+            return s, rel - s[:, None] * T0
         u0 = (p - S) @ T0  # before the start: along the start tangent, negative
         u1 = (p - E) @ T1  # beyond the end: along the end tangent, positive
         cands_s, cands_x = [], []
