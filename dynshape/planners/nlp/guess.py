@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from dynshape.errors import DynshapeError, InfeasibleError
 from dynshape.measure.batch import across_variance, closed_loop_across_variance, deviation_and_condition
 from dynshape.model.ik import pseudo_inverse_rates, solve_ik, solve_ik_batch
 from dynshape.model.limits import within_position_limits
@@ -27,7 +28,7 @@ from dynshape.model.robot import Robot
 from dynshape.planners.nlp.transcription import Transcription
 from dynshape.task.problem import Problem
 
-__all__ = ["roadmap_guess", "ik_tracks", "sample_postures", "roadmap_chain", "pointwise_cost", "chain_to_knots",
+__all__ = ["initial_guesses", "ranked_ik_tracks", "roadmap_guess", "ik_tracks", "sample_postures", "roadmap_chain", "pointwise_cost", "chain_to_knots",
            "ik_track", "path_rates"]
 
 
@@ -204,3 +205,58 @@ def ik_tracks(tr: Transcription, tries: int, seed: int) -> list[tuple[np.ndarray
     rng = np.random.default_rng(seed)
     tracks = (ik_track(tr.robot, rng, tr.t, tr.p_des, tr.v_des, tr.a_des) for _ in range(tries))
     return [tk for tk in tracks if tk is not None]
+
+
+def initial_guesses(program, initial, starts: int, seed: int, weights: dict) -> list[np.ndarray]:
+    """Initial decision vectors of ``program`` (an :class:`~.program.NLPPlanner`).
+
+    A previous plan's trajectory (``initial``), or ``starts`` global guesses: the roadmap guess
+    (dynamic programming over sampled self-motion postures for the program's objective and
+    ``weights``) first, then IK tracks spread over the self-motion (:func:`ranked_ik_tracks`).
+
+    Raises
+    ------
+    InfeasibleError
+        No guess at all (no IK path along the whole motion).
+    """
+    if initial is not None:
+        if initial.trajectory is None:
+            raise DynshapeError(f"initial plan ({initial.planner}) has no trajectory to start from")
+        traj = initial.trajectory
+        return [program._pack(traj(program.t, 0), traj(program.t, 1), traj(program.t, 2))]
+    guesses = []
+    roadmap = roadmap_guess(program.tr, program.objective, weights, seed)
+    if roadmap is not None:
+        guesses.append(program._pack(*roadmap))
+    for q, qd, qdd in ranked_ik_tracks(program, max(starts - len(guesses), 0), seed):
+        guesses.append(program._pack(q, qd, qdd))
+    if not guesses:
+        raise InfeasibleError("no inverse-kinematics path found along the whole motion for an initial guess")
+    return guesses
+
+
+def ranked_ik_tracks(program, starts: int, seed: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Multi-start: IK tracks of the path from random start postures, best ``starts`` first.
+
+    Start postures are random joint vectors (seeded) pulled onto the path start, so they spread
+    over the self-motion manifold and its branches; each is carried along the knots by
+    minimum-norm IK. Tracks are ranked by the program's own objective at the default weights
+    (plus a penalty on constraint violation); then the best, and greedily the track farthest (in
+    joint space, over the whole motion) from those chosen: starts spread over the self-motion and
+    its branches, where the local optima are, instead of crowding around one.
+    """
+    if starts <= 0:
+        return []
+    tracks = ik_tracks(program.tr, 4 * starts + 4, seed)
+    if not tracks:
+        return []
+    scored = sorted(((program.rank(program._pack(q, qd, qdd)), q, qd, qdd) for q, qd, qdd in tracks),
+                    key=lambda item: item[0])
+    chosen, rest = [scored[0]], scored[1:]
+    while rest and len(chosen) < starts:
+        gaps = [min(np.abs(item[1] - c[1]).max() for c in chosen) for item in rest]
+        i = int(np.argmax(gaps))
+        if gaps[i] < 1e-2:
+            break
+        chosen.append(rest.pop(i))
+    return [(q, qd, qdd) for _, q, qd, qdd in chosen]

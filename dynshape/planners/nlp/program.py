@@ -28,17 +28,17 @@ import time
 import casadi as ca
 import numpy as np
 
-from dynshape.errors import DynshapeError, InfeasibleError, ProblemError
+from dynshape.errors import InfeasibleError, ProblemError
 from dynshape.measure.numeric import sensitivity
 from dynshape.planners.nlp import terms as T
-from dynshape.planners.nlp.guess import ik_tracks, roadmap_guess
+from dynshape.planners.nlp.guess import initial_guesses
 from dynshape.planners.nlp.transcription import Transcription
 from dynshape.planners.result import Knot, PlanResult, Status
 from dynshape.task.options import NLP_WEIGHTS, check_options, default_options
 from dynshape.task.problem import Problem
 from dynshape.trajectory import DEFAULT_DT, Trajectory
 
-__all__ = ["NLPPlanner", "select_terms", "DEFAULT_WEIGHTS", "DEFAULT_STARTS"]
+__all__ = ["NLPPlanner", "DEFAULT_WEIGHTS", "DEFAULT_STARTS"]
 
 _DEFAULTS = default_options("nlp")
 DEFAULT_WEIGHTS = {k: _DEFAULTS[k] for k in NLP_WEIGHTS}
@@ -46,25 +46,6 @@ DEFAULT_STARTS = _DEFAULTS["starts"]
 _ROADMAP_SAMPLES = 256
 _REFINE_ROUNDS = 6  # dense-grid limit refinements (warm re-solves) at most
 _DENSE_TOL = 1e-7  # relative: a limit exceeded by less on the dense grid counts as respected
-
-
-def select_terms(objective: str, alignment: str, midpoints: bool,
-                 torque_margin: float) -> tuple[list[T.ConstraintTerm], list[T.CostTerm]]:
-    """The constraint and cost terms of a program with these structural options."""
-    constraints = [T.PathConstraint(), T.RestToRest(), T.TorqueLimit(torque_margin, interior=midpoints),
-                   T.VelocityLimit(interior=midpoints), T.PositionLimit(interior=midpoints)]
-    if alignment == "constraint" and objective == "paper":
-        constraints.append(T.AlignmentConstraint())
-    costs: list[T.CostTerm] = [T.Smoothness()]
-    if objective == "paper":
-        if alignment == "penalty":
-            costs.append(T.DeviationCost())
-        costs.append(T.ConditionCost())
-    elif objective == "across":
-        costs.append(T.AcrossCost())
-    else:
-        costs.append(T.CovarianceCost())
-    return constraints, costs
 
 
 class NLPPlanner:
@@ -99,7 +80,7 @@ class NLPPlanner:
         self.objective, self.alignment, self.graph = objective, alignment, graph
         self.tr = tr = Transcription(problem, knots, graph)
         self.t, self.point_index, self.K = tr.t, tr.point_index, tr.K
-        self.constraints, self.costs = select_terms(objective, alignment, midpoints, torque_margin)
+        self.constraints, self.costs = T.select_terms(objective, alignment, midpoints, torque_margin)
         self._lock = threading.Lock()
         self._build(verbose, max_iter, tol)
         self.build_time_s = time.perf_counter() - t0
@@ -165,57 +146,14 @@ class NLPPlanner:
 
     def initial_guesses(self, initial: PlanResult | None, starts: int, seed: int,
                         weights: dict | None = None) -> list[np.ndarray]:
-        """Initial decision vectors: a previous plan's trajectory, or ``starts`` global guesses.
+        """Initial decision vectors (:func:`dynshape.planners.nlp.guess.initial_guesses`)."""
+        return initial_guesses(self, initial, starts, seed, weights or DEFAULT_WEIGHTS)
 
-        Without ``initial``: the roadmap guess (dynamic programming over sampled self-motion
-        postures for this objective and ``weights``, :mod:`.guess`) first, then IK tracks spread
-        over the self-motion (:meth:`_ranked_ik_tracks`).
-        """
-        if initial is not None:
-            if initial.trajectory is None:
-                raise DynshapeError(f"initial plan ({initial.planner}) has no trajectory to start from")
-            traj = initial.trajectory
-            return [self._pack(traj(self.t, 0), traj(self.t, 1), traj(self.t, 2))]
-        guesses = []
-        roadmap = roadmap_guess(self.tr, self.objective, weights or DEFAULT_WEIGHTS, seed, _ROADMAP_SAMPLES)
-        if roadmap is not None:
-            guesses.append(self._pack(*roadmap))
-        for q, qd, qdd in self._ranked_ik_tracks(max(starts - len(guesses), 0), seed):
-            guesses.append(self._pack(q, qd, qdd))
-        if not guesses:
-            raise InfeasibleError("no inverse-kinematics path found along the whole motion for an initial guess")
-        return guesses
-
-    def _ranked_ik_tracks(self, starts: int, seed: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """Multi-start: IK tracks of the path from random start postures, best ``starts`` first.
-
-        Start postures are random joint vectors (seeded) pulled onto the path start, so they
-        spread over the self-motion manifold and its branches; each is carried along the knots by
-        minimum-norm IK. Tracks are ranked by this program's own objective at the default
-        weights; then the best, and greedily the track farthest (in joint space, over the whole
-        motion) from those chosen: starts spread over the self-motion and its branches, where the
-        local optima are, instead of crowding around one.
-        """
-        if starts <= 0:
-            return []
-        tr = self.tr
-        tracks = ik_tracks(tr, 4 * starts + 4, seed)
-        if not tracks:
-            return []
-        scored = []
-        for q, qd, qdd in tracks:
-            x0 = self._pack(q, qd, qdd)
-            pvec = tr.parameter_values(DEFAULT_WEIGHTS, self._scales(x0, None))
-            scored.append((float(self._cost_fn(x0, pvec)) + 1e3 * self._violation(x0), q, qd, qdd))
-        scored.sort(key=lambda item: item[0])
-        chosen, rest = [scored[0]], scored[1:]
-        while rest and len(chosen) < starts:
-            gaps = [min(np.abs(item[1] - c[1]).max() for c in chosen) for item in rest]
-            i = int(np.argmax(gaps))
-            if gaps[i] < 1e-2:
-                break
-            chosen.append(rest.pop(i))
-        return [(q, qd, qdd) for _, q, qd, qdd in chosen]
+    def rank(self, x: np.ndarray) -> float:
+        """A score of a candidate start ``x``: the cost at the default weights plus 1e3 x the
+        largest constraint violation (lower is better)."""
+        pvec = self.tr.parameter_values(DEFAULT_WEIGHTS, self._scales(x, None))
+        return float(self._cost_fn(x, pvec)) + 1e3 * self._violation(x)
 
     def _scales(self, x0: np.ndarray, given: float | None) -> dict[str, float]:
         """Values of the normalization parameters: ``given``, else the terms' values at ``x0``."""

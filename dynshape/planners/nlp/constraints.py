@@ -1,0 +1,282 @@
+"""Constraint terms of the NLP: one small class per constraint (as toppra's constraint classes).
+
+Every constraint term samples the motion on its own grid and returns :class:`Block` s (an
+expression, its bounds, and for every row the knot and joint it belongs to), and may tighten
+variable bounds; :meth:`ConstraintTerm.explain` words a violated row, so the planner's diagnosis
+names the binding term, joint and time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from dynshape.measure.symbolic import symbolic_measure
+from dynshape.planners.nlp.transcription import Transcription
+
+__all__ = ["Block", "ConstraintTerm", "SymmetricLimit", "PathConstraint", "RestToRest", "TorqueLimit",
+           "VelocityLimit", "PositionLimit", "AlignmentConstraint", "TORQUE_FRACTIONS", "LIMIT_FRACTIONS"]
+
+# Interior samples of every segment: torques at the midpoint; joint positions and velocities,
+# which are linear in the knot data and so cheap to constrain, at every eighth of a segment.
+TORQUE_FRACTIONS = (0.5,)
+LIMIT_FRACTIONS = tuple(np.arange(1, 8) / 8)
+
+
+@dataclass
+class Block:
+    """Rows of the constraint vector added by one term on one grid.
+
+    Attributes
+    ----------
+    label : str
+        What is constrained (``"torque limit"``), used in messages.
+    expr : casadi (rows, cols)
+        Flattened column by column (grid-point major).
+    lb, ub : ndarray (size,)
+    knot : ndarray (size,) int
+        Knot (or segment) index of every row.
+    joint : ndarray (size,) int
+        Joint index of every row (-1 when not joint-specific).
+    interior : bool
+        Rows sit inside segments (at ``knot`` + ``frac``), not at knots.
+    frac : float
+        Fraction of the segment for interior rows.
+    term : ConstraintTerm
+        The term that made the block (its :meth:`~ConstraintTerm.explain` words a violation).
+    """
+
+    label: str
+    expr: object
+    lb: np.ndarray
+    ub: np.ndarray
+    knot: np.ndarray
+    joint: np.ndarray
+    term: "ConstraintTerm"
+    interior: bool = False
+    frac: float = 0.0
+
+    @property
+    def size(self) -> int:
+        return int(self.lb.size)
+
+
+def _grid_rows(rows: int, cols: int) -> tuple[np.ndarray, np.ndarray]:
+    """Grid-point and row-within-point index of every entry of a flattened (rows, cols) block."""
+    return np.repeat(np.arange(cols), rows), np.tile(np.arange(rows), cols)
+
+
+def _block(term, label, expr, lo, hi, rows, cols, joint_rows: bool, **kw) -> Block:
+    size = rows * cols
+    knot, row = _grid_rows(rows, cols)
+    return Block(label=label, expr=ca.reshape(expr, size, 1),
+                 lb=np.broadcast_to(np.asarray(lo, float), (size,)).astype(float) if np.ndim(lo) == 0
+                 else np.asarray(lo, float).reshape(-1),
+                 ub=np.broadcast_to(np.asarray(hi, float), (size,)).astype(float) if np.ndim(hi) == 0
+                 else np.asarray(hi, float).reshape(-1),
+                 knot=knot, joint=row if joint_rows else np.full(size, -1), term=term, **kw)
+
+
+class ConstraintTerm:
+    """A constraint of the program: blocks of rows and, optionally, variable bounds."""
+
+    name = "constraint"
+
+    def blocks(self, tr: Transcription) -> list[Block]:
+        """The rows this term adds."""
+        return []
+
+    def bounds(self, tr: Transcription, lbx: np.ndarray, ubx: np.ndarray) -> None:
+        """Tighten the variable bounds in place (default: nothing)."""
+
+    def explain(self, block: Block, value: float, excess: float, bound: float) -> str:
+        """Words for a violated row: ``value`` of the row, ``excess`` beyond its bound."""
+        return f": residual {excess:.3g}"
+
+
+class SymmetricLimit(ConstraintTerm):
+    """``|value| <= limit`` per joint, sampled on a grid; checked again on a dense grid.
+
+    A limit sampled at a few points of every segment can still be exceeded between the samples.
+    :meth:`dense_ratio` measures the motion on the post-check's dense grid, and the planner
+    tightens the rows of the segments that exceed and re-solves (adaptive constraint sampling),
+    so that a plan the NLP calls solved also passes the independent check.
+    """
+
+    def limit(self, tr: Transcription) -> np.ndarray:
+        raise NotImplementedError
+
+    def dense_values(self, samples) -> np.ndarray:
+        """The limited quantity on the dense grid, (T, n)."""
+        raise NotImplementedError
+
+    def scale_bounds(self, tr: Transcription, lbx: np.ndarray, ubx: np.ndarray, scale: np.ndarray) -> None:
+        """Scale the variable bounds this term set by ``scale`` (n,) per joint (default: none)."""
+
+    def dense_ratio(self, tr: Transcription, samples) -> np.ndarray:
+        """``max |value| / limit`` over every segment and joint on the dense grid, (K - 1, n)."""
+        seg = np.clip(np.searchsorted(tr.t, samples.t, side="right") - 1, 0, tr.K - 2)
+        ratio = np.abs(self.dense_values(samples)) / self.limit(tr)
+        out = np.zeros((tr.K - 1, tr.n))
+        np.maximum.at(out, seg, ratio)
+        return out
+
+
+# --- constraints ---------------------------------------------------------------------------------
+
+class PathConstraint(ConstraintTerm):
+    """The tool on the path at every knot, to second order.
+
+    ``p(q_k) = p_des(t_k)``, ``J qd_k = v_des(t_k)`` and ``J qdd_k + Jdot qd_k = a_des(t_k)``:
+    matching three orders makes the tool's departure from the path between knots ``O(h^6)``.
+    """
+
+    name = "path"
+
+    def blocks(self, tr):
+        n, m, K = tr.n, tr.m, tr.K
+        sym = tr.robot.symbolic
+        qs, vs, as_ = ca.SX.sym("q", n), ca.SX.sym("qd", n), ca.SX.sym("qdd", n)
+        pd, vd, ad = ca.SX.sym("pd", m), ca.SX.sym("vd", m), ca.SX.sym("ad", m)
+        J = sym.jacobian(qs)
+        jv = J @ vs
+        acc = J @ as_ + ca.jtimes(jv, qs, vs)
+        kin = ca.Function("kin", [qs, vs, as_, pd, vd, ad],
+                          [ca.vertcat(sym.position(qs) - pd, jv - vd, acc - ad)])
+        res = kin.map(K)(tr.Q, tr.V, tr.A, tr.p_des.T, tr.v_des.T, tr.a_des.T)  # (3m, K)
+        return [_block(self, label, res[i * m:(i + 1) * m, :], 0.0, 0.0, m, K, joint_rows=False)
+                for i, label in enumerate(("path position", "path velocity", "path acceleration"))]
+
+
+class RestToRest(ConstraintTerm):
+    """Zero joint velocity and acceleration at both ends (variable bounds)."""
+
+    name = "rest to rest"
+
+    def bounds(self, tr, lbx, ubx):
+        for k in (0, tr.K - 1):
+            _, sv, sa = tr.layout.slices(k)
+            lbx[sv] = ubx[sv] = 0.0
+            lbx[sa] = ubx[sa] = 0.0
+
+
+class TorqueLimit(SymmetricLimit):
+    """``|rnea(q, qd, qdd)| <= (1 - margin) tau_max`` at every knot and segment midpoint."""
+
+    name = "torque limit"
+
+    def __init__(self, margin: float = 0.0, interior: bool = True):
+        self.margin = float(margin)
+        self.interior = interior
+
+    def limit(self, tr):
+        return tr.robot.torque_limits * (1.0 - self.margin)
+
+    def dense_values(self, samples):
+        return samples.tau
+
+    def blocks(self, tr):
+        robot, n, K = tr.robot, tr.n, tr.K
+        lim = self.limit(tr)
+        if not np.any(np.isfinite(lim)):
+            return []
+        rnea = robot.symbolic.inverse_dynamics
+        out = [_block(self, self.name, rnea.map(K)(tr.Q, tr.V, tr.A), np.tile(-lim, K), np.tile(lim, K),
+                      n, K, joint_rows=True)]
+        if self.interior and K > 1:
+            for frac in TORQUE_FRACTIONS:
+                q, v, a = tr.interior(frac)
+                out.append(_block(self, self.name, rnea.map(K - 1)(q, v, a), np.tile(-lim, K - 1),
+                                  np.tile(lim, K - 1), n, K - 1, joint_rows=True, interior=True, frac=frac))
+        return out
+
+    def explain(self, block, value, excess, bound):
+        return f": needs |tau| = {abs(value):.3g} N m > limit {abs(bound):.3g} N m"
+
+
+class VelocityLimit(SymmetricLimit):
+    """``|qd| <= qd_max``: bounds at the knots, linear rows at every eighth of a segment."""
+
+    name = "velocity limit"
+
+    def __init__(self, interior: bool = True):
+        self.interior = interior
+
+    def limit(self, tr):
+        return tr.robot.velocity_limits
+
+    def dense_values(self, samples):
+        return samples.qd
+
+    def scale_bounds(self, tr, lbx, ubx, scale):
+        for k in range(tr.K):
+            _, sv, _ = tr.layout.slices(k)
+            lbx[sv] *= scale
+            ubx[sv] *= scale
+
+    def bounds(self, tr, lbx, ubx):
+        vel = tr.robot.velocity_limits
+        for k in range(tr.K):
+            _, sv, _ = tr.layout.slices(k)
+            lbx[sv], ubx[sv] = np.maximum(lbx[sv], -vel), np.minimum(ubx[sv], vel)
+
+    def blocks(self, tr):
+        vel, n, K = tr.robot.velocity_limits, tr.n, tr.K
+        if not (self.interior and K > 1 and np.any(np.isfinite(vel))):
+            return []
+        return [_block(self, self.name, tr.interior(frac)[1], np.tile(-vel, K - 1), np.tile(vel, K - 1),
+                       n, K - 1, joint_rows=True, interior=True, frac=frac) for frac in LIMIT_FRACTIONS]
+
+    def explain(self, block, value, excess, bound):
+        return f": needs |qd| = {abs(value):.3g} rad/s > limit {abs(bound):.3g} rad/s"
+
+
+class PositionLimit(ConstraintTerm):
+    """Joint position limits: bounds at the knots, linear rows at every eighth of a segment."""
+
+    name = "position limit"
+
+    def __init__(self, interior: bool = True):
+        self.interior = interior
+
+    def bounds(self, tr, lbx, ubx):
+        lo, hi = tr.robot.position_limits.T
+        for k in range(tr.K):
+            sq, _, _ = tr.layout.slices(k)
+            lbx[sq], ubx[sq] = np.maximum(lbx[sq], lo), np.minimum(ubx[sq], hi)
+
+    def blocks(self, tr):
+        lo, hi = tr.robot.position_limits.T
+        n, K = tr.n, tr.K
+        if not (self.interior and K > 1 and (np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)))):
+            return []
+        return [_block(self, self.name, tr.interior(frac)[0], np.tile(lo, K - 1), np.tile(hi, K - 1),
+                       n, K - 1, joint_rows=True, interior=True, frac=frac) for frac in LIMIT_FRACTIONS]
+
+
+class AlignmentConstraint(ConstraintTerm):
+    """``u_max`` along the path tangent at every path point (paper's phase-2 criterion, exactly).
+
+    The regular equations ``Nb^T W t / tr W = 0`` plus the margin ``>= 0`` that selects ``u_max``
+    rather than another eigenvector (:mod:`dynshape.measure.closed_form`).
+    """
+
+    name = "alignment"
+
+    def blocks(self, tr):
+        n, m, P = tr.n, tr.m, tr.P
+        meas = symbolic_measure(tr.robot)
+        qv, tv, nb = ca.SX.sym("q", n), ca.SX.sym("t", m), ca.SX.sym("nb", m, m - 1)
+        r, margin = meas.alignment(qv, tv, nb)
+        tr_w = ca.trace(meas.gram(qv))
+        al = ca.Function("align", [qv, tv, nb], [r / tr_w, margin / tr_w])
+        rr, mm = al.map(P)(tr.Qp, ca.DM(tr.point_tangents.T), ca.DM(tr.normals(tr.point_tangents)))
+        pk = np.asarray(tr.point_index)
+        res = _block(self, "alignment", rr, 0.0, 0.0, m - 1, P, joint_rows=False)
+        mar = _block(self, "alignment margin", mm, 0.0, np.inf, 1, P, joint_rows=False)
+        res.knot, mar.knot = pk[res.knot], pk[mar.knot]
+        return [res, mar]
+
+
