@@ -17,6 +17,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from dynshape.errors import DynshapeError
+from dynshape.evaluate.monte_carlo import noise_free_run
+from dynshape.evaluate.tracking_error import tracking_errors
 from dynshape.measure.numeric import sensitivity
 from dynshape.model.limits import motion_violations
 from dynshape.planners.result import PlanResult, Status
@@ -26,6 +29,8 @@ from dynshape.trajectory import DEFAULT_DT, Samples
 __all__ = ["CheckReport", "post_check", "attach_check", "trajectory_figures", "PATH_TOL_M"]
 
 PATH_TOL_M = 1e-4  # 0.1 mm
+TRACK_TOL_M = 1e-3  # 1 mm: the noise-free run under the problem's controller, across the path
+ORIENTATION_TOL_DEG = 1e-3  # a held tool axis (equality); a cone is held to its own half-angle
 LIMIT_RTOL = 1e-6  # relative slack on torque and velocity limits
 LIMIT_TOL = 1e-6  # rad, rad/s
 DEVIATION_TOL_DEG = 1e-3  # for alignment="constraint"
@@ -81,7 +86,11 @@ def _figures(problem: Problem, result: PlanResult, dt: float) -> tuple[dict, Sam
         devs.append(float(np.rad2deg(sens.deviation_angle(tan))))
         conds.append(sens.condition_number)
     point_error = [float(np.linalg.norm(robot.position(k.q) - k.point)) for k in result.knots]
-    return {
+    orientation = {}
+    if problem.orientation is not None:
+        err = problem.orientation.error_deg(np.array([robot.tool_rotation(q) for q in s.q]))
+        orientation = {"orientation_error_max_deg": float(np.max(err))}
+    return {**orientation,
         "dt_s": float(s.t[1] - s.t[0]),
         "samples": int(s.t.size),
         "nominal_path_error_m": float(dist.max()),
@@ -138,12 +147,40 @@ def post_check(problem: Problem, result: PlanResult, dt: float = DEFAULT_DT,
             failures.append(f"path point {knot.index}: reported deviation/condition "
                             f"({knot.deviation_deg:.6g} deg, {knot.condition_number:.6g}) disagree "
                             f"with the SVD ({dev:.6g} deg, {cond:.6g})")
+    if problem.orientation is not None:
+        limit = problem.orientation.tolerance_deg + (ORIENTATION_TOL_DEG if problem.orientation.equality else 1e-6)
+        if not fig["orientation_error_max_deg"] <= limit:
+            failures.append(f"the tool axis leaves its direction by {fig['orientation_error_max_deg']:.3g} deg "
+                            f"(> {limit:.3g} deg)")
+    failures.extend(_tracking_failures(problem, result, fig))
     if result.alignment == "constraint" and fig["deviation_deg"]:
         bad = [i for i, d in enumerate(fig["deviation_deg"]) if d > DEVIATION_TOL_DEG]
         if bad:
             failures.append(f"u_max misaligned by more than {DEVIATION_TOL_DEG} deg at path points "
                             f"{', '.join(map(str, bad))}")
     return CheckReport(passed=not failures, failures=failures, figures=fig)
+
+
+def _tracking_failures(problem: Problem, result: PlanResult, fig: dict) -> list[str]:
+    """The plan run without noise under the problem's controller must stay on the path.
+
+    Sets ``fig["tracked_path_error_m"]`` (the largest across-path error of that run).
+    """
+    try:
+        t, tool = noise_free_run(problem, result.trajectory)
+    except DynshapeError as exc:
+        fig["tracked_path_error_m"] = float("nan")
+        return [f"numerical failure: the noise-free run under the controller diverges ({exc})"]
+    across = float(np.max(tracking_errors(problem, t, tool).across))
+    fig["tracked_path_error_m"] = across
+    # The reference's own departure from the path is not the controller's fault.
+    allowed = TRACK_TOL_M + fig["nominal_path_error_m"]
+    if not across <= allowed:
+        loop = problem.tracking.controller
+        hint = "; open loop the plan is not trackable: add a [tracking] controller" if loop == "none" else ""
+        return [f"run without noise under the controller ({loop}), the tool leaves the path by "
+                f"{across * 1e3:.3g} mm (> {allowed * 1e3:.3g} mm){hint}"]
+    return []
 
 
 def attach_check(problem: Problem, result: PlanResult, baseline: dict | None = None) -> PlanResult:

@@ -16,6 +16,7 @@ import numpy as np
 
 from dynshape.errors import DynshapeError
 from dynshape.evaluate.integrate import integrate, reference_samples, stage_times
+from dynshape.evaluate.stability import stable_substeps
 from dynshape.evaluate.noise import check_substeps, check_trials, noise_samples, time_grid, variance_vector
 from dynshape.evaluate.tracking_error import tracking_errors
 from dynshape.model.control import Tracking
@@ -23,7 +24,7 @@ from dynshape.model.robot import Robot
 from dynshape.task.problem import Problem
 from dynshape.trajectory import Trajectory
 
-__all__ = ["SimulationResult", "simulate", "check_trajectory"]
+__all__ = ["SimulationResult", "simulate", "check_trajectory", "noise_free_run"]
 
 
 def _same_robot(a: Robot, b: Robot) -> bool:
@@ -70,6 +71,9 @@ class SimulationResult:
         Component of ``p - desired(t)`` along the path tangent at ``desired(t)``, m (signed).
     distance : ndarray (trials, T)
         Distance from the path as drawn (overshooting its ends counts), m.
+    across_normal, across_lateral : ndarray (trials, T) or None
+        3-D paths: the across error's signed parts along the workpiece normal and beside the
+        seam, m (None in 2-D).
     nominal_across, nominal_along : ndarray (T,)
         The same for the noise-free run, m.
     q : ndarray (trials, T, n)
@@ -108,6 +112,8 @@ class SimulationResult:
     nominal_q: np.ndarray
     torque: np.ndarray
     noise: np.ndarray = field(repr=False)
+    across_normal: np.ndarray | None = field(default=None, repr=False)
+    across_lateral: np.ndarray | None = field(default=None, repr=False)
     tracking: Tracking = field(default_factory=Tracking)
     gains: dict = field(default_factory=dict)
     saturated_fraction: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -133,6 +139,16 @@ class SimulationResult:
     def along_rms_m(self) -> float:
         """RMS along-path lag/lead over all trials and times, m."""
         return float(np.sqrt(np.mean(self.along ** 2)))
+
+    @property
+    def across_normal_rms_m(self) -> float | None:
+        """RMS of the across error along the workpiece normal (3-D paths), m."""
+        return None if self.across_normal is None else float(np.sqrt(np.mean(self.across_normal ** 2)))
+
+    @property
+    def across_lateral_rms_m(self) -> float | None:
+        """RMS of the across error beside the seam (3-D paths), m."""
+        return None if self.across_lateral is None else float(np.sqrt(np.mean(self.across_lateral ** 2)))
 
     @property
     def distance_max_m(self) -> float:
@@ -177,6 +193,8 @@ class SimulationResult:
             "across_rms_m": self.across_rms_m,
             "across_max_m": self.across_max_m,
             "along_rms_m": self.along_rms_m,
+            "across_normal_rms_m": self.across_normal_rms_m,
+            "across_lateral_rms_m": self.across_lateral_rms_m,
             "distance_max_m": self.distance_max_m,
             "nominal_across_rms_m": self.nominal_across_rms_m,
             "nominal_across_max_m": self.nominal_across_max_m,
@@ -190,7 +208,7 @@ class SimulationResult:
 
 
 def simulate(problem: Problem, trajectory: Trajectory, trials: int | None = None, seed=0,
-             progress: bool | None = None, substeps: int = 1, jit: bool | None = None,
+             progress: bool | None = None, substeps: int | None = None, jit: bool | None = None,
              tracking: Tracking | None = None) -> SimulationResult:
     """Run ``trajectory`` under the problem's white-noise torque disturbance and controller.
 
@@ -215,8 +233,9 @@ def simulate(problem: Problem, trajectory: Trajectory, trials: int | None = None
         controller meets the same draws for the same seed.
     progress : bool, optional
         Progress bar on stderr; ``None`` shows it only for long runs on a terminal.
-    substeps : int
-        RK4 steps per noise period.
+    substeps : int, optional
+        RK4 steps per noise period; default: as many as the controller's fastest mode needs
+        (:func:`dynshape.evaluate.stability.stable_substeps`; 1 open loop).
     jit : bool, optional
         Compile the RK4 step to C with CasADi's JIT (needs a C compiler); ``None`` does so for
         long runs when a compiler is found. Both evaluate the same expression graph.
@@ -231,11 +250,11 @@ def simulate(problem: Problem, trajectory: Trajectory, trials: int | None = None
     """
     robot = problem.robot
     trials = check_trials(problem.disturbance.trials if trials is None else trials)
-    substeps = check_substeps(substeps)
     check_trajectory(problem, trajectory)
     tracking = problem.tracking if tracking is None else tracking
     law = tracking.law(robot)
     dist = problem.disturbance
+    substeps = check_substeps(stable_substeps(robot, law, trajectory, dist.period) if substeps is None else substeps)
     variance = variance_vector(dist.variance, robot.n)
     t = time_grid(problem.duration, dist.period)
     K = t.size - 1
@@ -255,6 +274,35 @@ def simulate(problem: Problem, trajectory: Trajectory, trials: int | None = None
         across=err.across[:-1], along=err.along[:-1], distance=err.distance[:-1],
         nominal_across=err.across[-1], nominal_along=err.along[-1],
         q=run.q[:-1], nominal_q=run.q[-1], torque=torque, noise=noise,
+        across_normal=None if err.across_normal is None else err.across_normal[:-1],
+        across_lateral=None if err.across_lateral is None else err.across_lateral[:-1],
         tracking=tracking, gains=law.to_dict(), saturated_fraction=run.saturated[:-1].mean(axis=0),
         period=dist.period, substeps=substeps, backend=run.backend,
     )
+
+
+def noise_free_run(problem: Problem, trajectory: Trajectory, step: float = 5e-3,
+                   tracking: Tracking | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The plan executed without noise under the problem's controller: ``(t (T,), tool (T, m))``.
+
+    What the arm does with the planned torques (and feedback) alone: the post-check's test that a
+    plan is trackable at all (open loop with gravity, posture errors of rounding grow
+    exponentially). Fixed-step RK4 of ``step`` seconds (the motion is smooth: no noise to hold).
+
+    Raises
+    ------
+    DynshapeError
+        A numerical failure (the run diverges to non-finite states).
+    """
+    check_trajectory(problem, trajectory)
+    robot = problem.robot
+    law = (problem.tracking if tracking is None else tracking).law(robot)
+    t = time_grid(problem.duration, step)
+    K = t.size - 1
+    S = stable_substeps(robot, law, trajectory, step)
+    st = stage_times(t, S).reshape(-1)
+    ref = reference_samples(robot, trajectory(st, 0), trajectory(st, 1), trajectory(st, 2))
+    x0 = np.concatenate([trajectory(0.0, 0), trajectory(0.0, 1)])
+    run = integrate(robot, law, x0, t, ref.reshape(K, S, 3, 4 * robot.n), np.zeros((1, K, robot.n)),
+                    progress=False, jit=False, desc="noise-free run")
+    return t, run.p[0]

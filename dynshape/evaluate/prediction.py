@@ -37,6 +37,7 @@ import numpy as np
 
 from dynshape.evaluate.integrate import reference_samples, stage_times
 from dynshape.evaluate.monte_carlo import check_trajectory
+from dynshape.evaluate.stability import stable_substeps
 from dynshape.evaluate.noise import check_substeps, time_grid, variance_vector
 from dynshape.model.control import Tracking, linearization
 from dynshape.task.problem import Problem
@@ -67,6 +68,8 @@ class Prediction:
     across_mean, along_mean : ndarray (T,)
         The noise-free reference's own errors (its across distance and signed along error), m:
         the mean of the linearized error, non-zero when the plan leaves the path (splines).
+    normal_var, lateral_var : ndarray (T,) or None
+        3-D paths: the across variance's parts along the workpiece normal and beside the seam.
     tracking : Tracking
     gains : dict
     elapsed_s : float
@@ -83,6 +86,8 @@ class Prediction:
     tracking: Tracking = field(default_factory=Tracking)
     gains: dict = field(default_factory=dict)
     elapsed_s: float = 0.0
+    normal_var: np.ndarray | None = field(default=None, repr=False)
+    lateral_var: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def across_rms_m(self) -> float:
@@ -96,6 +101,16 @@ class Prediction:
     def along_rms_m(self) -> float:
         """Predicted RMS along-path error over time, mean included, m."""
         return float(np.sqrt(np.mean(self.along_mean ** 2 + self.along_var)))
+
+    @property
+    def across_normal_rms_m(self) -> float | None:
+        """Predicted RMS of the across error along the workpiece normal (3-D paths), m."""
+        return None if self.normal_var is None else float(np.sqrt(np.mean(self.normal_var)))
+
+    @property
+    def across_lateral_rms_m(self) -> float | None:
+        """Predicted RMS of the across error beside the seam (3-D paths), m."""
+        return None if self.lateral_var is None else float(np.sqrt(np.mean(self.lateral_var)))
 
     @property
     def across_std_m(self) -> np.ndarray:
@@ -121,6 +136,7 @@ class Prediction:
 
     def to_dict(self, arrays: bool = False) -> dict:
         d = {"across_rms_m": self.across_rms_m, "along_rms_m": self.along_rms_m,
+             "across_normal_rms_m": self.across_normal_rms_m, "across_lateral_rms_m": self.across_lateral_rms_m,
              "joint_std_max_rad": self.joint_std_max_rad, "linear": self.linear,
              "tracking": {**self.tracking.to_dict(), **self.gains}, "elapsed_s": self.elapsed_s}
         if arrays:
@@ -169,7 +185,7 @@ def _mapped_linearization(problem: Problem, kind: str, count: int):
 
 
 def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None = None,
-            substeps: int = 1) -> Prediction:
+            substeps: int | None = None) -> Prediction:
     """Linearized across- and along-path errors of ``trajectory`` under the problem's noise.
 
     Parameters
@@ -180,8 +196,9 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
         The plan (for ``problem.robot``, lasting ``problem.duration``).
     tracking : Tracking, optional
         Overrides the problem's controller.
-    substeps : int
-        RK4 steps per noise period, as in :func:`dynshape.simulate`.
+    substeps : int, optional
+        RK4 steps per noise period, as in :func:`dynshape.simulate` (default: what the
+        controller's fastest mode needs, the simulation's default too).
 
     Returns
     -------
@@ -189,11 +206,12 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
         Across/along RMS (the Monte Carlo's statistics), their histories and the covariances.
     """
     check_trajectory(problem, trajectory)
-    substeps = check_substeps(substeps)
     robot = problem.robot
     n, m = robot.n, robot.m
     tracking = problem.tracking if tracking is None else tracking
     law = tracking.law(robot)
+    substeps = check_substeps(stable_substeps(robot, law, trajectory, problem.disturbance.period)
+                              if substeps is None else substeps)
     variance = variance_vector(problem.disturbance.variance, n)
     t = time_grid(problem.duration, problem.disturbance.period)
     K, S = t.size - 1, substeps
@@ -227,7 +245,12 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
     time_law = problem.time_law
     u_des = problem.path.tangent(time_law.s(t))
     proj = np.eye(m) - u_foot[:, :, None] * u_foot[:, None, :]
-    return Prediction(
+    parts = {}
+    if m == 3:
+        normal, lateral = problem.path.across_axes(np.clip(s_foot, 0.0, problem.path.length))
+        parts = {"normal_var": np.einsum("ti,tij,tj->t", normal, C, normal),
+                 "lateral_var": np.einsum("ti,tij,tj->t", lateral, C, lateral)}
+    return Prediction(**parts,
         t=t, P=P, tool_cov=C, across_var=np.einsum("tij,tji->t", proj, C),
         along_var=np.einsum("ti,tij,tj->t", u_des, C, u_des),
         across_mean=np.linalg.norm(offset, axis=1),

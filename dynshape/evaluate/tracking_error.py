@@ -9,8 +9,11 @@
 * **distance**: the distance from the path as drawn (its end points included): it also counts
   overshooting a seam's end. Reported separately, never under the name "across".
 
-The linearized prediction (:mod:`dynshape.evaluate.prediction`) uses the same definitions to first
-order: the across variance is the tool covariance projected on the plane normal to the path.
+For 3-D paths the across error is split into its part along the workpiece normal (``[path]
+normal``, default world z: too high or too low over the seam) and its lateral part (beside the
+seam, in the workpiece surface). The linearized prediction (:mod:`dynshape.evaluate.prediction`)
+uses the same definitions to first order: the across variance is the tool covariance projected on
+the plane normal to the path.
 """
 
 from __future__ import annotations
@@ -26,11 +29,17 @@ __all__ = ["TrackingErrors", "tracking_errors"]
 
 @dataclass(frozen=True)
 class TrackingErrors:
-    """Errors of tool positions ``p`` (..., T, m) at times ``t`` (T,), each (..., T), m."""
+    """Errors of tool positions ``p`` (..., T, m) at times ``t`` (T,), each (..., T), m.
+
+    ``across_normal`` and ``across_lateral`` (3-D paths only, else None) are the signed parts of
+    the across error along the workpiece normal and beside the seam.
+    """
 
     across: np.ndarray
     along: np.ndarray
     distance: np.ndarray
+    across_normal: np.ndarray | None = None
+    across_lateral: np.ndarray | None = None
 
 
 def tracking_errors(problem: Problem, t: np.ndarray, p: np.ndarray) -> TrackingErrors:
@@ -48,5 +57,9 @@ def tracking_errors(problem: Problem, t: np.ndarray, p: np.ndarray) -> TrackingE
         _, distance = path.project(flat)
     shape = p.shape[:-1]
     along = np.einsum("...tm,tm->...t", p - law.position(t), path.tangent(law.s(t)))
-    return TrackingErrors(across=across.reshape(shape), along=along,
-                          distance=distance.reshape(shape))
+    parts = {}
+    if path.m == 3:
+        normal, lateral = path.across_axes(np.clip(s, 0.0, path.length))
+        parts = {"across_normal": np.einsum("ij,ij->i", offset, normal).reshape(shape),
+                 "across_lateral": np.einsum("ij,ij->i", offset, lateral).reshape(shape)}
+    return TrackingErrors(across=across.reshape(shape), along=along, distance=distance.reshape(shape), **parts)

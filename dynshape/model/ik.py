@@ -11,8 +11,8 @@ One solver, :func:`solve_ik`, with the three step rules its callers need:
   arm as little as possible along its self-motion (path tracking, initial guesses).
 
 :func:`solve_ik_batch` is the minimum-norm rule for many postures at once (CasADi mirror mapped
-over the batch). :func:`pseudo_inverse_rates` gives the joint velocities and accelerations that
-make the tool follow a prescribed velocity and acceleration.
+over the batch). Every solver takes an ``orientation`` (a tool axis held along a direction: two
+more task rows, :mod:`dynshape.model.task_space`), whose resolved rates are there too.
 """
 
 from __future__ import annotations
@@ -26,10 +26,11 @@ import pinocchio as pin
 
 from dynshape.errors import DynshapeError
 from dynshape.model.limits import limit_violation
+from dynshape.model.orientation import Orientation
 from dynshape.model.robot import Robot
+from dynshape.model.task_space import task_and_jacobian, task_error, task_function, task_jacobian, task_rows
 
-__all__ = ["IKResult", "solve_ik", "newton_ik", "solve_ik_batch", "closest_ik", "solved_joints",
-           "pseudo_inverse_rates"]
+__all__ = ["IKResult", "solve_ik", "newton_ik", "solve_ik_batch", "closest_ik", "solved_joints"]
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -107,7 +108,7 @@ def _as_slice(idx: list[int]) -> slice | list[int]:
 
 def solve_ik(robot: Robot, p: np.ndarray, q_seed: np.ndarray, free: Sequence[int] | None = None,
              tol: float = 1e-10, max_iter: int = 50, max_step: float = 0.5, limits: bool = True,
-             damping: float = 1e-6) -> IKResult:
+             damping: float = 1e-6, orientation: Orientation | None = None) -> IKResult:
     """Joint values that put the tool at ``p`` (m,), starting from ``q_seed`` (n,).
 
     Parameters
@@ -133,6 +134,9 @@ def solve_ik(robot: Robot, p: np.ndarray, q_seed: np.ndarray, free: Sequence[int
         Either way ``success`` requires the solved joints inside their limits only when True.
     damping : float
         Levenberg-Marquardt damping of the minimum-norm rule (m^2).
+    orientation : Orientation, optional
+        Also hold the tool axis along its direction (two more task equations: the square rule
+        then solves ``m + 2`` joints).
 
     Returns
     -------
@@ -147,12 +151,17 @@ def solve_ik(robot: Robot, p: np.ndarray, q_seed: np.ndarray, free: Sequence[int
     if q.shape != (robot.n,):
         raise DynshapeError(f"IK seed has {q.size} joint values, robot '{robot.name}' has {robot.n}")
     solved = solved_joints(robot, free)
-    if len(solved) == robot.m:
-        q, err, it, _, message = newton_ik(robot, p, q, solved, tol=tol, max_iter=max_iter, max_step=max_step)
+    rows = task_rows(robot, orientation)
+    if len(solved) < rows:
+        raise DynshapeError(f"{len(solved)} solved joints cannot meet {rows} task equations (position"
+                            f"{' and tool axis' if orientation is not None else ''}); free fewer joints")
+    if len(solved) == rows:
+        q, err, it, _, message = newton_ik(robot, p, q, solved, tol=tol, max_iter=max_iter, max_step=max_step,
+                                           orientation=orientation)
     elif limits:
-        q, err, it, message = _dls_ik(robot, p, q, solved, tol, max_iter, max_step)
+        q, err, it, message = _dls_ik(robot, p, q, solved, tol, max_iter, max_step, orientation)
     else:
-        q, err, it, message = _min_norm_ik(robot, p, q, solved, tol, max_iter, damping)
+        q, err, it, message = _min_norm_ik(robot, p, q, solved, tol, max_iter, damping, orientation)
     success = err <= tol
     if success and limits:
         message = limit_violation(robot, q, solved)
@@ -161,8 +170,9 @@ def solve_ik(robot: Robot, p: np.ndarray, q_seed: np.ndarray, free: Sequence[int
 
 
 def newton_ik(robot: Robot, p: np.ndarray, q: np.ndarray, solved: Sequence[int], tol: float = 1e-10,
-              max_iter: int = 50, max_step: float = 0.5) -> tuple[np.ndarray, float, int, np.ndarray, str]:
-    """Square Newton solve for the ``solved`` joints (exactly m of them); no argument checks.
+              max_iter: int = 50, max_step: float = 0.5, orientation: Orientation | None = None
+              ) -> tuple[np.ndarray, float, int, np.ndarray, str]:
+    """Square Newton solve for the ``solved`` joints (exactly m, or m + 2 with ``orientation``).
 
     The lean loop behind :func:`solve_ik` for the planners' inner loop: one Pinocchio call per
     iteration gives both the tool position and the Jacobian. A step that increases the error is
@@ -175,10 +185,13 @@ def newton_ik(robot: Robot, p: np.ndarray, q: np.ndarray, solved: Sequence[int],
     error_m : float
     iterations : int
     J : ndarray (m, n)
-        The tool Jacobian at the returned ``q``.
+        The task Jacobian at the returned ``q`` (the tool position's; with ``orientation`` the
+        m + 2 task rows).
     message : str
         Empty when ``error_m <= tol``.
     """
+    if orientation is not None:
+        return _newtontask_and_jacobian(robot, p, q, solved, tol, max_iter, max_step, orientation)
     model, data, fid = robot.model, robot.data, robot.frame_id
     rows = _as_slice(robot.rows)
     solved = _as_slice(list(solved))
@@ -221,22 +234,54 @@ def newton_ik(robot: Robot, p: np.ndarray, q: np.ndarray, solved: Sequence[int],
         q[solved] += dq
 
 
+def _newtontask_and_jacobian(robot: Robot, p: np.ndarray, q: np.ndarray, solved: Sequence[int], tol: float,
+                 max_iter: int, max_step: float, orientation: Orientation):
+    """:func:`newton_ik` on the augmented task (position and held tool axis), same safeguards."""
+    solved = list(solved)
+    q = np.array(q, dtype=float)
+    e, J = task_and_jacobian(robot, q, p, orientation)
+    err = math.sqrt(float(e @ e))
+    it = 0
+    while err > tol:
+        if it >= max_iter:
+            return q, err, it, J, f"IK did not converge in {max_iter} steps ({err:.3g} from the target)"
+        it += 1
+        dq = _solve_square(J[:, solved], e)
+        biggest = float(np.abs(dq).max())
+        if biggest > max_step:
+            dq *= max_step / biggest
+        alpha = 1.0
+        while True:
+            q_try = q.copy()
+            q_try[solved] += alpha * dq
+            e_try, J_try = task_and_jacobian(robot, q_try, p, orientation)
+            err_try = math.sqrt(float(e_try @ e_try))
+            if err_try < err:
+                break
+            alpha *= 0.5
+            if alpha < 2.0 ** -12:
+                return q, err, it, J, f"IK stalled {err:.3g} from the target (out of reach or at a singularity)"
+        q, e, J, err = q_try, e_try, J_try, err_try
+    return q, err, it, J, ""
+
+
 def _dls_ik(robot: Robot, p: np.ndarray, q: np.ndarray, solved: list[int], tol: float, max_iter: int,
-            max_step: float) -> tuple[np.ndarray, float, int, str]:
-    """Levenberg-Marquardt for more solved joints than m, projected onto the joint limits."""
+            max_step: float, orientation: Orientation | None = None) -> tuple[np.ndarray, float, int, str]:
+    """Levenberg-Marquardt for more solved joints than task rows, projected onto the joint limits."""
     lo, hi = robot.position_limits[solved].T
     q[solved] = np.clip(q[solved], lo, hi)
-    e = p - robot.position(q)
+    e = task_error(robot, q, p, orientation)
+    rows = e.size
     err = math.sqrt(float(e @ e))
     lam = 1e-6  # damping relative to |J|^2
     it = 0
     stalls = 0
     while err > tol and it < max_iter:
         it += 1
-        Js = robot.jacobian(q)[:, solved]
+        Js = task_jacobian(robot, q, orientation)[:, solved]
         JJ = Js @ Js.T
         scale = max(float(np.trace(JJ)), 1e-300)
-        dq = Js.T @ np.linalg.solve(JJ + lam * scale * np.eye(robot.m), e)
+        dq = Js.T @ np.linalg.solve(JJ + lam * scale * np.eye(rows), e)
         biggest = float(np.abs(dq).max())
         if biggest > max_step:
             dq *= max_step / biggest
@@ -244,7 +289,7 @@ def _dls_ik(robot: Robot, p: np.ndarray, q: np.ndarray, solved: list[int], tol: 
         for _ in range(12):
             q_try = q.copy()
             q_try[solved] = np.clip(q_try[solved] + alpha * dq, lo, hi)
-            e_try = p - robot.position(q_try)
+            e_try = task_error(robot, q_try, p, orientation)
             err_try = math.sqrt(float(e_try @ e_try))
             if err_try < err:
                 accepted = True
@@ -270,22 +315,23 @@ def _dls_ik(robot: Robot, p: np.ndarray, q: np.ndarray, solved: list[int], tol: 
 
 
 def _min_norm_ik(robot: Robot, p: np.ndarray, q: np.ndarray, solved: list[int], tol: float,
-                 max_iter: int, damping: float) -> tuple[np.ndarray, float, int, str]:
+                 max_iter: int, damping: float, orientation: Orientation | None = None
+                 ) -> tuple[np.ndarray, float, int, str]:
     """Damped minimum-norm Newton steps, no limits: the least self-motion that reaches ``p``."""
-    eye = np.eye(robot.m)
+    eye = np.eye(task_rows(robot, orientation))
     for it in range(max_iter + 1):
-        e = p - robot.position(q)
+        e, J = task_and_jacobian(robot, q, p, orientation)
         err = math.sqrt(float(e @ e))
         if err <= tol or it == max_iter:
             break
-        Js = robot.jacobian(q)[:, solved]
+        Js = J[:, solved]
         q[solved] += Js.T @ np.linalg.solve(Js @ Js.T + damping * eye, e)
     message = "" if err <= tol else f"IK did not converge in {max_iter} steps ({err:.3g} m from the target)"
     return q, err, it, message
 
 
 def solve_ik_batch(robot: Robot, p: np.ndarray, Q: np.ndarray, iters: int = 30, damping: float = 1e-8,
-                   tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+                   tol: float = 1e-9, orientation: Orientation | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The minimum-norm rule of :func:`solve_ik` for many postures at once.
 
     Parameters
@@ -294,36 +340,43 @@ def solve_ik_batch(robot: Robot, p: np.ndarray, Q: np.ndarray, iters: int = 30, 
         Target tool position, m (the same for every posture).
     Q : ndarray (S, n)
         Start postures, rad.
+    orientation : Orientation, optional
+        Also hold the tool axis along its direction.
 
     Returns
     -------
     Q : ndarray (S, n)
         Final postures (not checked against the joint limits).
     ok : ndarray (S,) bool
-        Tool within ``tol`` (m) of ``p``.
+        Task error below ``tol`` (m; rad for the axis).
     """
     Q = np.array(Q, dtype=float)
-    S, m = Q.shape[0], robot.m
+    S = Q.shape[0]
     if S == 0:
         return Q, np.zeros(0, dtype=bool)
-    pos, jac = robot.mapped("position", S), robot.mapped("jacobian", S)
+    rows = task_rows(robot, orientation)
+    target = np.concatenate([np.asarray(p, float), np.zeros(rows - robot.m)])
+    fn = robot.cached(("task_map", None if orientation is None else (orientation.axis, tuple(orientation.direction)), S),
+                      lambda: task_function(robot, orientation).map(S))
 
-    def positions(Q):
-        return np.asarray(pos(Q.T)).T
+    def evaluate(Q):
+        value, J = fn(Q.T)
+        return (target - np.asarray(value).T,
+                np.asarray(J).reshape(rows, S, robot.n).transpose(1, 0, 2))
 
     for _ in range(iters):
-        err = p - positions(Q)
+        err, J = evaluate(Q)
         if np.all(np.linalg.norm(err, axis=1) < 1e-11):
             break
-        J = np.asarray(jac(Q.T)).reshape(m, S, robot.n).transpose(1, 0, 2)
-        JJt = J @ J.transpose(0, 2, 1) + damping * np.eye(m)
+        JJt = J @ J.transpose(0, 2, 1) + damping * np.eye(rows)
         Q += (J.transpose(0, 2, 1) @ np.linalg.solve(JJt, err[:, :, None]))[:, :, 0]
-    ok = np.linalg.norm(p - positions(Q), axis=1) < tol
+    ok = np.linalg.norm(evaluate(Q)[0], axis=1) < tol
     return Q, ok
 
 
 def closest_ik(robot: Robot, p: np.ndarray, q_ref: np.ndarray, tol: float = 1e-10,
-               max_iter: int = 200, seed: int = 0, starts: int = 8) -> IKResult:
+               max_iter: int = 200, seed: int = 0, starts: int = 8,
+               orientation: Orientation | None = None) -> IKResult:
     """The posture reaching ``p`` (m,) closest to ``q_ref`` (n,) (a local minimum of ``|q - q_ref|``).
 
     Gauss-Newton on the tool constraint with a null-space step towards ``q_ref``: for a redundant
@@ -338,18 +391,18 @@ def closest_ik(robot: Robot, p: np.ndarray, q_ref: np.ndarray, tol: float = 1e-1
     best: IKResult | None = None
     for k in range(starts):
         q0 = q_ref.copy() if k == 0 else rng.uniform(lo, hi)
-        res = solve_ik(robot, p, q0, tol=tol, max_iter=max_iter)
+        res = solve_ik(robot, p, q0, tol=tol, max_iter=max_iter, orientation=orientation)
         if not res.success:
             continue
         q = res.q
         for _ in range(max_iter):
-            J = robot.jacobian(q)
+            J = task_jacobian(robot, q, orientation)
             Jp = np.linalg.pinv(J)
             null = (np.eye(robot.n) - Jp @ J) @ (q_ref - q)
             if np.linalg.norm(null) < 1e-12:
                 break
             q_new = np.clip(q + 0.5 * null, robot.position_limits[:, 0], robot.position_limits[:, 1])
-            r = solve_ik(robot, p, q_new, tol=tol, max_iter=max_iter)
+            r = solve_ik(robot, p, q_new, tol=tol, max_iter=max_iter, orientation=orientation)
             if not r.success or np.linalg.norm(r.q - q_ref) >= np.linalg.norm(q - q_ref) - 1e-14:
                 break
             q = r.q
@@ -365,35 +418,3 @@ def closest_ik(robot: Robot, p: np.ndarray, q_ref: np.ndarray, tol: float = 1e-1
     return best
 
 
-def pseudo_inverse_rates(robot: Robot, q: np.ndarray, v: np.ndarray, a: np.ndarray | None = None
-                         ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, float]:
-    """Minimum-norm joint rates making the tool move with velocity ``v`` and acceleration ``a``.
-
-    ``qd = J^+ v`` and ``qdd = J^+ (a - Jdot qd)`` (the minimum-norm acceleration; a redundant
-    arm may add any null-space motion to either).
-
-    Parameters
-    ----------
-    q : ndarray (n,)
-        Posture, rad.
-    v : ndarray (m,)
-        Tool velocity, m/s.
-    a : ndarray (m,), optional
-        Tool acceleration, m/s^2.
-
-    Returns
-    -------
-    qd : ndarray (n,)
-    qdd : ndarray (n,) or None
-        None without ``a``.
-    J_pinv : ndarray (n, m)
-        ``J^+`` at ``q``.
-    sigma_min : float
-        Smallest singular value of ``J`` (m/rad): how close ``q`` is to a singularity.
-    """
-    J = robot.jacobian(q)
-    U, s, Vt = np.linalg.svd(J, full_matrices=False)
-    Jp = (Vt.T / s) @ U.T
-    qd = Jp @ v
-    qdd = None if a is None else Jp @ (a - robot.jacobian_derivative(q, qd) @ qd)
-    return qd, qdd, Jp, float(s[-1])

@@ -10,6 +10,7 @@ import pinocchio as pin
 
 from dynshape.errors import InfeasibleError
 from dynshape.model.ik import solve_ik
+from dynshape.model.orientation import Orientation
 from dynshape.model.robot import Robot
 
 __all__ = ["check_reachable", "require_reachable", "unreachable_message"]
@@ -34,8 +35,9 @@ def _reach_bound(robot: Robot) -> tuple[np.ndarray, float]:
 
 
 def check_reachable(robot: Robot, points: np.ndarray, seed: int = 0, starts: int = 8,
-                    tol: float = 1e-9) -> list[int]:
-    """Indices of the points (P, m) that no posture inside the joint limits reaches.
+                    tol: float = 1e-9, orientation: Orientation | None = None) -> list[int]:
+    """Indices of the points (P, m) that no posture inside the joint limits reaches
+    (with the tool axis held, given ``orientation``).
 
     Points beyond the chain's total length are rejected at once; the others get multi-start full
     IK (damped least squares projected onto the joint limits): the previous point's solution
@@ -55,7 +57,7 @@ def check_reachable(robot: Robot, points: np.ndarray, seed: int = 0, starts: int
             continue
         seeds = ([] if last is None else [last]) + [robot.mid_configuration()] + list(randoms)
         for q0 in seeds[:starts]:
-            res = solve_ik(robot, p, q0, tol=tol, max_iter=100)
+            res = solve_ik(robot, p, q0, tol=tol, max_iter=100, orientation=orientation)
             if res.success:
                 last = res.q
                 break

@@ -154,6 +154,44 @@ class Robot:
         """Lower and upper joint limits, rad (m), (n, 2). Read-only."""
         return self._position_limits
 
+    def with_tool(self, offset=(0.0, 0.0, 0.0), rpy_deg=(0.0, 0.0, 0.0), frame: str | None = None,
+                  name: str = "tcp") -> "Robot":
+        """A new robot whose tool point is a tool centre point (TCP) fixed to ``frame``.
+
+        Parameters
+        ----------
+        offset : (3,)
+            TCP position in ``frame``, m.
+        rpy_deg : (3,)
+            TCP axes relative to ``frame``: roll, pitch, yaw about x, y, z, deg (the URDF
+            convention, ``R = Rz(yaw) Ry(pitch) Rx(roll)``).
+        frame : str, optional
+            The frame the tool is mounted on (default: this robot's tool frame); it must be on
+            the chain this robot models.
+        name : str
+            Name of the new frame (added to the model as an operational frame).
+
+        As a robot controller's TCP: the point that follows the path, and the axes an
+        orientation constraint applies to. Kinematics, Jacobians, the CasADi mirror and the
+        measures all use it.
+        """
+        model = pin.Model(self.model)
+        base = self.frame if frame is None else frame
+        if not model.existFrame(base):
+            raise ModelError(f"tool frame '{base}' is not on the chain of robot '{self.name}'")
+        fid = int(model.getFrameId(base))
+        parent = model.frames[fid]
+        offset = np.asarray(offset, dtype=float).reshape(-1)
+        rpy = np.deg2rad(np.asarray(rpy_deg, dtype=float).reshape(-1))
+        if offset.shape != (3,) or rpy.shape != (3,) or not (np.all(np.isfinite(offset)) and np.all(np.isfinite(rpy))):
+            raise ModelError("tool offset and rpy_deg must be 3 finite numbers each")
+        placement = parent.placement * pin.SE3(pin.rpy.rpyToMatrix(*rpy), offset)
+        if model.existFrame(name):
+            raise ModelError(f"robot '{self.name}' already has a frame named '{name}'")
+        model.addFrame(pin.Frame(name, int(parent.parentJoint), fid, placement, pin.FrameType.OP_FRAME))
+        return Robot(model, name, self.task, self.name, torque_limits=self.torque_limits,
+                     velocity_limits=self.velocity_limits, position_limits=self.position_limits)
+
     def with_limits(self, torque=None, velocity=None, position=None) -> "Robot":
         """A new robot with other torque (N m), velocity (rad/s) or position (rad, (n, 2)) limits.
 
@@ -258,14 +296,29 @@ class Robot:
                                      pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
         return J[self.rows, :].copy()
 
-    def jacobian_derivative(self, q, qd) -> np.ndarray:
-        """Time derivative ``dJ/dt`` of the tool position Jacobian at ``(q, qd)``, shape (m, n)."""
+    def tool_rotation(self, q) -> np.ndarray:
+        """Orientation of the tool frame in the world, (3, 3): its columns are the tool's x, y, z axes."""
+        q, data = self._q(q), self.data
+        pin.forwardKinematics(self.model, data, q)
+        pin.updateFramePlacement(self.model, data, self.frame_id)
+        return data.oMf[self.frame_id].rotation.copy()
+
+    def tool_jacobian(self, q) -> np.ndarray:
+        """Full tool Jacobian ``[v; w]`` in world-aligned axes at the tool point, (6, n)."""
+        return pin.computeFrameJacobian(self.model, self.data, self._q(q), self.frame_id,
+                                        pin.ReferenceFrame.LOCAL_WORLD_ALIGNED).copy()
+
+    def jacobian_derivative(self, q, qd, full: bool = False) -> np.ndarray:
+        """Time derivative ``dJ/dt`` of the tool position Jacobian at ``(q, qd)``, shape (m, n).
+
+        ``full``: of the whole tool Jacobian ``[v; w]``, (6, n).
+        """
         data = self.data
         pin.computeJointJacobiansTimeVariation(self.model, data, self._q(q), self._q(qd))
         pin.updateFramePlacement(self.model, data, self.frame_id)
         dJ = pin.getFrameJacobianTimeVariation(self.model, data, self.frame_id,
                                                pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-        return dJ[self.rows, :].copy()
+        return dJ.copy() if full else dJ[self.rows, :].copy()
 
     def mass_matrix(self, q) -> np.ndarray:
         """Joint-space inertia matrix ``M(q)``, shape (n, n)."""

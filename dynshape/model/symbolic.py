@@ -153,6 +153,8 @@ class SymbolicRobot:
     ----------
     position : casadi.Function
         ``q (n) -> p (m)``, tool position in metres.
+    rotation : casadi.Function
+        ``q -> R (3, 3)``, tool orientation in the world (columns: the tool's axes).
     jacobian : casadi.Function
         ``q -> J (m, n)``.
     mass_matrix : casadi.Function
@@ -170,6 +172,7 @@ class SymbolicRobot:
     n: int
     m: int
     position: ca.Function
+    rotation: ca.Function
     jacobian: ca.Function
     mass_matrix: ca.Function
     gravity: ca.Function
@@ -346,6 +349,7 @@ def build_symbolic(model: pin.Model, frame_id: int, rows: list[int]) -> Symbolic
         n=n,
         m=len(rows),
         position=fn("position", [q], [p], ["q"], ["p"]),
+        rotation=fn("rotation", [q], [oMf.R], ["q"], ["R"]),
         jacobian=fn("jacobian", [q], [J], ["q"], ["J"]),
         mass_matrix=fn("mass_matrix", [q], [M], ["q"], ["M"]),
         gravity=fn("gravity", [q], [g], ["q"], ["g"]),

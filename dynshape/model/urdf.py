@@ -9,6 +9,7 @@ their neutral value.
 from __future__ import annotations
 
 import math
+import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -24,7 +25,7 @@ __all__ = ["load_urdf_model", "default_tip", "reduce_to_chain", "all_axes_parall
 # Continuous joints become revolute joints with this range so that q stays one angle per joint.
 CONTINUOUS_RANGE = 2.0 * math.pi
 
-_TIP_NAME_HINTS = ("tool", "tcp", "ee", "end_effector", "ee_link", "tool0", "flange")
+_TCP_PATTERNS = (r"tcp", r"^tool0$", r"tool", r"(^|_)ee(_link)?$|end_?effector", r"flange")
 
 
 def _urdf_text_without_continuous(path: Path) -> str:
@@ -69,32 +70,41 @@ def load_urdf_model(path: Path) -> pin.Model:
     return model
 
 
+def _depth(model: pin.Model, frame) -> int:
+    j, d = int(frame.parentJoint), 0
+    while j > 0:
+        j, d = int(model.parents[j]), d + 1
+    return d
+
+
 def default_tip(model: pin.Model) -> str:
-    """The unique leaf frame of the model's frame tree (or one named like a tool)."""
+    """The tool frame a user means when they name none.
+
+    A frame named like a tool centre point wins (by these patterns, in order: ``tcp``, ``tool0``,
+    ``tool``, ``ee_link`` / ``end_effector``, ``flange``), the deepest one when several match;
+    else the tip of the longest chain. Raises, listing the candidates, when that is ambiguous.
+    """
+    frames = [f for f in list(model.frames)[1:]
+              if f.type in (pin.FrameType.BODY, pin.FrameType.FIXED_JOINT, pin.FrameType.OP_FRAME)]
+    if not frames:
+        raise ModelError("the model has no frames to use as a tool: set [robot] frame = ...")
+    bodies = [f for f in frames if f.type != pin.FrameType.FIXED_JOINT] or frames
+    for pattern in _TCP_PATTERNS:
+        named = [f for f in bodies if re.search(pattern, f.name, flags=re.IGNORECASE)]
+        if named:
+            deepest = max(_depth(model, f) for f in named)
+            tips = [f.name for f in named if _depth(model, f) == deepest]
+            if len(tips) == 1:
+                return tips[0]
+            raise ModelError(f"several frames look like a tool ({', '.join(tips)}): set [robot] frame = one of them")
     parents = {int(f.parentFrame) for f in model.frames}
-    leaves = [f.name for i, f in enumerate(model.frames) if i > 0 and i not in parents
-              and f.type in (pin.FrameType.BODY, pin.FrameType.FIXED_JOINT, pin.FrameType.OP_FRAME)]
-    # A body frame and the fixed joint that creates it are both leaves only when the joint is
-    # the last element: keep the deepest joint's frames.
-    if not leaves:
-        raise ModelError("the model has no frames to use as a tool; pass frame=")
-    depth = {}
-    for f in model.frames:
-        j, d = int(f.parentJoint), 0
-        while j > 0:
-            j, d = int(model.parents[j]), d + 1
-        depth[f.name] = d
-    deepest = max(depth[name] for name in leaves)
-    tips = [name for name in leaves if depth[name] == deepest]
-    if len(tips) == 1:
-        return tips[0]
-    for hint in _TIP_NAME_HINTS:
-        if hint in tips:
-            return hint
+    leaves = [f for i, f in enumerate(model.frames) if i > 0 and i not in parents and f in bodies] or bodies
+    deepest = max(_depth(model, f) for f in leaves)
+    tips = [f.name for f in leaves if _depth(model, f) == deepest]
     chains = {int(model.frames[model.getFrameId(t)].parentJoint) for t in tips}
-    if len(chains) == 1:
+    if len(tips) == 1 or len(chains) == 1:
         return tips[-1]
-    raise ModelError(f"the model has several chain tips ({', '.join(tips)}); pass frame=")
+    raise ModelError(f"the model has several chain tips ({', '.join(tips)}): set [robot] frame = one of them")
 
 
 def reduce_to_chain(model: pin.Model, frame: str) -> pin.Model:

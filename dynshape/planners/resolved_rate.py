@@ -34,7 +34,8 @@ import numpy as np
 
 from dynshape.errors import ProblemError
 from dynshape.measure.numeric import sensitivity
-from dynshape.model.ik import closest_ik, pseudo_inverse_rates, solve_ik
+from dynshape.model.ik import closest_ik, solve_ik
+from dynshape.model.task_space import pseudo_inverse_rates, task_jacobian, task_jacobian_derivative, task_rows
 from dynshape.model.limits import limit_violation, motion_violations
 from dynshape.model.reach import check_reachable, unreachable_message
 from dynshape.model.robot import Robot
@@ -92,11 +93,12 @@ def plan_resolved_rate(problem: Problem, seed: int = 0, **options) -> PlanResult
     record = dict(planner="quintic", claims_path=True)
     info: dict = {"options": {"dt": opts["dt"], "q0_deg": np.rad2deg(opts["q_ref"]).tolist()}}
 
-    bad = check_reachable(robot, points, seed=int(seed))
+    orient = problem.orientation
+    bad = check_reachable(robot, points, seed=int(seed), orientation=orient)
     if bad:
         return PlanResult(**record, code=Status.UNREACHABLE, status=unreachable_message(robot, points, bad),
                           solve_time_s=time.perf_counter() - t_start, info=info)
-    start = closest_ik(robot, points[0], opts["q_ref"], tol=_NEWTON_TOL, seed=int(seed))
+    start = closest_ik(robot, points[0], opts["q_ref"], tol=_NEWTON_TOL, seed=int(seed), orientation=orient)
     if not start.success:
         return PlanResult(**record, code=Status.UNREACHABLE,
                           status=f"no start posture reaches path point 0: {start.message}",
@@ -120,22 +122,24 @@ def plan_resolved_rate(problem: Problem, seed: int = 0, **options) -> PlanResult
     for k in range(steps + 1):
         if k > 0:
             # RK4 on qd = J^+(q) v(t), then Newton back onto the path point p_des(t_k).
-            k1 = pseudo_inverse_rates(robot, q, V[k - 1])[0]
-            k2 = pseudo_inverse_rates(robot, q + 0.5 * h * k1, V_half[k - 1])[0]
-            k3 = pseudo_inverse_rates(robot, q + 0.5 * h * k2, V_half[k - 1])[0]
-            k4 = pseudo_inverse_rates(robot, q + h * k3, V[k])[0]
+            k1 = pseudo_inverse_rates(robot, q, V[k - 1], orientation=orient)[0]
+            k2 = pseudo_inverse_rates(robot, q + 0.5 * h * k1, V_half[k - 1], orientation=orient)[0]
+            k3 = pseudo_inverse_rates(robot, q + 0.5 * h * k2, V_half[k - 1], orientation=orient)[0]
+            k4 = pseudo_inverse_rates(robot, q + h * k3, V[k], orientation=orient)[0]
             q = q + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         # Minimum-norm Newton steps back onto the path point (undamped: J has full rank here).
-        ik = solve_ik(robot, P[k], q, tol=_NEWTON_TOL, max_iter=20, limits=False, damping=0.0)
+        ik = solve_ik(robot, P[k], q, tol=_NEWTON_TOL, max_iter=20, limits=False, damping=0.0, orientation=orient)
         q, corrections = ik.q, corrections + ik.iterations
-        qd, qdd, Jp, smin = pseudo_inverse_rates(robot, q, V[k], A[k])
+        qd, qdd, Jp, smin = pseudo_inverse_rates(robot, q, V[k], A[k], orientation=orient)
         if smin < _SINGULAR_SIGMA:
             failure = f"the arm reaches a singular posture at t = {t[k]:.3f} s (sigma_min(J) = {smin:.2g})"
             failure_code = Status.INFEASIBLE
             break
-        if robot.m < n:
-            J, dJ = robot.jacobian(q), robot.jacobian_derivative(q, qd)
-            qdd += (np.eye(n) - Jp @ J) @ (dJ.T @ np.linalg.solve(J @ J.T, V[k]))
+        if task_rows(robot, orient) < n:
+            # The null-space part of d/dt (J^+) v: qdd is then the exact derivative of the law.
+            J, dJ = task_jacobian(robot, q, orient), task_jacobian_derivative(robot, q, qd, orient)
+            v_task = np.concatenate([V[k], np.zeros(J.shape[0] - robot.m)])
+            qdd += (np.eye(n) - Jp @ J) @ (dJ.T @ np.linalg.solve(J @ J.T, v_task))
         Q[k], QD[k], QDD[k] = q, qd, qdd
         msg = limit_violation(robot, q)
         if msg:

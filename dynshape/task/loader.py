@@ -38,6 +38,7 @@ from dynshape.errors import DynshapeError, ProblemError
 from dynshape.model.control import Tracking
 from dynshape.model.robot import Robot
 from dynshape.task.options import PLANNER_NAMES, check_options
+from dynshape.model.orientation import Orientation
 from dynshape.task.path import Path
 from dynshape.task.problem import Disturbance, Problem
 
@@ -49,13 +50,15 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
              "center": (list,), "sweep_deg": (int, float), "normal": (list,), "points": (int,)},
     "timing": {"duration": (int, float)},
     "disturbance": {"variance": (int, float, list), "period": (int, float), "trials": (int,)},
+    "tool": {"frame": (str,), "offset": (list,), "rpy_deg": (list,)},
+    "orientation": {"axis": (str,), "direction": (list, str), "tolerance_deg": (int, float)},
     "tracking": {"controller": (str,), "bandwidth": (int, float), "damping": (int, float), "gains": (str,),
                  "kp": (list,), "kd": (list,), "saturate": (bool,)},
 }
-_TOP = {"name": (str,), "description": (str,), "robot": (dict,), "path": (dict,), "timing": (dict,),
-        "disturbance": (dict,), "tracking": (dict,), "planner": (dict,)}
+_TOP = {"name": (str,), "description": (str,), "robot": (dict,), "tool": (dict,), "path": (dict,),
+        "orientation": (dict,), "timing": (dict,), "disturbance": (dict,), "tracking": (dict,), "planner": (dict,)}
 _PATH_KEYS = {"line": {"start", "end"}, "polyline": {"vertices"}, "arc": {"center", "start", "sweep_deg"}}
-_PATH_OPTIONAL = {"line": set(), "polyline": set(), "arc": {"normal"}}
+_PATH_OPTIONAL = {"line": {"normal"}, "polyline": {"normal"}, "arc": {"normal"}}
 
 
 def default_problem_path() -> FsPath:
@@ -132,8 +135,9 @@ def problem_from_dict(data: dict, base_dir: str | os.PathLike = ".", name: str =
     task = rob.get("task")
     if task is not None and task not in ("xy", "xyz"):
         raise ProblemError(f"robot.task must be 'xy' or 'xyz', got {task!r}")
+    tool = data.get("tool", {})
     try:
-        robot = Robot.from_urdf(urdf, frame=rob.get("frame"), task=task)
+        robot = Robot.from_urdf(urdf, frame=tool.get("frame", rob.get("frame")), task=task)
     except DynshapeError as exc:
         raise ProblemError(f"robot: {exc}") from None
     if "torque_limits" in rob:
@@ -141,6 +145,9 @@ def problem_from_dict(data: dict, base_dir: str | os.PathLike = ".", name: str =
         if np.any(limits <= 0):
             raise ProblemError("robot.torque_limits must be positive")
         robot = robot.with_limits(torque=limits)
+    if "offset" in tool or "rpy_deg" in tool:
+        robot = robot.with_tool(offset=_vector("tool.offset", tool.get("offset", [0.0, 0.0, 0.0]), 3),
+                                rpy_deg=_vector("tool.rpy_deg", tool.get("rpy_deg", [0.0, 0.0, 0.0]), 3))
 
     p = data["path"]
     kind = p.get("kind")
@@ -158,19 +165,21 @@ def problem_from_dict(data: dict, base_dir: str | os.PathLike = ".", name: str =
     if n_points < 2:
         raise ProblemError(f"path.points must be >= 2, got {n_points}")
     m = robot.m
+    normal = _vector("path.normal", p["normal"], 3) if "normal" in p else None
+    if normal is not None and m != 3:
+        raise ProblemError("path.normal applies to 3-D (task 'xyz') paths only")
     if kind == "line":
-        geo = Path.line(_vector("path.start", p["start"], m), _vector("path.end", p["end"], m), n_points)
-        if geo.length < 1e-9:
+        start, end = _vector("path.start", p["start"], m), _vector("path.end", p["end"], m)
+        if np.linalg.norm(end - start) < 1e-9:
             raise ProblemError("path.start and path.end coincide")
+        geo = Path.line(start, end, n_points, normal)
     elif kind == "polyline":
         verts = p["vertices"]
         if len(verts) < 2:
             raise ProblemError("path.vertices needs at least 2 points")
-        geo = Path.polyline([_vector(f"path.vertices[{i}]", v, m) for i, v in enumerate(verts)], n_points)
+        geo = Path.polyline([_vector(f"path.vertices[{i}]", v, m) for i, v in enumerate(verts)], n_points,
+                            normal=normal)
     else:
-        normal = _vector("path.normal", p["normal"], 3) if "normal" in p else None
-        if normal is not None and m != 3:
-            raise ProblemError("path.normal applies to 3-D (task 'xyz') arcs only")
         geo = Path.arc(_vector("path.center", p["center"], m), _vector("path.start", p["start"], m),
                        p["sweep_deg"], n_points, normal)
 
@@ -195,6 +204,7 @@ def problem_from_dict(data: dict, base_dir: str | os.PathLike = ".", name: str =
         raise ProblemError(f"disturbance.trials must be >= 1, got {trials}")
 
     tracking = _tracking(data.get("tracking", {}), robot.n)
+    orientation = _orientation(data.get("orientation"), robot, geo)
 
     planner = data.get("planner", {})
     for key, value in planner.items():
@@ -210,6 +220,7 @@ def problem_from_dict(data: dict, base_dir: str | os.PathLike = ".", name: str =
         duration=duration,
         disturbance=Disturbance(variance=variance, period=period, trials=int(trials)),
         tracking=tracking,
+        orientation=orientation,
         planner={k: dict(v) for k, v in planner.items()},
         source=source,
     )
@@ -229,3 +240,23 @@ def _tracking(section: dict, n: int) -> Tracking:
         return Tracking(**opts)
     except DynshapeError as exc:
         raise ProblemError(str(exc)) from None
+
+
+def _orientation(section: dict | None, robot: Robot, path: Path) -> Orientation | None:
+    """The ``[orientation]`` section (None when absent)."""
+    if section is None:
+        return None
+    if robot.task != "xyz":
+        raise ProblemError("[orientation] needs a 3-D task (robot.task = 'xyz')")
+    if "direction" not in section:
+        raise ProblemError("missing key 'orientation.direction' (a world vector or \"path-normal\")")
+    direction = section["direction"]
+    if isinstance(direction, str):
+        if direction.lstrip("-") != "path-normal" or direction.count("-") > 2:
+            raise ProblemError(f"orientation.direction must be a 3-vector, \"path-normal\" or \"-path-normal\", "
+                               f"got {direction!r}")
+        direction = (-1.0 if direction.startswith("-") else 1.0) * path.normal
+    else:
+        direction = _vector("orientation.direction", direction, 3)
+    return Orientation(axis=section.get("axis", "z"), direction=direction,
+                       tolerance_deg=section.get("tolerance_deg", 0.0))

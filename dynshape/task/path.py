@@ -34,6 +34,10 @@ class Path:
         Number of path points for the planners (>= 2).
     vertices : ndarray (V, m)
         Line/polyline vertices (for an arc: start and end point).
+    normal : ndarray (3,) or None
+        For 3-D paths, the workpiece normal (unit; world z unless given): across-path errors are
+        split into a part along it and a lateral part, and an orientation can refer to it. For a
+        3-D arc it is also the axis the arc turns about. None in 2-D.
     """
 
     kind: str
@@ -45,16 +49,21 @@ class Path:
     sweep: float = 0.0  # rad, signed
     e1: np.ndarray | None = None  # arc: unit vector center -> start
     e2: np.ndarray | None = None  # arc: in-plane unit vector, 90 deg ahead of e1 along the sweep
+    normal: np.ndarray | None = None
 
     # --- constructors ---------------------------------------------------------------------------
     @classmethod
-    def line(cls, start, end, n_points: int = 10) -> "Path":
-        """Straight segment from ``start`` to ``end`` (m,)."""
-        return cls.polyline([start, end], n_points, kind="line")
+    def line(cls, start, end, n_points: int = 10, normal=None) -> "Path":
+        """Straight segment from ``start`` to ``end`` (m,); ``normal``: the workpiece normal (3-D)."""
+        return cls.polyline([start, end], n_points, kind="line", normal=normal)
 
     @classmethod
-    def polyline(cls, vertices, n_points: int = 10, kind: str = "polyline") -> "Path":
-        """Polyline through ``vertices`` (V, m), V >= 2, no zero-length segment."""
+    def polyline(cls, vertices, n_points: int = 10, kind: str = "polyline", normal=None) -> "Path":
+        """Polyline through ``vertices`` (V, m), V >= 2, no zero-length segment.
+
+        ``normal``: the workpiece normal of a 3-D path (default world z); no segment may run
+        along it.
+        """
         v = np.asarray(vertices, dtype=float)
         if v.ndim != 2 or v.shape[0] < 2 or v.shape[1] not in (2, 3):
             raise ProblemError(f"path vertices must be a list of >= 2 points of 2 or 3 coordinates, got shape {v.shape}")
@@ -64,7 +73,13 @@ class Path:
             raise ProblemError(f"path segment {int(bad[0])} has zero length (vertices {int(bad[0])} and {int(bad[0]) + 1} coincide)")
         if not np.all(np.isfinite(v)):
             raise ProblemError("path vertices must be finite numbers")
-        return cls._checked(kind=kind, m=v.shape[1], n_points=n_points, vertices=v)
+        nrm = _workpiece_normal(v.shape[1], normal)
+        if nrm is not None:
+            seg_dirs = np.diff(v, axis=0) / seg[:, None]
+            along = np.flatnonzero(np.abs(seg_dirs @ nrm) > 1 - 1e-9)
+            if along.size:
+                raise ProblemError(f"path segment {int(along[0])} runs along the workpiece normal path.normal")
+        return cls._checked(kind=kind, m=v.shape[1], n_points=n_points, vertices=v, normal=nrm)
 
     @classmethod
     def arc(cls, center, start, sweep_deg: float, n_points: int = 10, normal=None) -> "Path":
@@ -86,17 +101,15 @@ class Path:
         e1 = (s0 - c) / radius
         if c.size == 2:
             e2 = np.sign(sweep) * np.array([-e1[1], e1[0]])
+            nrm = None
         else:
-            nrm = np.asarray([0.0, 0.0, 1.0] if normal is None else normal, dtype=float)
-            if nrm.shape != (3,) or np.linalg.norm(nrm) < 1e-12:
-                raise ProblemError("arc normal must be a non-zero 3-vector")
-            nrm = nrm / np.linalg.norm(nrm)
+            nrm = _workpiece_normal(3, normal)
             if abs(nrm @ e1) > 1e-6:
                 raise ProblemError("arc normal must be orthogonal to start - center")
             e2 = np.sign(sweep) * np.cross(nrm, e1)
         end = c + radius * (np.cos(abs(sweep)) * e1 + np.sin(abs(sweep)) * e2)
         return cls._checked(kind="arc", m=c.size, n_points=n_points, vertices=np.vstack([s0, end]),
-                            center=c, radius=radius, sweep=sweep, e1=e1, e2=e2)
+                            center=c, radius=radius, sweep=sweep, e1=e1, e2=e2, normal=nrm)
 
     @classmethod
     def _checked(cls, **kw) -> "Path":
@@ -264,9 +277,36 @@ class Path:
         idx = np.arange(p.shape[0])
         return S_all[best, idx], p - X_all[best, idx]
 
+    def across_axes(self, s) -> tuple[np.ndarray, np.ndarray]:
+        """Unit axes of the across-path plane at arc lengths ``s`` (S,), 3-D paths: (S, 3) each.
+
+        ``normal``: the workpiece normal made orthogonal to the tangent; ``lateral``:
+        ``tangent x normal`` (in the workpiece surface, across the seam).
+        """
+        if self.m != 3:
+            raise ProblemError("across-path axes are defined for 3-D paths")
+        t = np.atleast_2d(self.tangent(np.atleast_1d(s)))
+        n = self.normal - (t @ self.normal)[:, None] * t
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        return n, np.cross(t, n)
+
     def to_dict(self) -> dict:
         d = {"kind": self.kind, "points": self.n_points, "length_m": self.length,
              "vertices": self.vertices.tolist()}
+        if self.normal is not None:
+            d["normal"] = self.normal.tolist()
         if self.kind == "arc":
             d.update(center=self.center.tolist(), radius_m=self.radius, sweep_deg=float(np.rad2deg(self.sweep)))
         return d
+
+
+def _workpiece_normal(m: int, normal) -> np.ndarray | None:
+    """The unit workpiece normal of an m-D path (world z by default in 3-D; none in 2-D)."""
+    if m != 3:
+        if normal is not None:
+            raise ProblemError("path.normal applies to 3-D (task 'xyz') paths only")
+        return None
+    nrm = np.asarray([0.0, 0.0, 1.0] if normal is None else normal, dtype=float)
+    if nrm.shape != (3,) or not np.all(np.isfinite(nrm)) or np.linalg.norm(nrm) < 1e-12:
+        raise ProblemError("path.normal must be a non-zero 3-vector")
+    return nrm / np.linalg.norm(nrm)

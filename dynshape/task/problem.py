@@ -18,6 +18,7 @@ import numpy as np
 from dynshape.cache import content_key
 from dynshape.model.control import OPEN_LOOP, Tracking
 from dynshape.model.robot import Robot
+from dynshape.model.orientation import Orientation
 from dynshape.task.path import Path
 from dynshape.task.timelaw import TimeLaw
 
@@ -75,6 +76,8 @@ class Problem:
         The problem file.
     tracking : Tracking
         The controller that tracks the plan (``[tracking]``; open loop by default).
+    orientation : Orientation or None
+        A tool axis held along a world direction (``[orientation]``), or none.
     """
 
     name: str
@@ -85,6 +88,7 @@ class Problem:
     planner: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     source: FsPath | None = None
     tracking: Tracking = OPEN_LOOP
+    orientation: Orientation | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "planner", _frozen_options(self.planner))
@@ -121,7 +125,8 @@ class Problem:
         opts = {k: {o: v for o, v in d.items() if isinstance(v, (int, float, str, bool, list, tuple))}
                 for k, d in self.planner.items()}
         return content_key("problem", self.robot.fingerprint, self.path.to_dict(), self.duration,
-                           self.disturbance.to_dict(), self.tracking.to_dict(), opts)
+                           self.disturbance.to_dict(), self.tracking.to_dict(),
+                           None if self.orientation is None else self.orientation.to_dict(), opts)
 
     def to_dict(self) -> dict:
         return {
@@ -134,4 +139,5 @@ class Problem:
             "duration_s": self.duration,
             "disturbance": self.disturbance.to_dict(),
             "tracking": self.tracking.to_dict(),
+            "orientation": None if self.orientation is None else self.orientation.to_dict(),
         }

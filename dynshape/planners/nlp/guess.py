@@ -22,19 +22,25 @@ import numpy as np
 
 from dynshape.errors import DynshapeError, InfeasibleError
 from dynshape.measure.batch import across_variance, closed_loop_across_variance, deviation_and_condition
-from dynshape.model.ik import pseudo_inverse_rates, solve_ik, solve_ik_batch
+from dynshape.model.ik import closest_ik, solve_ik, solve_ik_batch
+from dynshape.model.task_space import pseudo_inverse_rates, task_acceleration_rhs, task_jacobian
 from dynshape.model.limits import within_position_limits
+from dynshape.model.orientation import Orientation
 from dynshape.model.robot import Robot
 from dynshape.planners.nlp.transcription import Transcription
+from dynshape.task.options import NLP_WEIGHTS, default_options
 from dynshape.task.problem import Problem
+
+_DEFAULT_WEIGHTS = {k: v for k, v in default_options("nlp").items() if k in NLP_WEIGHTS}
 
 __all__ = ["initial_guesses", "ranked_ik_tracks", "roadmap_guess", "ik_tracks", "sample_postures", "roadmap_chain", "pointwise_cost", "chain_to_knots",
            "ik_track", "path_rates"]
 
 
-def _onto(robot: Robot, p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, bool]:
-    """Minimum-norm IK onto ``p`` from ``q``: the least self-motion (no limit projection)."""
-    res = solve_ik(robot, p, q, tol=1e-12, limits=False)
+def _onto(robot: Robot, p: np.ndarray, q: np.ndarray, orientation: Orientation | None = None
+          ) -> tuple[np.ndarray, bool]:
+    """Minimum-norm IK onto ``p`` (and the held tool axis) from ``q``: the least self-motion."""
+    res = solve_ik(robot, p, q, tol=1e-12, limits=False, orientation=orientation)
     return res.q, res.error_m < 1e-10
 
 
@@ -47,8 +53,9 @@ def _dedupe(Q: np.ndarray, tol: float = 1e-3) -> np.ndarray:
     return Q[~dup]
 
 
-def sample_postures(robot: Robot, points: np.ndarray, samples: int, rng: np.random.Generator) -> list[np.ndarray]:
-    """Postures reaching each path point, (S_j, n) per point (see module docstring)."""
+def sample_postures(robot: Robot, points: np.ndarray, samples: int, rng: np.random.Generator,
+                    orientation: Orientation | None = None) -> list[np.ndarray]:
+    """Postures reaching each path point (with the held tool axis), (S_j, n) per point."""
     lo_s, hi_s = robot.sampling_range()
     out = []
     prev = np.zeros((0, robot.n))
@@ -56,7 +63,7 @@ def sample_postures(robot: Robot, points: np.ndarray, samples: int, rng: np.rand
         fresh = rng.uniform(lo_s, hi_s, size=(samples - min(len(prev), samples // 2), robot.n))
         carried = prev[: samples // 2]
         Q = np.vstack([carried, fresh])
-        Q, ok = solve_ik_batch(robot, p, Q)
+        Q, ok = solve_ik_batch(robot, p, Q, orientation=orientation)
         Q = Q[ok & within_position_limits(robot, Q, tol=1e-9)]
         Q = _dedupe(Q)
         out.append(Q)
@@ -115,7 +122,7 @@ def roadmap_chain(robot: Robot, samples_per_point: list[np.ndarray], costs: list
 
 
 def path_rates(robot: Robot, Q: np.ndarray, t: np.ndarray, v_des: np.ndarray, a_des: np.ndarray,
-               self_motion: bool) -> tuple[np.ndarray, np.ndarray]:
+               self_motion: bool, orientation: Orientation | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Joint velocities and accelerations (K, n) for postures ``Q`` (K, n) on the path.
 
     The path's own motion by the pseudo-inverse (:func:`pseudo_inverse_rates`); with
@@ -128,41 +135,43 @@ def path_rates(robot: Robot, Q: np.ndarray, t: np.ndarray, v_des: np.ndarray, a_
     qd_fd = np.gradient(Q, t, axis=0) if self_motion else np.zeros_like(Q)
     pinvs, nulls = [], []
     for k in range(K):
-        qd, _, J_pinv, _ = pseudo_inverse_rates(robot, Q[k], v_des[k])
+        qd, _, J_pinv, _ = pseudo_inverse_rates(robot, Q[k], v_des[k], orientation=orientation)
         pinvs.append(J_pinv)
-        nulls.append(np.eye(n) - J_pinv @ robot.jacobian(Q[k]))
+        nulls.append(np.eye(n) - J_pinv @ task_jacobian(robot, Q[k], orientation))
         QD[k] = qd + nulls[k] @ qd_fd[k]
     QD[0] = QD[-1] = 0.0
     qdd_fd = np.gradient(QD, t, axis=0) if self_motion else np.zeros_like(Q)
     for k in range(K):
-        jdot_qd = robot.jacobian_derivative(Q[k], QD[k]) @ QD[k]
-        QDD[k] = pinvs[k] @ (a_des[k] - jdot_qd) + nulls[k] @ qdd_fd[k]
+        # The minimum-norm acceleration for the motion QD[k] (its drift terms), plus the self-motion.
+        QDD[k] = pinvs[k] @ task_acceleration_rhs(robot, Q[k], QD[k], a_des[k], orientation) + nulls[k] @ qdd_fd[k]
     QDD[0] = QDD[-1] = 0.0
     return QD, QDD
 
 
-def ik_track(robot: Robot, rng: np.random.Generator, t: np.ndarray, p_des: np.ndarray,
-             v_des: np.ndarray, a_des: np.ndarray):
-    """One IK track of the motion from a random start posture: ``(q, qd, qdd)`` each (K, n),
+def ik_track(robot: Robot, rng: np.random.Generator | None, t: np.ndarray, p_des: np.ndarray,
+             v_des: np.ndarray, a_des: np.ndarray, orientation: Orientation | None = None,
+             start: np.ndarray | None = None):
+    """One IK track of the motion from a random start posture (or ``start``): ``(q, qd, qdd)`` each (K, n),
     or None when the start is unreachable or the track leaves the joint limits."""
     lo_s, hi_s = robot.sampling_range()
-    q, ok = _onto(robot, p_des[0], rng.uniform(lo_s, hi_s))
+    q, ok = _onto(robot, p_des[0], rng.uniform(lo_s, hi_s) if start is None else start, orientation)
     if not ok:
         return None
     Q = np.empty((len(t), robot.n))
     for k in range(len(t)):
         if k > 0:
-            q, ok = _onto(robot, p_des[k], q)
+            q, ok = _onto(robot, p_des[k], q, orientation)
             if not ok:
                 return None
         if not within_position_limits(robot, q, tol=1e-9):
             return None
         Q[k] = q
-    return (Q, *path_rates(robot, Q, t, v_des, a_des, self_motion=False))
+    return (Q, *path_rates(robot, Q, t, v_des, a_des, self_motion=False, orientation=orientation))
 
 
 def chain_to_knots(robot: Robot, chain: np.ndarray, point_index: np.ndarray, t: np.ndarray,
-                   p_des: np.ndarray, v_des: np.ndarray, a_des: np.ndarray):
+                   p_des: np.ndarray, v_des: np.ndarray, a_des: np.ndarray,
+                   orientation: Orientation | None = None):
     """Fill the knots between chained path-point postures: interpolate, project onto the path.
 
     Returns ``(q, qd, qdd)`` each (K, n), or None when a projection fails.
@@ -173,11 +182,11 @@ def chain_to_knots(robot: Robot, chain: np.ndarray, point_index: np.ndarray, t: 
         a, b = point_index[j], point_index[j + 1]
         for k in range(a, b + 1):
             r = (t[k] - t[a]) / (t[b] - t[a])
-            q, ok = _onto(robot, p_des[k], (1 - r) * chain[j] + r * chain[j + 1])
+            q, ok = _onto(robot, p_des[k], (1 - r) * chain[j] + r * chain[j + 1], orientation)
             if not ok:
                 return None
             Q[k] = q
-    return (Q, *path_rates(robot, Q, t, v_des, a_des, self_motion=True))
+    return (Q, *path_rates(robot, Q, t, v_des, a_des, self_motion=True, orientation=orientation))
 
 
 def roadmap_guess(tr: Transcription, objective: str, weights: dict, seed: int, samples: int = 256):
@@ -188,7 +197,7 @@ def roadmap_guess(tr: Transcription, objective: str, weights: dict, seed: int, s
     """
     robot, problem = tr.robot, tr.problem
     rng = np.random.default_rng([seed, 7])
-    postures = sample_postures(robot, problem.path.points, samples, rng)
+    postures = sample_postures(robot, problem.path.points, samples, rng, problem.orientation)
     costs = [pointwise_cost(problem, Q, tr.point_tangents[j], objective, weights)
              if len(Q) else Q[:, 0] for j, Q in enumerate(postures)]
     if objective in ("across", "covariance") and any(len(c) for c in costs):  # dimensionless, as in the program
@@ -197,13 +206,24 @@ def roadmap_guess(tr: Transcription, objective: str, weights: dict, seed: int, s
     chain = roadmap_chain(robot, postures, costs, tr.point_times)
     if chain is None:
         return None
-    return chain_to_knots(robot, chain, tr.point_index, tr.t, tr.p_des, tr.v_des, tr.a_des)
+    return chain_to_knots(robot, chain, tr.point_index, tr.t, tr.p_des, tr.v_des, tr.a_des, problem.orientation)
+
+
+def mid_track(tr: Transcription):
+    """The minimum-norm IK track of the motion from the posture nearest the mid configuration:
+    ``(q, qd, qdd)`` each (K, n), or None."""
+    robot, orientation = tr.robot, tr.problem.orientation
+    start = closest_ik(robot, tr.p_des[0], robot.mid_configuration(), orientation=orientation)
+    if not start.success:
+        return None
+    return ik_track(robot, None, tr.t, tr.p_des, tr.v_des, tr.a_des, orientation, start=start.q)
 
 
 def ik_tracks(tr: Transcription, tries: int, seed: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Up to ``tries`` IK tracks of a program's motion from seeded random start postures."""
     rng = np.random.default_rng(seed)
-    tracks = (ik_track(tr.robot, rng, tr.t, tr.p_des, tr.v_des, tr.a_des) for _ in range(tries))
+    tracks = (ik_track(tr.robot, rng, tr.t, tr.p_des, tr.v_des, tr.a_des, tr.problem.orientation)
+              for _ in range(tries))
     return [tk for tk in tracks if tk is not None]
 
 
@@ -228,6 +248,18 @@ def initial_guesses(program, initial, starts: int, seed: int, weights: dict) -> 
     roadmap = roadmap_guess(program.tr, program.objective, weights, seed)
     if roadmap is not None:
         guesses.append(program._pack(*roadmap))
+    if program.objective != "paper":
+        # Without an enumerated optimum of the pointwise objective, the roadmap's chain can lead
+        # Ipopt into a poor basin; the minimum-norm track from the mid configuration (what the
+        # comparison trajectory does) is a second, independent start. The better of the two by
+        # the program's own objective goes first (and alone, with one start).
+        track = mid_track(program.tr)
+        if track is not None:
+            guesses.append(program._pack(*track))
+        if guesses:
+            scales = program._scales(guesses[0], None)  # one normalization: the costs compare
+            guesses.sort(key=lambda x: _rank(program, x, scales))
+            guesses = guesses[:max(starts, 1)]
     for q, qd, qdd in ranked_ik_tracks(program, max(starts - len(guesses), 0), seed):
         guesses.append(program._pack(q, qd, qdd))
     if not guesses:
@@ -250,7 +282,9 @@ def ranked_ik_tracks(program, starts: int, seed: int) -> list[tuple[np.ndarray, 
     tracks = ik_tracks(program.tr, 4 * starts + 4, seed)
     if not tracks:
         return []
-    scored = sorted(((program.rank(program._pack(q, qd, qdd)), q, qd, qdd) for q, qd, qdd in tracks),
+    packed = [program._pack(q, qd, qdd) for q, qd, qdd in tracks]
+    scales = program._scales(packed[0], None)  # one normalization for all: the costs compare
+    scored = sorted(((_rank(program, x, scales), q, qd, qdd) for x, (q, qd, qdd) in zip(packed, tracks)),
                     key=lambda item: item[0])
     chosen, rest = [scored[0]], scored[1:]
     while rest and len(chosen) < starts:
@@ -260,3 +294,10 @@ def ranked_ik_tracks(program, starts: int, seed: int) -> list[tuple[np.ndarray, 
             break
         chosen.append(rest.pop(i))
     return [(q, qd, qdd) for _, q, qd, qdd in chosen]
+
+
+def _rank(program, x: np.ndarray, scales: dict) -> float:
+    """Score of a candidate start (lower is better): the program's cost at the default weights
+    under common normalizations ``scales``, plus 1e3 x its largest constraint violation."""
+    pvec = program.tr.parameter_values(_DEFAULT_WEIGHTS, scales)
+    return float(program._cost_fn(x, pvec)) + 1e3 * program._violation(x)

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dynshape.planners.nlp.constraints import (AlignmentConstraint, Block, ConstraintTerm, PathConstraint,
                                                PositionLimit, RestToRest, SymmetricLimit, TorqueLimit,
                                                VelocityLimit)
+from dynshape.planners.nlp.orientation import OrientationConstraint
 from dynshape.planners.nlp.costs import (AcrossCost, ConditionCost, CostTerm, CovarianceCost, DeviationCost,
                                          Smoothness)
 
@@ -18,9 +19,12 @@ __all__ = ["Block", "ConstraintTerm", "CostTerm", "SymmetricLimit", "select_term
 
 def select_terms(objective: str, alignment: str, midpoints: bool,
                  torque_margin: float) -> tuple[list[ConstraintTerm], list[CostTerm]]:
-    """The constraint and cost terms of a program with these structural options."""
+    """The constraint and cost terms of a program with these structural options.
+
+    The orientation term adds rows only when the problem holds a tool axis (``[orientation]``).
+    """
     constraints = [PathConstraint(), RestToRest(), TorqueLimit(torque_margin, interior=midpoints),
-                   VelocityLimit(interior=midpoints), PositionLimit(interior=midpoints)]
+                   VelocityLimit(interior=midpoints), PositionLimit(interior=midpoints), OrientationConstraint()]
     if alignment == "constraint" and objective == "paper":
         constraints.append(AlignmentConstraint())
     costs: list[CostTerm] = [Smoothness()]

@@ -1,0 +1,59 @@
+"""The tool-orientation constraint of the NLP: a tool axis held along a world direction.
+
+Equality (``tolerance_deg = 0``): at every knot the axis ``a(q)`` satisfies ``Nd^T a = 0``
+(``Nd`` a basis of the plane orthogonal to the direction) to second order, as the path does:
+value, rate ``Nd^T (J_a qd)`` and acceleration, so that the axis stays on the direction between
+knots to ``O(h^6)``; one more row ``d^T a >= 0`` picks the axis along, not against, the direction.
+Cone (``tolerance_deg > 0``): ``d^T a >= cos(tolerance)`` at the knots and inside every segment.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from dynshape.planners.nlp.constraints import ConstraintTerm, _block
+from dynshape.planners.nlp.transcription import Transcription
+
+__all__ = ["OrientationConstraint", "CONE_FRACTIONS"]
+
+CONE_FRACTIONS = (0.25, 0.5, 0.75)
+
+
+class OrientationConstraint(ConstraintTerm):
+    """The problem's ``[orientation]`` at every knot (module docstring)."""
+
+    name = "orientation"
+
+    def blocks(self, tr: Transcription):
+        orient = tr.problem.orientation
+        if orient is None:
+            return []
+        n, K = tr.n, tr.K
+        q, v, a = ca.SX.sym("q", n), ca.SX.sym("qd", n), ca.SX.sym("qdd", n)
+        axis = orient.symbolic_axis(tr.robot.symbolic.rotation(q))
+        d = ca.DM(orient.direction)
+        if orient.equality:
+            Nd = ca.DM(orient.normals())
+            value = Nd.T @ axis
+            rate = ca.jtimes(value, q, v)
+            acc = ca.jtimes(value, q, a) + ca.jtimes(rate, q, v)
+            fn = ca.Function("orientation", [q, v, a], [ca.vertcat(value, rate, acc), ca.dot(d, axis)])
+            res, sign = fn.map(K)(tr.Q, tr.V, tr.A)
+            out = [_block(self, label, res[2 * i:2 * i + 2, :], 0.0, 0.0, 2, K, joint_rows=False)
+                   for i, label in enumerate(("orientation", "orientation rate", "orientation acceleration"))]
+            out.append(_block(self, "orientation sign", sign, 0.0, np.inf, 1, K, joint_rows=False))
+            return out
+        cos_tol = float(np.cos(np.radians(orient.tolerance_deg)))
+        fn = ca.Function("orientation_cone", [q], [ca.dot(d, axis)])
+        out = [_block(self, "orientation cone", fn.map(K)(tr.Q), cos_tol, np.inf, 1, K, joint_rows=False)]
+        for frac in CONE_FRACTIONS:
+            out.append(_block(self, "orientation cone", fn.map(K - 1)(tr.interior(frac)[0]), cos_tol, np.inf,
+                              1, K - 1, joint_rows=False, interior=True, frac=frac))
+        return out
+
+    def explain(self, block, value, excess, bound):
+        if block.label == "orientation cone":
+            return (f": the tool axis is {np.degrees(np.arccos(np.clip(value, -1, 1))):.3g} deg from its direction "
+                    f"(cone {np.degrees(np.arccos(np.clip(bound, -1, 1))):.3g} deg)")
+        return f": residual {excess:.3g}"
