@@ -12,6 +12,20 @@ import pytest
 import dynshape
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+# The suite neither reads nor fills the user's cache, and never starts background compiles: a
+# test run leaves no processes behind and gives the same result on a warm and a cold machine.
+os.environ.setdefault("DYNSHAPE_COMPILE", "never")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _private_cache(tmp_path_factory):
+    old = os.environ.get("DYNSHAPE_CACHE_DIR")
+    os.environ["DYNSHAPE_CACHE_DIR"] = str(tmp_path_factory.mktemp("dynshape-cache"))
+    yield
+    if old is None:
+        os.environ.pop("DYNSHAPE_CACHE_DIR", None)
+    else:
+        os.environ["DYNSHAPE_CACHE_DIR"] = old
 
 ROOT = Path(__file__).resolve().parent.parent
 PROBLEMS = ROOT / "problems"

@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
+import pytest
 
+from dynshape.cache import compiler
 from dynshape.cli import main
+from dynshape.studies.bench import bench_end_to_end
 from dynshape.studies.comparison import compare
 
 from conftest import PROBLEMS
@@ -58,13 +62,40 @@ def test_compare_bad_planner_name(capsys):
 
 def test_bench_writes_json(tmp_path, capsys):
     out = tmp_path / "bench"
-    assert main(["bench", "--knots", "10,19", "--repeats", "1", "--out", str(out)]) == 0
+    assert main(["bench", "--knots", "10,19", "--repeats", "1", "--no-end-to-end", "--out", str(out)]) == 0
     data = json.loads((out / "bench.json").read_text())
     assert data["knots"] == [10, 19]
     for key in ("solve_time_s", "build_time_s"):
         assert len(data[key]) == 2 and all(v > 0 for v in data[key])
     assert data["randomized_time_s"] > 0
     assert "solve / randomized" in capsys.readouterr().out
+
+
+@pytest.mark.skipif(compiler() is None, reason="no C compiler")
+def test_bench_end_to_end_cold_and_warm(tmp_path, monkeypatch):
+    """Fresh processes: a cold cache builds the program, a warm one loads it and the cached baseline.
+
+    A small program compiled without optimization keeps this quick; times are reported, not tested.
+    """
+    monkeypatch.setenv("DYNSHAPE_CFLAGS", "-O0")
+    monkeypatch.chdir(tmp_path)
+    small = {"objective": "across", "midpoints": False, "knots": 10}
+    data = bench_end_to_end(PROBLEMS / "paper_3r.toml", repeats=1, nlp_options=small)
+    cold, warm, rnd = data["cold"], data["warm"], data["randomized"]
+    if warm["key"] != data["compiled_key"]:
+        pytest.skip("dynshape's sources changed while the test ran (another program key)")
+    assert cold["program"] == "built" and cold["baseline"] == "computed" and cold["success"]
+    assert warm["program"] == "cache" and warm["baseline"] == "cache" and warm["success"]
+    assert rnd["success"] and data["compiled"]
+    for rec in (cold, warm, rnd):
+        assert rec["plan_s"] > 0 and rec["check_s"] > 0
+    assert data["warm_over_randomized"] > 0 and data["cold_over_randomized"] > 0
+    res = data["resolve"]
+    if res["key"] != data["compiled_key"]:  # this process runs the sources it imported
+        pytest.skip("dynshape's sources changed while the test ran (another program key)")
+    assert res["program"] == "cache" and res["success"]
+    assert res["resolve_iterations"] < res["cold_resolve_iterations"]
+    assert os.listdir(tmp_path) == []
 
 
 def test_bench_rejects_bad_knots(capsys):

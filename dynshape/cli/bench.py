@@ -1,4 +1,5 @@
-"""``dynshape bench``: NLP build and solve time against knots, the randomized planner, the mirror."""
+"""``dynshape bench``: NLP build and solve time against knots, the randomized planner, the mirror,
+and the end-to-end plan in fresh processes with a cold and a warm disk cache."""
 
 from __future__ import annotations
 
@@ -10,8 +11,9 @@ from dynshape.errors import DynshapeError
 from dynshape.task import default_problem_path
 
 NAME = "bench"
-HELP = ("Benchmark the NLP (build and solve time against the number of knots) and the randomized planner "
-        "in one run; print a table and write bench.json.")
+HELP = ("Benchmark the NLP (build and solve time against the number of knots; plan() end to end in fresh "
+        "processes, cold and warm disk cache; the warm re-solve) and the randomized planner in one run; "
+        "print tables and write bench.json.")
 
 
 def _int_list(text: str) -> list[int]:
@@ -33,6 +35,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--graph", choices=("sx", "mx"), default=None, help="NLP expression graph")
     p.add_argument("--symbolic", action="store_true",
                    help="also time the CasADi mirror (build, evaluation) for the problem's robot and a 7-joint arm")
+    p.add_argument("--no-end-to-end", dest="end_to_end", action="store_false",
+                   help="skip plan() in fresh processes with a cold and a warm cache (it compiles the program: "
+                        "up to a minute)")
     p.add_argument("--out", default=None, metavar="DIR", help="write bench.json to DIR")
 
 
@@ -74,8 +79,40 @@ def run(args: argparse.Namespace) -> int:
                 ("forward_dynamics_mapped_us", "fd mapped us", "{:.2f}"),
                 ("pinocchio_rnea_call_us", "pin rnea call us", "{:.1f}"), ("gram_call_us", "W(q) call us", "{:.1f}")]
         print(format_table([{"name": k, **v} for k, v in sym.items()], [("name", "robot", "{}"), *cols]))
+    if args.end_to_end:
+        data["end_to_end"] = _end_to_end(args, problem, options, format_table)
     if args.out is not None:
         FsPath(args.out).mkdir(parents=True, exist_ok=True)
         path = write_json_atomic(FsPath(args.out) / "bench.json", data)
         print(f"wrote {path}")
     return 0
+
+
+def _end_to_end(args: argparse.Namespace, problem, options: dict, format_table) -> dict:
+    """Run and print :func:`dynshape.studies.bench.bench_end_to_end` for the problem file."""
+    from dynshape.studies.bench import bench_end_to_end
+
+    path = problem.source if problem.source is not None else default_problem_path()
+    e2e = bench_end_to_end(path, repeats=args.repeats, nlp_options=options)
+    rows = []
+    for name, label in (("cold", "nlp, cold cache"), ("warm", "nlp, warm cache"),
+                        ("randomized", f"randomized (seed {e2e['randomized_seed']})")):
+        rec = e2e[name]
+        rows.append({"run": label, "plan": rec["plan_s"], "build": rec["build_s"], "solve": rec["solve_s"],
+                     "check": rec["check_s"], "ratio": rec["plan_s"] / e2e["randomized"]["plan_s"],
+                     "program": rec["program"] or "-", "baseline": rec["baseline"] or "-", "import": rec["import_s"]})
+    print(f"\nplan() in a fresh process, {problem.name}: median of {args.repeats} (build = program build or load)")
+    print(format_table(rows, [("run", "run", "{}"), ("plan", "plan s", "{:.3f}"), ("build", "build s", "{:.3f}"),
+                              ("solve", "solve s", "{:.3f}"), ("check", "check s", "{:.3f}"),
+                              ("ratio", "/ randomized", "{:.2f}"), ("program", "program", "{}"),
+                              ("baseline", "baseline", "{}"), ("import", "import s", "{:.2f}")]))
+    print(f"compiling the program once: {e2e['compile_s']:.1f} s (in the background when a program is built "
+          f"again); warm / randomized {e2e['warm_over_randomized']:.2f}, cold / randomized "
+          f"{e2e['cold_over_randomized']:.2f}")
+    res = e2e.get("resolve")
+    if res:
+        print(f"warm re-solve ({res['weight']} x {res['factor']:g}, program {res['program']}): "
+              f"{res['resolve_ms']:.1f} ms median ({res['resolve_min_ms']:.1f} min, {res['resolve_cpu_ms']:.1f} ms CPU), "
+              f"{res['resolve_iterations']} Ipopt iterations; from the trajectory alone "
+              f"{res['cold_resolve_ms']:.1f} ms, {res['cold_resolve_iterations']} iterations")
+    return e2e

@@ -10,8 +10,8 @@ The forward dynamics are the CasADi mirror ``robot.symbolic.forward_dynamics`` (
 Pinocchio's ABA to 1e-12) driven by the controller's torque (:mod:`dynshape.model.control`,
 saturated at the torque limits; open loop is the controller ``"none"``): one RK4 step is a
 ``casadi.Function`` mapped over all trials, so each time step costs one call for the whole
-batch. Long runs compile the step to C (CasADi's JIT, into
-the per-user cache directory, :mod:`dynshape.cache`).
+batch. Long runs compile the step to C, once per machine, into the per-user cache directory
+(:mod:`dynshape.cache`), from where every later process loads it in milliseconds.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from dynshape.cache import compiler, jit_options
+from dynshape.cache import code_version, compiled_function, compiler, content_key, is_compiled
 from dynshape.errors import DynshapeError
 from dynshape.model.control import ControlLaw, closed_loop_field
 from dynshape.model.robot import Robot
@@ -32,9 +32,12 @@ __all__ = ["integrate", "stage_times", "tool_positions", "reference_samples", "R
 # trials x RK4 steps above which a progress bar is shown (when stderr is a terminal).
 _PROGRESS_WORK = 200_000
 
-# trials x RK4 steps above which the RK4 step is compiled to C (CasADi JIT, ~0.2-0.5 s once per
-# robot, then ~4x faster than CasADi's virtual machine).
-_JIT_WORK = 100_000
+# trials x RK4 steps above which the RK4 step is compiled to C when it is not in the disk cache yet
+# (~0.3-1 s once per robot, controller and machine; then ~4x faster than CasADi's virtual machine,
+# and every later run loads it, however short: the 50 default trials of the paper task compile it).
+_JIT_WORK = 50_000
+# The code the compiled step depends on (the robot's CasADi mirror, the controllers, this module).
+_STEP_CODE = ("__init__.py", "cache", "errors.py", "model", "evaluate/integrate.py")
 
 
 def stage_times(t: np.ndarray, substeps: int) -> np.ndarray:
@@ -53,11 +56,20 @@ def _rk4_step(robot: Robot, kind: str, jit: bool) -> ca.Function:
     samples ``[q_ref, qd_ref, qdd_ref, tau_ff]`` (4n,) at the step's start, midpoint and end;
     ``d`` (n,) the held noise; ``sat`` (n,) how many of the four stages clipped each joint's
     command at its torque limit. Outputs are dense: the buffer interface exchanges nonzeros only.
+
+    With ``jit`` the step is compiled to C once per machine (robot, controller and code) into the
+    disk cache (:func:`dynshape.cache.compiled_function`) and loaded from there by every later
+    process, instead of CasADi's JIT compiling it again in every process.
     """
-    return robot.cached(("rk4_step", kind, bool(jit)), lambda: _build_rk4_step(robot, kind, jit))
+    def build() -> ca.Function:
+        if not jit:
+            return _build_rk4_step(robot, kind)
+        return compiled_function("rk4_step", "jit", _step_key(robot, kind), lambda: _build_rk4_step(robot, kind))
+
+    return robot.cached(("rk4_step", kind, bool(jit)), build)
 
 
-def _build_rk4_step(robot: Robot, kind: str, jit: bool) -> ca.Function:
+def _build_rk4_step(robot: Robot, kind: str) -> ca.Function:
     n = robot.n
     x, r0, d, kp, kd, lim, field = closed_loop_field(robot, kind)
     rm, r1 = ca.SX.sym("rm", 4 * n), ca.SX.sym("r1", 4 * n)
@@ -73,15 +85,21 @@ def _build_rk4_step(robot: Robot, kind: str, jit: bool) -> ca.Function:
     k4, s4 = f(x + h * k3, r1)
     x_next = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     outs = [ca.densify(o) for o in (x_next, robot.symbolic.position(x_next[:n]), s1 + s2 + s3 + s4)]
-    opts = {"cse": True, **(jit_options() if jit else {})}
     return ca.Function("rk4_step", [x, r0, rm, r1, d, h, kp, kd, lim], outs,
-                       ["x", "r0", "rm", "r1", "d", "h", "kp", "kd", "lim"], ["x_next", "p", "sat"], opts)
+                       ["x", "r0", "rm", "r1", "d", "h", "kp", "kd", "lim"], ["x_next", "p", "sat"], {"cse": True})
 
 
-def _use_jit(jit: bool | None, work: int) -> bool:
+def _step_key(robot: Robot, kind: str) -> str:
+    """The cache key of the compiled step: robot content, controller, code."""
+    return content_key("rk4-step", robot.fingerprint, kind, code_version(*_STEP_CODE))
+
+
+def _use_jit(jit: bool | None, work: int, robot: Robot, kind: str) -> bool:
+    """Whether to run the compiled step: asked for, already in the cache (loading it costs
+    milliseconds, so even a short run gains), or a run long enough to pay for compiling it."""
     if jit is None:
-        return work >= _JIT_WORK and compiler() is not None
-    if jit and compiler() is None:
+        return is_compiled("jit", _step_key(robot, kind)) or (work >= _JIT_WORK and compiler() is not None)
+    if jit and compiler() is None and not is_compiled("jit", _step_key(robot, kind)):
         raise DynshapeError("jit=True needs a C compiler (gcc, cc or clang) on PATH")
     return bool(jit)
 
@@ -135,7 +153,7 @@ def integrate(robot: Robot, law: ControlLaw, x0: np.ndarray, t: np.ndarray, stag
     B, K, n = noise.shape
     S = stage_ref.shape[1]
     work = B * K * S
-    use_jit = _use_jit(jit, work)
+    use_jit = _use_jit(jit, work, robot, law.kind)
     try:
         step = _rk4_step(robot, law.kind, use_jit)
     except Exception:  # noqa: BLE001 - a broken compiler set-up only costs speed

@@ -1,14 +1,28 @@
 """Benchmarks: NLP build and solve time against the number of knots, the randomized baseline,
-and the CasADi mirror's build and evaluation time.
+the CasADi mirror's build and evaluation time, and the end-to-end plan in fresh processes.
 
 Timing lives here, never in unit tests. Everything in one table is measured in one run, so
 compare ratios (machines are shared and noisy).
+
+:func:`bench_end_to_end` is issue 11's "done when": ``dynshape.plan(problem, "nlp")`` in a fresh
+process (``sys.executable -c ...``) with a cold disk cache (an empty ``DYNSHAPE_CACHE_DIR``: the
+program is built, the randomized baseline computed) and with a warm one (the program compiled
+and the baseline cached by earlier processes), against ``plan(problem, "randomized")`` with
+another seed in a fresh process; plus the warm re-solve after a weight change in this process.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import shutil
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from dataclasses import replace as dataclasses_replace
+from pathlib import Path
 
 import numpy as np
 
@@ -19,7 +33,7 @@ from dynshape.planners.nlp import DEFAULT_STARTS, NLPPlanner
 from dynshape.task.options import NLP_STRUCTURE, NLP_WEIGHTS
 from dynshape.task.problem import Problem
 
-__all__ = ["bench_knots", "bench_symbolic", "loglog_slope"]
+__all__ = ["bench_knots", "bench_symbolic", "bench_end_to_end", "bench_resolve", "loglog_slope"]
 
 
 def loglog_slope(x, y) -> float:
@@ -44,7 +58,7 @@ def bench_knots(problem: Problem, knots=(40, 80, 160, 320), repeats: int = 3, se
         builds, solves, iters, ok = [], [], [], []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            nlp = NLPPlanner(problem, knots=int(K), **structure)
+            nlp = NLPPlanner(problem, knots=int(K), cache=False, **structure)  # a build, not a load
             builds.append(time.perf_counter() - t0)
             res = nlp.solve(seed=seed, starts=starts, **weights)
             solves.append(res.solve_time_s)
@@ -117,3 +131,154 @@ def bench_symbolic(robots: dict[str, Robot], evaluations: int = 2000, seed: int 
         row["gram_call_us"] = 1e6 * (time.perf_counter() - t0) / evaluations
         out[name] = row
     return out
+
+
+# One plan in a fresh process: prints one JSON line (times in s).
+_FRESH = """
+import json, sys, time
+t0 = time.perf_counter()
+import dynshape
+from dynshape.evaluate import post_check
+t_import = time.perf_counter() - t0
+path, planner, seed, options = sys.argv[1], sys.argv[2], int(sys.argv[3]), json.loads(sys.argv[4])
+problem = dynshape.load_problem(path)
+t0 = time.perf_counter()
+result = dynshape.plan(problem, planner=planner, seed=seed, **options)
+wall = time.perf_counter() - t0
+t0 = time.perf_counter()
+post_check(problem, result)
+check = time.perf_counter() - t0
+base = (result.check.baseline or {}) if result.check is not None else {}
+print(json.dumps({"plan_s": wall, "import_s": t_import, "build_s": result.build_time_s,
+                  "solve_s": result.solve_time_s, "check_s": check, "success": result.success,
+                  "program": getattr(result, "program_source", ""), "baseline": base.get("source", ""),
+                  "iterations": result.solver_iterations, "min_condition_number": result.min_condition_number,
+                  "key": getattr(getattr(result, "warm_start", None), "program", ""),
+                  "max_deviation_deg": result.max_deviation_deg}))
+"""
+
+# Compile the program in a fresh process (as a background compile would), timed.
+_COMPILE = """
+import json, sys, time
+import dynshape
+from dynshape.planners.nlp import get_planner
+from dynshape.planners.nlp.planner import structure_of
+problem = dynshape.load_problem(sys.argv[1])
+t0 = time.perf_counter()
+nlp = get_planner(problem, **structure_of(problem, json.loads(sys.argv[2])))
+print(json.dumps({"compile_s": time.perf_counter() - t0, "done": nlp.compile_scheduled, "key": nlp.key}))
+"""
+
+
+def _fresh(code: str, args: list[str], cache_root: Path, compile_policy: str = "never") -> dict:
+    env = {**os.environ, "DYNSHAPE_CACHE_DIR": str(cache_root), "DYNSHAPE_COMPILE": compile_policy,
+           "MPLBACKEND": "Agg"}
+    out = subprocess.run([sys.executable, "-c", code, *args], env=env, capture_output=True, text=True,
+                         cwd=str(cache_root), timeout=1800)
+    if out.returncode != 0:
+        lines = (out.stderr or out.stdout).strip().splitlines()[-3:]
+        raise RuntimeError(f"benchmark process failed: {' / '.join(lines)}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _median_record(records: list[dict]) -> dict:
+    """Median of every time (``*_s``) over the records, the other fields of the first."""
+    out = dict(records[0])
+    for key in records[0]:
+        if key.endswith("_s"):
+            out[key] = statistics.median(r[key] for r in records)
+    out["repeats"] = len(records)
+    return out
+
+
+def bench_end_to_end(problem_path: str | os.PathLike, repeats: int = 3, seed: int = 0, other_seed: int = 1,
+                     nlp_options: dict | None = None, resolve: bool = True) -> dict:
+    """``plan(nlp)`` in fresh processes, cold and warm disk cache, against ``plan(randomized)``.
+
+    Per repeat: a cold process (an empty cache), a warm one (the cache filled by a cold process and
+    a compile) and a randomized one (``other_seed``), interleaved; medians of each. ``compile_s`` is
+    the time one process takes to compile the program (what a background compile costs).
+
+    Returns a dict with ``cold``, ``warm``, ``randomized`` (``plan_s``: the ``plan`` call's wall
+    time; ``build_s`` the program's build or load, ``solve_s``, ``check_s`` a post-check's time,
+    ``import_s``; ``program`` and ``baseline``: where they came from), ``compile_s``, and the
+    ratios ``warm_over_randomized`` and ``cold_over_randomized``; with ``resolve``, ``resolve``:
+    :func:`bench_resolve` on the compiled program, in this process.
+    """
+    path = str(Path(problem_path).resolve())
+    options = json.dumps(nlp_options or {})
+    root = Path(tempfile.mkdtemp(prefix="dynshape-bench-"))
+    try:
+        warm_root = root / "warm"
+        warm_root.mkdir()
+        # Fill the warm cache as a user's earlier processes would: a plan, then a compile.
+        _fresh(_FRESH, [path, "nlp", str(seed), options], warm_root)
+        compiled = _fresh(_COMPILE, [path, options], warm_root, compile_policy="sync")
+        cold, warm, rnd = [], [], []
+        for i in range(repeats):
+            cold_root = root / f"cold{i}"
+            cold_root.mkdir()
+            cold.append(_fresh(_FRESH, [path, "nlp", str(seed), options], cold_root))
+            warm.append(_fresh(_FRESH, [path, "nlp", str(seed), options], warm_root))
+            rnd_root = root / f"rnd{i}"
+            rnd_root.mkdir()
+            rnd.append(_fresh(_FRESH, [path, "randomized", str(other_seed), "{}"], rnd_root))
+        out = {"problem": path, "repeats": repeats, "seed": seed, "randomized_seed": other_seed,
+               "nlp_options": nlp_options or {}, "cold": _median_record(cold), "warm": _median_record(warm),
+               "randomized": _median_record(rnd), "compile_s": compiled["compile_s"],
+               "compiled": compiled["done"] == "compiled", "compiled_key": compiled["key"]}
+        base = out["randomized"]["plan_s"]
+        out["warm_over_randomized"] = out["warm"]["plan_s"] / base
+        out["cold_over_randomized"] = out["cold"]["plan_s"] / base
+        if resolve:
+            from dynshape.task import load_problem
+
+            out["resolve"] = bench_resolve(load_problem(path), warm_root, nlp_options=nlp_options)
+        return out
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
+def bench_resolve(problem: Problem, cache_root: str | os.PathLike | None = None, solves: int = 20,
+                  weight: str = "w_cond", factor: float = 1.5, nlp_options: dict | None = None) -> dict:
+    """The warm re-solve after a weight change, in this process (median of ``solves``).
+
+    ``nlp = get_planner(problem, ...); prev = nlp.solve(); nlp.solve(weight=factor x, initial=prev)``
+    with the program loaded from ``cache_root`` when given (a compiled program), else built here;
+    against the same re-solve from the trajectory alone (a cold Ipopt start).
+    """
+    from dynshape.planners.nlp.planner import structure_of
+
+    old = os.environ.get("DYNSHAPE_CACHE_DIR")
+    if cache_root is not None:
+        os.environ["DYNSHAPE_CACHE_DIR"] = str(cache_root)
+    try:
+        structure = structure_of(problem, nlp_options or {})
+        nlp = NLPPlanner(problem, cache=cache_root is not None, **structure)
+    finally:
+        if cache_root is not None:
+            if old is None:
+                os.environ.pop("DYNSHAPE_CACHE_DIR", None)
+            else:
+                os.environ["DYNSHAPE_CACHE_DIR"] = old
+    prev = nlp.solve()
+    new = {weight: float(prev.info["weights"][weight]) * factor}
+    cold_start = dataclasses_replace(prev, warm_start=None)
+    nlp.solve(initial=prev, **new)  # first warm solve: the warm solver is made
+    warm_t, warm_cpu, cold_t = [], [], []
+    for _ in range(solves):
+        t0, c0 = time.perf_counter(), time.process_time()
+        warm = nlp.solve(initial=prev, **new)
+        warm_t.append(time.perf_counter() - t0)
+        warm_cpu.append(time.process_time() - c0)  # on a loaded machine, closer to an idle one's wall time
+    for _ in range(max(3, solves // 4)):
+        t0 = time.perf_counter()
+        cold = nlp.solve(initial=cold_start, **new)
+        cold_t.append(time.perf_counter() - t0)
+    return {"program": nlp.source, "key": nlp.key, "build_s": nlp.build_time_s, "solve_s": prev.solve_time_s,
+            "first_iterations": prev.solver_iterations, "weight": weight, "factor": factor,
+            "resolve_ms": 1e3 * statistics.median(warm_t), "resolve_min_ms": 1e3 * min(warm_t),
+            "resolve_cpu_ms": 1e3 * statistics.median(warm_cpu),
+            "resolve_iterations": warm.solver_iterations, "cold_resolve_ms": 1e3 * statistics.median(cold_t),
+            "cold_resolve_iterations": cold.solver_iterations, "success": bool(warm.success and cold.success),
+            "objective_difference": abs(warm.objective - cold.objective)}

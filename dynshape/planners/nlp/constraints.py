@@ -19,10 +19,13 @@ from dynshape.planners.nlp.transcription import Transcription
 __all__ = ["Block", "ConstraintTerm", "SymmetricLimit", "PathConstraint", "RestToRest", "TorqueLimit",
            "VelocityLimit", "PositionLimit", "AlignmentConstraint", "TORQUE_FRACTIONS", "LIMIT_FRACTIONS"]
 
-# Interior samples of every segment: torques at the midpoint; joint positions and velocities,
-# which are linear in the knot data and so cheap to constrain, at every eighth of a segment.
+# Interior samples of every segment: torques, joint positions and velocities at the midpoint.
+# Between the samples the dense-grid refinement of the program (NLPPlanner._tighten, the
+# post-check's 1 ms grid) re-establishes every limit; more samples only make each Ipopt
+# iteration dearer (7 per segment: 1973 rows on the paper task, 1: 677, a warm re-solve ~2x
+# faster) for motions that rarely ride a position or velocity limit inside a segment.
 TORQUE_FRACTIONS = (0.5,)
-LIMIT_FRACTIONS = tuple(np.arange(1, 8) / 8)
+LIMIT_FRACTIONS = (0.5,)
 
 
 @dataclass

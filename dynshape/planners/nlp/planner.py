@@ -1,4 +1,9 @@
-"""The NLP planner's entry point: the program for a problem, built once, solved per call."""
+"""The NLP planner's entry point: the program for a problem, built once, solved per call.
+
+Programs are kept at two levels: in memory (:func:`get_planner`, least recently used first out)
+and on disk, compiled (:class:`~.program.NLPPlanner`, :mod:`dynshape.cache`), so that neither a
+second call nor a second process builds the same program again.
+"""
 
 from __future__ import annotations
 
@@ -7,22 +12,27 @@ import time
 from collections import OrderedDict
 
 from dynshape.model.reach import check_reachable, unreachable_message
+from dynshape.planners.nlp.aligned import resolve_alignment
 from dynshape.planners.nlp.program import DEFAULT_STARTS, NLPPlanner, _DEFAULTS
 from dynshape.planners.result import PlanResult, Status
 from dynshape.task.options import NLP_STRUCTURE, NLP_WEIGHTS, check_options
 from dynshape.task.problem import Problem
 
-__all__ = ["get_planner", "plan_nlp"]
+__all__ = ["get_planner", "plan_nlp", "structure_of"]
 
 _CACHE: "OrderedDict[tuple, NLPPlanner]" = OrderedDict()
 _CACHE_SIZE = 16
 _CACHE_LOCK = threading.Lock()
+_REACH: "OrderedDict[tuple, list[int]]" = OrderedDict()  # reachability per problem content and seed
 
 
 def get_planner(problem: Problem, **structure) -> NLPPlanner:
-    """The built NLP for ``problem``'s content and these structural options (built once, then kept).
+    """The NLP for ``problem``'s content and these structural options (built or loaded once, then kept).
 
     Keyed on :attr:`Problem.fingerprint` (content, not the object), least recently used first out.
+    A program not in memory is loaded from the disk cache when it was compiled there, else built
+    (and its compilation scheduled: :func:`dynshape.cache.compile_policy`);
+    :attr:`NLPPlanner.source` says which.
     """
     key = (problem.fingerprint, tuple(sorted(structure.items())))
     with _CACHE_LOCK:
@@ -37,6 +47,36 @@ def get_planner(problem: Problem, **structure) -> NLPPlanner:
     return planner
 
 
+def _unreachable(problem: Problem, seed: int) -> list[int]:
+    """:func:`check_reachable` for the problem's path, once per problem content and seed."""
+    key = (problem.fingerprint, int(seed))
+    with _CACHE_LOCK:
+        if key in _REACH:
+            return list(_REACH[key])
+    bad = check_reachable(problem.robot, problem.path.points, seed=seed, orientation=problem.orientation)
+    with _CACHE_LOCK:
+        _REACH[key] = list(bad)
+        while len(_REACH) > 4 * _CACHE_SIZE:
+            _REACH.popitem(last=False)
+    return bad
+
+
+def _resolve(problem: Problem, options: dict) -> tuple[dict, dict, str]:
+    """The checked options with the alignment form decided, the program's structure, the note."""
+    options = check_options("nlp", options)
+    # The alignment form is decided before the program is built (a note joins the status).
+    options, note = resolve_alignment(problem, options)
+    structure = {k: options[k] for k in NLP_STRUCTURE if k in options}
+    structure.setdefault("objective", _DEFAULTS["objective"])
+    return options, structure, note
+
+
+def structure_of(problem: Problem, options: dict | None = None) -> dict:
+    """The structural options :func:`plan_nlp` builds ``problem``'s program with (the problem
+    file's ``[planner.nlp]`` updated by ``options``), for :func:`get_planner`."""
+    return _resolve(problem, {**problem.options("nlp"), **(options or {})})[1]
+
+
 def plan_nlp(problem: Problem, seed: int = 0, **options) -> PlanResult:
     """Plan with the NLP (see the module docstring); :func:`dynshape.plan` adds the post-check.
 
@@ -47,21 +87,23 @@ def plan_nlp(problem: Problem, seed: int = 0, **options) -> PlanResult:
     w_dev, w_cond, w_smooth, w_across
         Weights (re-solve without rebuilding).
     initial : PlanResult
-        Warm start from another plan's trajectory (e.g. the randomized planner's).
+        Warm start from another plan: a plan of the same program restarts Ipopt from its
+        primal-dual solution, any other plan's trajectory is a cold start.
     starts : int
         Number of initial guesses when ``initial`` is not given (default 1: the roadmap guess;
         more starts add IK tracks spread over the self-motion, and the best solution wins).
     """
-    options = check_options("nlp", options)
-    structure = {k: options[k] for k in NLP_STRUCTURE if k in options}
-    structure.setdefault("objective", _DEFAULTS["objective"])
+    options, structure, note = _resolve(problem, options)
     weights = {k: options[k] for k in NLP_WEIGHTS if k in options}
     t0 = time.perf_counter()
     points = problem.path.points
-    unreachable = check_reachable(problem.robot, points, seed=seed)
+    unreachable = _unreachable(problem, seed)
     if unreachable:
         return PlanResult("nlp", Status.UNREACHABLE, unreachable_message(problem.robot, points, unreachable),
                           claims_path=True, solve_time_s=time.perf_counter() - t0)
     planner = get_planner(problem, **structure)
-    return planner.solve(initial=options.get("initial"), seed=seed,
-                         starts=int(options.get("starts") or DEFAULT_STARTS), **weights)
+    result = planner.solve(initial=options.get("initial"), seed=seed,
+                           starts=int(options.get("starts") or DEFAULT_STARTS), **weights)
+    if note:
+        result.status = f"{result.status}; {note}"
+    return result

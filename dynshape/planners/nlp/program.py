@@ -18,34 +18,70 @@ Defaults: :data:`dynshape.task.options.PLANNER_OPTIONS` (``w_dev = 100``, ``w_co
 re-solves without rebuilding. The program is built once per problem content and structure
 (:func:`dynshape.planners.nlp.get_planner`), as Drake's builder owns its program:
 :meth:`NLPPlanner.solve` runs it and decodes the result into a trajectory.
+
+Built once per machine
+----------------------
+A program is loaded from the disk cache when it was compiled there (milliseconds), else built
+(:mod:`.stored`); ``get_planner`` schedules the compilation of a built program
+(:func:`dynshape.cache.compile_policy`: by default in a detached background process, the second
+time a process builds it), so the first processes solve in CasADi's virtual machine while the
+compiler runs and the next ones load. :attr:`NLPPlanner.source` says which.
+
+Warm re-solves
+--------------
+:meth:`NLPPlanner.solve` returns an :class:`NLPResult` carrying Ipopt's primal-dual solution
+(:class:`WarmStart`); ``solve(initial=prev)`` with such a plan of the same program starts Ipopt
+from it with warm-start options (multipliers kept, bound pushes and barrier parameter small), which
+converges in one or two iterations after a weight change instead of six or more. A warm run that
+does not succeed is repeated from the same point as a cold run.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
+from dynshape.cache import cache_dir
 from dynshape.errors import InfeasibleError, ProblemError
-from dynshape.measure.numeric import sensitivity
+from dynshape.measure.numeric import PostureMeasure
 from dynshape.planners.nlp import terms as T
 from dynshape.planners.nlp.guess import initial_guesses
+from dynshape.planners.nlp.refine import dense_grid, dense_samples, tighten
+from dynshape.planners.nlp.solution import IpoptRun, NLPResult, QuinticMotion, WarmStart
+from dynshape.planners.nlp.stored import (COST_NAME, G_NAME, TERMS_NAME, compile_program, load_program,
+                                          program_key, schedule_compile)
 from dynshape.planners.nlp.transcription import Transcription
-from dynshape.planners.result import Knot, PlanResult, Status
+from dynshape.planners.result import GlobalStart, Knot, PlanResult, Status
 from dynshape.task.options import NLP_WEIGHTS, check_options, default_options
 from dynshape.task.problem import Problem
-from dynshape.trajectory import DEFAULT_DT, Trajectory
+from dynshape.trajectory import Samples, Trajectory
 
-__all__ = ["NLPPlanner", "DEFAULT_WEIGHTS", "DEFAULT_STARTS"]
+__all__ = ["NLPPlanner", "NLPResult", "WarmStart", "QuinticMotion", "program_key", "DEFAULT_WEIGHTS",
+           "DEFAULT_STARTS"]
 
 _DEFAULTS = default_options("nlp")
 DEFAULT_WEIGHTS = {k: _DEFAULTS[k] for k in NLP_WEIGHTS}
 DEFAULT_STARTS = _DEFAULTS["starts"]
-_ROADMAP_SAMPLES = 256
-_REFINE_ROUNDS = 6  # dense-grid limit refinements (warm re-solves) at most
-_DENSE_TOL = 1e-7  # relative: a limit exceeded by less on the dense grid counts as respected
+_REFINE_ROUNDS = 6  # dense-grid limit refinements (re-solves) at most
+
+# Ipopt settings of a warm start from a previous primal-dual solution: keep its multipliers, do
+# not push the point or the slacks off their bounds, and start the barrier parameter where a
+# converged solve ends (about tol / barrier_tol_factor = tol / 10, see _warm_options); a cold
+# start's mu = 0.1 would first walk away from the solution. After a weight change on the paper
+# task this converges in 1-3 iterations instead of 6-7.
+_WARM_OPTIONS = {
+    "ipopt.warm_start_init_point": "yes",
+    "ipopt.warm_start_bound_push": 1e-9,
+    "ipopt.warm_start_bound_frac": 1e-9,
+    "ipopt.warm_start_slack_bound_push": 1e-9,
+    "ipopt.warm_start_slack_bound_frac": 1e-9,
+    "ipopt.warm_start_mult_bound_push": 1e-9,
+    "ipopt.mu_strategy": "monotone",
+}
 
 
 class NLPPlanner:
@@ -56,7 +92,7 @@ class NLPPlanner:
     problem : Problem
     knots : int, optional
         Number of knots K (default ``4 (P - 1) + 1``).
-    objective : {"paper", "across"}
+    objective : {"paper", "across", "covariance"}
     alignment : {"penalty", "constraint"}
     midpoints : bool
         Also constrain torques and velocities inside the segments (default True).
@@ -65,49 +101,60 @@ class NLPPlanner:
     verbose : bool
         Let Ipopt print.
     max_iter, tol : Ipopt settings.
-    graph : {"sx", "mx"}
-        Expression graph (:mod:`.transcription`).
+    graph : {"mx", "sx"}
+        Expression graph of a program built in this process (:mod:`.transcription`): ``"mx"``
+        builds in a fraction of the time, ``"sx"`` evaluates faster in CasADi's virtual machine.
+        A program loaded from the cache is compiled code either way.
+    cache : bool
+        Load the program from the disk cache when it is there, and schedule its compilation into
+        the cache when it is not (module docstring); False always builds (benchmarks).
+
+    Attributes
+    ----------
+    key : str
+        :func:`program_key`.
+    source : str
+        ``"cache"`` or ``"built"`` (:attr:`NLPResult.program_source`).
+    build_time_s : float
+        Wall time of building (or loading) the program, s.
     """
 
     def __init__(self, problem: Problem, knots: int | None = None, objective: str = "paper",
                  alignment: str = "penalty", midpoints: bool = True, torque_margin: float = 0.0,
-                 verbose: bool = False, max_iter: int = 1000, tol: float = 1e-8, graph: str = "sx"):
+                 verbose: bool = False, max_iter: int = 1000, tol: float = 1e-8, graph: str = "mx",
+                 cache: bool = True):
         check_options("nlp", {"objective": objective, "alignment": alignment, "graph": graph,
                               "torque_margin": torque_margin, "max_iter": max_iter, "tol": tol})
         t0 = time.perf_counter()
         self.problem = problem
         self.robot = problem.robot
         self.objective, self.alignment, self.graph = objective, alignment, graph
+        self.midpoints, self.torque_margin = bool(midpoints), float(torque_margin)
         self.tr = tr = Transcription(problem, knots, graph)
         self.t, self.point_index, self.K = tr.t, tr.point_index, tr.K
         self.constraints, self.costs = T.select_terms(objective, alignment, midpoints, torque_margin)
+        self.key = program_key(problem, objective, alignment, midpoints, torque_margin, self.K)
+        self._opts = self._ipopt_options(verbose, max_iter, tol)
         self._lock = threading.Lock()
-        self._build(verbose, max_iter, tol)
+        self._warm_solver_fn = None
+        self._library: Path | None = None
+        self._nlp: dict | None = None
+        self._dense_memo: tuple[bytes, Samples] | None = None
+        self._dense_t = dense_grid(self.t)  # the post-check's grid
+        self._dense_tau = None  # RNEA mapped over that grid, compiled (set when loaded from the cache)
+        self._dense_basis: list | None = None  # Hermite weights on that grid (.refine)
+        self._measure = PostureMeasure(self.robot)
+        self.source = "cache" if cache and load_program(self) else "built"
+        if self.source == "built":
+            self._build()
         self.build_time_s = time.perf_counter() - t0
+        #: What was done about compiling a built program: "compiled", "background" or "".
+        self.compile_scheduled = schedule_compile(self) if cache and self.source == "built" else ""
 
     # ..........................................................................................
-    def _build(self, verbose: bool, max_iter: int, tol: float) -> None:
-        tr = self.tr
-        self.blocks = [b for term in self.constraints for b in term.blocks(tr)]
-        offsets = np.cumsum([0] + [b.size for b in self.blocks])
-        self._starts = offsets[:-1]
-        g = ca.vertcat(*[b.expr for b in self.blocks])
-        self._lbg = np.concatenate([b.lb for b in self.blocks])
-        self._ubg = np.concatenate([b.ub for b in self.blocks])
-        lbx, ubx = np.full(tr.layout.size, -np.inf), np.full(tr.layout.size, np.inf)
-        for term in self.constraints:
-            term.bounds(tr, lbx, ubx)
-        self._lbx, self._ubx = lbx, ubx
-        values = {}
-        cost = 0
-        for term in self.costs:
-            value = term.expression(tr)
-            values[term.name] = value
-            if term.normalize:
-                value = value / tr.scale(term.name)
-            cost = cost + tr.weights[term.weight] * value
-        x, params = tr.x, tr.parameters()
-        opts = {
+    @staticmethod
+    def _ipopt_options(verbose: bool, max_iter: int, tol: float) -> dict:
+        return {
             "ipopt.print_level": 5 if verbose else 0,
             "print_time": bool(verbose),
             "ipopt.sb": "yes",
@@ -121,12 +168,54 @@ class NLPPlanner:
             "ipopt.bound_frac": 1e-6,
             "error_on_fail": False,
         }
-        self.solver = ca.nlpsol("dynshape_nlp", "ipopt", {"x": x, "p": params, "f": cost, "g": g}, opts)
-        self._cost_fn = ca.Function("cost", [x, params], [cost])
-        self._g_fn = ca.Function("g", [x], [g])
-        self._term_fn = ca.Function("terms", [x], list(values.values()))
+
+    def _build(self) -> None:
+        """Build the expression graph, the functions and the solver in this process."""
+        tr = self.tr
+        self.blocks = [b for term in self.constraints for b in term.blocks(tr)]
+        self._set_rows()
+        g = ca.vertcat(*[b.expr for b in self.blocks])
+        lbx, ubx = np.full(tr.layout.size, -np.inf), np.full(tr.layout.size, np.inf)
+        for term in self.constraints:
+            term.bounds(tr, lbx, ubx)
+        self._lbx, self._ubx = lbx, ubx
+        values = {}
+        cost = 0
+        for term in self.costs:
+            value = term.expression(tr)
+            values[term.name] = value
+            if term.normalize:
+                value = value / tr.scale(term.name)
+            cost = cost + tr.weights[term.weight] * value
+        x, params = tr.x, tr.parameters()
+        self._nlp = {"x": x, "p": params, "f": cost, "g": g}
+        self.solver = ca.nlpsol("dynshape_nlp", "ipopt", self._nlp, self._opts)
+        self._cost_fn = ca.Function(COST_NAME, [x, params], [cost])
+        self._g_fn = ca.Function(G_NAME, [x], [g])
+        self._term_fn = ca.Function(TERMS_NAME, [x], list(values.values()))
         self._term_names = list(values)
 
+    def _set_rows(self) -> None:
+        """Row offsets and bounds of the constraint vector from :attr:`blocks`."""
+        offsets = np.cumsum([0] + [b.size for b in self.blocks])
+        self._starts = offsets[:-1]
+        self._lbg = np.concatenate([b.lb for b in self.blocks]) if self.blocks else np.zeros(0)
+        self._ubg = np.concatenate([b.ub for b in self.blocks]) if self.blocks else np.zeros(0)
+
+    # --- the disk cache (.stored) -------------------------------------------------------------
+    @property
+    def entry(self) -> Path:
+        """This program's directory in the disk cache (it may not exist)."""
+        return cache_dir("nlp") / self.key
+
+    def compile(self) -> Path:
+        """Compile this program to C into the disk cache now (seconds to a minute); its entry.
+
+        Raises RuntimeError without a C compiler or when it fails.
+        """
+        return compile_program(self)
+
+    # ..........................................................................................
     @property
     def groups(self) -> list[T.Block]:
         """The constraint blocks, in the order of the constraint vector."""
@@ -134,9 +223,8 @@ class NLPPlanner:
 
     def term_values(self, x: np.ndarray) -> dict[str, float]:
         """Unweighted value of every cost term at the decision vector ``x``."""
-        return {k: float(v) for k, v in zip(self._term_names, self._term_fn(x))}
+        return {k: float(v) for k, v in zip(self._term_names, self._term_fn.call([x]))}
 
-    # ..........................................................................................
     def _pack(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         return np.clip(self.tr.layout.pack(q, qd, qdd), self._lbx, self._ubx)
 
@@ -162,16 +250,26 @@ class NLPPlanner:
         values = self.term_values(x0)
         return {name: max(float(given) if given is not None else values[name], 1e-300) for name in self.tr.scales}
 
+    def warm_start_of(self, initial: PlanResult | None) -> WarmStart | None:
+        """The primal-dual solution of ``initial`` when it is a plan of this very program, else None."""
+        warm = getattr(initial, "warm_start", None)
+        if (isinstance(warm, WarmStart) and warm.program == self.key and warm.x.shape == self._lbx.shape
+                and warm.lam_g.shape == self._lbg.shape):
+            return warm
+        return None
+
     # ..........................................................................................
     def solve(self, initial: PlanResult | None = None, seed: int = 0, starts: int | None = None,
-              v_ref: float | None = None, **weights: float) -> PlanResult:
+              v_ref: float | None = None, **weights: float) -> NLPResult:
         """Solve for the given weights (defaults: :data:`DEFAULT_WEIGHTS`) from ``initial``.
 
+        ``initial``: a previous plan; a plan of this program (:class:`NLPResult`) warm-starts
+        Ipopt from its primal-dual solution, any other plan's trajectory is a cold start.
         ``v_ref`` fixes the normalization of the across objective (default: its value at the
         first initial guess); pass the same value to compare solutions from different starts.
 
-        Returns a PlanResult whose code is Ipopt's outcome; :func:`dynshape.plan` adds the
-        post-check.
+        Returns an :class:`NLPResult` whose code is Ipopt's outcome; :func:`dynshape.plan` adds
+        the post-check.
         """
         for key in weights:
             if key not in DEFAULT_WEIGHTS:
@@ -179,112 +277,128 @@ class NLPPlanner:
         wv = {**DEFAULT_WEIGHTS, **{k: float(v) for k, v in weights.items()}}
         starts = DEFAULT_STARTS if starts is None else int(starts)
         record = dict(planner="nlp", claims_path=True, alignment=self.alignment if self.objective == "paper" else "",
-                      build_time_s=self.build_time_s)
+                      build_time_s=self.build_time_s, program_source=self.source)
         t0 = time.perf_counter()
-        try:
-            guesses = self.initial_guesses(initial, starts, seed, wv)
-        except InfeasibleError as exc:
-            return PlanResult(**record, code=Status.INFEASIBLE, status=str(exc),
-                              solve_time_s=time.perf_counter() - t0)
+        warm = self.warm_start_of(initial)
+        if warm is not None:
+            guesses = [np.clip(warm.x, self._lbx, self._ubx)]
+            record["global_start"] = GlobalStart(method="warm start", starts=1)
+        else:
+            try:
+                guesses = self.initial_guesses(initial, starts, seed, wv)
+            except InfeasibleError as exc:
+                return NLPResult(**record, code=Status.INFEASIBLE, status=str(exc),
+                                 solve_time_s=time.perf_counter() - t0)
+            record["global_start"] = getattr(guesses, "record", None)  # how the guesses were found
         # One normalization for every start, so that their costs compare.
         scales = self._scales(guesses[0], v_ref)
         pvec = self.tr.parameter_values(wv, scales)
         best, runs = None, []
         bounds = (self._lbx, self._ubx, self._lbg, self._ubg)
         with self._lock:  # one Ipopt run at a time per built program
-            for x0 in guesses:
-                run = self._run(x0, pvec, bounds)
-                runs.append(run[0])
-                if run[1] is not None and (best is None or run[1][0] > best[0]):
-                    best = run[1]
+            for i, x0 in enumerate(guesses):
+                run = self._run(x0, pvec, bounds, warm if i == 0 else None)
+                if warm is not None and i == 0 and not run.ok:
+                    runs.append(run.record)  # the warm run failed: the same point, cold
+                    run = self._run(x0, pvec, bounds)
+                runs.append(run.record)
+                if run.x is not None and (best is None or run.rank > best.rank):
+                    best = run
             # Limits are sampled on a grid; check them on the dense grid and tighten where the
             # motion exceeds them between samples (at most a few rounds, each a warm re-solve).
             refinements = 0
-            while best is not None and best[0][0] and refinements < _REFINE_ROUNDS:
-                tightened = self._tighten(best[1], bounds)
+            while best is not None and best.ok and refinements < _REFINE_ROUNDS:
+                tightened = self._tighten(best.x, bounds)
                 if tightened is None:
                     break
                 bounds = tightened
                 refinements += 1
-                run = self._run(best[1], pvec, bounds)
-                runs.append(run[0])
-                if run[1] is None:
+                run = self._run(best.x, pvec, bounds)
+                runs.append(run.record)
+                if run.x is None:
                     break
-                best = run[1]
+                best = run
         solve_time = time.perf_counter() - t0
         if best is None:
-            return PlanResult(**record, code=Status.NUMERICAL_FAILURE, status=f"numerical failure: {runs[-1]['status']}",
-                              solve_time_s=solve_time, starts=len(runs), info={"runs": runs})
-        (ok, _, _), xs, stats, f = best
+            return NLPResult(**record, code=Status.NUMERICAL_FAILURE,
+                             status=f"numerical failure: {runs[-1]['status']}",
+                             solve_time_s=solve_time, starts=len(runs), info={"runs": runs})
+        xs, f = best.x, best.f
         q, qd, qdd = self.unpack(xs)
-        ipopt_status = stats.get("return_status", "failed")
-        if ok:
+        if best.ok:
             code, status = Status.SOLVED, "solved"
         else:
-            code, status = self.diagnose(xs, ipopt_status)
-        finite = np.all(np.isfinite(xs))
-        return PlanResult(
+            code, status = self.diagnose(xs, best.status)
+        finite = bool(np.all(np.isfinite(xs)))
+        iters = sum(r.get("iterations", 0) for r in runs)
+        return NLPResult(
             **record, code=code, status=status,
             knots=self._knots(q) if finite else [],
-            trajectory=Trajectory.hermite(self.robot, self.t, q, qd, qdd) if finite else None,
+            trajectory=self.trajectory(q, qd, qdd) if finite else None,
             solve_time_s=solve_time, objective=f,
-            solver_iterations=sum(r.get("iterations", 0) for r in runs), starts=len(guesses),
-            iterations={"ipopt": sum(r.get("iterations", 0) for r in runs), "starts": len(guesses)},
+            solver_iterations=iters, starts=len(guesses),
+            iterations={"ipopt": iters, "starts": len(guesses)},
+            warm_start=(WarmStart(xs.copy(), best.lam_x, best.lam_g, self.key)
+                        if finite and best.lam_x is not None else None),
             info={"objective": self.objective, "knots": self.K, "weights": wv, "cost": f,
-                  "limit_refinements": refinements,
+                  "limit_refinements": refinements, "program": self.source, "warm_start": warm is not None,
                   "scales": scales, "terms": self.term_values(xs) if finite else {},
-                  "ipopt_status": ipopt_status, "runs": runs},
+                  "ipopt_status": best.status, "runs": runs},
         )
 
-    def _run(self, x0: np.ndarray, pvec: np.ndarray, bounds: tuple):
-        """One Ipopt run within ``bounds = (lbx, ubx, lbg, ubg)``: ``(record, best-key tuple or None)``."""
+    def trajectory(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> Trajectory:
+        """The plan's motion through knot data (K, n) each: quintic Hermite pieces (:class:`QuinticMotion`)."""
+        return Trajectory(self.robot, QuinticMotion(self.t, q, qd, qdd), float(self.t[-1] - self.t[0]),
+                          kind="quintic Hermite")
+
+    def _warm_solver(self):
+        """The solver with warm-start options (made on first use: milliseconds from the cache)."""
+        if self._warm_solver_fn is None:
+            opts = {**self._opts, **_WARM_OPTIONS, "ipopt.mu_init": 0.1 * self._opts["ipopt.tol"]}
+            oracle = str(self._library) if self._library is not None else self._nlp
+            self._warm_solver_fn = ca.nlpsol("dynshape_nlp_warm", "ipopt", oracle, opts)
+        return self._warm_solver_fn
+
+    def _run(self, x0: np.ndarray, pvec: np.ndarray, bounds: tuple, warm: WarmStart | None = None) -> IpoptRun:
+        """One Ipopt run within ``bounds = (lbx, ubx, lbg, ubg)``, warm-started from ``warm``."""
         lbx, ubx, lbg, ubg = bounds
+        args = dict(x0=np.clip(x0, lbx, ubx), p=pvec, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        solver = self.solver
+        if warm is not None:
+            solver = self._warm_solver()
+            args.update(lam_x0=warm.lam_x, lam_g0=warm.lam_g)
         try:
-            sol = self.solver(x0=np.clip(x0, lbx, ubx), p=pvec, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+            sol = solver(**args)
         except RuntimeError as exc:  # casadi wraps evaluation crashes (NaN in a function...)
-            return {"status": f"Ipopt error: {str(exc).splitlines()[0]}", "success": False}, None
-        stats = self.solver.stats()
+            return IpoptRun({"status": f"Ipopt error: {str(exc).splitlines()[0]}", "success": False, "warm": warm is not None})
+        stats = solver.stats()
         xs = np.asarray(sol["x"]).ravel()
         f = float(sol["f"])
         viol = self._violation(xs, lbg, ubg)
         ok = bool(stats.get("success", False)) and bool(np.all(np.isfinite(xs)))
-        record = {"status": stats.get("return_status", "?"), "success": ok, "f": f,
-                  "iterations": int(stats.get("iter_count", 0)), "max_violation": viol}
-        return record, ((ok, -viol if not ok else 0.0, -f), xs, stats, f)
+        status = stats.get("return_status", "?")
+        record = {"status": status, "success": ok, "f": f, "iterations": int(stats.get("iter_count", 0)),
+                  "max_violation": viol, "warm": warm is not None}
+        return IpoptRun(record, ok=ok, x=xs, f=f, violation=viol, lam_x=np.asarray(sol["lam_x"]).ravel(),
+                    lam_g=np.asarray(sol["lam_g"]).ravel(), status=status)
+
+    def dense_samples(self, xs: np.ndarray) -> Samples:
+        """The motion of ``xs`` on the post-check's dense grid (:func:`.refine.dense_samples`)."""
+        return dense_samples(self, xs)
 
     def _tighten(self, xs: np.ndarray, bounds: tuple):
-        """``bounds = (lbx, ubx, lbg, ubg)`` tightened where the motion of ``xs`` exceeds a limit
-        on the dense grid (the post-check's), or None when it exceeds none."""
-        lbx, ubx, lbg, ubg = (b.copy() for b in bounds)
-        q, qd, qdd = self.unpack(xs)
-        traj = Trajectory.hermite(self.robot, self.t, q, qd, qdd)
-        samples = traj.sample(traj.grid(DEFAULT_DT))
-        factor = np.ones_like(lbg)
-        for term in self.constraints:
-            if not isinstance(term, T.SymmetricLimit):
-                continue
-            # Per joint, the worst overshoot over all segments: a motion riding the limit would
-            # otherwise just move its overshoot to the next segment at every round.
-            ratio = term.dense_ratio(self.tr, samples).max(axis=0)  # (n,)
-            scale = np.where(ratio > 1.0 + _DENSE_TOL, (1.0 - _DENSE_TOL) / np.maximum(ratio, 1e-300), 1.0)
-            if np.all(scale == 1.0):
-                continue
-            term.scale_bounds(self.tr, lbx, ubx, scale)
-            for b, block in enumerate(self.blocks):
-                if block.term is term:
-                    factor[self._starts[b]:self._starts[b] + block.size] = scale[block.joint]
-        if np.all(factor == 1.0):
-            return None
-        return lbx, ubx, lbg * factor, ubg * factor
+        """``bounds`` tightened where ``xs`` exceeds a limit on the dense grid, or None (:mod:`.refine`)."""
+        return tighten(self, xs, bounds)
 
     def _knots(self, q: np.ndarray) -> list[Knot]:
+        """The plan's postures at the path points with their measure (:class:`PostureMeasure`:
+        the SVD of N, or of ``J M^-1`` when gravity does not act, which has N's singular values)."""
         out = []
         points = self.problem.path.points
         for j, k in enumerate(self.point_index):
-            sens = sensitivity(self.robot, q[k])
+            dev, cond = self._measure(q[k], self.tr.point_tangents[j])
             out.append(Knot(index=j, t=float(self.t[k]), point=points[j], q=q[k].copy(),
-                            deviation_deg=float(np.rad2deg(sens.deviation_angle(self.tr.point_tangents[j]))),
-                            condition_number=sens.condition_number))
+                            deviation_deg=float(np.rad2deg(dev)), condition_number=float(cond)))
         return out
 
     def _violation(self, xs: np.ndarray, lbg: np.ndarray | None = None, ubg: np.ndarray | None = None) -> float:

@@ -1,0 +1,233 @@
+"""The cache's directory, keys and entries: atomic files, published directories, claims.
+
+See :mod:`dynshape.cache` for what lives where.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import platformdirs
+
+__all__ = ["cache_dir", "content_key", "code_version", "compile_policy", "write_atomic", "read_json",
+           "file_digest", "staging_dir", "publish_dir", "remove_entry", "prune", "Claim"]
+
+ENV_VAR = "DYNSHAPE_CACHE_DIR"
+COMPILE_ENV = "DYNSHAPE_COMPILE"
+COMPILE_POLICIES = ("auto", "background", "sync", "never")
+
+
+def cache_dir(*parts: str) -> Path:
+    """The cache directory (or a sub-directory of it), created if needed.
+
+    Parameters
+    ----------
+    *parts : str
+        Sub-directory names below the cache root.
+    """
+    root = os.environ.get(ENV_VAR) or platformdirs.user_cache_dir("dynshape", appauthor=False)
+    path = Path(root).expanduser().joinpath(*parts)
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def content_key(*items: Any) -> str:
+    """A stable hex digest (sha256, 24 hex digits) of JSON-serializable ``items``.
+
+    Floats are written with ``repr`` precision by :mod:`json`, so two keys agree exactly when the
+    contents agree to the last bit.
+    """
+    text = json.dumps(items, sort_keys=True, separators=(",", ":"), default=_default)
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def _default(obj: Any) -> Any:
+    tolist = getattr(obj, "tolist", None)
+    if callable(tolist):  # numpy arrays and scalars
+        return tolist()
+    raise TypeError(f"content_key cannot hash {type(obj).__name__}")
+
+
+@functools.cache
+def code_version(*parts: str) -> str:
+    """Digest of the code that makes cached entries: dynshape's version and sources, CasADi's version.
+
+    Parameters
+    ----------
+    *parts : str
+        Sub-packages or modules of dynshape (paths relative to the package, e.g. ``"model"``,
+        ``"planners/nlp"``, ``"trajectory.py"``) whose sources the entry depends on; default:
+        all of them. Every ``.py`` file among them is hashed (milliseconds, once per process), so
+        that an edited constraint or planner never reads an entry made by the code before the
+        edit, while an edit elsewhere (a report, a command) keeps the entries.
+    """
+    import casadi
+
+    from dynshape import __version__
+
+    package = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    roots = [package / p for p in parts] if parts else [package]
+    files = sorted({f for root in roots for f in ([root] if root.is_file() else root.rglob("*.py"))})
+    for path in files:
+        h.update(str(path.relative_to(package)).encode())
+        h.update(path.read_bytes())
+    return content_key("code", __version__, casadi.__version__, sys.version_info[:2], sorted(parts), h.hexdigest())
+
+
+def compile_policy() -> str:
+    """``$DYNSHAPE_COMPILE`` (:mod:`dynshape.cache`), ``"auto"`` when unset or not understood."""
+    value = os.environ.get(COMPILE_ENV, "auto").strip().lower()
+    return value if value in COMPILE_POLICIES else "auto"
+
+
+def write_atomic(path: Path, data: bytes | str) -> Path:
+    """Write ``data`` to ``path`` under a temporary name, then rename it into place.
+
+    Readers never see a partial file; of two concurrent writers the last rename wins (both wrote
+    the same content, as entries are keyed by content).
+    """
+    path = Path(path)
+    raw = data.encode() if isinstance(data, str) else data
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(raw)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def read_json(path: Path) -> Any | None:
+    """The JSON content of ``path``, or None when it is missing or unreadable."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def file_digest(path: Path) -> str:
+    """sha256 of a file's bytes (hex)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def staging_dir(kind: str) -> Path:
+    """A fresh private directory under ``cache_dir(kind)`` to assemble an entry in."""
+    return Path(tempfile.mkdtemp(dir=cache_dir(kind), prefix=".staging-"))
+
+
+def publish_dir(staging: Path, final: Path) -> bool:
+    """Rename the assembled ``staging`` directory to ``final`` (atomic on one file system).
+
+    Returns False (and removes ``staging``) when ``final`` already exists: another process
+    published the same content first.
+    """
+    try:
+        os.rename(staging, final)
+        return True
+    except OSError:
+        shutil.rmtree(staging, ignore_errors=True)
+        return False
+
+
+def remove_entry(path: Path) -> None:
+    """Remove a cache entry (file or directory); a concurrent removal is not an error.
+
+    A directory is first renamed aside, so that no reader finds it half removed.
+    """
+    path = Path(path)
+    if path.is_dir():
+        aside = path.with_name(f".removed-{path.name}-{os.getpid()}-{time.monotonic_ns()}")
+        try:
+            os.rename(path, aside)
+        except OSError:
+            return
+        shutil.rmtree(aside, ignore_errors=True)
+    else:
+        path.unlink(missing_ok=True)
+
+
+def prune(kind: str, keep: int, stale_s: float = 3600.0) -> None:
+    """Keep the ``keep`` most recently used entries of ``cache_dir(kind)``, remove the others.
+
+    Entries are touched when loaded (their modification time is their last use). Hidden files
+    (staging directories, temporary files) older than ``stale_s`` are a crashed writer's: removed.
+    """
+    root = cache_dir(kind)
+    now = time.time()
+    entries = []
+    for path in root.iterdir():
+        try:
+            mtime = path.stat().st_mtime
+        except OSError:
+            continue
+        if path.name.startswith("."):
+            if now - mtime > stale_s:
+                remove_entry(path)
+            continue
+        entries.append((mtime, path))
+    entries.sort(reverse=True)
+    for _, path in entries[keep:]:
+        remove_entry(path)
+
+
+class Claim:
+    """An exclusive claim on some work across processes (a lock file, taken without waiting).
+
+    ``Claim(path).acquire()`` is True for exactly one process; a claim whose owner died, or older
+    than ``stale_s``, is broken. Used so that one process, not all, compiles a given program.
+    """
+
+    def __init__(self, path: Path, stale_s: float = 1800.0):
+        self.path = Path(path)
+        self.stale_s = float(stale_s)
+
+    def _stale(self) -> bool:
+        try:
+            age = time.time() - self.path.stat().st_mtime
+            pid = int(self.path.read_text().split()[0])
+        except (OSError, ValueError, IndexError):
+            return False  # released meanwhile, or being written: not stale
+        if age > self.stale_s:
+            return True
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        except OSError:
+            pass  # alive (another user's process)
+        return False
+
+    def acquire(self) -> bool:
+        for _ in range(2):
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                if not self._stale():
+                    return False
+                self.path.unlink(missing_ok=True)
+                continue
+            except OSError:
+                return False
+            with os.fdopen(fd, "w") as fh:
+                fh.write(f"{os.getpid()}\n")
+            return True
+        return False
+
+    def release(self) -> None:
+        self.path.unlink(missing_ok=True)
