@@ -15,7 +15,7 @@ import numpy as np
 
 from dynshape.trajectory import Samples, Trajectory
 
-__all__ = ["Status", "Knot", "PlanResult"]
+__all__ = ["Status", "Knot", "GlobalStart", "PlanResult"]
 
 
 class Status(str, Enum):
@@ -81,6 +81,45 @@ class Knot:
 
 
 @dataclass
+class GlobalStart:
+    """How a planner's initial guesses were found (the NLP's global start, issue 11).
+
+    Attributes
+    ----------
+    method : str
+        ``"aligned chain (scan r=1)"``, ``"aligned chain (scan r=2)"``, ``"aligned chain
+        (multistart)"``, ``"roadmap"``, ``"initial plan"`` or ``"warm start"``; IK tracks follow
+        when more starts were asked for.
+    chains : int
+        Velocity-feasible chains of aligned postures the dynamic programme compared (0 without
+        an aligned chain).
+    postures : int
+        Aligned postures the chain was chosen from.
+    starts : int
+        Initial guesses handed to the solver.
+    best_objective : float
+        ``sum_j log cond_j`` of the best chain (the paper objective's conditioning term, to be
+        maximized); NaN without an aligned chain.
+    time_s : float
+        Wall time of the search (enumeration and chain; 0 when it was cached), s.
+    note : str
+        Why the aligned chain was not used (empty when it was, or when it does not apply).
+    """
+
+    method: str = ""
+    chains: int = 0
+    postures: int = 0
+    starts: int = 0
+    best_objective: float = float("nan")
+    time_s: float = 0.0
+    note: str = ""
+
+    def to_dict(self) -> dict:
+        return {"method": self.method, "chains": self.chains, "postures": self.postures, "starts": self.starts,
+                "best_objective": self.best_objective, "time_s": self.time_s, "note": self.note}
+
+
+@dataclass
 class PlanResult:
     """What a planner returns; planning failures are reported here, never raised.
 
@@ -121,6 +160,8 @@ class PlanResult:
     info : dict
         Further planner-specific figures for the report (settings used...); nothing outside
         the planner reads them.
+    global_start : GlobalStart or None
+        How the initial guesses were found (the NLP), or None.
     """
 
     planner: str
@@ -139,6 +180,7 @@ class PlanResult:
     iterations: dict = field(default_factory=dict)
     check: Any = None
     info: dict = field(default_factory=dict)
+    global_start: GlobalStart | None = None
 
     def __post_init__(self):
         self.code = Status(self.code)
@@ -204,5 +246,6 @@ class PlanResult:
             "knots": [k.to_dict() for k in self.knots],
             "check": check,
             "info": self.info,
+            "global_start": None if self.global_start is None else self.global_start.to_dict(),
             "trajectory": None if self.trajectory is None else self.trajectory.to_dict(trajectory_dt),
         }

@@ -71,15 +71,18 @@ PLANNER_OPTIONS: dict[str, dict[str, Option]] = {
     "nlp": {
         "knots": Option(None, "integer", "number of knots K (default 4 (P - 1) + 1), >= the path points",
                         minimum=2),
-        "objective": Option("paper", "choice", "cost: the paper's criterion, the open-loop across-path variance, "
-                            "or the closed-loop across-path covariance under the problem's controller",
+        "objective": Option(None, "choice", "cost: the paper's criterion, the open-loop across-path variance, "
+                            "or the closed-loop across-path covariance under the problem's controller (default: "
+                            "paper; where gravity acts, covariance under a controller, else across)",
                             choices=("paper", "across", "covariance")),
-        "alignment": Option("penalty", "choice", "paper objective: u_max along the path as a weighted penalty or "
-                            "as a constraint (the other objectives do not use it)", choices=("penalty", "constraint")),
+        "alignment": Option(None, "choice", "paper objective: u_max along the path as a weighted penalty or "
+                            "as a constraint (default: the constraint when an aligned posture exists at every "
+                            "path point and a velocity-feasible chain of them, else the penalty; the other "
+                            "objectives do not use it)", choices=("penalty", "constraint")),
         "midpoints": Option(True, "bool", "also constrain torques and velocities inside the segments"),
         "torque_margin": Option(0.0, "fraction", "fraction of the torque limit kept free"),
-        "graph": Option("sx", "choice", "expression graph: sx evaluates fastest, mx builds faster",
-                        choices=("sx", "mx")),
+        "graph": Option(None, "choice", "expression graph: sx evaluates fastest, mx builds faster (default: sx "
+                        "for up to 4 joints, else mx)", choices=("sx", "mx")),
         "max_iter": Option(1000, "integer", "Ipopt iterations"),
         "tol": Option(1e-8, "positive", "Ipopt tolerance"),
         "verbose": Option(False, "bool", "let Ipopt print"),

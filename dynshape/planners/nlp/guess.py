@@ -12,6 +12,11 @@ along the path). The roadmap here gives the NLP a globally good start:
    cost between consecutive points, with transitions faster than the joint velocity limits allow
    forbidden.
 
+For the paper objective the first start is instead the best chain of exactly aligned postures
+(:mod:`dynshape.planners.nlp.aligned`: enumerated for one or two redundant joints, a budgeted
+multi-start otherwise), which is the global optimum of the constrained problem up to the NLP's
+refinement; the roadmap is the fallback when no such chain can be formed.
+
 IK tracks (:func:`ik_track`) are the alternative starts: a random start posture carried along the
 knots by minimum-norm IK.
 """
@@ -27,13 +32,15 @@ from dynshape.model.task_space import pseudo_inverse_rates, task_acceleration_rh
 from dynshape.model.limits import within_position_limits
 from dynshape.model.orientation import Orientation
 from dynshape.model.robot import Robot
+from dynshape.planners.nlp.aligned import can_search, cached_chain
 from dynshape.planners.nlp.transcription import Transcription
+from dynshape.planners.result import GlobalStart
 from dynshape.task.options import NLP_WEIGHTS, default_options
 from dynshape.task.problem import Problem
 
 _DEFAULT_WEIGHTS = {k: v for k, v in default_options("nlp").items() if k in NLP_WEIGHTS}
 
-__all__ = ["initial_guesses", "ranked_ik_tracks", "roadmap_guess", "ik_tracks", "sample_postures", "roadmap_chain", "pointwise_cost", "chain_to_knots",
+__all__ = ["Guesses", "initial_guesses", "aligned_guess", "ranked_ik_tracks", "roadmap_guess", "ik_tracks", "sample_postures", "roadmap_chain", "pointwise_cost", "chain_to_knots",
            "ik_track", "path_rates"]
 
 
@@ -227,12 +234,61 @@ def ik_tracks(tr: Transcription, tries: int, seed: int) -> list[tuple[np.ndarray
     return [tk for tk in tracks if tk is not None]
 
 
-def initial_guesses(program, initial, starts: int, seed: int, weights: dict) -> list[np.ndarray]:
+class Guesses(list):
+    """Initial decision vectors (a list, best first) and how they were found.
+
+    Attributes
+    ----------
+    record : GlobalStart
+        Method, chains and starts tried, the best chain's objective (for
+        :attr:`dynshape.planners.result.PlanResult.global_start`).
+    """
+
+    def __init__(self, items=(), record: GlobalStart | None = None):
+        super().__init__(items)
+        self.record = record if record is not None else GlobalStart()
+
+
+def aligned_guess(program) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray] | None, GlobalStart]:
+    """The best aligned chain of ``program``'s problem filled in at its knots, and its record.
+
+    The search is :func:`dynshape.planners.nlp.aligned.cached_chain` (shared with
+    :func:`~dynshape.planners.nlp.aligned.resolve_alignment`, so it runs once per problem);
+    the knots between path points are filled as the roadmap's are (:func:`chain_to_knots`).
+    Returns ``(None, record)`` with the reason in ``record.note`` when no chain can be formed.
+    """
+    tr = program.tr
+    outcome = cached_chain(program.problem)
+    record = GlobalStart(method=f"aligned chain ({outcome.method})", time_s=outcome.time_s)
+    chain = outcome.chain
+    if chain is None:
+        record.note = f"no aligned chain: {outcome.reason}"
+        return None, record
+    record.chains, record.postures, record.best_objective = chain.chains, chain.postures, chain.sum_log_condition
+    knots = chain_to_knots(tr.robot, chain.q, tr.point_index, tr.t, tr.p_des, tr.v_des, tr.a_des,
+                           program.problem.orientation)
+    if knots is None:
+        record.note = "no aligned chain: its interpolated knots could not be projected onto the path"
+    return knots, record
+
+
+def initial_guesses(program, initial, starts: int, seed: int, weights: dict) -> Guesses:
     """Initial decision vectors of ``program`` (an :class:`~.program.NLPPlanner`).
 
-    A previous plan's trajectory (``initial``), or ``starts`` global guesses: the roadmap guess
-    (dynamic programming over sampled self-motion postures for the program's objective and
-    ``weights``) first, then IK tracks spread over the self-motion (:func:`ranked_ik_tracks`).
+    A previous plan's trajectory (``initial``), or ``starts`` global guesses:
+
+    * paper objective: the best chain of exactly aligned postures (:func:`aligned_guess`) first
+      when it can be formed, else the roadmap guess; with more starts the roadmap follows it;
+    * other objectives: the roadmap guess (dynamic programming over sampled self-motion postures
+      for the program's objective and ``weights``) and the minimum-norm track from the mid
+      configuration, the better first;
+
+    then IK tracks spread over the self-motion (:func:`ranked_ik_tracks`).
+
+    Returns
+    -------
+    Guesses
+        A list of decision vectors; ``.record`` (:class:`GlobalStart`) says how they were found.
 
     Raises
     ------
@@ -243,11 +299,22 @@ def initial_guesses(program, initial, starts: int, seed: int, weights: dict) -> 
         if initial.trajectory is None:
             raise DynshapeError(f"initial plan ({initial.planner}) has no trajectory to start from")
         traj = initial.trajectory
-        return [program._pack(traj(program.t, 0), traj(program.t, 1), traj(program.t, 2))]
+        return Guesses([program._pack(traj(program.t, 0), traj(program.t, 1), traj(program.t, 2))],
+                       GlobalStart(method="initial plan", starts=1))
     guesses = []
-    roadmap = roadmap_guess(program.tr, program.objective, weights, seed)
-    if roadmap is not None:
-        guesses.append(program._pack(*roadmap))
+    record = GlobalStart(method="roadmap")
+    if program.objective == "paper" and can_search(program.problem):
+        knots, record = aligned_guess(program)
+        if knots is not None:
+            guesses.append(program._pack(*knots))
+        else:
+            record.method = "roadmap"
+    if not guesses or starts > len(guesses):
+        roadmap = roadmap_guess(program.tr, program.objective, weights, seed)
+        if roadmap is not None:
+            guesses.append(program._pack(*roadmap))
+            if record.method != "roadmap":
+                record.method += " + roadmap"
     if program.objective != "paper":
         # Without an enumerated optimum of the pointwise objective, the roadmap's chain can lead
         # Ipopt into a poor basin; the minimum-norm track from the mid configuration (what the
@@ -260,11 +327,15 @@ def initial_guesses(program, initial, starts: int, seed: int, weights: dict) -> 
             scales = program._scales(guesses[0], None)  # one normalization: the costs compare
             guesses.sort(key=lambda x: _rank(program, x, scales))
             guesses = guesses[:max(starts, 1)]
-    for q, qd, qdd in ranked_ik_tracks(program, max(starts - len(guesses), 0), seed):
+    tracks = ranked_ik_tracks(program, max(starts - len(guesses), 0), seed)
+    for q, qd, qdd in tracks:
         guesses.append(program._pack(q, qd, qdd))
+    if tracks:
+        record.method += " + IK tracks"
     if not guesses:
         raise InfeasibleError("no inverse-kinematics path found along the whole motion for an initial guess")
-    return guesses
+    record.starts = len(guesses)
+    return Guesses(guesses, record)
 
 
 def ranked_ik_tracks(program, starts: int, seed: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
