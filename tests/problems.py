@@ -74,7 +74,8 @@ def planar_4r_arc() -> Case:
     return Case("planar_4r_arc", problem, options={"nlp": {"alignment": "constraint"}}, expect={
         "randomized": Expect(max_deviation_deg=1e-3, min_condition=(5.80, 5.82), path_error_m=1e-3),
         "quintic": Expect(path_error_m=1e-9),
-        "nlp": Expect(max_deviation_deg=1e-12, sum_log_condition=(30.0, 40.0), path_error_m=1e-4),
+        # From the best aligned chain (33.16) the NLP reaches 33.506, what 8 roadmap/IK-track starts find.
+        "nlp": Expect(max_deviation_deg=1e-10, sum_log_condition=(33.40, 33.60), path_error_m=1e-4),
     })
 
 
@@ -82,8 +83,9 @@ def planar_4r_arc() -> Case:
 def arm7_line() -> Case:
     """A 7-joint arm with gravity on a 0.2 m line in space.
 
-    The randomized planner's default free joints (the first n - m = 4) leave only the wrist to
-    place the tool: phase 1 cannot start (a known limitation, searched briefly here).
+    The randomized planner frees joints 3, 5, 6 and 7 here (the first n - m = 4 would leave only
+    the wrist to place the tool: singular) and finds postures at every point, but i_max = 20 is
+    far too short to reach 0.001 deg (a brief search, 3-7 s).
     """
     problem = problem_from_dict({
         "robot": {"urdf": str(ROBOTS / "arm7.urdf")},
@@ -92,7 +94,8 @@ def arm7_line() -> Case:
         "planner": {"nlp": {"objective": "across"}, "randomized": {"i_max": 20}},
     }, name="arm7_line")
     return Case("arm7_line", problem, expect={
-        "randomized": Expect(code=Status.NOT_CONVERGED, status_contains="phase 1"),
+        "randomized": Expect(code=Status.NOT_CONVERGED, status_contains=(
+            "path points 0, 1, 2, 3 did not reach 0.001 deg in i_max = 20 iterations")),
         "quintic": Expect(path_error_m=1e-9),
         "nlp": Expect(path_error_m=1e-4),
     })

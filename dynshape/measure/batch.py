@@ -45,11 +45,17 @@ def batch_jminv(robot: Robot, Q: np.ndarray) -> np.ndarray:
 
 
 def deviation_and_condition(robot: Robot, Q: np.ndarray, tangent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``sin^2`` of the deviation of ``u_max`` from ``tangent`` (m,) and ``log c``, each (S,)."""
-    lam, vec = np.linalg.eigh(batch_gram(robot, Q))  # ascending
+    """``sin^2`` of the deviation of ``u_max`` from ``tangent`` (m,) and ``log c``, each (S,).
+
+    ``u_max`` from W's top eigenvector (accurate: the largest eigenvalue is well separated from
+    rounding); the condition number from the row-factor closed form
+    (:mod:`dynshape.measure.closed_form`), which does not square the conditioning.
+    """
+    _, vec = np.linalg.eigh(batch_gram(robot, Q))  # ascending
     t = tangent / np.linalg.norm(tangent)
     cos2 = (vec[:, :, -1] @ t) ** 2
-    logc = 0.5 * (np.log(np.maximum(lam[:, -1], 1e-300)) - np.log(np.maximum(lam[:, 0], 1e-300)))
+    sigma = _mapped(robot, "singular_values", Q, robot.m, 1)[:, :, 0]
+    logc = np.log(np.maximum(sigma.max(axis=1), 1e-300)) - np.log(np.maximum(sigma.min(axis=1), 1e-300))
     return 1.0 - cos2, logc
 
 

@@ -185,40 +185,72 @@ def sensitivity(robot: Robot, q: np.ndarray) -> Sensitivity:
 class PostureMeasure:
     """Deviation angle and condition number of many postures of one robot, fast.
 
-    Equal to :func:`sensitivity` (``u_max``, ``condition_number``) for the planners' inner loops:
-    whether gravity acts is decided once, not per posture, and with ``G = 0`` the SVD is that of
-    ``J M^-1`` (m, n), which has the singular values and left singular vectors of N (its other
-    blocks are zero), with LAPACK called directly (the NumPy wrappers' overhead is larger than
-    the work for these sizes). With gravity it is :func:`sensitivity` itself.
+    Equal to :func:`sensitivity` (``u_max``, ``condition_number``) to rounding, for the planners'
+    inner loops: whether gravity acts is decided once, not per posture, and LAPACK is called
+    directly (the NumPy wrappers' overhead is larger than the work at these sizes).
+
+    * ``G = 0``: the SVD of ``J M^-1`` (m, n), which has the singular values and left singular
+      vectors of N (its other blocks are zero).
+    * With gravity: one Cholesky factorization of ``M`` gives ``M^-1`` and ``K = -M^-1 G``, the
+      blocks ``J K^j M^-1`` of N (module docstring) follow by matrix products (``J K^j`` updated
+      by one product with ``K``), and one SVD of their row (m, n^2). :func:`sensitivity` instead
+      solves with ``M`` for every block and builds the whole state-space model: 2.4 times the
+      time. The two agree to about 1e-12 relative in the condition number and 1e-12 rad in the
+      deviation (tests/test_randomized.py); :func:`sensitivity` remains the fallback when ``M``
+      is not numerically positive definite.
     """
 
     def __init__(self, robot: Robot):
         self.robot = robot
         self.gravity = gravity_acts(robot)
         self._lower = np.tril_indices(robot.n, -1)
+        self._eye = np.eye(robot.n)
 
     def __call__(self, q: np.ndarray, u_t: np.ndarray, J: np.ndarray | None = None) -> tuple[float, float]:
         """``(deviation angle rad, condition number)`` at ``q`` (n,) for the unit tangent ``u_t`` (m,).
 
-        ``J`` (m, n), the tool Jacobian at ``q``, may be passed when already known.
+        ``J`` (m, n), the tool position Jacobian at ``q``, may be passed when already known.
         """
         robot = self.robot
+        if J is None:
+            J = robot.jacobian(q)
+        M = pin.crba(robot.model, robot.data, q).copy()
+        M[self._lower] = M.T[self._lower]  # CRBA guarantees the upper triangle only
         if self.gravity:
-            sens = sensitivity(robot, q)
-            u, s = sens.u_max, sens.singular_values
+            s_u = self._with_gravity(q, M, J)
         else:
-            if J is None:
-                J = robot.jacobian(q)
-            M = pin.crba(robot.model, robot.data, q).copy()
-            M[self._lower] = M.T[self._lower]  # CRBA guarantees the upper triangle only
             _, XT, info = lapack.dposv(M, J.T)  # M^-1 J^T = (J M^-1)^T
-            if info != 0:
-                sens = sensitivity(robot, q)
-                u, s = sens.u_max, sens.singular_values
-            else:
+            s_u = None
+            if info == 0:
                 U, s, _, info = lapack.dgesdd(XT.T, compute_uv=1, full_matrices=0)
                 if info != 0:
                     U, s, _ = np.linalg.svd(XT.T, full_matrices=False)
-                u = U[:, 0]
+                s_u = s, U[:, 0]
+        if s_u is None:
+            sens = sensitivity(robot, q)
+            s_u = sens.singular_values, sens.u_max
+        s, u = s_u
         cond = float(s[0] / s[-1]) if s[-1] > 0 else math.inf
         return _unit_line_angle(u, u_t), cond
+
+    def _with_gravity(self, q: np.ndarray, M: np.ndarray, J: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """Singular values and ``u_max`` of N from one Cholesky of ``M``; None if it fails."""
+        robot, n = self.robot, self.robot.n
+        G = pin.computeGeneralizedGravityDerivatives(robot.model, robot.data, q)
+        c, info = lapack.dpotrf(M, lower=0)
+        if info != 0:
+            return None
+        Minv, info1 = lapack.dpotrs(c, self._eye, lower=0)
+        K, info2 = lapack.dpotrs(c, -G, lower=0)  # K = -M^-1 G
+        if info1 != 0 or info2 != 0:
+            return None
+        N = np.empty((J.shape[0], n * n))  # the non-zero blocks of N, in order
+        JK = J
+        N[:, :n] = J @ Minv
+        for j in range(1, n):
+            JK = JK @ K
+            N[:, j * n:(j + 1) * n] = JK @ Minv
+        U, s, _, info = lapack.dgesdd(N, compute_uv=1, full_matrices=0)
+        if info != 0 or not np.all(np.isfinite(s)):
+            return None
+        return s, U[:, 0]

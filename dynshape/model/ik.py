@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg.lapack import dgesv as _gesv
 
 from dynshape.errors import DynshapeError
 from dynshape.model.limits import limit_violation
@@ -30,7 +31,7 @@ from dynshape.model.orientation import Orientation
 from dynshape.model.robot import Robot
 from dynshape.model.task_space import task_and_jacobian, task_error, task_function, task_jacobian, task_rows
 
-__all__ = ["IKResult", "solve_ik", "newton_ik", "solve_ik_batch", "closest_ik", "solved_joints"]
+__all__ = ["IKResult", "axis_along", "solve_ik", "newton_ik", "solve_ik_batch", "closest_ik", "solved_joints"]
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -44,8 +45,8 @@ class IKResult:
     q : ndarray (n,)
         Final posture, rad (m for prismatic joints); the best iterate when ``success`` is False.
     success : bool
-        Tool within ``tol`` of the target and (when limits are enforced) every solved joint
-        inside its limits.
+        Tool within ``tol`` of the target, a held tool axis along (not against) its direction
+        and (when limits are enforced) every solved joint inside its limits.
     error_m : float
         Distance from the tool to the target, m.
     iterations : int
@@ -90,12 +91,13 @@ def _solve_square(A: np.ndarray, b: np.ndarray) -> np.ndarray:
         if abs(det) > 1e-14 * max(float(np.abs(A).max()) ** 2, 1e-300):
             return np.array([A[1, 1] * b[0] - A[0, 1] * b[1], A[0, 0] * b[1] - A[1, 0] * b[0]]) / det
     else:
-        try:
-            x = np.linalg.solve(A, b)
-            if np.all(np.isfinite(x)):
-                return x
-        except np.linalg.LinAlgError:
-            pass
+        # LAPACK's gesv called directly: the routine behind np.linalg.solve (the same bits up to
+        # 5 x 5, tests/test_randomized.py), without the NumPy wrapper's overhead, which is five
+        # times the work at these sizes (3 x 3 and 5 x 5 Newton steps of the planners' inner
+        # loop). A closed-form 3 x 3 in Python is slower still (element access dominates).
+        _, _, x, info = _gesv(A, b)
+        if info == 0 and math.isfinite(float(x.sum())):  # sum: NaN or inf if any entry is
+            return x
     return np.linalg.lstsq(A, b, rcond=None)[0]
 
 
@@ -163,10 +165,26 @@ def solve_ik(robot: Robot, p: np.ndarray, q_seed: np.ndarray, free: Sequence[int
     else:
         q, err, it, message = _min_norm_ik(robot, p, q, solved, tol, max_iter, damping, orientation)
     success = err <= tol
+    if success and not axis_along(robot, q[None], orientation)[0]:
+        success, message = False, f"the tool {orientation.axis} axis points against its direction"
     if success and limits:
         message = limit_violation(robot, q, solved)
         success = not message
     return IKResult(q=q, success=success, error_m=err, iterations=it, message=message)
+
+
+def axis_along(robot: Robot, Q: np.ndarray, orientation: Orientation | None) -> np.ndarray:
+    """Whether the held tool axis points along (not against) its direction at postures ``Q`` (S, n), (S,) bool.
+
+    The task rows hold the axis parallel to the direction (``Nd^T a = 0``), which the reversed
+    axis satisfies too: a torch pointing away from the workpiece. Every IK solution is screened
+    with this; all True without an orientation.
+    """
+    Q = np.atleast_2d(np.asarray(Q, dtype=float))
+    if orientation is None:
+        return np.ones(len(Q), dtype=bool)
+    d = np.asarray(orientation.direction, float)
+    return np.array([orientation.tool_axis(robot.tool_rotation(q)) @ d > 0.0 for q in Q], dtype=bool)
 
 
 def newton_ik(robot: Robot, p: np.ndarray, q: np.ndarray, solved: Sequence[int], tol: float = 1e-10,
@@ -348,7 +366,8 @@ def solve_ik_batch(robot: Robot, p: np.ndarray, Q: np.ndarray, iters: int = 30, 
     Q : ndarray (S, n)
         Final postures (not checked against the joint limits).
     ok : ndarray (S,) bool
-        Task error below ``tol`` (m; rad for the axis).
+        Task error below ``tol`` (m; rad for the axis) and the held axis along, not against, its
+        direction (:func:`axis_along`).
     """
     Q = np.array(Q, dtype=float)
     S = Q.shape[0]
@@ -371,6 +390,7 @@ def solve_ik_batch(robot: Robot, p: np.ndarray, Q: np.ndarray, iters: int = 30, 
         JJt = J @ J.transpose(0, 2, 1) + damping * np.eye(rows)
         Q += (J.transpose(0, 2, 1) @ np.linalg.solve(JJt, err[:, :, None]))[:, :, 0]
     ok = np.linalg.norm(evaluate(Q)[0], axis=1) < tol
+    ok[ok] = axis_along(robot, Q[ok], orientation)
     return Q, ok
 
 

@@ -50,10 +50,8 @@ class Smoothness(CostTerm):
 def _point_measure(tr: Transcription):
     """``(sin^2 deviation, log condition)`` at the path points, casadi (1, P) each."""
     def build():
-        meas = symbolic_measure(tr.robot)
-        qv, tv = ca.SX.sym("q", tr.n), ca.SX.sym("t", tr.m)
-        pt = ca.Function("point_measure", [qv, tv], [meas.sin2_deviation(qv, tv), meas.log_condition(qv)])
-        return pt.map(tr.P)(tr.Qp, ca.DM(tr.point_tangents.T))
+        # One graph for both (they share the Gram matrix and its factor).
+        return symbolic_measure(tr.robot).point_measure.map(tr.P)(tr.Qp, ca.DM(tr.point_tangents.T))
 
     return tr.memo("point_measure", build)
 
