@@ -32,6 +32,11 @@ FIGURES = {
     "torque.png": "joint-1 nominal torque and one disturbed input (Fig. 8)",
     "loci.png": "tool loci of all disturbed trials and the desired path (Figs. 9/10)",
     "knot_measures.png": "deviation angle and condition number at the path points",
+    "errors_path_frame.png": "tool error vs time in the path frame: along, lateral, normal (3-D paths) or along "
+                             "and signed across (planar paths)",
+    "loci_3d.png": "3-D paths: the loci in space (deviations exaggerated) with the arm at the first, middle and "
+                   "last path point",
+    "cross_section.png": "3-D paths: the tool error in the plane normal to the path with its 1-sigma ellipse",
 }
 
 
@@ -56,7 +61,8 @@ def solve_report(problem: Problem, result: PlanResult, simulation: SimulationRes
                  prediction: Prediction | None = None) -> list[Path]:
     """Write ``result.json`` and (with ``figures``) the PNGs of :data:`FIGURES` into ``out_dir``.
 
-    Figures that need a trajectory or a simulation are skipped when the plan has none.
+    Figures that need a trajectory or a simulation are skipped when the plan has none;
+    ``loci_3d.png`` and ``cross_section.png`` are drawn for 3-D paths only.
 
     Returns
     -------
@@ -64,6 +70,7 @@ def solve_report(problem: Problem, result: PlanResult, simulation: SimulationRes
         The files written, ``result.json`` first.
     """
     from dynshape.output import plot  # matplotlib only when figures are drawn
+    from dynshape.output.plot.common import projection_note
 
     out = Path(out_dir)
     written = [write_json_atomic(out / "result.json", result_record(problem, result, simulation, meta, prediction))]
@@ -80,12 +87,27 @@ def solve_report(problem: Problem, result: PlanResult, simulation: SimulationRes
         save("tool_x.png", plot.tool_x(result, problem))
         save("torque.png", plot.joint_torque(result, simulation, joint=0))
     if simulation is not None:
+        note = projection_note(problem.robot)
+        # With the note a one-line title runs past the axes: break it there (planar titles unchanged).
+        head = f"{result.planner}: {simulation.trials} disturbed trials" + (f"{note},\n" if note else ", ")
         save("loci.png", plot.loci(problem, simulation, title=(
-            f"{result.planner}: {simulation.trials} disturbed trials, across-path RMS "
-            f"{simulation.across_rms_m * 1e3:.2f} mm, max {simulation.across_max_m * 1e3:.2f} mm")))
+            f"{head}across-path RMS {simulation.across_rms_m * 1e3:.2f} mm, "
+            f"max {simulation.across_max_m * 1e3:.2f} mm")))
+        save("errors_path_frame.png", plot.path_frame_errors(problem, simulation, label=result.planner))
+        if problem.path.m == 3:
+            save("loci_3d.png", plot.loci_3d(problem, simulation, q=_postures(result), label=result.planner))
+            save("cross_section.png", plot.cross_section(problem, simulation, label=result.planner))
     if result.knots:
         save("knot_measures.png", plot.knot_measures({result.planner: result}))
     return written
+
+
+def _postures(result: PlanResult | None) -> np.ndarray | None:
+    """The plan's postures at its first, middle and last knot, rad (<= 3, n), or None without knots."""
+    if result is None or not result.knots:
+        return None
+    K = len(result.knots)
+    return np.array([result.knots[i].q for i in sorted({0, K // 2, K - 1})])
 
 
 def summary_lines(problem: Problem, result: PlanResult, simulation: SimulationResult | None,
@@ -125,6 +147,8 @@ COMPARE_FIGURES = {
     "loci.png": "tool loci of every planner under the same disturbance draws, side by side",
     "knot_measures.png": "deviation angle and condition number at the path points, per planner",
     "torques.png": "joint torques of every planner against the limits",
+    "errors_path_frame.png": "tool error vs time in the path frame, one column per planner",
+    "loci_3d.png": "3-D paths: the loci in space of every planner (deviations exaggerated, factor per panel)",
 }
 
 
@@ -138,6 +162,7 @@ def compare_report(comparison, out_dir: str | os.PathLike, figures: bool = True)
     from matplotlib.figure import Figure
 
     from dynshape.output import plot
+    from dynshape.output.plot.common import projection_note
 
     out = Path(out_dir)
     data = {"dynshape_version": __version__, **comparison.to_dict()}
@@ -151,9 +176,26 @@ def compare_report(comparison, out_dir: str | os.PathLike, figures: bool = True)
         # One scale for every panel: the spreads compare at a glance.
         axes = fig.subplots(1, len(sims), squeeze=False, sharex=True, sharey=True)[0]
         for ax, (name, sim) in zip(axes, sims.items()):
+            note = projection_note(problem.robot)
             plot.loci(problem, sim, ax=ax, title=(
-                f"{name}: across RMS {sim.across_rms_m * 1e3:.2f} mm, max {sim.across_max_m * 1e3:.2f} mm"))
+                f"{name}: across RMS {sim.across_rms_m * 1e3:.2f} mm, max {sim.across_max_m * 1e3:.2f} mm"
+                + (f"\n{note.strip()}" if note else "")))
         written.append(save_figure(fig, out / "loci.png"))
+        rows = 3 if problem.path.m == 3 else 2
+        fig = Figure(figsize=(4.6 * len(sims), 2.3 * rows + 0.4), layout="constrained")
+        # Own y scale per panel: plans' spreads can differ a thousandfold (the titles give the RMS).
+        grid = fig.subplots(rows, len(sims), squeeze=False, sharex=True)
+        for j, (name, sim) in enumerate(sims.items()):
+            plot.path_frame_errors(problem, sim, axes=list(grid[:, j]), label=name)
+        written.append(save_figure(fig, out / "errors_path_frame.png"))
+        if problem.path.m == 3:
+            # Each panel its own exaggeration (in its title): one common factor would leave the
+            # smaller spreads invisible, and the 3-D view is for the shape of a spread.
+            fig = Figure(figsize=(5.6 * len(sims), 5.4), layout="constrained")
+            for j, (name, sim) in enumerate(sims.items()):
+                ax = fig.add_subplot(1, len(sims), j + 1, projection="3d")
+                plot.loci_3d(problem, sim, ax=ax, q=_postures(comparison.results.get(name)), label=name)
+            written.append(save_figure(fig, out / "loci_3d.png"))
     plans = {k: r for k, r in comparison.results.items() if r.knots}
     if plans:
         written.append(save_figure(plot.knot_measures(plans), out / "knot_measures.png"))
