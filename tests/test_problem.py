@@ -111,3 +111,40 @@ def test_every_shipped_problem_loads():
     for f in files:
         pr = dynshape.load_problem(f)
         assert pr.path.points.shape == (pr.path.n_points, pr.robot.m)
+
+
+def test_urdf_from_example_robot_data_is_resolved_or_refused_in_one_line(tmp_path, monkeypatch):
+    import importlib.metadata
+
+    from dynshape.model import urdf as urdf_mod
+
+    text = (f'[robot]\nurdf = "example-robot-data:ur_description/urdf/no_such_arm.urdf"\n'
+            '[path]\nkind = "line"\nstart = [0.4, -0.1, 0.1]\nend = [0.4, 0.1, 0.1]\n[timing]\nduration = 1.0\n'
+            '[disturbance]\nvariance = 1e-4\n')
+    (tmp_path / "p.toml").write_text(text)
+
+    def missing(name):
+        raise importlib.metadata.PackageNotFoundError(name)
+
+    with monkeypatch.context() as m:
+        m.setattr(urdf_mod.importlib.metadata, "distribution", missing)
+        with pytest.raises(ProblemError, match=r"^robot\.urdf: example-robot-data is not installed \(pip install "
+                                               r"'dynshape\[robots\]'\)$"):
+            dynshape.load_problem(tmp_path / "p.toml")
+    # A fake installation: the package's robots folder with one description.
+    site = tmp_path / "site"
+    robots = site / "cmeel.prefix" / "share" / "example-robot-data" / "robots"
+    (robots / "ur_description" / "urdf").mkdir(parents=True)
+    (robots / "ur_description" / "urdf" / "ur5_robot.urdf").write_text((ROBOTS / "ur5.urdf").read_text())
+
+    class Dist:
+        def locate_file(self, rel):
+            return site / rel
+
+    monkeypatch.setattr(urdf_mod.importlib.metadata, "distribution", lambda name: Dist())
+    with pytest.raises(ProblemError, match=r"has no ur_description/urdf/no_such_arm\.urdf \(it has: "
+                                           r"ur_description/urdf/ur5_robot\.urdf\)"):
+        dynshape.load_problem(tmp_path / "p.toml")
+    (tmp_path / "p.toml").write_text(text.replace("no_such_arm", "ur5_robot"))
+    problem = dynshape.load_problem(tmp_path / "p.toml")
+    assert problem.robot.n == 6

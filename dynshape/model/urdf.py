@@ -8,8 +8,11 @@ their neutral value.
 
 from __future__ import annotations
 
+import importlib.metadata
 import math
+import os
 import re
+import sysconfig
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -20,12 +23,65 @@ from dynshape.errors import ModelError
 from dynshape.model.symbolic import joint_kinds
 
 __all__ = ["load_urdf_model", "default_tip", "reduce_to_chain", "all_axes_parallel_to_z",
-           "CONTINUOUS_RANGE"]
+           "CONTINUOUS_RANGE", "resolve_urdf", "example_robot_data_dir", "EXAMPLE_ROBOT_DATA"]
+
+#: Prefix of a URDF named inside the ``example-robot-data`` package (the ``robots`` extra):
+#: ``"example-robot-data:ur_description/urdf/ur10_robot.urdf"``.
+EXAMPLE_ROBOT_DATA = "example-robot-data:"
+# Where the package keeps its robots, relative to site-packages (it ships no Python module).
+_ERD_ROBOTS = Path("cmeel.prefix") / "share" / "example-robot-data" / "robots"
 
 # Continuous joints become revolute joints with this range so that q stays one angle per joint.
 CONTINUOUS_RANGE = 2.0 * math.pi
 
 _TCP_PATTERNS = (r"tcp", r"^tool0$", r"tool", r"(^|_)ee(_link)?$|end_?effector", r"flange")
+
+
+def example_robot_data_dir() -> Path:
+    """The ``robots`` folder of the installed ``example-robot-data`` package.
+
+    Raises
+    ------
+    ModelError
+        The package is not installed (``pip install 'dynshape[robots]'``) or its folder is missing.
+    """
+    try:
+        dist = importlib.metadata.distribution("example-robot-data")
+    except importlib.metadata.PackageNotFoundError:
+        raise ModelError("example-robot-data is not installed (pip install 'dynshape[robots]')") from None
+    candidates = [Path(str(dist.locate_file(_ERD_ROBOTS)))]
+    candidates += [Path(sysconfig.get_paths()[k]) / _ERD_ROBOTS for k in ("purelib", "platlib")]
+    for path in candidates:
+        if path.is_dir():
+            return path
+    raise ModelError(f"example-robot-data is installed but its robots folder is missing (looked in {candidates[0]})")
+
+
+def resolve_urdf(spec: str | os.PathLike, base_dir: str | os.PathLike = ".") -> Path:
+    """The URDF file named by ``spec``: a path (``~`` expanded, relative to ``base_dir``) or
+    ``"example-robot-data:<path inside its robots folder>"``.
+
+    Raises
+    ------
+    ModelError
+        No such file (the message lists the package's URDFs of that description when it can).
+    """
+    text = str(spec)
+    if text.startswith(EXAMPLE_ROBOT_DATA):
+        root = example_robot_data_dir()
+        sub = text[len(EXAMPLE_ROBOT_DATA):].strip("/")
+        path = root / sub
+        if not path.is_file():
+            top = root / sub.split("/")[0]
+            known = sorted(str(p.relative_to(root)) for p in (top if top.is_dir() else root).rglob("*.urdf"))[:12]
+            raise ModelError(f"example-robot-data has no {sub}" + (f" (it has: {', '.join(known)})" if known else ""))
+        return path
+    path = Path(os.path.expanduser(text))
+    if not path.is_absolute():
+        path = Path(base_dir) / path
+    if not path.is_file():
+        raise ModelError(f"file not found: {path}")
+    return path
 
 
 def _urdf_text_without_continuous(path: Path) -> str:

@@ -4,7 +4,7 @@ Example (``problems/paper_3r.toml``)::
 
     name = "paper_3r"
     [robot]
-    urdf = "robots/paper_3r.urdf"   # relative to the problem file, or absolute
+    urdf = "robots/paper_3r.urdf"   # relative to the problem file, absolute, or "example-robot-data:<path>"
     frame = "tool"
     task = "xy"
     [path]
@@ -37,6 +37,7 @@ import numpy as np
 from dynshape.errors import DynshapeError, ProblemError
 from dynshape.model.control import Tracking
 from dynshape.model.robot import Robot
+from dynshape.model.urdf import resolve_urdf
 from dynshape.task.options import PLANNER_NAMES, check_options
 from dynshape.model.orientation import Orientation
 from dynshape.task.path import Path
@@ -127,11 +128,10 @@ def problem_from_dict(data: dict, base_dir: str | os.PathLike = ".", name: str =
     rob = data["robot"]
     if "urdf" not in rob:
         raise ProblemError("missing key 'robot.urdf'")
-    urdf = FsPath(os.path.expanduser(rob["urdf"]))
-    if not urdf.is_absolute():
-        urdf = base_dir / urdf
-    if not urdf.is_file():
-        raise ProblemError(f"robot.urdf: file not found: {urdf}")
+    try:
+        urdf = resolve_urdf(rob["urdf"], base_dir)
+    except DynshapeError as exc:
+        raise ProblemError(f"robot.urdf: {exc}") from None
     task = rob.get("task")
     if task is not None and task not in ("xy", "xyz"):
         raise ProblemError(f"robot.task must be 'xy' or 'xyz', got {task!r}")
