@@ -85,7 +85,9 @@ def arm7_line() -> Case:
 
     The randomized planner frees joints 3, 5, 6 and 7 here (the first n - m = 4 would leave only
     the wrist to place the tool: singular) and finds postures at every point, but i_max = 20 is
-    far too short to reach 0.001 deg (a brief search, 3-7 s).
+    far too short for the paper's search to reach 0.001 deg; on a spatial task a missed threshold
+    is followed by a descent along the self-motion (point 0), and by following point k-1's
+    posture along it (points k >= 1), which bring every point there (about 1 s).
     """
     problem = problem_from_dict({
         "robot": {"urdf": str(ROBOTS / "arm7.urdf")},
@@ -94,8 +96,7 @@ def arm7_line() -> Case:
         "planner": {"nlp": {"objective": "across"}, "randomized": {"i_max": 20}},
     }, name="arm7_line")
     return Case("arm7_line", problem, expect={
-        "randomized": Expect(code=Status.NOT_CONVERGED, status_contains=(
-            "path points 0, 1, 2, 3 did not reach 0.001 deg in i_max = 20 iterations")),
+        "randomized": Expect(max_deviation_deg=1e-3),
         "quintic": Expect(path_error_m=1e-9),
         "nlp": Expect(path_error_m=1e-4),
     })

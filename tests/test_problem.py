@@ -118,7 +118,7 @@ def test_urdf_from_example_robot_data_is_resolved_or_refused_in_one_line(tmp_pat
 
     from dynshape.model import urdf as urdf_mod
 
-    text = (f'[robot]\nurdf = "example-robot-data:ur_description/urdf/no_such_arm.urdf"\n'
+    text = ('[robot]\nurdf = "example-robot-data:ur_description/urdf/no_such_arm.urdf"\n'
             '[path]\nkind = "line"\nstart = [0.4, -0.1, 0.1]\nend = [0.4, 0.1, 0.1]\n[timing]\nduration = 1.0\n'
             '[disturbance]\nvariance = 1e-4\n')
     (tmp_path / "p.toml").write_text(text)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import tomllib
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -13,9 +15,12 @@ from dynshape.measure.numeric import PostureMeasure
 from dynshape.planners.randomized import plan_randomized
 from dynshape.task import problem_from_dict
 from dynshape.measure.numeric import sensitivity
-from dynshape.model.ik import newton_ik
-from dynshape.model.free_joints import PositionEquations, TaskEquations, choose_free_joints
-from dynshape.model.redundancy import branch_key, elbow_pair, ik_branches, nearest_turn, one_turn_range, wide_joints
+from dynshape.model.ik import _solve_square, axis_along, newton_ik
+from dynshape.model.free_joints import (AxisEquations, PositionEquations, TaskEquations, choose_free_joints,
+                                        reaching_postures, task_branches)
+from dynshape.model.redundancy import (branch_key, elbow_pair, ik_branches, nearest_on_task, nearest_turn,
+                                       one_turn_range, wide_joints)
+from dynshape.planners.randomized_search import SearchContext
 
 from conftest import ROBOTS, random_states
 
@@ -369,3 +374,137 @@ def test_phase_1_without_any_posture_names_free_joints(paper_problem):
     assert res.status.startswith(f"phase 1 cannot start: with free joints [{name}] no draw of them gave a "
                                  "posture reaching path point 0 on any of the 2 IK branches searched")
     assert "set planner.randomized.free_joints" in res.status
+
+
+# --- a held tool axis: m + 2 equations, least deviation when alignment is impossible ---------------
+
+
+def _problem_file(name: str, points: int, **sections) -> dynshape.Problem:
+    """``problems/<name>.toml`` with ``points`` path points and some sections' keys changed."""
+    path = ROBOTS.parent / f"{name}.toml"
+    data = tomllib.loads(path.read_text())
+    data["path"]["points"] = points
+    for section, values in sections.items():
+        data[section] = {**data.get(section, {}), **values}
+    return problem_from_dict(data, base_dir=path.parent, name=f"{name}_{points}")
+
+
+@pytest.fixture(scope="module")
+def ur5_seam4():
+    """The UR5 welding seam (torch axis held down, roll free) with 4 path points, planned and checked."""
+    problem = _problem_file("ur5_seam", 4)
+    return problem, dynshape.plan(problem, "randomized", seed=0)
+
+
+def test_held_axis_least_deviation_on_a_ur5_seam(ur5_seam4):
+    """One redundant DOF for a 2-angle direction: the least deviation, honestly labelled, axis held."""
+    problem, res = ur5_seam4
+    robot, orient = problem.robot, problem.orientation
+    assert res.code is dynshape.Status.SOLVED and res.check.passed, res.status
+    assert res.status.startswith("least deviation on the self-motion: max 49.9 deg over the 4 path points "
+                                 "(exact alignment needs 2 redundant degrees of freedom, this task has 1 with "
+                                 "the tool axis held); min condition number 1.29e+07; limits respected")
+    assert res.info["alignment_dof"] == {"needed": 2, "free": 1, "search": "least deviation"}
+    assert res.info["options"]["free_joints"] == ["shoulder_pan_joint"]
+    # The axis and the tool position are held on the post-check's whole 1 ms grid.
+    assert res.claims_path
+    assert res.check.figures["orientation_error_max_deg"] < 1e-6
+    assert res.check.figures["nominal_path_error_m"] < 1e-9
+    # The local minimum the chain follows from point 0 (the seam is symmetric: 49.9 deg is point
+    # 0's 13.1 deg minimum seen from the other end).
+    np.testing.assert_allclose([k.deviation_deg for k in res.knots], [13.093, 20.713, 33.143, 49.860], atol=2e-3)
+    eqs = AxisEquations(robot, problem.path.points, orient)
+    tangents = problem.path.tangent(problem.path.point_s())
+    for k, p, u_t in zip(res.knots, problem.path.points, tangents):
+        assert k.converged  # a local minimum was reached
+        np.testing.assert_allclose(robot.position(k.q), p, atol=1e-9)
+        assert orient.error_deg(robot.tool_rotation(k.q)) < 1e-7  # along, not reversed (180 deg)
+        # A local minimum along the self-motion: a step either way and back onto the task is worse.
+        v = np.linalg.svd(eqs(k.q, k.index)[1])[2][-1]
+        for h in (-1e-3, 1e-3):
+            q2, _ = nearest_on_task(lambda x: eqs.at(x, p), k.q + h * v)
+            assert np.rad2deg(sensitivity(robot, q2).deviation_angle(u_t)) > k.deviation_deg + 1e-5
+    assert res.solve_time_s < 20.0
+
+
+def test_held_axis_needs_a_free_joint():
+    """n = m + 2: the position and the held axis take every joint; the error says so."""
+    problem = _problem_file("ur5_seam", 4, robot={"frame": "wrist_2_link"})  # wrist 3 locked: 5 joints
+    assert problem.robot.n == 5
+    with pytest.raises(ProblemError, match=(
+            r"^planner randomized needs a redundant arm: robot 'ur5' has 5 joints and the task 5 equations "
+            r"\(3 position \+ 2 for the tool z axis held by \[orientation\]\), so no joint is left free "
+            r"\(planner.randomized.free_joints\)$")):
+        plan(problem, "randomized", seed=0)
+    with pytest.raises(ProblemError, match=r"must name 1 distinct joints \(n - m - 2 \(held tool axis\)"):
+        plan(_problem_file("ur5_seam", 4), "randomized", free_joints=[0, 1])
+
+
+def test_reversed_axis_postures_are_rejected():
+    """The axis rows hold a reversed torch too: IK solutions pointing away are screened out."""
+    problem = _problem_file("ur5_seam", 4)
+    robot, orient = problem.robot, problem.orientation
+    p, u_t = problem.path.points[0], problem.path.tangent(problem.path.point_s())[0]
+    eqs = AxisEquations(robot, problem.path.points, orient)
+    # Full IK from 16 draws: 11 reach point 0, 7 of them with the torch pointing up.
+    found = reaching_postures(robot, eqs, [0], 16, np.random.default_rng(0))[0]
+    up = [q for q in found if not eqs.along(q)]
+    down = [q for q in found if eqs.along(q)]
+    assert len(found) == 11 and len(up) == 7
+    for q in found:
+        assert np.abs(eqs(q, 0)[0]).max() < 1e-9  # the task's residual cannot tell them apart
+    for q, along in [(q, False) for q in up] + [(q, True) for q in down]:
+        assert axis_along(robot, q[None], orient)[0] == along
+        assert orient.error_deg(robot.tool_rotation(q)) == pytest.approx(0.0 if along else 180.0, abs=1e-6)
+    ctx = SearchContext(robot=robot, measure=PostureMeasure(robot), free=[0], solved=[1, 2, 3, 4, 5],
+                        epsilon=np.deg2rad(1e-3), eps_factor=1 / 25, i_max=10, equations=eqs)
+    for q, accepted in ((up[0], False), (down[0], True)):
+        key = ctx.key(q, eqs(q, 0)[1])
+        assert (ctx.evaluate(q[[0]], q, p, u_t, key) is not None) is accepted
+    assert ctx.axis_reversals == 1
+    # Phase 1's branches and seeds come from the same draws: none of the torches pointing up.
+    banks, reached = task_branches(robot, eqs, 0, 16, np.random.default_rng(0), ctx.key, ctx.lo, ctx.hi)
+    kept = [q for bank in banks.values() for q in bank]
+    assert reached == 11 and 0 < len(kept) <= 4 and all(eqs.along(q) for q in kept)
+
+
+def test_lean_measure_with_gravity_equals_sensitivity():
+    """One Cholesky and matrix products: sensitivity()'s figures to rounding (which grows with cond)."""
+    t = np.array([0.0, 0.6, -0.8])
+    for name in ("ur5_seam", "panda_seam"):
+        robot = dynshape.load_problem(ROBOTS.parent / f"{name}.toml").robot
+        measure = PostureMeasure(robot)
+        assert measure.gravity
+        for q, *_ in random_states(robot, 20, seed=3):
+            dev, cond = measure(q, t)
+            sens = sensitivity(robot, q)
+            assert dev == pytest.approx(sens.deviation_angle(t), abs=1e-12)
+            assert abs(cond / sens.condition_number - 1.0) <= 1e-14 * sens.condition_number + 1e-12
+
+
+def test_square_solve_is_numpy_solve_bit_for_bit():
+    """_solve_square calls LAPACK's gesv directly: the same bits as np.linalg.solve up to 5 x 5."""
+    rng = np.random.default_rng(8)
+    for k in (3, 4, 5):
+        for _ in range(200):
+            A, b = rng.normal(size=(k, k)), rng.normal(size=k)
+            np.testing.assert_array_equal(_solve_square(A, b), np.linalg.solve(A, b))
+    singular = np.array([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 1.0, 1.0]])
+    b = np.array([1.0, 2.0, 1.0])
+    np.testing.assert_allclose(_solve_square(singular, b), np.linalg.lstsq(singular, b, rcond=None)[0])
+
+
+def test_status_names_the_limit_holding_a_point_back(arm7):
+    """A threshold miss on a spatial task: the points whose posture sits at a (margined) limit are named."""
+    from dynshape.planners.randomized import _held_back
+    from dynshape.planners.result import Knot
+
+    ctx = SearchContext(robot=arm7, measure=PostureMeasure(arm7), free=[2, 4, 5, 6], solved=[0, 1, 3],
+                        epsilon=np.deg2rad(1e-3), eps_factor=1 / 25, i_max=1, limit_margin=np.deg2rad(1.0))
+    mid = arm7.mid_configuration()
+    at_lo, inside = mid.copy(), mid.copy()
+    at_lo[3] = ctx.lo[3] + 1e-6  # the descent stopped POLISH_STEP-close to the bound
+    knots = [Knot(index=k, t=0.0, point=np.zeros(3), q=q, deviation_deg=1.0, condition_number=1.0, converged=False)
+             for k, q in enumerate((at_lo, inside, at_lo))]
+    assert _held_back(ctx, knots) == f"; points 0, 2 held back by the limit of {arm7.joint_names[3]}"
+    assert _held_back(ctx, knots[1:2]) == ""

@@ -244,12 +244,13 @@ class PostureMeasure:
         K, info2 = lapack.dpotrs(c, -G, lower=0)  # K = -M^-1 G
         if info1 != 0 or info2 != 0:
             return None
-        N = np.empty((J.shape[0], n * n))  # the non-zero blocks of N, in order
-        JK = J
-        N[:, :n] = J @ Minv
+        m = J.shape[0]
+        W = np.empty((n, m, n))  # J K^j, j = 0..n-1
+        W[0] = J
         for j in range(1, n):
-            JK = JK @ K
-            N[:, j * n:(j + 1) * n] = JK @ Minv
+            W[j] = W[j - 1] @ K
+        # All blocks J K^j M^-1 in one product, laid side by side: N's non-zero columns, in order.
+        N = (W.reshape(n * m, n) @ Minv).reshape(n, m, n).transpose(1, 0, 2).reshape(m, n * n)
         U, s, _, info = lapack.dgesdd(N, compute_uv=1, full_matrices=0)
         if info != 0 or not np.all(np.isfinite(s)):
             return None

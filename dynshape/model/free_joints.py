@@ -12,15 +12,14 @@ random, the rest solved by Newton) and takes the best.
 Everything here works on a general *task Jacobian* (rows = task equations, :class:`TaskEquations`;
 the first m rows are always the tool position's): the tool position (:class:`PositionEquations`),
 or position + a held tool axis (:class:`AxisEquations`, m_eff = m + 2: a torch axis held with its
-roll free); :func:`square_newton` solves the remainder of any such task, and
-:func:`prescribed_motion` the solved joints of a motion whose free joints are given.
+roll free); :func:`square_newton` solves the remainder of any such task.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,12 +29,11 @@ from scipy.linalg.lapack import dgesv
 from dynshape.errors import DynshapeError
 from dynshape.model.limits import POSITION_TOL
 from dynshape.model.orientation import Orientation
-from dynshape.model.redundancy import elbow_is_exact, one_turn_range
+from dynshape.model.redundancy import elbow_is_exact, nearest_turn, one_turn_range, wide_joints
 from dynshape.model.robot import Robot
-from dynshape.model.task_space import task_acceleration_rhs
 
 __all__ = ["TaskEquations", "PositionEquations", "AxisEquations", "square_newton", "newton_on", "reaching_postures",
-           "prescribed_motion", "FreeJointChoice", "choose_free_joints"]
+           "task_branches", "FreeJointChoice", "choose_free_joints"]
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -69,9 +67,13 @@ class PositionEquations(TaskEquations):
         self.n_points = len(self.points)
 
     def __call__(self, q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        return self.at(q, self.points[k])
+
+    def at(self, q: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(residual (m,), J (m, n))`` at ``q`` for the target ``p`` (m,)."""
         robot = self.robot
         J = pin.computeFrameJacobian(robot.model, robot.data, q, robot.frame_id, _LWA)[robot.rows]
-        return self.points[k] - robot.data.oMf[robot.frame_id].translation[robot.rows], J
+        return p - robot.data.oMf[robot.frame_id].translation[robot.rows], J
 
 
 class AxisEquations(TaskEquations):
@@ -173,7 +175,7 @@ def square_newton(eqs: TaskEquations, k: int, q: np.ndarray, solved: list[int], 
     return newton_on(lambda x: eqs(x, k), q, solved, tol, max_iter)
 
 
-def newton_on(task, q: np.ndarray, solved: list[int], tol: float = 1e-10, max_iter: int = 30
+def newton_on(task, q: np.ndarray, solved: list[int] | slice, tol: float = 1e-10, max_iter: int = 30
               ) -> tuple[np.ndarray, np.ndarray] | None:
     """Square Newton on the ``solved`` joints for ``task(q) -> (residual, J)``; ``(q, J)`` or None.
 
@@ -184,7 +186,7 @@ def newton_on(task, q: np.ndarray, solved: list[int], tol: float = 1e-10, max_it
     otherwise cost all ``max_iter`` steps. ``J`` is the task Jacobian at the returned ``q``.
     """
     e, J = task(q)
-    err = float(np.linalg.norm(e))
+    err = math.sqrt(float(e @ e))
     stalls = 0
     for _ in range(max_iter):
         if err <= tol:
@@ -200,7 +202,7 @@ def newton_on(task, q: np.ndarray, solved: list[int], tol: float = 1e-10, max_it
             q_try = q.copy()
             q_try[solved] += dq
             e_try, J_try = task(q_try)
-            err_try = float(np.linalg.norm(e_try))
+            err_try = math.sqrt(float(e_try @ e_try))
             if err_try < err:
                 break
             dq *= 0.5
@@ -232,53 +234,27 @@ def reaching_postures(robot: Robot, equations: TaskEquations, indices: Sequence[
     return out
 
 
-def prescribed_motion(eqs: AxisEquations, free: list[int], solved: list[int], P: np.ndarray, V: np.ndarray,
-                      A: np.ndarray, Z: np.ndarray, ZD: np.ndarray, ZDD: np.ndarray, q0: np.ndarray,
-                      tol: float = 1e-12) -> tuple[np.ndarray, np.ndarray, np.ndarray] | int:
-    """The motion whose free joints follow ``Z`` while the solved joints hold the task on targets ``P``.
+def task_branches(robot: Robot, equations: TaskEquations, k: int, starts: int, rng: np.random.Generator,
+                  key: Callable[[np.ndarray, np.ndarray], tuple[int, ...]], lo: np.ndarray, hi: np.ndarray
+                  ) -> tuple[dict[tuple[int, ...], list[np.ndarray]], int]:
+    """Full-IK postures at path point ``k`` by IK branch, ``{key: [q (n,), ...]}``, and how many solves reached it.
 
-    At each sample ``i`` the solved joints come from Newton (:func:`newton_on`) seeded with sample
-    ``i - 1`` (``q0`` for the first), so they stay on one IK branch and never jump a turn; their
-    rates from ``J_s qd_s = [v_i; 0] - J_f zd_i`` and accelerations from
-    ``J_s qdd_s = b_i - J_f zdd_i`` (``b``: :func:`~dynshape.model.task_space.task_acceleration_rhs`,
-    the task acceleration less the drift of the task Jacobian, which keeps the axis' acceleration
-    zero). The held axis is then exact at every sample, and so is the tool on its targets.
-
-    Parameters
-    ----------
-    eqs : AxisEquations
-    free, solved : list of int
-    P, V, A : ndarray (T, m)
-        Target tool positions (m), velocities (m/s) and accelerations (m/s^2).
-    Z, ZD, ZDD : ndarray (T, r)
-        The free joints' positions (rad), velocities (rad/s) and accelerations (rad/s^2).
-    q0 : ndarray (n,)
-        Seed of the first sample's solve.
-
-    Returns
-    -------
-    (Q, QD, QDD) : ndarrays (T, n), or int
-        The joint motion; the index of the first sample no solve reached (the branch ends there).
+    :func:`reaching_postures` from ``starts`` draws (``rng``); a solution is kept with its wide
+    joints at the turn nearest the mid configuration (a fresh start), inside ``[lo, hi]``, a held
+    axis along its direction (``equations.along``, when it has one) and ``key(q, J)`` (a tuple
+    of signs) non-singular. The branches a search starts on, and its first Newton seeds.
     """
-    robot = eqs.robot
-    n, extra = robot.n, eqs.m - robot.m
-    Q, QD, QDD = np.empty((len(P), n)), np.empty((len(P), n)), np.empty((len(P), n))
-    q = np.array(q0, dtype=float)
-    for i in range(len(P)):
-        q = q.copy()
-        q[free] = Z[i]
-        sol = newton_on(lambda x, p=P[i]: eqs.at(x, p), q, solved, tol)
-        if sol is None:
-            return i
-        q, J = sol
-        Js, Jf = J[:, solved], J[:, free]
-        qd, qdd = np.empty(n), np.empty(n)
-        qd[free], qdd[free] = ZD[i], ZDD[i]
-        qd[solved] = np.linalg.solve(Js, np.concatenate([V[i], np.zeros(extra)]) - Jf @ ZD[i])
-        b = task_acceleration_rhs(robot, q, qd, A[i], eqs.orientation)
-        qdd[solved] = np.linalg.solve(Js, b - Jf @ ZDD[i])
-        Q[i], QD[i], QDD[i] = q, qd, qdd
-    return Q, QD, QDD
+    mid, wide = robot.mid_configuration(), wide_joints(robot)
+    found = reaching_postures(robot, equations, [k], starts, rng)[k]
+    banks: dict = {}
+    for q in found:
+        q = nearest_turn(q, mid, wide)
+        if ((q < lo) | (q > hi)).any() or (hasattr(equations, "along") and not equations.along(q)):
+            continue
+        b = key(q, equations(q, k)[1])
+        if 0 not in b:
+            banks.setdefault(b, []).append(q)
+    return banks, len(found)
 
 
 # --- free joints: the choice ---------------------------------------------------------------------

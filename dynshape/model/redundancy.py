@@ -27,23 +27,34 @@ more than one turn (UR arms: +-2 pi) reaches every angle twice. Angles of such j
 modulo 2 pi nearest a reference posture (the previous one on a path, the mid configuration for a
 fresh start), so that consecutive postures never differ by a turn and the spline through them
 stays inside the limits.
+
+**The self-motion** (:func:`nearest_on_task`, :func:`held_motion`): moves that keep a task
+(``task(q, p) -> (residual, J)``, e.g. the tool position and a held axis) met by minimum-norm
+Newton, with no joint singled out as free, so that a free joint's fold (where it turns back along
+the self-motion) is no boundary.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
+from scipy.interpolate import CubicSpline
+from scipy.linalg.lapack import dgesv
 
 from dynshape.errors import DynshapeError
 from dynshape.model.ik import newton_ik, solved_joints
 from dynshape.model.limits import POSITION_TOL, limit_violation
 from dynshape.model.robot import Robot
 
-__all__ = ["default_free_joints", "branch_sign", "branch_key", "elbow_pair", "elbow_sign", "elbow_is_exact",
-           "ik_branches",
-           "branch_solutions", "same_posture", "wrap_into_limits", "wide_joints", "nearest_turn", "one_turn_range"]
+# A task at one target: posture (n,) -> (residual (rows,), task Jacobian (rows, n)).
+Task = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+__all__ = ["default_free_joints", "branch_sign", "branch_key", "det_sign", "elbow_pair", "elbow_sign", "elbow_is_exact",
+           "ik_branches", "branch_solutions", "same_posture", "wrap_into_limits", "wide_joints", "nearest_turn",
+           "one_turn_range", "nearest_on_task", "self_motion_descent", "held_motion"]
 
 _TWO_PI = 2.0 * np.pi
 # A joint range counts as more than one turn only beyond this slack: URDFs spell pi with ten
@@ -130,7 +141,8 @@ def _sign(x: float, scale: float) -> int:
     return 0 if abs(x) <= 1e-12 * scale else (1 if x > 0 else -1)
 
 
-def _det_sign(A: np.ndarray) -> int:
+def det_sign(A: np.ndarray) -> int:
+    """Sign of ``det A`` (+1, -1, 0) for a small square ``A``; Cramer's rule for 2 x 2 (inner loops)."""
     if A.shape == (2, 2):
         d = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
     else:
@@ -164,7 +176,7 @@ def branch_key(robot: Robot, q: np.ndarray, solved: Sequence[int], J: np.ndarray
     solved = list(solved)
     if J is None:
         J = robot.jacobian(q)
-    key = (_det_sign(J[:, solved]),)
+    key = (det_sign(J[:, solved]),)
     if pair == "auto":
         pair = elbow_pair(robot, solved)
     if pair is None:
@@ -320,3 +332,118 @@ def ik_branches(robot: Robot, p: np.ndarray, q_free: np.ndarray, free: Sequence[
     keys = [branch_key(robot, q, solved) for q in found]
     order = sorted(range(len(found)), key=lambda i: (tuple(-k for k in keys[i]), tuple(found[i][solved])))
     return [found[i] for i in order]
+
+
+# --- the self-motion -----------------------------------------------------------------------------
+
+def nearest_on_task(task: Task, q: np.ndarray, tol: float = 1e-10, max_iter: int = 20
+                    ) -> tuple[np.ndarray, np.ndarray] | None:
+    """The posture meeting ``task(q) -> (residual, J)`` nearest ``q`` (n,): ``(q, J)``, or None.
+
+    Minimum-norm Newton steps ``J^T (J J^T)^-1 e`` (to first order the nearest point of the
+    task's solutions), until the residual norm is at most ``tol``; None when it is not within
+    ``max_iter`` steps (or ``J J^T`` is singular). Joint limits are not checked.
+    """
+    for _ in range(max_iter):
+        e, J = task(q)
+        if float(e @ e) <= tol * tol:
+            return q, J
+        _, _, y, info = dgesv(J @ J.T, e)
+        if info != 0:
+            return None
+        q = q + J.T @ y
+    return None
+
+
+def self_motion_descent(task: Task, step: Callable[[np.ndarray], Any], start: Any, h: float,
+                        min_step: float = 1e-7, max_step: float = 0.05, max_evals: int = 600,
+                        gain: float = 1e-11) -> tuple[Any, bool, int, list[np.ndarray]]:
+    """Compass descent along the self-motion from ``start`` to a local minimum of its ``value``.
+
+    Steps ``+-h v`` along an orthonormal basis ``v`` of the self-motion's tangent at the current
+    posture (the null space of ``task(q)[1]``, the task Jacobian), each mapped back onto the task
+    by ``step(q) -> candidate or None`` (candidates have ``.q`` and ``.dev``, the value to
+    lower). A step better by more than ``gain (1 + value)`` (the value's rounding would otherwise
+    be "descended" for the whole budget) is taken, ``h`` doubling (at most ``max_step``) only
+    while one direction keeps winning (doubling after every success zigzags about the minimum);
+    otherwise ``h`` is halved. Deterministic.
+
+    Returns
+    -------
+    best, at_min, evaluations, moves
+        The best candidate, whether no step of ``min_step`` improves it (a local minimum; False
+        when ``max_evals`` ran out first), the ``step`` calls and the postures moved to.
+    """
+    b, used, last, moves = start, 0, None, []
+    n = len(start.q)
+    while h >= min_step and used < max_evals:
+        J = task(b.q)[1]
+        basis = np.linalg.svd(J)[2][J.shape[0] - n:] if J.shape[0] < n else np.zeros((0, n))
+        best, move = b, None
+        for i, v in enumerate(basis):
+            for sgn in (-1.0, 1.0):
+                used += 1
+                cand = step(b.q + sgn * h * v)
+                if cand is not None and cand.dev < best.dev - gain * (1.0 + best.dev):
+                    best, move = cand, (i, sgn)
+        if best is b:
+            h, last = 0.5 * h, None
+        else:
+            if move == last:
+                h = min(2.0 * h, max_step)
+            b, last = best, move
+            moves.append(b.q)
+    return b, h < min_step, used, moves
+
+
+def held_motion(task: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]], t_knots: np.ndarray,
+                Q_knots: np.ndarray, positions: Callable[[np.ndarray], np.ndarray], dt: float, tol: float = 1e-12,
+                bounds: tuple = (-np.inf, np.inf)) -> tuple[np.ndarray, np.ndarray] | tuple[float, int]:
+    """Postures that meet a task along a motion, nearest the clamped cubic through ``Q_knots``.
+
+    On a grid of step at most ``dt`` (s) that contains every knot time ``t_knots`` (K,), sample
+    ``i`` targets ``positions(t_i)`` and, from the posture of sample ``i - 1`` moved as the
+    reference ``Q_ref`` (the clamped cubic spline through ``Q_knots`` (K, n), zero end rates)
+    moves, takes steps ``dq = d + J^T (J J^T)^-1 (e - J d)`` with ``d = Q_ref_i - q`` (the smallest
+    move towards the reference that meets the linearized task) until the residual is below
+    ``tol`` and the step below 1e-10 rad. Seeded from the previous sample, the postures follow
+    one branch continuously; where the reference meets the task (at the knots) it is returned.
+    ``bounds`` ``(lo, hi)`` (n,) rad clip the reference (a cubic through knots at a limit overshoots
+    it by up to degrees; the knots must be within them).
+
+    Parameters
+    ----------
+    task : callable
+        ``task(q, p) -> (residual, J)`` for the target position ``p``.
+    positions : callable
+        ``t (T,) -> target positions (T, m)``, m.
+
+    Returns
+    -------
+    (t, Q) : ndarrays (T,) s and (T, n) rad, or (t_fail, k)
+        The grid and postures; else the time at which no posture settled and the knot after it.
+    """
+    pieces = [np.linspace(a, b, max(1, int(np.ceil((b - a) / dt - 1e-9))) + 1)[:-1]
+              for a, b in zip(t_knots[:-1], t_knots[1:])]
+    t = np.concatenate(pieces + [t_knots[-1:]])
+    P = positions(t)
+    Q_ref = np.clip(CubicSpline(t_knots, Q_knots, axis=0, bc_type="clamped")(t), *bounds)
+    Q = np.empty_like(Q_ref)
+    q = Q_ref[0].copy()
+    for i in range(len(t)):
+        if i:
+            q = Q[i - 1] + (Q_ref[i] - Q_ref[i - 1])
+        for _ in range(30):
+            e, J = task(q, P[i])
+            d = Q_ref[i] - q
+            _, _, y, info = dgesv(J @ J.T, e - J @ d)
+            if info != 0:
+                return float(t[i]), int(np.searchsorted(t_knots, t[i]))
+            dq = d + J.T @ y
+            q = q + dq
+            if float(e @ e) <= tol * tol and float(np.abs(dq).max()) <= 1e-10:
+                break
+        else:
+            return float(t[i]), int(np.searchsorted(t_knots, t[i]))
+        Q[i] = q
+    return t, Q

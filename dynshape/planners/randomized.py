@@ -3,69 +3,70 @@
 Phase 1 (Sec. III-A), initial posture at path point 0, for each IK branch of the solved joints:
 
 1. global step: the free joint(s) drawn uniformly in ``global_range_deg`` (default: their
-   position limits); the solved joints by IK on the branch;
+   position limits, at most one turn); the solved joints by IK on the branch;
 2. local step: the free joints moved by ``{-eps, 0, +eps}`` with ``eps = eps_factor * q``
    (paper: ``eps_theta = q / 25`` deg), ``q`` the deviation angle of the posture the step is
-   taken around (the current candidate, or the fresh global sample); IK for the solved joints
-   seeded from that posture (same branch, continuous);
+   taken around; IK for the solved joints seeded from that posture (same branch, continuous);
 3. deviation angle ``q = angle(u_max, u_t)`` of each posture (``u_max`` of the output
    controllability matrix N, ``u_t`` the path tangent); if the smallest beats the best so far,
-   it becomes the candidate and the local search continues around it (step 2), otherwise the
-   search goes back to step 1;
+   it becomes the candidate and the local search continues around it, otherwise back to step 1;
 4. stop when ``q < epsilon_deg`` (paper: 0.001 deg);
-5. give up after ``i_max`` iterations (one iteration = one pass through steps 2-5; a global
-   draw whose IK fails also counts as one).
+5. give up after ``i_max`` iterations (a global draw whose IK fails also counts as one).
 
-Both branches are searched (``phase1_candidates`` independent searches each); among the
-converged candidates the one with the largest condition number is kept (paper: "choose the arm
-posture which has the largest condition number"). A branch is a key of signs
-(:func:`dynshape.model.redundancy.branch_key`): ``det J_s`` of the solved joints (the paper's
-elbow up / down of a 2R remainder; both are always searched), and for a 3-joint positioning
-remainder also the elbow factor, which separates its up to four shoulder x elbow solutions;
-there the branches searched are those that :func:`ik_branches` finds at a few draws of the free
-joints at point 0 (a branch excluded by the joint limits would cost ``i_max`` enumerations).
+Each branch gets ``phase1_candidates`` searches; among the converged postures the one with the
+largest condition number is kept (paper: "choose the arm posture which has the largest condition
+number"). A branch is a key of signs (:func:`dynshape.model.redundancy.branch_key`): ``det J_s``
+of the solved joints (the paper's elbow up / down of a 2R remainder), and for a 3-joint
+positioning remainder the elbow factor (up to four shoulder x elbow solutions); there the
+branches searched are those :func:`ik_branches` finds at a few draws of the free joints.
 
-Phase 2 (Sec. III-B), path points k = 1..K-1 in order: the same search, except that the global
-step draws ``theta_1,k = theta_1,k-1 + U(-dtheta_max, +dtheta_max)`` and IK is seeded from the
-posture at point k-1 (continuity of the joint angles: the same branch, never a 2 pi jump).
-``dtheta_max`` comes from the motor's performance: by default each free joint's velocity
-limit times the time between the two path points under the problem's time law (option
-``dtheta_max_deg`` to set one value for all points). ``candidates`` independent searches per
-point; the converged one with the largest condition number is kept.
+Phase 2 (Sec. III-B), points k = 1..K-1: the same search, the global step drawing
+``theta_1,k = theta_1,k-1 + U(-dtheta_max, +dtheta_max)`` and IK seeded from point k-1's posture
+(the same branch, never a 2 pi jump); ``dtheta_max``: each free joint's velocity limit times the
+time between the points (option ``dtheta_max_deg``). ``candidates`` searches per point, the
+converged one with the largest condition number kept. Option ``bound_joint_steps`` (default on,
+an addition to the paper): no joint may move further from point k-1's posture than its velocity
+limit times that time (with r > 1 the search could walk along the aligned set out of reach).
 
-Redundancy r = n - m > 1 (the planar 4R on an xy path, a 7-joint arm on an xyz path): r free
-joints are the search coordinates. The global step draws all r, the local step tries the 2r + 1
-coordinate moves ``{0, +-eps on each free joint}``, and IK solves the remaining m joints (a
-square Newton solve). Which joints are free: ``free_joints`` when given; otherwise
-:func:`dynshape.model.free_joints.choose_free_joints` keeps the paper's first r joints where the
-remaining joints' Jacobian is well conditioned over the path (the planar arms), and otherwise
-takes the subset whose solved Jacobian is best conditioned over random draws of the free joints
-(on a 6-7 joint arm with a 3-D task the first r joints would leave only the wrist to place the
-tool: singular everywhere). When the solved joints' Jacobian is singular at every sampled posture,
-or phase 1 finds no posture at all, the status says so and names ``free_joints``.
+Redundancy r > 1: the r free joints are the search coordinates (2r + 1 local moves), IK solves
+the rest (square Newton). Which are free: ``free_joints``, else
+:func:`dynshape.model.free_joints.choose_free_joints` (the paper's first r where the others'
+Jacobian is well conditioned, else the best-conditioned subset: on a 6-7 joint arm the first r
+would leave the wrist to place the tool). Joints beyond one turn (UR: +-2 pi) are drawn over one
+turn and solved modulo 2 pi nearest the posture they continue.
 
-Joints whose limits span more than one turn (UR arms: +-2 pi) are drawn over one turn about their
-midpoint in phase 1, and every solved angle of such a joint is taken modulo 2 pi nearest the
-posture it continues (the previous point's in phase 2): consecutive postures never differ by a
-turn, and the spline stays inside the limits.
+Phase 3 (Sec. III-C): a clamped cubic spline in joint space through the knots at the times
+``problem.point_times()`` of the time law, zero end velocity; RNEA torques, torque, velocity and
+position limits on the 1 ms grid. It leaves the path between the points (``path_error_max_m``).
 
-One addition to the paper's text, option ``bound_joint_steps`` (default on): a phase-2 posture
-is rejected when any joint would move further from the previous point's posture than its
-velocity limit times the time between the points. The paper asks for "continuity of each joint
-angle" and bounds ``theta_1`` by the motor's performance; with r > 1 the local search can
-otherwise walk along the aligned set to postures the motors cannot reach in time.
+**Held tool axis** (``problem.orientation``: a torch held down, its roll free): m + 2 equations,
+so m + 2 joints are solved (:class:`dynshape.model.free_joints.AxisEquations`, every solution
+screened against the reversed axis) and r = n - m - 2 are free, chosen and branch-keyed on the
+augmented Jacobian; the measure stays on the position's m rows (the sensitivity output is the
+tool position). A cone (``tolerance_deg > 0``) is held as an equality at its axis (it is then
+met, its freedom unused). Phase 3 keeps the axis between the points too: on a 5 ms grid the
+postures that hold the task (tool on the path under the time law, axis along) nearest the
+paper's spline (:func:`dynshape.model.redundancy.held_motion`), joined by a cubic spline
+(the paper's spline alone tilts the axis between the knots); ``claims_path`` is then true.
 
-Phase 3 (Sec. III-C): a clamped cubic spline in joint space through the knot postures at the
-times ``problem.point_times()`` at which the problem's time law (a rest-to-rest quintic in
-``s``) passes the path points, zero joint velocity at both ends, duration ``t_f``. Torques come
-from inverse dynamics (Pinocchio RNEA) on the 1 ms grid; torque, velocity and position limits
-are checked there. The spline passes the path points exactly but leaves the path between them;
-the largest departure is reported in ``info["path_error_max_m"]``.
+**Least deviation.** u_max's direction has m - 1 angles: exact alignment needs r >= m - 1. With
+fewer (UR5 with the torch axis held: r = 1 on a 3-D task) the deviation generically cannot vanish
+and the planner looks for the least deviation on the self-motion instead: phase-1 searches stop
+when the deviation stops improving (0.1 % within ``_STALL_WINDOW`` iterations) and are polished
+to a local minimum along the self-motion, as are the full-IK postures that gave the branches;
+phase 2 follows each such minimum along the path (:mod:`dynshape.planners.randomized_search`)
+and the chain whose largest deviation is least is kept. ``SOLVED`` when every point reached its
+local minimum and the limits hold, the status saying "least deviation on the self-motion" with
+the figures. With r >= m - 1 the paper's search runs unchanged; on spatial tasks a point that
+misses ``epsilon`` is then polished the same way and, k >= 1, point k-1's posture followed along
+the self-motion (the aligned postures cross folds of the free joints), the better kept; if a point
+still misses, phase 2 also runs from phase 1's other searches (an aligned curve can end at a joint
+limit), the chain missing fewest points kept. ``NOT_CONVERGED`` names the points missed, their
+best deviation and the joint limits holding them back (planar tasks: the paper's search, bit for bit).
 
-The sensitivity measure is evaluated with Pinocchio numerics and one small SVD per posture: for
-an arm with ``G = dg/dq = 0`` (horizontal plane) the SVD of ``J M^-1`` (m, n), which has the
-singular values and left singular vectors of N (the other blocks of N are zero); otherwise
-:func:`dynshape.measure.numeric` itself.
+The measure: :class:`dynshape.measure.numeric.PostureMeasure` (one SVD per posture); with gravity
+the knots' figures are recomputed by :func:`dynshape.measure.numeric.sensitivity` (the post-check's
+reference: its rounding grows with the condition number).
 """
 
 from __future__ import annotations
@@ -75,15 +76,17 @@ import time
 import numpy as np
 
 from dynshape.errors import ProblemError
-from dynshape.measure.numeric import PostureMeasure
+from dynshape.measure.numeric import PostureMeasure, sensitivity
+from dynshape.model.free_joints import AxisEquations, FreeJointChoice, choose_free_joints
 from dynshape.model.ik import solved_joints
 from dynshape.model.limits import motion_violations
+from dynshape.model.orientation import Orientation
 from dynshape.model.reach import check_reachable, unreachable_message
-from dynshape.model.free_joints import FreeJointChoice, choose_free_joints
-from dynshape.model.redundancy import (branch_key, branch_solutions, elbow_pair, ik_branches, one_turn_range,
-                                       wide_joints)
+from dynshape.model.redundancy import elbow_pair, held_motion, one_turn_range, wide_joints
 from dynshape.model.robot import Robot
-from dynshape.planners.randomized_search import Key, Posture, Search, SearchContext, phase2, pick, remember
+from dynshape.model.task_space import task_rows
+from dynshape.planners.randomized_phase1 import branches_to_search, least_starts, other_starts, phase1
+from dynshape.planners.randomized_search import Key, Search, SearchContext, chain_score, phase2, pick
 from dynshape.planners.result import Knot, PlanResult, Status
 from dynshape.task.options import check_options, default_options
 from dynshape.task.problem import Problem
@@ -98,24 +101,31 @@ __all__ = ["plan_randomized"]
 # every joint by its full bound per point (a 7-joint arm wandering along its aligned postures)
 # gives a spline 1.1-1.4 times too fast; 2/3 removes that factor. Plans that pass never retry.
 _STEP_FRACTIONS = (1.0, 2.0 / 3.0, 4.0 / 9.0)
-# Postures stay this far inside the position limits, rad: a 7-joint search runs against a limit
-# (the Panda's joint 6 at -1 deg, its joint 2 at +-101 deg) and the cubic through such knots
+# rad inside the position limits: the cubic through knots at a limit (Panda's joint 6 at -1 deg)
 # overshoots them by up to a degree. The planar tasks' postures never come near it.
 _LIMIT_MARGIN = float(np.deg2rad(1.0))
-# Draws of the free joints at point 0 at which ik_branches looks for the branches to search
-# (remainders with an elbow factor only).
-_BRANCH_SCAN_DRAWS = 16
+# Least deviation: a search stops after this many iterations without a 0.1 % improvement.
+_STALL_WINDOW = 200
+# s: grid of the held-axis motion (phase 3); the cubic between its samples keeps the axis to 1e-6 deg
+# (a few 1e-6 where the reference is clipped at a limit, a kink in the motion).
+_HELD_AXIS_DT = 0.005
 
 
 # --- options -------------------------------------------------------------------------------------
 
-def _resolve_options(robot: Robot, options: dict) -> dict:
+def _resolve_options(robot: Robot, options: dict, orientation: Orientation | None = None) -> dict:
     """The options with defaults filled in and the robot-dependent ones resolved (rad, indices)."""
     opts = {**default_options("randomized"), **check_options("randomized", options)}
     out = {k: opts[k] for k in ("epsilon_deg", "eps_factor", "i_max", "phase1_candidates", "candidates",
                                 "bound_joint_steps")}
     free = opts["free_joints"]
-    r = robot.n - robot.m
+    rows = task_rows(robot, orientation)
+    r = robot.n - rows
+    if r <= 0:
+        held = f" + 2 for the tool {orientation.axis} axis held by [orientation]" if orientation else ""
+        raise ProblemError(f"planner randomized needs a redundant arm: robot '{robot.name}' has {robot.n} joints and "
+                           f"the task {rows} equations ({robot.m} position{held}), so no joint is left free "
+                           f"(planner.randomized.free_joints)")
     if free is not None:
         if not isinstance(free, (list, tuple)):
             raise ProblemError(f"planner.randomized.free_joints must be a list of joint indices or names, got {free!r}")
@@ -131,9 +141,10 @@ def _resolve_options(robot: Robot, options: dict) -> dict:
             else:
                 raise ProblemError(f"planner.randomized.free_joints: {j!r} is not a joint index "
                                    f"0..{robot.n - 1} or name")
-        if len(set(idx)) != len(idx) or len(idx) != robot.n - robot.m:
-            raise ProblemError(f"planner.randomized.free_joints must name {robot.n - robot.m} distinct joints "
-                               f"(n - m for robot '{robot.name}'), got {free!r}")
+        if len(set(idx)) != len(idx) or len(idx) != r:
+            held = " - 2 (held tool axis)" if orientation else ""
+            raise ProblemError(f"planner.randomized.free_joints must name {r} distinct joints (n - m{held} "
+                               f"for robot '{robot.name}'), got {free!r}")
         free = sorted(idx)
     out["free_joints"] = free  # None: chosen by plan_randomized (it needs the path)
 
@@ -157,87 +168,10 @@ def _resolve_options(robot: Robot, options: dict) -> dict:
                                f"pairs, got {rng_opt!r}")
     out["global_range"] = ranges
     out["dtheta_max_deg"] = opts["dtheta_max_deg"]
-    if r == 0:
-        raise ProblemError(f"planner randomized needs a redundant arm: robot '{robot.name}' has n = m = {robot.n}")
     return out
 
 
-# --- the search ----------------------------------------------------------------------------------
-
-def _branches_to_search(ctx: SearchContext, p: np.ndarray, ranges: np.ndarray, seed: int
-                        ) -> tuple[list[Key], dict]:
-    """The branch keys phase 1 searches, in order (+1 first), and the scan behind them.
-
-    ``det J_s`` alone (a 2R remainder): both signs, as the paper does. With the elbow factor:
-    :func:`ik_branches` at ``_BRANCH_SCAN_DRAWS`` draws of the free joints (a generator of its
-    own, so the planner's stream is unchanged) counts the draws at which each key has a
-    solution; the keys found at no fewer than a quarter of the draws that reach the point are
-    searched (all four when no draw does). A rarer branch exists only over a small part of the
-    free joints' range: nearly every draw on it fails, each failure costs a branch enumeration
-    (27 Newton solves), and the search spends its ``i_max`` iterations that way (30 s on a
-    7-joint arm) for a start that phase 2 could hardly continue along the path.
-    """
-    if ctx.pair is None:
-        return [(1,), (-1,)], {}
-    keys = [(a, b) for a in (1, -1) for b in (1, -1)]
-    rng = np.random.default_rng([int(seed), 0xB4A])
-    counts = dict.fromkeys(keys, 0)
-    reached = 0
-    robot = ctx.robot
-    for _ in range(_BRANCH_SCAN_DRAWS):
-        qz = robot.mid_configuration()
-        qz[ctx.free] = rng.uniform(ranges[:, 0], ranges[:, 1])
-        ctx.branch_enumerations += 1
-        found = {branch_key(robot, q, ctx.solved, pair=ctx.pair) for q in ik_branches(robot, p, qz, ctx.free)}
-        reached += bool(found)
-        for k in found & set(keys):
-            counts[k] += 1
-    scan = {"draws": _BRANCH_SCAN_DRAWS, "reached": reached,
-            "found": {str(list(k)): c for k, c in counts.items()}}
-    if not reached:
-        return keys, scan
-    return [k for k in keys if counts[k] > 0 and 4 * counts[k] >= reached], scan
-
-
-def _phase1(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, ranges: np.ndarray, n_cand: int,
-            rng: np.random.Generator, keys: list[Key]) -> list[Search]:
-    robot = ctx.robot
-    mid = robot.mid_configuration()
-    searches = []
-    for key in keys:
-        rep: list[np.ndarray] = []  # last postures found on this branch: cheap seeds for Newton
-
-        def sample(key=key, rep=rep) -> Posture | None:
-            z = rng.uniform(ranges[:, 0], ranges[:, 1])
-            for seed_q in rep:
-                # A fresh start: wide joints at the turn nearest the mid configuration.
-                cand = ctx.evaluate(z, seed_q, p, u_t, key, ref=mid)
-                if cand is not None:
-                    remember(rep, cand.q, ctx.pair is not None)
-                    return cand
-            # Newton from the branch's last postures missed: enumerate the branches at z.
-            ctx.branch_enumerations += 1
-            qz = mid.copy()
-            qz[ctx.free] = z
-            if ctx.pair is None:
-                # The paper's two branches: one solution each, drawn at random if more.
-                sols = [q for q in ik_branches(robot, p, qz, ctx.free) if ctx.key(q, robot.jacobian(q)) == key]
-                if not sols:
-                    return None
-                q = sols[int(rng.integers(len(sols)))] if len(sols) > 1 else sols[0]
-            else:
-                # Up to four branches, and this one is wanted: stop at its first solution.
-                q = next((q for q in branch_solutions(robot, p, qz, ctx.solved)
-                          if ctx.key(q, robot.jacobian(q)) == key), None)
-                if q is None:
-                    return None
-            remember(rep, q, ctx.pair is not None)
-            return ctx.evaluate(z, q, p, u_t, key)
-
-        for _ in range(n_cand):
-            searches.append(ctx.search(p, u_t, key, sample))
-    return searches
-
+# --- messages ----------------------------------------------------------------------------------------
 
 def _branch_label(key: Key) -> int | list[int]:
     """A key as reported: the paper's elbow sign for a 2R remainder, the list of signs otherwise."""
@@ -256,6 +190,54 @@ def _cannot_start(robot: Robot, choice: FreeJointChoice, why: str) -> str:
             f"planner.randomized.free_joints (the joints the search sets; the others are solved by IK){hint}")
 
 
+# --- phase 3 and the figures at the knots ------------------------------------------------------
+
+def _knots(ctx: SearchContext, chosen: list[Search], t_pts, points, tangents, least: bool) -> list[Knot]:
+    """The knots of the chosen searches; with gravity their figures by :func:`sensitivity`.
+
+    The search's lean measure agrees with :func:`sensitivity` to rounding, but rounding in the
+    condition number grows with it (1e-7 relative at 1e8) and the post-check compares the two.
+    """
+    out = []
+    for k, s in enumerate(chosen):
+        dev, cond = s.best.dev, s.best.cond
+        if ctx.measure.gravity:
+            sens = sensitivity(ctx.robot, s.best.q)
+            dev, cond = sens.deviation_angle(tangents[k]), sens.condition_number
+        out.append(Knot(index=k, t=float(t_pts[k]), point=points[k].copy(), q=s.best.q.copy(),
+                        deviation_deg=float(np.rad2deg(dev)), condition_number=float(cond),
+                        converged=bool(s.converged or (least and s.local_min))))
+    return out
+
+
+def _held_back(ctx: SearchContext, knots: list[Knot], tol: float = 1e-4) -> str:
+    """Why the descent stopped short: the points whose posture is within ``tol`` (rad) of the search's
+    bounds (position limits less ``_LIMIT_MARGIN``; the descent's last steps are ``POLISH_STEP``)."""
+    held: dict[str, list[int]] = {}
+    for k in knots:
+        for j in np.flatnonzero((k.q - ctx.lo < tol) | (ctx.hi - k.q < tol)):
+            held.setdefault(ctx.robot.joint_names[j], []).append(k.index)
+    return "".join(f"; point{'s' if len(v) > 1 else ''} {', '.join(map(str, v))} held back by the "
+                   f"limit of {name}" for name, v in held.items())
+
+
+def _held_axis_motion(problem: Problem, ctx: SearchContext, t_pts: np.ndarray,
+                      knots: list[Knot]) -> tuple[Trajectory | None, str]:
+    """Phase 3 with a held axis: the task's postures nearest the paper's spline (module docstring)."""
+    Qk = np.array([k.q for k in knots])
+    lo, hi = ctx.robot.position_limits.T  # the reference clipped half a margin inside them
+    t, Q = held_motion(ctx.equations.at, t_pts, Qk, problem.time_law.position, _HELD_AXIS_DT,
+                       bounds=(lo + 0.5 * _LIMIT_MARGIN, hi - 0.5 * _LIMIT_MARGIN))
+    if np.ndim(t) == 0:
+        Q = max(int(Q), 1)  # the knot after the failure (a failure at t_0 is on the first segment)
+        return None, (f"between path points {Q - 1} and {Q} no posture near the spline holds the tool axis "
+                      f"at t = {t:.3f} s")
+    gap = np.abs(Q[np.searchsorted(t, t_pts)] - Qk).max(axis=1)
+    if gap.max() > 1e-6:
+        return None, f"the held-axis motion reaches path point {np.argmax(gap)} {gap.max():.3g} rad from its posture"
+    return Trajectory.cubic_spline(ctx.robot, t, Q), ""
+
+
 # --- entry point ---------------------------------------------------------------------------------
 
 def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
@@ -270,42 +252,40 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
         ``epsilon_deg`` (0.001), ``eps_factor`` (1/25), ``i_max`` (2000), ``phase1_candidates``
         (1 per branch), ``candidates`` (2 per phase-2 point), ``dtheta_max_deg`` (default:
         velocity limit x time between path points), ``global_range_deg`` (default: the free
-        joints' limits, at most one turn), ``free_joints`` (default: the first n - m joints where
-        the others' Jacobian is well conditioned, else :func:`choose_free_joints`'s choice),
-        ``bound_joint_steps`` (True: in phase 2 no joint may move further from the previous
-        point's posture than its velocity limit times the time between the points).
+        joints' limits, at most one turn), ``free_joints`` (default: :func:`choose_free_joints`),
+        ``bound_joint_steps`` (True: in phase 2 no joint moves further than its velocity limit
+        times the time between the points).
 
     Returns
     -------
     PlanResult
-        ``success`` when every path point converged (deviation < ``epsilon_deg``) and the spline
-        respects the torque, velocity and position limits; otherwise ``status`` names the path
-        points (0-based) or the joint and time. Unreachable path points give ``success=False``
-        without knots or trajectory. ``iterations``: ``phase1_trials`` (global draws of the
-        chosen phase-1 search until it converged), ``phase1_iterations`` (its i),
-        ``phase1_trials_total``, ``phase2_trials`` / ``phase2_iterations`` (per point k >= 1),
-        ``posture_evaluations`` (IK + measure, phases 1-2), ``ik_failures``, ``step_rejections``,
-        ``branch_enumerations``. ``info``: the options used, ``free_joint_choice`` (why these
-        free joints: ``reason`` "explicit" / "default" / "chosen", ``samples``,
-        ``sigma_min_median`` of the solved joints' Jacobian, ``draw_score``, ``singular``,
-        ``suggestion``), ``free_joints_s``, ``branch_scan`` (3-joint remainders: draws at which
-        each branch key was found), ``branch`` (the phase-1 key: +-1, or [det, elbow] signs),
-        ``phase1_searches``,
-        ``dtheta_max_deg`` per point,
-        ``phase1_s`` / ``phase2_s`` / ``phase3_s`` (wall time), ``max_abs_torque``,
-        ``max_abs_velocity``, ``torque_limits``, ``path_error_max_m`` (spline vs path).
+        ``success`` when every path point converged (deviation < ``epsilon_deg``; least
+        deviation: a local minimum) and the motion respects the limits; otherwise ``status``
+        names the path points (0-based) or the joint and time; unreachable points: no knots or
+        trajectory. ``iterations``: ``phase1_trials`` / ``phase1_iterations`` (the chosen
+        phase-1 search's draws and i), ``phase1_trials_total``, ``phase2_trials`` /
+        ``phase2_iterations`` (per point k >= 1), ``posture_evaluations``, ``ik_failures``,
+        ``step_rejections``, ``branch_enumerations`` (held axis or least deviation also
+        ``axis_reversals``, ``polish_evaluations``). ``info``: the options, ``free_joint_choice``
+        (:meth:`FreeJointChoice.summary`), ``free_joints_s``, ``branch_scan``, ``branch`` (the
+        phase-1 key), ``phase1_searches``, ``dtheta_max_deg`` per point, ``phase1_s`` /
+        ``phase2_s`` / ``phase3_s`` (wall time), ``max_abs_torque``, ``max_abs_velocity``,
+        ``torque_limits``, ``path_error_max_m``; held axis: ``orientation``; held axis or least
+        deviation: ``alignment_dof`` (degrees of freedom needed and free, the search run), least
+        deviation: ``least_starts`` (the local minima followed along the path).
 
     Raises
     ------
     ProblemError
-        Unknown option (``planner.randomized.<key>``) or an option of the wrong type.
+        Unknown option (``planner.randomized.<key>``), an option of the wrong type, or no joint
+        left free (n <= m, or n <= m + 2 with a held axis).
     """
     robot = problem.robot
-    opts = _resolve_options(robot, options)
+    orient = problem.orientation
+    opts = _resolve_options(robot, options, orient)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise ProblemError(f"seed must be an integer, got {seed!r}")
-    record = dict(planner="randomized", claims_path=False,
-                  starts=2 * opts["phase1_candidates"])
+    record = dict(planner="randomized", claims_path=False, starts=2 * opts["phase1_candidates"])
     t_start = time.perf_counter()
     points = problem.path.points
     s_pts = problem.path.point_s()
@@ -318,15 +298,17 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
     if opts["free_joints"] is not None:
         info["options"]["free_joints"] = [robot.joint_names[j] for j in opts["free_joints"]]
 
-    bad = check_reachable(robot, points, seed=int(seed))
+    if orient is not None:
+        info["orientation"] = {**orient.to_dict(),
+                               "held_as": "equality" + ("" if orient.equality else " at the cone's axis")}
+    bad = check_reachable(robot, points, seed=int(seed), orientation=orient)
     if bad:
         return PlanResult(**record, code=Status.UNREACHABLE, status=unreachable_message(robot, points, bad),
                           solve_time_s=time.perf_counter() - t_start, info=info,
                           iterations={"unreachable_points": bad})
-
-    # The free joints: given, or chosen so that the solved joints' Jacobian is well conditioned.
-    t0 = time.perf_counter()
-    choice = choose_free_joints(robot, points, seed=int(seed), free=opts["free_joints"])
+    t0 = time.perf_counter()  # the free joints: given, or chosen for a well-conditioned remainder
+    eqs = None if orient is None else AxisEquations(robot, points, orient)
+    choice = choose_free_joints(robot, points, seed=int(seed), equations=eqs, free=opts["free_joints"])
     free = choice.free
     info["free_joints_s"] = time.perf_counter() - t0
     info["options"]["free_joints"] = [robot.joint_names[j] for j in free]
@@ -344,14 +326,24 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
     ctx = SearchContext(robot=robot, measure=PostureMeasure(robot), free=free,
                         solved=solved, epsilon=np.deg2rad(opts["epsilon_deg"]),
                         eps_factor=opts["eps_factor"], i_max=opts["i_max"], pair=elbow_pair(robot, solved),
-                        wide=[j for j in wide_joints(robot) if j in solved], limit_margin=_LIMIT_MARGIN)
+                        wide=[j for j in wide_joints(robot) if j in solved], limit_margin=_LIMIT_MARGIN,
+                        equations=eqs)
+    # u_max's direction has m - 1 angles: with fewer free joints it generically cannot be aligned.
+    least = len(free) < robot.m - 1
+    ctx.stall_window = _STALL_WINDOW if least else None
+    ctx.fallback = not least and robot.m == 3  # the paper's planar tasks keep its search exactly
+    if least or eqs is not None:
+        info["alignment_dof"] = {"needed": robot.m - 1, "free": len(free),
+                                 "search": "least deviation" if least else "threshold"}
     rng = np.random.default_rng(int(seed))
 
     # Phase 1.
     t1 = time.perf_counter()
-    keys, info["branch_scan"] = _branches_to_search(ctx, points[0], ranges, int(seed))
-    searches1 = _phase1(ctx, points[0], tangents[0], ranges, opts["phase1_candidates"], rng, keys)
+    keys, info["branch_scan"], banks = branches_to_search(ctx, points[0], ranges, int(seed))
+    searches1 = phase1(ctx, points[0], tangents[0], ranges, opts["phase1_candidates"], rng, keys, banks)
     chosen1 = pick(searches1)
+    if chosen1 is not None and ctx.fallback and not chosen1.converged:
+        ctx.fall_back(chosen1, points[0], tangents[0])
     phase1_s = time.perf_counter() - t1
     info["phase1_searches"] = [
         {"branch": _branch_label(s.branch), "trials": s.trials, "iterations": s.iterations,
@@ -361,20 +353,19 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
                         "phase1_trials_total": sum(s.trials for s in searches1),
                         "phase2_trials": [], "phase2_iterations": []}
     if chosen1 is None:
-        iterations["posture_evaluations"] = ctx.evaluations
-        iterations["ik_failures"] = ctx.ik_failures
-        iterations["branch_enumerations"] = ctx.branch_enumerations
+        iterations.update(posture_evaluations=ctx.evaluations, ik_failures=ctx.ik_failures,
+                          branch_enumerations=ctx.branch_enumerations)
         info["phase1_s"] = phase1_s
         where = "on the IK branch searched" if len(keys) == 1 else f"on any of the {len(keys)} IK branches searched"
         return PlanResult(**record, code=Status.NOT_CONVERGED, status=_cannot_start(robot, choice, (
             f"no draw of them gave a posture reaching path point 0 {where} "
             f"({iterations['phase1_trials_total']} draws, i_max = {opts['i_max']} per branch)")),
             solve_time_s=time.perf_counter() - t_start, iterations=iterations, info=info)
-    # The transition of the candidate posture over the search (paper Fig. 6a).
-    record["search_history"] = np.array(chosen1.history)
-    iterations["phase1_trials"] = chosen1.trials
-    iterations["phase1_iterations"] = chosen1.iterations
-    chosen = [chosen1]
+    # Least deviation: every branch's start is followed along the path, the best chain kept.
+    starts = least_starts(ctx, points[0], tangents[0], searches1, banks) if least else [chosen1]
+    if ctx.fallback and len(searches1) > 1:
+        starts += other_starts(ctx, points[0], tangents[0], searches1, chosen1)
+    info.update({"least_starts": len(starts)} if least else {})
 
     # Phases 2 and 3; again with tighter step bounds while only the spline's speed is wrong.
     ctx.det_only = bool(opts["bound_joint_steps"])
@@ -383,55 +374,71 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
     phase2_s = 0.0
     for attempt, fraction in enumerate(fractions):
         t2 = time.perf_counter()
-        chosen, failure, trials2, iters2, dmax_used = phase2(ctx, problem, chosen1, opts, fraction, rng)
+        chains = []
+        for s1 in starts:
+            chains.append(phase2(ctx, problem, s1, opts, fraction, rng))
+            if not least and not chains[-1][1] and all(s.converged for s in chains[-1][0]):
+                break  # threshold search: the first chain converged at every point is the paper's
+        chosen, failure, trials2, iters2, dmax_used = min(
+            chains, key=lambda c: (bool(c[1]), chain_score(c[0], least)))
         phase2_s += time.perf_counter() - t2
         iterations["phase2_trials"], iterations["phase2_iterations"] = trials2, iters2
-        knots = [Knot(index=k, t=float(t_pts[k]), point=points[k].copy(), q=s.best.q.copy(),
-                      deviation_deg=float(np.rad2deg(s.best.dev)), condition_number=float(s.best.cond),
-                      converged=bool(s.converged)) for k, s in enumerate(chosen)]
+        knots = _knots(ctx, chosen, t_pts, points, tangents, least)
         if failure:
             attempts.append({"step_fraction": fraction, "outcome": failure})
             break
         # Phase 3.
         t3 = time.perf_counter()
-        traj = Trajectory.cubic_spline(robot, t_pts, np.array([k.q for k in knots]))
-        violations = motion_violations(robot, traj.t, traj.q, traj.qd, traj.tau)
+        traj, axis_failure = (None, "") if eqs is None else _held_axis_motion(problem, ctx, t_pts, knots)
+        record["claims_path"] = traj is not None  # the held-axis motion keeps the tool on the path
+        if traj is None:
+            traj = Trajectory.cubic_spline(robot, t_pts, np.array([k.q for k in knots]))
+        violations = ([f"the tool axis is held at the path points only: {axis_failure}"] if axis_failure else [])
+        violations += motion_violations(robot, traj.t, traj.q, traj.qd, traj.tau)
         info["phase3_s"] = info.get("phase3_s", 0.0) + time.perf_counter() - t3
         attempts.append({"step_fraction": fraction, "outcome": "; ".join(violations) or "limits respected"})
         speed_only = bool(violations) and all(v.startswith("velocity limit") for v in violations)
         if not (speed_only and all(k.converged for k in knots)) or attempt + 1 == len(fractions):
             break
-    iterations["posture_evaluations"] = ctx.evaluations
-    iterations["ik_failures"] = ctx.ik_failures
-    iterations["step_rejections"] = ctx.step_rejections
-    iterations["branch_enumerations"] = ctx.branch_enumerations
-    info["dtheta_max_deg"] = dmax_used
-    info["branch"] = _branch_label(chosen1.branch)
-    info["phase1_s"] = phase1_s
-    info["phase2_s"] = phase2_s
+    chosen1 = chosen[0]
+    # The transition of the candidate posture over the search (paper Fig. 6a).
+    record["search_history"] = np.array(chosen1.history)
+    iterations.update(phase1_trials=chosen1.trials, phase1_iterations=chosen1.iterations)
+    iterations.update(posture_evaluations=ctx.evaluations, ik_failures=ctx.ik_failures,
+                      step_rejections=ctx.step_rejections, branch_enumerations=ctx.branch_enumerations)
+    if eqs is not None or least:
+        iterations.update(axis_reversals=ctx.axis_reversals, polish_evaluations=ctx.polish_evaluations)
+    info.update(dtheta_max_deg=dmax_used, branch=_branch_label(chosen1.branch), phase1_s=phase1_s, phase2_s=phase2_s)
     if len(attempts) > 1:
         info["phase2_attempts"] = attempts
     if failure:
         return PlanResult(**record, code=Status.NOT_CONVERGED, status=failure, knots=knots,
                           solve_time_s=time.perf_counter() - t_start, iterations=iterations, info=info)
 
-    info["max_abs_torque"] = np.abs(traj.tau).max(axis=0).tolist()
-    info["max_abs_velocity"] = np.abs(traj.qd).max(axis=0).tolist()
-    info["torque_limits"] = robot.torque_limits.tolist()
     _, dist = problem.path.project(traj.tool_positions())
-    info["path_error_max_m"] = float(dist.max())
+    info.update(max_abs_torque=np.abs(traj.tau).max(axis=0).tolist(), torque_limits=robot.torque_limits.tolist(),
+                max_abs_velocity=np.abs(traj.qd).max(axis=0).tolist(), path_error_max_m=float(dist.max()))
     solve_time = time.perf_counter() - t_start
-
     unconverged = [k for k in knots if not k.converged]
     parts = []
     if unconverged:
         idx = ", ".join(str(k.index) for k in unconverged)
         best = ", ".join(f"{k.deviation_deg:.3g}" for k in unconverged)
         word = "points" if len(unconverged) > 1 else "point"
-        parts.append(f"path {word} {idx} did not reach {opts['epsilon_deg']:g} deg in i_max = "
-                     f"{opts['i_max']} iterations (best {best} deg)")
+        parts.append(f"path {word} {idx} did not reach a local minimum of the deviation (best {best} deg)" if least
+                     else f"path {word} {idx} did not reach {opts['epsilon_deg']:g} deg in i_max = "
+                     f"{opts['i_max']} iterations (best {best} deg" + (
+                         " after a descent along the self-motion" + _held_back(ctx, unconverged) + ")"
+                         if ctx.fallback else ")"))
     parts.extend(violations)
-    if not parts:
+    if least:
+        parts.insert(0, f"least deviation on the self-motion: max {max(k.deviation_deg for k in knots):.3g} deg "
+                        f"over the {K} path points (exact alignment needs {robot.m - 1} redundant degrees of "
+                        f"freedom, this task has {len(free)}{' with the tool axis held' if eqs else ''}); "
+                        f"min condition number {min(k.condition_number for k in knots):.3g}")
+        code = (Status.NOT_CONVERGED if unconverged else Status.LIMIT_VIOLATED) if len(parts) > 1 else Status.SOLVED
+        status = "; ".join(parts if len(parts) > 1 else parts + ["limits respected"])
+    elif not parts:
         code = Status.SOLVED
         status = (f"converged at all {K} path points (max deviation {max(k.deviation_deg for k in knots):.2g} deg, "
                   f"min condition number {min(k.condition_number for k in knots):.3g}); limits respected")

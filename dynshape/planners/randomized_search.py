@@ -1,16 +1,30 @@
-"""The paper's search at one path point (Sec. III-A steps 1-5), for the randomized planner.
+"""The paper's search at one path point (Sec. III-A steps 1-5), and phase 2, for the randomized planner.
 
-A :class:`SearchContext` holds what every search of a plan shares (robot, measure, free and
-solved joints, tolerances, counters); :meth:`SearchContext.search` runs steps 1-5 at one point
-from a sampler of global draws (step 1), and :func:`pick` chooses among independent searches the
-converged one with the largest condition number (paper: "choose the arm posture which has the
-largest condition number"). :func:`phase2` runs the searches along the path points (Sec. III-B).
+A :class:`SearchContext` holds what the searches of a plan share; :meth:`SearchContext.search`
+runs steps 1-5 at one point from a sampler of global draws (step 1), :func:`pick` keeps the
+converged search with the largest condition number (the paper's choice), :func:`phase2` runs
+them along the path (Sec. III-B; phase 1 at path point 0: :mod:`dynshape.planners.randomized_phase1`).
 
-A search stays on one IK branch, labelled by :func:`dynshape.model.redundancy.branch_key` (a
-tuple of signs: ``det J_s`` alone for a 2R remainder, the paper's two branches; ``det J_s`` and
-the elbow factor for a 3-joint positioning remainder, up to four): a posture whose key differs
-from the search's is rejected as a jump to another branch. Wide joints (limits beyond one turn)
-are taken modulo 2 pi nearest a reference posture, so that no joint ever jumps by a turn.
+A search stays on one IK branch, labelled by :func:`dynshape.model.redundancy.branch_key` (signs
+of ``det J_s`` and, for a 3-joint positioning remainder, of the elbow factor): a posture whose key
+differs is rejected as a jump to another branch. Wide joints (limits beyond one turn) are taken
+modulo 2 pi nearest a reference posture, so that no joint ever jumps by a turn.
+
+**Held tool axis** (``equations``, :class:`~dynshape.model.free_joints.AxisEquations`): IK solves
+m + 2 equations on m + 2 joints, solutions with the axis reversed (the axis rows admit it) are
+rejected, the measure stays on the position's m rows; phase 1 takes branches and Newton seeds from
+full-IK postures at point 0, not a seed grid over the solved joints (3^5 Newton solves per draw).
+
+**Least deviation** (``stall_window`` set: fewer free joints than u_max's direction has angles): a
+phase-1 search stops when its best deviation has not improved by ``STALL_RTOL`` within
+``stall_window`` iterations; :meth:`SearchContext.polish` then descends to a local minimum along
+the self-motion (no joint is free there, so a free joint's fold, where the minimum often lies, is
+no boundary), and phase 2 follows it (the polish from point k-1's posture, no global draws: the
+greedy least deviation of each point jumps between basins, on the UR5 seam 58 deg of the base and
+94 deg of a wrist between the last two points, too fast and away from the held-axis postures).
+Without it every search is the paper's, bit for bit; ``fallback`` polishes a spatial task's
+threshold search that missed ``epsilon`` and, in phase 2, also follows point k-1's posture along
+the self-motion (:meth:`SearchContext.follow`), keeping the better.
 """
 
 from __future__ import annotations
@@ -21,31 +35,32 @@ from contextvars import ContextVar
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg.lapack import dgesv
 
 from dynshape.measure.numeric import PostureMeasure
+from dynshape.model.free_joints import AxisEquations, PositionEquations, newton_on
 from dynshape.model.ik import newton_ik
 from dynshape.model.limits import POSITION_TOL
-from dynshape.model.redundancy import elbow_sign, nearest_turn
+from dynshape.model.redundancy import det_sign, elbow_sign, nearest_on_task, nearest_turn, self_motion_descent
 from dynshape.model.robot import Robot
 from dynshape.task.problem import Problem
 
-__all__ = ["Posture", "Search", "SearchContext", "pick", "det_sign", "Key", "phase2", "remember"]
+__all__ = ["Posture", "Search", "SearchContext", "pick", "chain_score", "det_sign", "Key", "phase2",
+           "STALL_RTOL", "POLISH_STEP"]
 
 Key = tuple[int, ...]  # an IK branch: signs of det J_s (and of the elbow factor)
 
 #: Wall-time deadline (``time.monotonic()``, s) of the searches of plans started under it, or None:
-#: a caller that cannot wait (the NLP's baseline, dynshape.evaluate.baseline) sets it; a search
-#: past it stops as if at i_max. Without a deadline nothing changes.
+#: a caller that cannot wait (the NLP's baseline) sets it; a search past it stops as at i_max.
 SEARCH_DEADLINE: ContextVar[float | None] = ContextVar("dynshape_search_deadline", default=None)
 
-
-def det_sign(A: np.ndarray) -> int:
-    """Sign of ``det A`` (+1, -1, 0) for a small square ``A``; Cramer's rule for 2 x 2 (inner loop)."""
-    if A.shape == (2, 2):
-        d = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
-    else:
-        d = np.linalg.det(A)
-    return 1 if d > 0 else (-1 if d < 0 else 0)
+#: Least deviation: an improvement counts only when larger than this fraction of the best.
+STALL_RTOL = 1e-3
+#: rad: the polish stops when no step of this size improves the deviation (a local minimum).
+POLISH_STEP = 1e-7
+# The polish: least improvement, rad (the deviation rounds at ~1e-13 rad), evaluations (about 20
+# halvings x 2r are needed), largest step along the self-motion, rad.
+_POLISH_GAIN, _POLISH_MAX, _POLISH_MAX_STEP = 1e-11, 600, 0.05
 
 
 @dataclass
@@ -53,6 +68,7 @@ class Posture:
     q: np.ndarray
     dev: float  # rad
     cond: float
+    J: np.ndarray | None = None  # held axis: the task Jacobian at q (the local steps' predictor)
 
 
 @dataclass
@@ -63,6 +79,9 @@ class Search:
     iterations: int = 0   # passes through steps 2-5 (the paper's i)
     branch: Key = (0,)
     history: list = field(default_factory=list)  # every candidate update, postures (n,)
+    local_min: bool = False  # polished to a local minimum of the deviation (no smaller step improves)
+    last_gain: int = 0       # least deviation: iteration of the last improvement beyond STALL_RTOL
+    gain_dev: float = float("inf")  # the best deviation then, rad
 
 
 @dataclass
@@ -81,44 +100,53 @@ class SearchContext:
     branch_enumerations: int = 0
     pair: tuple[int, int] | None = None  # joints of the elbow factor of the branch key (None: det only)
     wide: list[int] = field(default_factory=list)  # solved joints whose limits span more than a turn
-    # Compare only det J_s's sign (not the elbow factor) with the search's branch: phase 2 with
-    # step bounds. The elbow factor labels the branches exactly on anthropomorphic remainders
-    # only; on others it can flip along a continuous motion (the arm7 with joints 1, 3 and 4
-    # solved: 2 flips in 4000 small steps), which would stop phase 2 for nothing, while a jump
-    # to the other solution of the same det sign moves the shoulder by far more than a step bound.
+    # Phase 2 with step bounds compares det J_s's sign only: the elbow factor can flip along a
+    # continuous motion on non-anthropomorphic remainders (arm7, joints 1, 3, 4 solved: 2 flips
+    # in 4000 small steps), while a jump to the other solution moves far beyond a step bound.
     det_only: bool = False
-    # rad: postures stay this far inside the position limits, so that the cubic spline through
-    # them (phase 3), which overshoots a knot by up to about a degree where the search ran
-    # against a limit, stays inside them.
-    limit_margin: float = 0.0
-    log: list = field(default_factory=list)
+    limit_margin: float = 0.0  # rad inside the limits: the spline overshoots a knot at a limit
     deadline: float | None = field(default_factory=SEARCH_DEADLINE.get)  # time.monotonic(), s
+    equations: AxisEquations | None = None  # a held tool axis (None: the tool position only)
+    stall_window: int | None = None  # iterations; None: the paper's threshold search
+    fallback: bool = False  # threshold search, spatial task: polish a point that missed epsilon
+    axis_reversals: int = 0  # IK solutions rejected with the held axis reversed
+    polish_evaluations: int = 0
 
     def __post_init__(self):
         self.lo, self.hi = self.robot.position_limits.T.copy()
-        # Postures keep limit_margin inside the limits (minus the rounding slack of model.limits).
-        self.lo += self.limit_margin - POSITION_TOL
+        self.lo += self.limit_margin - POSITION_TOL  # less the rounding slack of model.limits
         self.hi -= self.limit_margin - POSITION_TOL
+        s = self.solved  # as a slice when contiguous: the held-axis Newton's inner loop
+        self._solved = slice(s[0], s[-1] + 1) if s and s == list(range(s[0], s[-1] + 1)) else s
+        self._eqs = self.equations or PositionEquations(self.robot, np.zeros((1, self.robot.m)))
 
     def key(self, q: np.ndarray, J: np.ndarray) -> Key:
         """The branch of ``q``: ``J`` its task Jacobian (rows = task equations, square on the solved joints)."""
         if self.pair is None:
             return (det_sign(J[:, self.solved]),)  # the paper's 2R elbow: no second Pinocchio call
-        # The elbow factor needs the 3-D position Jacobian: J itself for a position task.
-        return (det_sign(J[:, self.solved]), elbow_sign(self.robot, q, self.pair, J if J.shape[0] == 3 else None))
+        return (det_sign(J[:, self.solved]), elbow_sign(self.robot, q, self.pair, J[:3]))  # position rows
 
     def evaluate(self, z: np.ndarray, seed_q: np.ndarray, p: np.ndarray, u_t: np.ndarray,
-                 key: Key, ref: np.ndarray | None = None) -> Posture | None:
+                 key: Key, ref: np.ndarray | None = None, J_seed: np.ndarray | None = None) -> Posture | None:
         """IK for the solved joints with the free joints at ``z``, seeded from ``seed_q``.
 
-        Wide solved joints are then taken at the turn nearest ``ref`` (default ``seed_q``).
-        None when IK fails, leaves the joint limits, lands on another branch than ``key`` or
-        (phase 2) moves a joint further from the previous point's posture than ``step_bound``.
+        Wide solved joints are taken at the turn nearest ``ref`` (default ``seed_q``). None when
+        IK fails, leaves the limits, lands on another branch than ``key``, reverses a held axis or
+        moves a joint beyond ``step_bound``. ``J_seed``, the task Jacobian at ``seed_q`` (on the task
+        at ``p``): with a held axis Newton starts from ``-J_s^-1 J_f dz`` (one evaluation fewer).
         """
         self.evaluations += 1
         q0 = seed_q.copy()
         q0[self.free] = z
-        q, err, _, J, _ = newton_ik(self.robot, p, q0, self.solved)
+        if self.equations is None:
+            q, err, _, J, _ = newton_ik(self.robot, p, q0, self.solved)
+        else:
+            if J_seed is not None:
+                _, _, dq, info = dgesv(J_seed[:, self._solved], J_seed[:, self.free] @ (z - seed_q[self.free]))
+                if info == 0:
+                    q0[self._solved] -= dq
+            sol = newton_on(lambda x: self.equations.at(x, p), q0, self._solved)
+            (q, J), err = (sol, 0.0) if sol is not None else ((q0, None), np.inf)
         if self.wide:
             q = nearest_turn(q, seed_q if ref is None else ref, self.wide)
         if err > 1e-10 or ((q < self.lo) | (q > self.hi)).any():
@@ -130,23 +158,37 @@ class SearchContext:
         if (det_sign(J[:, self.solved]) != key[0]) if self.det_only else (self.key(q, J) != key):
             self.ik_failures += 1  # Newton jumped to another branch: not continuous with the seed
             return None
-        dev, cond = self.measure(q, u_t, J)
-        return Posture(q, dev, cond)
+        if self.equations is not None and not self.equations.along(q):
+            self.axis_reversals += 1  # the torch pointing away from the workpiece
+            return None
+        dev, cond = self.measure(q, u_t, J[:self.robot.m])  # the sensitivity output: the tool position
+        return Posture(q, dev, cond, None if self.equations is None else J)
+
+    def _stalled(self, out: Search) -> bool:
+        """Least deviation: no improvement by STALL_RTOL within the last stall_window iterations."""
+        if out.best is not None and out.best.dev < out.gain_dev * (1.0 - STALL_RTOL):
+            out.gain_dev, out.last_gain = out.best.dev, out.iterations
+        return out.iterations - out.last_gain >= self.stall_window
 
     def search(self, p: np.ndarray, u_t: np.ndarray, key: Key,
                sample: Callable[[], Posture | None]) -> Search:
         """Steps 1-5 of the paper's search at one path point, on the branch ``key``."""
         out = Search(branch=key)
         r = len(self.free)
+        stall = self.stall_window is not None
         while out.iterations < self.i_max:
             if self.deadline is not None and time.monotonic() > self.deadline:
                 break  # the caller's wall-time budget is spent
+            if stall and self._stalled(out):
+                return out
             out.trials += 1
             center = sample()  # step 1
             if center is None:
                 out.iterations += 1
                 continue
             while out.iterations < self.i_max:
+                if stall and self._stalled(out):
+                    return out
                 out.iterations += 1
                 eps = self.eps_factor * center.dev  # step 2
                 trial = [center]
@@ -155,7 +197,7 @@ class SearchContext:
                     for sgn in (-1.0, 1.0):
                         z = z0.copy()
                         z[j] += sgn * eps
-                        cand = self.evaluate(z, center.q, p, u_t, key)
+                        cand = self.evaluate(z, center.q, p, u_t, key, J_seed=center.J)
                         if cand is not None:
                             trial.append(cand)
                 m = min(trial, key=lambda c: c.dev)  # step 3
@@ -169,16 +211,64 @@ class SearchContext:
                     break  # back to step 1
         return out  # step 5: i > i_max
 
+    def _task(self, q: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(residual, task Jacobian)`` at ``q`` for the target ``p`` (position rows first)."""
+        return self._eqs.at(q, p)
 
-def remember(rep: list[np.ndarray], q: np.ndarray, several: bool) -> None:
-    """Keep ``q`` as the first Newton seed of the branch's next draws.
+    def project(self, q: np.ndarray, p: np.ndarray, u_t: np.ndarray) -> Posture | None:
+        """The posture meeting the task at ``p`` nearest ``q`` (a step along the self-motion), measured.
 
-    The paper's 2R remainder keeps one (Newton from it almost always lands on the branch). A
-    3-joint remainder keeps the last four: from one seed Newton often misses a far draw, and a
-    miss costs a branch enumeration (27 Newton solves) instead of one.
-    """
-    rep.insert(0, q)
-    del rep[4 if several else 1:]
+        None as :meth:`evaluate`, with no branch key (these steps are small and continuous).
+        """
+        self.evaluations += 1
+        sol = nearest_on_task(lambda x: self._task(x, p), q)
+        if sol is None or ((sol[0] < self.lo) | (sol[0] > self.hi)).any():
+            self.ik_failures += 1
+            return None
+        q, J = sol
+        if self.step_bound is not None and np.any(np.abs(q - self.step_bound[0]) > self.step_bound[1]):
+            self.step_rejections += 1
+            return None
+        if self.equations is not None and not self.equations.along(q):
+            self.axis_reversals += 1
+            return None
+        dev, cond = self.measure(q, u_t, J[:self.robot.m])
+        return Posture(q, dev, cond)
+
+    def follow(self, q: np.ndarray, p: np.ndarray, u_t: np.ndarray, key: Key) -> Search | None:
+        """Point ``p``'s posture continuing ``q`` (point k-1's): :meth:`project`, then :meth:`polish`.
+
+        None when the projection fails; the branch is relabelled as in :meth:`fall_back`.
+        """
+        held = self.project(q, p, u_t)
+        if held is None:
+            return None
+        s = Search(best=held, branch=key, trials=1)
+        self.fall_back(s, p, u_t)
+        return s
+
+    def fall_back(self, s: Search, p: np.ndarray, u_t: np.ndarray) -> None:
+        """A threshold search that missed ``epsilon``: polish its best, relabel its branch (the descent
+        may cross a fold of the free joints, where ``det J_s`` changes sign)."""
+        self.polish(s, p, u_t)
+        s.branch = self.key(s.best.q, self._task(s.best.q, p)[1])
+
+    def polish(self, s: Search, p: np.ndarray, u_t: np.ndarray) -> None:
+        """Descend from ``s.best`` to a local minimum of the deviation along the self-motion.
+
+        :func:`~dynshape.model.redundancy.self_motion_descent` with steps :meth:`project`, from
+        ``eps_factor x deviation`` down to ``POLISH_STEP`` rad. Sets ``s.local_min`` when it got
+        there within ``_POLISH_MAX`` evaluations (and ``s.converged`` below ``epsilon``).
+        """
+        if s.best is None:
+            return
+        h = max(self.eps_factor * s.best.dev, POLISH_STEP)
+        s.best, s.local_min, used, moves = self_motion_descent(
+            lambda x: self._task(x, p), lambda x: self.project(x, p, u_t), s.best, h, POLISH_STEP,
+            _POLISH_MAX_STEP, _POLISH_MAX, _POLISH_GAIN)
+        s.history.extend(moves)
+        self.polish_evaluations += used
+        s.converged = bool(s.converged or s.best.dev < self.epsilon)
 
 
 # --- phase 2 (Sec. III-B) --------------------------------------------------------------------------
@@ -189,17 +279,14 @@ _FALLBACK_DTHETA_DEG = 20.0
 
 def _phase2_point(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, prev: np.ndarray, key: Key,
                   dmax: np.ndarray, n_cand: int, rng: np.random.Generator) -> list[Search]:
-    z_prev = prev[ctx.free]
-
     def sample() -> Posture | None:
-        z = z_prev + rng.uniform(-dmax, dmax)
-        return ctx.evaluate(z, prev, p, u_t, key)
+        return ctx.evaluate(prev[ctx.free] + rng.uniform(-dmax, dmax), prev, p, u_t, key)
 
     return [ctx.search(p, u_t, key, sample) for _ in range(n_cand)]
 
 
 def phase2(ctx: SearchContext, problem: Problem, chosen1: Search, opts: dict, fraction: float,
-            rng: np.random.Generator) -> tuple[list[Search], str, list[int], list[int], list]:
+           rng: np.random.Generator) -> tuple[list[Search], str, list[int], list[int], list]:
     """Phase 2 over path points 1..K-1 from phase 1's posture; ``fraction`` scales the step bounds.
 
     Returns the searches per point (point 0's first), the failure message (empty when every
@@ -211,11 +298,9 @@ def phase2(ctx: SearchContext, problem: Problem, chosen1: Search, opts: dict, fr
     t_pts = problem.point_times()
     vlim = robot.velocity_limits[free]
     chosen = [chosen1]
-    trials: list[int] = []
-    iters: list[int] = []
-    dmax_used = []
+    trials, iters, dmax_used = [], [], []
     for k in range(1, len(points)):
-        prev = chosen[-1].best.q
+        prev, key = chosen[-1].best.q, chosen[-1].branch
         dt = t_pts[k] - t_pts[k - 1]
         if opts["dtheta_max_deg"] is not None:
             dmax = np.full(len(free), np.deg2rad(opts["dtheta_max_deg"]))
@@ -224,18 +309,31 @@ def phase2(ctx: SearchContext, problem: Problem, chosen1: Search, opts: dict, fr
         dmax_used.append(np.rad2deg(dmax).tolist())
         if opts["bound_joint_steps"]:
             ctx.step_bound = (prev, fraction * robot.velocity_limits * dt)
-        searches = _phase2_point(ctx, points[k], tangents[k], prev, chosen1.branch, dmax, opts["candidates"], rng)
-        best = pick(searches)
-        trials.append(sum(s.trials for s in searches) if best is None else best.trials)
-        iters.append(sum(s.iterations for s in searches) if best is None else best.iterations)
+        if ctx.stall_window is not None:
+            # Least deviation: follow the local minimum from point k-1 (module docstring).
+            best = ctx.follow(prev, points[k], tangents[k], key)
+            trials.append(1)
+            iters.append(0 if best is None else len(best.history))
+        else:
+            searches = _phase2_point(ctx, points[k], tangents[k], prev, key, dmax, opts["candidates"], rng)
+            best = pick(searches)
+            trials.append(sum(s.trials for s in searches) if best is None else best.trials)
+            iters.append(sum(s.iterations for s in searches) if best is None else best.iterations)
+            if ctx.fallback and (best is None or not best.converged):
+                # Missed epsilon: also follow point k-1's posture along the self-motion, which
+                # crosses the folds of the free joints where the aligned postures change branch.
+                if best is not None:
+                    ctx.fall_back(best, points[k], tangents[k])
+                found = [s for s in (ctx.follow(prev, points[k], tangents[k], key), best) if s is not None]
+                best = min(found, key=lambda s: (not s.converged, s.best.dev), default=None)
         if best is None:
             # No draw produced a posture: keep the free joints of point k-1 (continuation).
-            held = ctx.evaluate(prev[free], prev, points[k], tangents[k], chosen1.branch)
+            held = ctx.evaluate(prev[free], prev, points[k], tangents[k], key)
             if held is None:
                 return chosen, (f"path point {k}: no posture on the IK branch of point {k - 1} found in "
                                 f"{opts['i_max']} iterations (the branch may not reach it within the joint "
                                 f"and velocity limits)"), trials, iters, dmax_used
-            best = Search(best=held, branch=chosen1.branch)
+            best = Search(best=held, branch=key)
         chosen.append(best)
     ctx.step_bound = None
     return chosen, "", trials, iters, dmax_used
@@ -250,3 +348,7 @@ def pick(searches: list[Search]) -> Search | None:
     return min(found, key=lambda s: s.best.dev) if found else None
 
 
+def chain_score(chain: list[Search], least: bool) -> tuple[int, float, float]:
+    """A chain's rank (smaller wins): points that missed their criterion, largest deviation, -smallest cond."""
+    missed = sum(not (s.converged or (least and s.local_min)) for s in chain)
+    return missed, max(s.best.dev for s in chain), -min(s.best.cond for s in chain)

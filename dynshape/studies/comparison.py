@@ -18,6 +18,7 @@ from dynshape.evaluate import plan, simulate, trajectory_figures
 from dynshape.evaluate.prediction import Prediction, predict
 from dynshape.model.control import Tracking
 from dynshape.planners import PlanResult
+from dynshape.planners.nlp.aligned import default_objective
 from dynshape.tables import format_table, mm
 from dynshape.task.options import PLANNER_NAMES, PLANNER_OPTIONS
 from dynshape.task.problem import Problem
@@ -35,9 +36,15 @@ _COLUMNS = [("planner", "planner", "{}"), ("ok", "ok", "{}"), ("solve_time_s", "
 
 
 def default_planners(problem: Problem) -> tuple[str, ...]:
-    """``PLANNERS``, with ``"nlp:covariance"`` after ``"nlp"`` when the problem has a controller."""
+    """``PLANNERS``, with the NLP's other objective after ``"nlp"`` when the problem has a controller.
+
+    ``"nlp"`` plans on the problem's own objective (the paper's criterion without gravity, the
+    closed-loop covariance with it: :func:`~dynshape.planners.nlp.aligned.default_objective`);
+    the second entry is the other one of the two, so that both are always compared.
+    """
     if problem.tracking.closed_loop:
-        return ("nlp", "nlp:covariance", "randomized", "quintic")
+        other = "paper" if default_objective(problem) == "covariance" else "covariance"
+        return ("nlp", f"nlp:{other}", "randomized", "quintic")
     return PLANNERS
 
 

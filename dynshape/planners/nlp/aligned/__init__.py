@@ -38,7 +38,8 @@ from dynshape.planners.nlp.aligned.multistart import aligned_multistart
 from dynshape.task.problem import Problem
 
 __all__ = ["AlignedChain", "AlignedSet", "ChainOutcome", "aligned_chain", "aligned_multistart", "best_chain",
-           "cached_chain", "can_search", "enumerate_aligned", "resolve_alignment", "scan_free_joints"]
+           "cached_chain", "can_search", "default_objective", "enumerate_aligned", "resolve_alignment",
+           "scan_free_joints"]
 
 #: The multi-start's budget when it runs by default (r > 2 or a 3-D task): starts per path point
 #: and wall time for the whole path, s.
@@ -173,6 +174,18 @@ def _points(idx: Sequence[int]) -> str:
     return ", ".join(str(int(j)) for j in idx)
 
 
+def default_objective(problem: Problem) -> str:
+    """The NLP objective of ``problem`` when its options name none: ``"paper"`` without gravity;
+    with gravity, where the paper's N is ill-posed, ``"covariance"`` under a tracking controller
+    and ``"across"`` open loop (:func:`resolve_alignment`)."""
+    explicit = problem.options("nlp").get("objective")
+    if explicit is not None:
+        return explicit
+    if gravity_acts(problem.robot):
+        return "covariance" if problem.tracking.closed_loop else "across"
+    return "paper"
+
+
 def resolve_alignment(problem: Problem, options: dict) -> tuple[dict, str]:
     """The NLP options with the objective, alignment form and graph decided, and a note for the status.
 
@@ -203,10 +216,7 @@ def resolve_alignment(problem: Problem, options: dict) -> tuple[dict, str]:
     opts = dict(options)
     robot = problem.robot
     if opts.get("objective") is None:
-        if gravity_acts(robot):
-            opts["objective"] = "covariance" if problem.tracking.closed_loop else "across"
-        else:
-            opts["objective"] = "paper"
+        opts["objective"] = default_objective(problem)
     if opts.get("graph") is None:
         opts["graph"] = "sx" if robot.n <= 4 else "mx"
     note = ""

@@ -1,0 +1,178 @@
+"""Phase 1 of the randomized planner (Sec. III-A): the branches searched and the searches at path point 0.
+
+:func:`branches_to_search` decides which IK branches phase 1 searches (and, with a held tool axis,
+the full-IK postures that seed them), :func:`phase1` runs ``n_cand`` searches of the paper
+(:meth:`~dynshape.planners.randomized_search.SearchContext.search`) on each, and
+:func:`least_starts` gathers the distinct local minima the least-deviation search follows along
+the path (:func:`other_starts`: the further starts of a threshold search that missed). Every
+random draw comes from a seeded generator (the planner's, or one of their own derived from the
+seed, which leaves the planner's stream unchanged).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dynshape.model.free_joints import task_branches
+from dynshape.model.redundancy import branch_key, branch_solutions, ik_branches, nearest_turn, same_posture, wide_joints
+from dynshape.planners.randomized_search import Key, Posture, Search, SearchContext
+
+__all__ = ["branches_to_search", "phase1", "least_starts", "other_starts", "remember"]
+
+# Draws of the free joints at which ik_branches finds the branches (remainders with an elbow factor).
+_BRANCH_SCAN_DRAWS = 16
+# Held axis: full-IK starts at point 0 that give the branches and Newton seeds; seeds per draw.
+_AXIS_STARTS, _AXIS_SEEDS = 32, 3
+
+
+def remember(rep: list[np.ndarray], q: np.ndarray, several: bool) -> None:
+    """Keep ``q`` as the first Newton seed of the branch's next draws (the last one, or four).
+
+    A 3-joint remainder keeps four: from one seed Newton often misses a far draw, and a miss costs
+    a branch enumeration (27 Newton solves) instead of one.
+    """
+    rep.insert(0, q)
+    del rep[4 if several else 1:]
+
+
+# --- phase 1 (Sec. III-A) ------------------------------------------------------------------------
+
+def branches_to_search(ctx: SearchContext, p: np.ndarray, ranges: np.ndarray, seed: int
+                       ) -> tuple[list[Key], dict, dict]:
+    """The branch keys phase 1 searches, in order, the scan behind them, and Newton seeds per key.
+
+    ``det J_s`` alone (a 2R remainder): both signs, as the paper does. With the elbow factor: the
+    keys :func:`ik_branches` finds at no fewer than a quarter of ``_BRANCH_SCAN_DRAWS`` draws of
+    the free joints that reach the point (a rarer branch spans a sliver of their range: its
+    failing draws, 27 Newton solves each, spend ``i_max`` for a start phase 2 could hardly
+    continue). With a held axis: every key among ``_AXIS_STARTS`` full-IK postures
+    (:func:`~dynshape.model.free_joints.task_branches`), most frequent first, with those postures
+    as seeds. Generators of their own: the planner's stream is unchanged.
+    """
+    if ctx.equations is not None:
+        banks, reached = task_branches(ctx.robot, ctx.equations, 0, _AXIS_STARTS,
+                                       np.random.default_rng([int(seed), 0xA515]), ctx.key, ctx.lo, ctx.hi)
+        keys = sorted(banks, key=lambda k: (-len(banks[k]), tuple(-x for x in k)))
+        return keys, {"starts": _AXIS_STARTS, "reached": reached,
+                      "found": {str(list(k)): len(banks[k]) for k in keys}}, banks
+    if ctx.pair is None:
+        return [(1,), (-1,)], {}, {}
+    keys = [(a, b) for a in (1, -1) for b in (1, -1)]
+    rng = np.random.default_rng([int(seed), 0xB4A])
+    counts = dict.fromkeys(keys, 0)
+    reached = 0
+    robot = ctx.robot
+    for _ in range(_BRANCH_SCAN_DRAWS):
+        qz = robot.mid_configuration()
+        qz[ctx.free] = rng.uniform(ranges[:, 0], ranges[:, 1])
+        ctx.branch_enumerations += 1
+        found = {branch_key(robot, q, ctx.solved, pair=ctx.pair) for q in ik_branches(robot, p, qz, ctx.free)}
+        reached += bool(found)
+        for k in found & set(keys):
+            counts[k] += 1
+    scan = {"draws": _BRANCH_SCAN_DRAWS, "reached": reached,
+            "found": {str(list(k)): c for k, c in counts.items()}}
+    if not reached:
+        return keys, scan, {}
+    return [k for k in keys if counts[k] > 0 and 4 * counts[k] >= reached], scan, {}
+
+
+def phase1(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, ranges: np.ndarray, n_cand: int,
+           rng: np.random.Generator, keys: list[Key], banks: dict) -> list[Search]:
+    """Phase 1 at point ``p``: ``n_cand`` searches per branch of ``keys`` (polished: least deviation)."""
+    robot, searches = ctx.robot, []
+    mid = robot.mid_configuration()
+    revolute = np.array([robot.kinds[j] == "R" for j in ctx.free])
+    for key in keys:
+        rep: list[np.ndarray] = []  # last postures found on this branch: cheap seeds for Newton
+
+        def sample(key=key, rep=rep) -> Posture | None:
+            z = rng.uniform(ranges[:, 0], ranges[:, 1])
+            for seed_q in rep:
+                # A fresh start: wide joints at the turn nearest the mid configuration.
+                cand = ctx.evaluate(z, seed_q, p, u_t, key, ref=mid)
+                if cand is not None:
+                    remember(rep, cand.q, ctx.pair is not None)
+                    return cand
+            # Newton from the branch's last postures missed: enumerate the branches at z.
+            ctx.branch_enumerations += 1
+            qz = mid.copy()
+            qz[ctx.free] = z
+            if ctx.pair is None:
+                # The paper's two branches: one solution each, drawn at random if more.
+                sols = [q for q in ik_branches(robot, p, qz, ctx.free) if ctx.key(q, robot.jacobian(q)) == key]
+                if not sols:
+                    return None
+                q = sols[int(rng.integers(len(sols)))] if len(sols) > 1 else sols[0]
+            else:
+                # Up to four branches, and this one is wanted: stop at its first solution.
+                q = next((q for q in branch_solutions(robot, p, qz, ctx.solved)
+                          if ctx.key(q, robot.jacobian(q)) == key), None)
+                if q is None:
+                    return None
+            remember(rep, q, ctx.pair is not None)
+            return ctx.evaluate(z, q, p, u_t, key)
+
+        bank = list(banks.get(key, []))  # postures on this branch, and their free joints:
+        zb = [np.array([b[ctx.free] for b in bank]).reshape(len(bank), len(ctx.free))]
+
+        def sample_axis(key=key, bank=bank, zb=zb) -> Posture | None:
+            # Newton from the branch's postures nearest in the free joints (modulo a turn).
+            z = rng.uniform(ranges[:, 0], ranges[:, 1])
+            d = np.abs(zb[0] - z)
+            d = np.where(revolute, np.minimum(d % (2 * np.pi), 2 * np.pi - d % (2 * np.pi)), d).max(axis=1)
+            for i in np.argsort(d, kind="stable")[:_AXIS_SEEDS]:
+                cand = ctx.evaluate(z, bank[i], p, u_t, key, ref=mid)
+                if cand is not None:
+                    bank.append(cand.q)
+                    zb[0] = np.vstack([zb[0], cand.q[ctx.free]])
+                    return cand
+            return None
+
+        for _ in range(n_cand):
+            s = ctx.search(p, u_t, key, sample if ctx.equations is None else sample_axis)
+            if ctx.stall_window is not None:
+                ctx.polish(s, p, u_t)
+            searches.append(s)
+    return searches
+
+
+def least_starts(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, searches: list[Search],
+                 banks: dict) -> list[Search]:
+    """Least deviation: distinct local minima at point 0 for phase 2 to follow, least deviation first.
+
+    Phase 1's searches (polished) and the polished full-IK postures of the branches: these reach
+    loops of the self-motion a random search on one branch of the free joints misses, and which
+    minimum stays least along the path is not known at point 0.
+    """
+    out = [s for s in searches if s.best is not None]
+    for key, bank in banks.items():
+        for q in bank:
+            start = ctx.project(q, p, u_t)
+            if start is not None:
+                s = Search(best=start, branch=key)
+                ctx.polish(s, p, u_t)
+                out.append(s)
+    distinct: list[Search] = []
+    for s in sorted(out, key=lambda s: s.best.dev):
+        if not any(same_posture(ctx.robot, s.best.q, d.best.q, 1e-4) for d in distinct):
+            distinct.append(s)
+    return distinct
+
+
+def other_starts(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, searches: list[Search],
+                 chosen: Search) -> list[Search]:
+    """Threshold search on a spatial task: phase 1's other searches, polished, least deviation first.
+
+    The aligned postures form curves along the path that can end (at a joint limit, or where two
+    meet); the curve the paper's choice starts on may end early while another one, from a branch
+    phase 1 did not converge on, covers more of the path. Followed only when the first chain misses.
+    """
+    out = [s for s in searches if s is not chosen and s.best is not None]
+    mid, wide = ctx.robot.mid_configuration(), wide_joints(ctx.robot)
+    for s in out:
+        if not s.converged:
+            ctx.fall_back(s, p, u_t)
+            # The descent may carry a wide joint past a turn: a start is within one of mid.
+            s.best.q = nearest_turn(s.best.q, mid, wide)
+    return sorted(out, key=lambda s: s.best.dev)
