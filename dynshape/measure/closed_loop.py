@@ -136,8 +136,9 @@ def stationary_covariance_function(robot: Robot, kind: str, linsol: str | None =
     an ``n^2 x n^2`` linear system (9 for n = 3, 49 for n = 7) instead of ``(2n)^2`` for the
     Kronecker form ``(I kron A + A kron I) vec P = -vec(B S B^T)``. It is non-singular exactly when
     no two eigenvalues of ``A`` sum to zero, e.g. whenever the closed loop is stable. One step of
-    iterative refinement follows the solve (the unpivoted symbolic solve loses ~3 digits near
-    instability; refined, it agrees with scipy to ~1e-13).
+    iterative refinement follows the symbolic solve (unpivoted, it loses ~3 digits near
+    instability; refined, it agrees with scipy to ~1e-13); the pivoted numeric solve of a plugin
+    needs none.
 
     Parameters
     ----------
@@ -189,8 +190,9 @@ def stationary_covariance_function(robot: Robot, kind: str, linsol: str | None =
         assemble = ca.Function("assemble", [z, q, kp, kd], [P], {"cse": True})
         qm, kpm, kdm, sm = (ca.MX.sym(nm, n) for nm in ("q", "kp", "kd", "s"))
         Lm, rm = system(qm, kpm, kdm, sm)
+        # A pivoted numeric solve is accurate to rounding (1e-13 against scipy on 7 joints): no
+        # refinement, which would double the factorizations and their derivatives.
         zm = ca.solve(Lm, -rm, linsol)
-        zm = zm + ca.solve(Lm, -rm - Lm @ zm, linsol)
         Pm = assemble(zm, qm, kpm, kdm)
         return ca.Function(fname, [qm, kpm, kdm, sm], [Pm, Pm[:n, :n]], *names)
 

@@ -4,21 +4,74 @@ Every cost term returns an unweighted scalar; the program multiplies it by its w
 (:data:`dynshape.task.options.NLP_WEIGHTS`), so changing a weight re-solves without rebuilding,
 and divides it by a scale parameter when ``normalize`` is set (its value at a reference motion, so
 that the weight is dimensionless).
+
+A term that is a weighted sum over the knots of one function of the knot's posture may declare
+itself separable (:meth:`CostTerm.separable`, a :class:`SeparableCost`): its Hessian is then block
+diagonal, one ``n x n`` block per knot, and the program gives Ipopt that Hessian and the gradient
+from per-knot functions (:mod:`.derivatives`) instead of colouring the whole Hessian of the
+Lagrangian through the term's expression graph.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
 from dynshape.errors import ProblemError
 from dynshape.measure.closed_loop import stationary_covariance_function
+from dynshape.measure.closed_loop_derivatives import across_variance_functions
+from dynshape.measure.numeric import normal_basis
 from dynshape.measure.symbolic import symbolic_measure
 from dynshape.planners.nlp.hermite import smoothness_gram
 from dynshape.planners.nlp.transcription import Transcription
 
-__all__ = ["CostTerm", "Smoothness", "DeviationCost", "ConditionCost", "AcrossCost", "CovarianceCost",
-           "time_weights"]
+__all__ = ["CostTerm", "SeparableCost", "Smoothness", "DeviationCost", "ConditionCost", "AcrossCost",
+           "CovarianceCost", "time_weights"]
+
+
+@dataclass(frozen=True)
+class SeparableCost:
+    """A cost term as ``sum_k weights[k] f(q_k, data[:, k])`` over the knots.
+
+    One knot's term depends on that knot's posture ``q_k`` only, so the term's gradient is zero
+    outside the ``q`` blocks and its Hessian block diagonal.
+
+    Attributes
+    ----------
+    value : casadi.Function
+        ``(q (n,), d (nd,)) -> f``, the per-knot term.
+    gradient : casadi.Function
+        ``(q, d) -> (f, g)``, ``g = df/dq`` (n,).
+    hessian : casadi.Function
+        ``(q, d) -> (f, g, H)``, ``H`` (n, n) symmetric.
+    data : ndarray (nd, K)
+        Per-knot data (path normals, ...).
+    weights : ndarray (K,)
+        Per-knot weights (e.g. :func:`time_weights`).
+    """
+
+    value: ca.Function
+    gradient: ca.Function
+    hessian: ca.Function
+    data: np.ndarray
+    weights: np.ndarray
+
+    @classmethod
+    def from_value(cls, value: ca.Function, data: np.ndarray, weights: np.ndarray) -> "SeparableCost":
+        """A separable term whose per-knot derivatives are CasADi's AD of ``value``."""
+        q, d = (ca.MX.sym(name, value.sparsity_in(i)) for i, name in enumerate(("q", "d")))
+        f = value(q, d)
+        H, g = ca.hessian(f, q)
+        return cls(value, ca.Function(value.name() + "_grad", [q, d], [f, g]),
+                   ca.Function(value.name() + "_hess", [q, d], [f, g, H]), np.asarray(data, float),
+                   np.asarray(weights, float))
+
+    def expression(self, tr: Transcription):
+        """The term's value on the transcription: ``weights . f(Q, data)``, a casadi scalar."""
+        vals = self.value.map(tr.K)(tr.Q, ca.DM(self.data))
+        return ca.dot(ca.DM(self.weights), vals.T)
 
 
 class CostTerm:
@@ -34,6 +87,14 @@ class CostTerm:
 
     def expression(self, tr: Transcription):
         raise NotImplementedError
+
+    def separable(self, tr: Transcription) -> SeparableCost | None:
+        """The term as a sum of per-knot functions of the postures, or None (not separable).
+
+        When it is one, the program may evaluate it and its derivatives through this instead of
+        :meth:`expression`; both must give the same value.
+        """
+        return None
 
 
 # --- costs -----------------------------------------------------------------------------------------
@@ -117,15 +178,44 @@ class CovarianceCost(CostTerm):
     """
 
     name, weight, normalize = "covariance", "w_across", True
+    #: Linear solver of the separable form's solves: "qr" generates C code (compiled programs).
+    linsol = "qr"
 
-    def expression(self, tr):
-        problem, robot = tr.problem, tr.robot
-        law = problem.tracking.law(robot)
+    @staticmethod
+    def _law(tr):
+        law = tr.problem.tracking.law(tr.robot)
         if not law.closed_loop:
             raise ProblemError("planner.nlp.objective = 'covariance' needs a tracking controller "
                                "([tracking] controller = 'pd' or 'computed-torque'); open loop, use 'across'")
+        return law, np.broadcast_to(tr.problem.disturbance.variance * tr.problem.disturbance.period,
+                                    (tr.n,)).astype(float)
+
+    def separable(self, tr):
+        """Per knot, the exact value, gradient and Hessian of the descriptor-form adjoint
+        (:func:`dynshape.measure.closed_loop_derivatives.across_variance_functions`), MX graphs only."""
+        if tr.graph != "mx":
+            return None  # its numeric solves have no SX form; SX programs keep the symbolic solve
+
+        def build():
+            law, intensity = self._law(tr)
+            n, m = tr.n, tr.m
+            fns = across_variance_functions(tr.robot, law.kind, self.linsol)
+            q, d = ca.MX.sym("q", n), ca.MX.sym("d", m * (m - 1))
+            args = [q, ca.reshape(d, m, m - 1), ca.DM(law.kp), ca.DM(law.kd), ca.DM(intensity)]
+            value, grad, hess = (ca.Function(f"covariance_{tag}", [q, d], fn.call(args), ["q", "d"], fn.name_out())
+                                 for tag, fn in (("knot", fns.value), ("knot_grad", fns.gradient),
+                                                 ("knot_hess", fns.hessian)))
+            # One normal basis per knot, flattened column by column (the reshape above).
+            data = np.stack([normal_basis(tk).ravel(order="F") for tk in tr.knot_tangents], axis=1)
+            return SeparableCost(value, grad, hess, data, time_weights(tr.t))
+
+        return tr.memo(("separable", self.name), build)
+
+    def expression(self, tr):
+        """The reference form: CasADi's reduced Lyapunov solve (symbolic for SX graphs)."""
+        robot = tr.robot
+        law, intensity = self._law(tr)
         n, m, K = tr.n, tr.m, tr.K
-        intensity = problem.disturbance.variance * problem.disturbance.period
         F = stationary_covariance_function(robot, law.kind, None if tr.graph == "sx" else "lapacklu")
         kind = ca.SX if tr.graph == "sx" else ca.MX
         qv, nb = kind.sym("q", n), kind.sym("nb", m, m - 1)

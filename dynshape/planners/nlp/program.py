@@ -49,6 +49,7 @@ from dynshape.cache import cache_dir
 from dynshape.errors import InfeasibleError, ProblemError
 from dynshape.measure.numeric import PostureMeasure
 from dynshape.planners.nlp import terms as T
+from dynshape.planners.nlp.derivatives import DERIVATIVES, build_cost, oracle_functions
 from dynshape.planners.nlp.guess import initial_guesses
 from dynshape.planners.nlp.refine import dense_grid, dense_samples, tighten
 from dynshape.planners.nlp.solution import IpoptRun, NLPResult, QuinticMotion, WarmStart
@@ -108,6 +109,10 @@ class NLPPlanner:
     cache : bool
         Load the program from the disk cache when it is there, and schedule its compilation into
         the cache when it is not (module docstring); False always builds (benchmarks).
+    derivatives : {"structured", "auto"}
+        Separable cost terms (the covariance) give Ipopt their gradient and block-diagonal Hessian
+        from per-knot functions (:mod:`.derivatives`, the default), or CasADi differentiates the
+        terms' reference expressions (``"auto"``: the same optimum, slower on 6-7 joints).
 
     Attributes
     ----------
@@ -122,18 +127,20 @@ class NLPPlanner:
     def __init__(self, problem: Problem, knots: int | None = None, objective: str = "paper",
                  alignment: str = "penalty", midpoints: bool = True, torque_margin: float = 0.0,
                  verbose: bool = False, max_iter: int = 1000, tol: float = 1e-8, graph: str = "mx",
-                 cache: bool = True):
+                 cache: bool = True, derivatives: str = "structured"):
         check_options("nlp", {"objective": objective, "alignment": alignment, "graph": graph,
                               "torque_margin": torque_margin, "max_iter": max_iter, "tol": tol})
+        if derivatives not in DERIVATIVES:
+            raise ProblemError(f"derivatives must be one of {', '.join(DERIVATIVES)}, got {derivatives!r}")
         t0 = time.perf_counter()
         self.problem = problem
         self.robot = problem.robot
-        self.objective, self.alignment, self.graph = objective, alignment, graph
+        self.objective, self.alignment, self.graph, self.derivatives = objective, alignment, graph, derivatives
         self.midpoints, self.torque_margin = bool(midpoints), float(torque_margin)
         self.tr = tr = Transcription(problem, knots, graph)
         self.t, self.point_index, self.K = tr.t, tr.point_index, tr.K
         self.constraints, self.costs = T.select_terms(objective, alignment, midpoints, torque_margin)
-        self.key = program_key(problem, objective, alignment, midpoints, torque_margin, self.K)
+        self.key = program_key(problem, objective, alignment, midpoints, torque_margin, self.K, derivatives)
         self._opts = self._ipopt_options(verbose, max_iter, tol)
         self._lock = threading.Lock()
         self._warm_solver_fn = None
@@ -179,17 +186,12 @@ class NLPPlanner:
         for term in self.constraints:
             term.bounds(tr, lbx, ubx)
         self._lbx, self._ubx = lbx, ubx
-        values = {}
-        cost = 0
-        for term in self.costs:
-            value = term.expression(tr)
-            values[term.name] = value
-            if term.normalize:
-                value = value / tr.scale(term.name)
-            cost = cost + tr.weights[term.weight] * value
+        parts = build_cost(tr, self.costs, self.derivatives)
+        cost, values = parts.total, parts.values
         x, params = tr.x, tr.parameters()
         self._nlp = {"x": x, "p": params, "f": cost, "g": g}
-        self.solver = ca.nlpsol("dynshape_nlp", "ipopt", self._nlp, self._opts)
+        self._oracle_opts = oracle_functions(tr, parts, g)  # hess_lag, grad_f of separable terms
+        self.solver = ca.nlpsol("dynshape_nlp", "ipopt", self._nlp, {**self._opts, **self._oracle_opts})
         self._cost_fn = ca.Function(COST_NAME, [x, params], [cost])
         self._g_fn = ca.Function(G_NAME, [x], [g])
         self._term_fn = ca.Function(TERMS_NAME, [x], list(values.values()))
@@ -355,8 +357,10 @@ class NLPPlanner:
         """The solver with warm-start options (made on first use: milliseconds from the cache)."""
         if self._warm_solver_fn is None:
             opts = {**self._opts, **_WARM_OPTIONS, "ipopt.mu_init": 0.1 * self._opts["ipopt.tol"]}
-            oracle = str(self._library) if self._library is not None else self._nlp
-            self._warm_solver_fn = ca.nlpsol("dynshape_nlp_warm", "ipopt", oracle, opts)
+            if self._library is not None:  # the library holds the oracle's derivatives
+                self._warm_solver_fn = ca.nlpsol("dynshape_nlp_warm", "ipopt", str(self._library), opts)
+            else:
+                self._warm_solver_fn = ca.nlpsol("dynshape_nlp_warm", "ipopt", self._nlp, {**opts, **self._oracle_opts})
         return self._warm_solver_fn
 
     def _run(self, x0: np.ndarray, pvec: np.ndarray, bounds: tuple, warm: WarmStart | None = None) -> IpoptRun:

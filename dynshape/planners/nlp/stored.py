@@ -54,15 +54,17 @@ _CODE = ("__init__.py", "cache", "errors.py", "tables.py", "trajectory.py", "mod
 
 
 def program_key(problem: Problem, objective: str, alignment: str, midpoints: bool, torque_margin: float,
-                knots: int) -> str:
+                knots: int, derivatives: str = "structured") -> str:
     """The content key of a program: what its functions, bounds and rows depend on.
 
     The problem's content (:attr:`Problem.fingerprint`), the structural options that change the
-    terms, the knot count, and :func:`dynshape.cache.code_version`. Ipopt's settings
+    terms, the knot count, how the cost is differentiated (``derivatives``: an ``"auto"`` program
+    is another graph, its covariance solved with ``"lapacklu"``), and
+    :func:`dynshape.cache.code_version`. Ipopt's settings
     (``max_iter``, ``tol``, ``verbose``) and the expression graph are not part of it.
     """
     return content_key("nlp-program", FORMAT, problem.fingerprint, objective, alignment, bool(midpoints),
-                       float(torque_margin), int(knots), code_version(*_CODE))
+                       float(torque_margin), int(knots), str(derivatives), code_version(*_CODE))
 
 
 def load_program(program) -> bool:
@@ -141,7 +143,8 @@ def compile_program(program, nice: bool = False) -> Path:
     if program.graph != "mx" or program.source != "built":
         source = NLPPlanner(program.problem, knots=program.K, objective=program.objective,
                             alignment=program.alignment, midpoints=program.midpoints,
-                            torque_margin=program.torque_margin, graph="mx", cache=False)
+                            torque_margin=program.torque_margin, graph="mx", cache=False,
+                            derivatives=program.derivatives)
     staging = staging_dir("nlp")
     try:
         cg = ca.CodeGenerator("program.c", {"with_header": False})
