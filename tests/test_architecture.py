@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import dynshape
-from dynshape.cache import compiler
+from dynshape.cache import compiled, compiler
 
 PACKAGE = Path(dynshape.__file__).resolve().parent
 
@@ -19,11 +19,14 @@ PACKAGE = Path(dynshape.__file__).resolve().parent
 # Infrastructure (errors, cache, tables, the package root) may be imported from anywhere.
 STAGES = ["model", "measure", "task", "trajectory", "planners", "evaluate", "studies", "output", "cli"]
 BASE = {"errors", "cache", "tables", ""}
+# Top-level modules gathering one feature's public API from several stages: the latest stage they use.
+FACADES = {"campaign": "output"}
 
 
 def _stage(module: str) -> int:
     parts = module.split(".")
     head = parts[1] if len(parts) > 1 else ""
+    head = FACADES.get(head, head)
     if head in BASE:
         return -1
     return STAGES.index(head)
@@ -121,6 +124,8 @@ def test_jit_files_go_to_the_cache_not_the_cwd(tmp_path, monkeypatch):
     cwd.mkdir()
     monkeypatch.chdir(cwd)
     monkeypatch.setenv("DYNSHAPE_CACHE_DIR", str(cache))
+    # As a new process: functions an earlier test loaded into this one must not spare the compile.
+    monkeypatch.setattr(compiled, "_LOADED", {})
     problem = dynshape.load_problem(Path(__file__).parent.parent / "problems" / "paper_3r_small_noise.toml")
     traj = dynshape.plan(problem, planner="quintic", check=False).trajectory
     sim = dynshape.simulate(problem, traj, trials=2, seed=0, jit=True)  # a fresh robot: compiles now

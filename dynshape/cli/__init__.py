@@ -1,4 +1,4 @@
-"""Command line: ``dynshape sensitivity | solve | compare | bench``, one module per command.
+"""Command line: ``dynshape sensitivity | solve | compare | bench | campaign``, one module per command.
 
 Usage::
 
@@ -8,6 +8,8 @@ Usage::
                    --out DIR [--no-figures]
     dynshape compare [PROBLEM] [--trials N] [--seed S] [--out DIR] [--planners LIST]
     dynshape bench [PROBLEM] [--knots 40,80,160,320] [--repeats R] [--symbolic] [--out DIR]
+    dynshape campaign SPEC --out DIR [--workers N | --scheduler ADDRESS] [--list] [--retry-errors]
+                      [--no-progress] [--no-figures]
 
 Exit status: 0 success, 1 the plan did not succeed (its result is still written), 2 bad input
 (one ``dynshape: error: ...`` line on stderr, never a traceback). Any other exception is a bug and
@@ -24,12 +26,12 @@ import sys
 from collections.abc import Sequence
 
 from dynshape import __version__
-from dynshape.cli import bench, compare, sensitivity, solve
+from dynshape.cli import bench, campaign, compare, sensitivity, solve
 from dynshape.errors import DynshapeError
 
 __all__ = ["main", "build_parser", "COMMANDS"]
 
-COMMANDS = (sensitivity, solve, compare, bench)
+COMMANDS = (sensitivity, solve, compare, bench, campaign)
 
 
 class _Parser(argparse.ArgumentParser):
