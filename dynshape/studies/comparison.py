@@ -28,11 +28,13 @@ __all__ = ["ComparisonResult", "compare", "PLANNERS", "default_planners", "parse
 #: The planners compared by default, in table order (closed loop adds "nlp:covariance").
 PLANNERS = ("nlp", "randomized", "quintic")
 
+# Errors to four significant digits: on real arms they are micrometres, on the paper's task millimetres.
 _COLUMNS = [("planner", "planner", "{}"), ("ok", "ok", "{}"), ("solve_time_s", "solve s", "{:.3f}"),
-            ("max_deviation_deg", "max dev deg", "{:.2e}"), ("min_condition_number", "min cond", "{:.3f}"),
-            ("path_error_mm", "path err mm", "{:.4f}"), ("pred_across_mm", "pred across mm", "{:.3f}"),
-            ("across_rms_mm", "MC across mm", "{:.3f}"), ("across_max_mm", "MC across max", "{:.3f}"),
-            ("pred_along_mm", "pred along mm", "{:.3f}"), ("along_rms_mm", "MC along mm", "{:.3f}")]
+            ("max_deviation_deg", "max dev deg", "{:.2e}"), ("min_condition_number", "min cond", "{:.4g}"),
+            ("path_error_mm", "path err mm", "{:.2g}"), ("orientation_deg", "orient deg", "{:.1e}"),
+            ("pred_across_mm", "pred across mm", "{:.4g}"), ("across_rms_mm", "MC across mm", "{:.4g}"),
+            ("across_max_mm", "MC across max", "{:.4g}"), ("pred_along_mm", "pred along mm", "{:.4g}"),
+            ("along_rms_mm", "MC along mm", "{:.4g}")]
 
 
 def default_planners(problem: Problem) -> tuple[str, ...]:
@@ -94,6 +96,7 @@ class ComparisonResult:
                          "solve_time_s": rec["solve_time_s"], "max_deviation_deg": rec["max_deviation_deg"],
                          "min_condition_number": rec["min_condition_number"],
                          "path_error_mm": mm(rec["nominal_path_error_m"]),
+                         "orientation_deg": rec.get("orientation_error_max_deg"),
                          "pred_across_mm": mm(pred.get("across_rms_m")), "pred_along_mm": mm(pred.get("along_rms_m")),
                          "across_rms_mm": mm(mc.get("across_rms_m")), "across_max_mm": mm(mc.get("across_max_m")),
                          "along_rms_mm": mm(mc.get("along_rms_m"))})
@@ -122,6 +125,9 @@ def _record(problem: Problem, result: PlanResult, prediction: Prediction | None,
         figs = result.check.figures if result.check is not None else trajectory_figures(problem, result)
         rec["nominal_path_error_m"] = figs["nominal_path_error_m"]
         rec["max_torque_ratio"] = figs["max_torque_ratio"]
+        for key in ("orientation_error_max_deg", "tracked_path_error_m"):  # held tool axis; closed loop
+            if key in figs:
+                rec[key] = figs[key]
     if result.check is not None:
         rec["check"] = {"passed": result.check.passed, "failures": result.check.failures}
     return rec
