@@ -104,8 +104,17 @@ def _ur5_short():
 
 
 @lru_cache(maxsize=None)
-def _programs(knots: int = 12):
-    problem = _ur5_short()
+def _panda_short():
+    """The Panda seam made small (a held tool axis: the orientation rows)."""
+    data = tomllib.loads((PROBLEMS / "panda_seam.toml").read_text())
+    data["timing"]["duration"] = 0.6
+    data["path"]["points"] = 4
+    return problem_from_dict(data, base_dir=PROBLEMS, name="panda_seam_small")
+
+
+@lru_cache(maxsize=None)
+def _programs(knots: int = 12, arm: str = "ur5"):
+    problem = _ur5_short() if arm == "ur5" else _panda_short()
     return {mode: NLPPlanner(problem, knots=knots, objective="covariance", graph="mx", cache=False,
                              derivatives=mode) for mode in ("structured", "auto")}
 
@@ -131,6 +140,37 @@ def test_structured_oracle_equals_automatic_oracle():
     assert fs == pytest.approx(fa, rel=1e-10) and fgs == pytest.approx(fga, rel=1e-10)
     np.testing.assert_allclose(gs, ga, rtol=1e-8, atol=1e-8 * np.abs(ga).max())
     np.testing.assert_allclose(Hs, Ha, rtol=1e-8, atol=1e-8 * np.abs(Ha).max())
+
+
+@pytest.mark.parametrize("arm", ["ur5", "panda"])
+def test_per_knot_constraint_hessian_equals_casadi_hessian(arm):
+    """The Lagrangian Hessian with per-knot constraint Hessians (path, orientation, torques at knots
+    and midpoints) equals CasADi's over the whole graph, and the rows it covers left CasADi's part."""
+    from dynshape.planners.nlp import derivatives
+    st, au = _programs(12, arm)["structured"], _programs(12, arm)["auto"]
+    labels = {b.label for b in st.blocks if b.local is not None}
+    assert {"path position", "path acceleration", "torque limit", "orientation"} <= labels
+    assert any(b.local is not None and b.interior for b in st.blocks)
+    rng = np.random.default_rng(1)
+    x = st.initial_guesses(None, 1, 0)[0] + 1e-2 * rng.normal(size=st.tr.layout.size)
+    p = st.tr.parameter_values(dynshape.planners.nlp.program.DEFAULT_WEIGHTS, st._scales(x, None))
+    for lam_f in (0.0, 1.3):
+        lam_g = rng.normal(size=st._lbg.size)
+        Hs = ca.triu(st.solver.get_function("nlp_hess_l")(x, p, lam_f, lam_g)).full()
+        Ha = ca.triu(au.solver.get_function("nlp_hess_l")(x, p, lam_f, lam_g)).full()
+        np.testing.assert_allclose(Hs, Ha, rtol=1e-8, atol=1e-8 * np.abs(Ha).max())
+    hess = derivatives.oracle_functions(st.tr, derivatives.build_cost(st.tr, st.costs), st._nlp["g"], st.blocks)
+    rest = [f for f in hess["hess_lag"].find_functions() if f.name() == "nlp_rest_hess"]
+    assert rest and rest[0].size_in(3)[0] < st._lbg.size  # lam:g of the rows left to CasADi
+
+
+def test_sx_programs_keep_casadis_constraint_hessian():
+    """``graph="sx"`` (the planar paper task): no per-knot constraint Hessians, CasADi's own oracle."""
+    from dynshape.planners.nlp import derivatives
+    prog = NLPPlanner(dynshape.load_problem(PROBLEMS / "paper_3r.toml"), knots=10, graph="sx", cache=False)
+    parts = derivatives.build_cost(prog.tr, prog.costs, prog.derivatives)
+    assert derivatives.oracle_functions(prog.tr, parts, prog._nlp["g"], prog.blocks) == {}
+    assert not prog._oracle_opts
 
 
 def test_structured_and_automatic_derivatives_reach_the_same_optimum():

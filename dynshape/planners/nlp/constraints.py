@@ -14,6 +14,7 @@ import casadi as ca
 import numpy as np
 
 from dynshape.measure.symbolic import symbolic_measure
+from dynshape.planners.nlp.local import Local, segment_weights
 from dynshape.planners.nlp.transcription import Transcription
 
 __all__ = ["Block", "ConstraintTerm", "SymmetricLimit", "PathConstraint", "RestToRest", "TorqueLimit",
@@ -49,6 +50,9 @@ class Block:
         Fraction of the segment for interior rows.
     term : ConstraintTerm
         The term that made the block (its :meth:`~ConstraintTerm.explain` words a violation).
+    local : Local or None
+        The rows as one function of each grid point's sample (:mod:`.local`): rows ``local_row``
+        on of its output; blocks sharing one ``local`` get one per-point Hessian.
     """
 
     label: str
@@ -60,6 +64,8 @@ class Block:
     term: "ConstraintTerm"
     interior: bool = False
     frac: float = 0.0
+    local: Local | None = None
+    local_row: int = 0
 
     @property
     def size(self) -> int:
@@ -149,7 +155,9 @@ class PathConstraint(ConstraintTerm):
         kin = ca.Function("kin", [qs, vs, as_, pd, vd, ad],
                           [ca.vertcat(sym.position(qs) - pd, jv - vd, acc - ad)])
         res = kin.map(K)(tr.Q, tr.V, tr.A, tr.p_des.T, tr.v_des.T, tr.a_des.T)  # (3m, K)
-        return [_block(self, label, res[i * m:(i + 1) * m, :], 0.0, 0.0, m, K, joint_rows=False)
+        local = Local(kin, (tr.Q, tr.V, tr.A), (tr.p_des.T, tr.v_des.T, tr.a_des.T))
+        return [_block(self, label, res[i * m:(i + 1) * m, :], 0.0, 0.0, m, K, joint_rows=False,
+                       local=local, local_row=i * m)
                 for i, label in enumerate(("path position", "path velocity", "path acceleration"))]
 
 
@@ -187,12 +195,13 @@ class TorqueLimit(SymmetricLimit):
             return []
         rnea = robot.symbolic.inverse_dynamics
         out = [_block(self, self.name, rnea.map(K)(tr.Q, tr.V, tr.A), np.tile(-lim, K), np.tile(lim, K),
-                      n, K, joint_rows=True)]
+                      n, K, joint_rows=True, local=Local(rnea, (tr.Q, tr.V, tr.A)))]
         if self.interior and K > 1:
             for frac in TORQUE_FRACTIONS:
                 q, v, a = tr.interior(frac)
                 out.append(_block(self, self.name, rnea.map(K - 1)(q, v, a), np.tile(-lim, K - 1),
-                                  np.tile(lim, K - 1), n, K - 1, joint_rows=True, interior=True, frac=frac))
+                                  np.tile(lim, K - 1), n, K - 1, joint_rows=True, interior=True, frac=frac,
+                                  local=Local(rnea, (q, v, a), weights=segment_weights(tr.t, frac))))
         return out
 
     def explain(self, block, value, excess, bound):

@@ -11,6 +11,11 @@ knots), and its gradient from per-knot gradients; the constraints and the other 
 CasADi's automatic derivatives (the same factory call ``nlpsol`` makes). The Hessian is the
 exact one: only its evaluation is structured.
 
+On ``graph="mx"`` programs the constraint blocks that declare a per-point form (:class:`.local.Local`:
+path, orientation, torques) likewise give their part of the Hessian from exact per-knot (per-segment)
+Hessians mapped over the grid (:func:`.local.local_hessian`); CasADi differentiates the other rows.
+``graph="sx"`` programs keep CasADi's Hessian of the constraints.
+
 :func:`build_cost` sums the cost terms; :func:`oracle_functions` makes the ``hess_lag`` and
 ``grad_f`` functions for ``nlpsol`` (named ``nlp_hess_l`` and ``nlp_grad_f``, so that a compiled
 program's library provides them under the names Ipopt's interface loads).
@@ -24,6 +29,7 @@ import casadi as ca
 import numpy as np
 
 from dynshape.planners.nlp.costs import CostTerm, SeparableCost
+from dynshape.planners.nlp.local import local_hessian
 from dynshape.planners.nlp.transcription import Transcription
 
 __all__ = ["CostParts", "build_cost", "oracle_functions", "DERIVATIVES"]
@@ -31,6 +37,10 @@ __all__ = ["CostParts", "build_cost", "oracle_functions", "DERIVATIVES"]
 #: ``"structured"``: separable terms' derivatives from their per-knot functions; ``"auto"``:
 #: CasADi's automatic derivatives of the terms' reference expressions (:meth:`CostTerm.expression`).
 DERIVATIVES = ("structured", "auto")
+
+#: Structured constraint Hessians on ``graph="mx"`` programs with ``derivatives="structured"``
+#: (a switch for benchmarks: False gives CasADi's Hessian of every constraint, as before).
+STRUCTURED_CONSTRAINTS = True
 
 
 @dataclass
@@ -47,17 +57,20 @@ class CostParts:
         Every term's unweighted value expression, by name.
     separable : list of (SeparableCost, casadi scalar)
         The separable terms with their coefficient (weight / scale, parameters).
+    derivatives : str
+        :data:`DERIVATIVES`.
     """
 
     total: object = 0
     rest: object = 0
     values: dict = field(default_factory=dict)
     separable: list = field(default_factory=list)
+    derivatives: str = "structured"
 
 
 def build_cost(tr: Transcription, costs: list[CostTerm], derivatives: str = "structured") -> CostParts:
     """The cost of ``costs`` on ``tr``; separable terms through their per-knot form when structured."""
-    parts = CostParts()
+    parts = CostParts(derivatives=derivatives)
     for term in costs:
         sep = term.separable(tr) if derivatives == "structured" else None
         value = sep.expression(tr) if sep is not None else term.expression(tr)
@@ -106,23 +119,32 @@ def _separable_gradient(tr: Transcription, sep: SeparableCost):
     return ca.dot(w, fk), ca.vec(g)
 
 
-def oracle_functions(tr: Transcription, parts: CostParts, g) -> dict:
-    """``nlpsol`` options ``hess_lag`` and ``grad_f`` for the separable terms ({} when there are none).
+def oracle_functions(tr: Transcription, parts: CostParts, g, blocks: list | None = None) -> dict:
+    """``nlpsol`` options ``hess_lag`` and ``grad_f`` for the separable terms and the constraint
+    ``blocks`` (the rows of ``g``, in order) with a per-point form ({} when there are none).
 
     ``hess_lag``: ``(x, p, lam_f, lam_g) -> triu(Hess_x (lam_f f + lam_g^T g))``; ``grad_f``:
     ``(x, p) -> (f, grad_x f)``, the signatures and sparsity of the functions ``nlpsol`` would make.
     """
-    if not parts.separable:
-        return {}
     x, p = tr.x, tr.parameters()
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel())
+    local, rest_rows = None, None
+    if (STRUCTURED_CONSTRAINTS and blocks and tr.graph == "mx" and parts.derivatives == "structured"
+            and any(b.local is not None for b in blocks)):
+        starts = np.cumsum([0] + [b.size for b in blocks])[:-1]
+        local, rest_rows = local_hessian(blocks, starts, lam_g, tr.n, tr.layout.size)
+    if not parts.separable and local is None:
+        return {}
     rest_value = parts.rest if isinstance(parts.rest, ca.MX) else ca.MX(float(parts.rest))
-    rest = ca.Function("nlp_rest", [x, p], [rest_value, g], ["x", "p"], ["f", "g"])
+    g_rest, lam_rest = (g, lam_g) if local is None else rest_rows
+    rest = ca.Function("nlp_rest", [x, p], [rest_value, g_rest], ["x", "p"], ["f", "g"])
     # The rest exactly as nlpsol would differentiate it (its own factory calls).
     hess_rest = rest.factory("nlp_rest_hess", ["x", "p", "lam:f", "lam:g"], ["triu:hess:gamma:x:x"],
                              {"gamma": ["f", "g"]})
     grad_rest = rest.factory("nlp_rest_grad", ["x", "p"], ["f", "grad:f:x"])
-    hess = hess_rest(x, p, lam_f, lam_g)
+    hess = hess_rest(x, p, lam_f, lam_rest)
+    if local is not None:
+        hess = hess + local
     f, grad = grad_rest(x, p)
     for sep, coef in parts.separable:
         hess = hess + (lam_f * coef) * _separable_hessian(tr, sep)

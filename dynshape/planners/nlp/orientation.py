@@ -13,6 +13,7 @@ import casadi as ca
 import numpy as np
 
 from dynshape.planners.nlp.constraints import ConstraintTerm, _block
+from dynshape.planners.nlp.local import Local, segment_weights
 from dynshape.planners.nlp.transcription import Transcription
 
 __all__ = ["OrientationConstraint", "CONE_FRACTIONS"]
@@ -40,16 +41,23 @@ class OrientationConstraint(ConstraintTerm):
             acc = ca.jtimes(value, q, a) + ca.jtimes(rate, q, v)
             fn = ca.Function("orientation", [q, v, a], [ca.vertcat(value, rate, acc), ca.dot(d, axis)])
             res, sign = fn.map(K)(tr.Q, tr.V, tr.A)
-            out = [_block(self, label, res[2 * i:2 * i + 2, :], 0.0, 0.0, 2, K, joint_rows=False)
+            local = Local(ca.Function("orientation_rows", [q, v, a], [ca.vertcat(*fn(q, v, a))]), (tr.Q, tr.V, tr.A))
+            out = [_block(self, label, res[2 * i:2 * i + 2, :], 0.0, 0.0, 2, K, joint_rows=False,
+                          local=local, local_row=2 * i)
                    for i, label in enumerate(("orientation", "orientation rate", "orientation acceleration"))]
-            out.append(_block(self, "orientation sign", sign, 0.0, np.inf, 1, K, joint_rows=False))
+            out.append(_block(self, "orientation sign", sign, 0.0, np.inf, 1, K, joint_rows=False,
+                              local=local, local_row=6))
             return out
         cos_tol = float(np.cos(np.radians(orient.tolerance_deg)))
         fn = ca.Function("orientation_cone", [q], [ca.dot(d, axis)])
-        out = [_block(self, "orientation cone", fn.map(K)(tr.Q), cos_tol, np.inf, 1, K, joint_rows=False)]
+        row = ca.Function("orientation_cone_row", [q, v, a], [ca.dot(d, axis)])
+        out = [_block(self, "orientation cone", fn.map(K)(tr.Q), cos_tol, np.inf, 1, K, joint_rows=False,
+                      local=Local(row, (tr.Q, tr.V, tr.A)))]
         for frac in CONE_FRACTIONS:
-            out.append(_block(self, "orientation cone", fn.map(K - 1)(tr.interior(frac)[0]), cos_tol, np.inf,
-                              1, K - 1, joint_rows=False, interior=True, frac=frac))
+            z = tr.interior(frac)
+            out.append(_block(self, "orientation cone", fn.map(K - 1)(z[0]), cos_tol, np.inf,
+                              1, K - 1, joint_rows=False, interior=True, frac=frac,
+                              local=Local(row, z, weights=segment_weights(tr.t, frac))))
         return out
 
     def explain(self, block, value, excess, bound):

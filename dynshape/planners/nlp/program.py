@@ -190,7 +190,7 @@ class NLPPlanner:
         cost, values = parts.total, parts.values
         x, params = tr.x, tr.parameters()
         self._nlp = {"x": x, "p": params, "f": cost, "g": g}
-        self._oracle_opts = oracle_functions(tr, parts, g)  # hess_lag, grad_f of separable terms
+        self._oracle_opts = oracle_functions(tr, parts, g, self.blocks)  # separable terms, per-knot rows
         self.solver = ca.nlpsol("dynshape_nlp", "ipopt", self._nlp, {**self._opts, **self._oracle_opts})
         self._cost_fn = ca.Function(COST_NAME, [x, params], [cost])
         self._g_fn = ca.Function(G_NAME, [x], [g])

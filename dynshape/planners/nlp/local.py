@@ -1,0 +1,132 @@
+"""Per-knot constraint structure and the exact Lagrangian Hessian it gives.
+
+Most constraint rows of the program are one small function of one grid point's ``(q, qd, qdd)``:
+the path residuals and the orientation rows at a knot, the torques at a knot or inside a segment
+(where the sample is a fixed linear combination of the segment's two knots). CasADi's automatic
+Hessian of the whole graph colours the ``3 n K`` variables and runs every mapped function once
+per direction (~``3 n`` directions per knot); here a block that declares its :class:`Local` form
+contributes ``sum_j lam_j^T Hess g(z_j)`` instead, from one exact ``3 n x 3 n`` Hessian per grid
+point (the function's own SX Hessian, mapped over the points), carried to the decision vector by
+the sample's linear map ``z_j = (W_j kron I_n) [x_j; x_{j+1}]`` and summed into the sparse upper
+triangle. The Hessian is the exact one: only its evaluation is structured.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from dynshape.planners.nlp.hermite import _hermite_rows, sparse_dm
+
+__all__ = ["Local", "segment_weights", "local_hessian"]
+
+
+@dataclass(eq=False)
+class Local:
+    """The rows of one or more blocks as one function of a grid point's sample.
+
+    Attributes
+    ----------
+    fn : casadi Function
+        ``(q, qd, qdd, *data) -> rows (r, 1)`` at one grid point (SX).
+    z : tuple of casadi (n, G)
+        ``(Q, V, A)`` at the ``G`` grid points, expressions of ``x``.
+    data : tuple of array (., G)
+        Constant per-point inputs of ``fn`` after ``(q, qd, qdd)``.
+    weights : ndarray (G, 3, 3 w) or None
+        ``z_j = (W_j kron I_n) [x_j; ...; x_{j+w-1}]``: a point inside segment ``j`` (``w = 2``);
+        None: the point is knot ``j`` itself.
+    """
+
+    fn: ca.Function
+    z: tuple
+    data: tuple = ()
+    weights: np.ndarray | None = None
+
+    @property
+    def points(self) -> int:
+        return int(self.z[0].shape[1])
+
+    @property
+    def window(self) -> int:
+        return 1 if self.weights is None else int(self.weights.shape[2]) // 3
+
+    def point_hessian(self) -> tuple[ca.Function, ca.Sparsity] | None:
+        """``(z, *data, lam[, W]) -> nonzeros of triu(Hess_y lam^T fn)`` and its pattern, or None (linear rows)."""
+        fn = self.fn
+        n = fn.size1_in(0)
+        z = ca.SX.sym("z", 3 * n)
+        data = [ca.SX.sym(f"d{i}", fn.sparsity_in(3 + i)) for i in range(fn.n_in() - 3)]
+        lam = ca.SX.sym("lam", fn.size1_out(0))
+        H = ca.hessian(ca.dot(lam, fn(z[:n], z[n:2 * n], z[2 * n:], *data)), z)[0]
+        args = [z, *data, lam]
+        if self.weights is not None:
+            W = ca.SX.sym("W", 3, 3 * self.window)
+            lift = ca.kron(W, ca.SX.eye(n))
+            H = ca.mtimes(lift.T, ca.mtimes(H, lift))
+            args.append(W)
+        H = ca.triu(H)
+        if H.nnz() == 0:
+            return None
+        return ca.Function("local_hess", args, [ca.vertcat(*H.nonzeros())]), H.sparsity()
+
+
+def segment_weights(t: np.ndarray, frac: float) -> np.ndarray:
+    """``W_j`` (K - 1, 3, 6) of the sample at ``frac`` of every segment (as :func:`.hermite.interior_maps`)."""
+    h = np.diff(np.asarray(t, float))
+    rows = _hermite_rows(frac)
+    scale = np.stack([np.ones_like(h), h, h ** 2, np.ones_like(h), h, h ** 2], axis=1)  # (K-1, 6)
+    return np.stack([rows[o][None, :] * scale / h[:, None] ** o for o in range(3)], axis=1)
+
+
+def local_hessian(blocks: list, starts: np.ndarray, lam_g, n: int, size: int):
+    """``triu(sum lam^T Hess g)`` of the blocks with a :class:`Local` form, (size, size) casadi MX,
+    and the rows left to the automatic Hessian: ``(expression, multipliers)`` of the other blocks.
+
+    ``starts``: the first row of every block in the constraint vector; ``lam_g`` its multipliers.
+    """
+    groups: dict[int, list] = {}
+    rest: list = []
+    for b, start in zip(blocks, starts):
+        if b.local is None:
+            rest.append((b.expr, lam_g[int(start):int(start) + b.size]))
+        else:
+            groups.setdefault(id(b.local), []).append((b, int(start)))
+    values, rows, cols = [], [], []
+    for members in groups.values():
+        local = members[0][0].local
+        form = local.point_hessian()
+        if form is None:
+            continue  # rows linear in x: no Hessian
+        hfn, sp = form
+        G, r = local.points, local.fn.size1_out(0)
+        pieces, row = [], 0
+        for b, start in sorted(members, key=lambda m: m[0].local_row):
+            rb = b.size // G
+            if b.local_row > row:
+                pieces.append(ca.MX(b.local_row - row, G))
+            pieces.append(ca.reshape(lam_g[start:start + b.size], rb, G))
+            row = b.local_row + rb
+        if row < r:
+            pieces.append(ca.MX(r - row, G))
+        args = [ca.vertcat(*local.z), *[ca.DM(np.asarray(d, float)) for d in local.data], ca.vertcat(*pieces)]
+        if local.weights is not None:
+            args.append(ca.DM(np.hstack(list(local.weights))))
+        values.append(ca.vec(hfn.map(G)(*args)))
+        lr, lc = (np.asarray(v) for v in sp.get_triplet())
+        off = 3 * n * np.arange(G)
+        rows.append((lr[None, :] + off[:, None]).ravel())
+        cols.append((lc[None, :] + off[:, None]).ravel())
+    rest = (ca.vertcat(*[e for e, _ in rest]), ca.vertcat(*[m for _, m in rest])) if rest else (ca.MX(0, 1),) * 2
+    if not values:
+        return None, rest
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
+    key, inverse = np.unique(cols * size + rows, return_inverse=True)  # column-major, duplicates summed
+    ur, uc = (key % size).tolist(), (key // size).tolist()
+    pattern = ca.Sparsity.triplet(size, size, ur, uc)
+    if pattern.nnz() != key.size or pattern.get_triplet() != (ur, uc):
+        raise AssertionError("local Hessian pattern out of column-major order")  # a programming error
+    gather = sparse_dm(inverse.tolist(), list(range(inverse.size)), [1.0] * inverse.size, key.size, inverse.size)
+    return ca.MX(pattern, ca.mtimes(gather, ca.vertcat(*values))), rest
