@@ -59,7 +59,7 @@ def test_chain_on_issue_line_is_exact_and_best(issue_line):
 def test_default_nlp_reaches_best_chain_on_issue_line(issue_line):
     options, note = resolve_alignment(issue_line, {})
     assert options["alignment"] == "constraint" and options["objective"] == "paper" and note == ""
-    assert options["graph"] == "sx"  # 3 joints
+    assert options["graph"] == "mx"  # the cheaper build, the graph the cache compiles
     res = plan(issue_line, planner="nlp", check_baseline=False)
     assert res.success, res.status
     assert res.alignment == "constraint" and res.starts == 1

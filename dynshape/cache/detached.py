@@ -35,17 +35,20 @@ def can_fork() -> bool:
     return hasattr(os, "fork") and threading.active_count() == 1
 
 
-def _detach(target: Callable[[], None], keep_fd: int | None, nice: bool) -> int | None:
+def _detach(target: Callable[[], None], keep_fd: int | None, nice: bool, reap: bool = True) -> int | None:
     """Double fork: run ``target`` in a grandchild adopted by init (module docstring).
 
-    Returns the (already reaped) child's pid in the caller, None when forking failed.
+    Returns the child's pid in the caller, None when forking failed. The child only forks the
+    grandchild and exits; with ``reap`` it is reaped here, else the caller reaps it later
+    (:func:`_reap`), so as not to wait for the second fork.
     """
     try:
         pid = os.fork()
     except OSError:
         return None
     if pid:
-        os.waitpid(pid, 0)
+        if reap:
+            _reap(pid)
         return pid
     try:  # the child: fork the worker, exit at once
         if os.fork():
@@ -69,6 +72,14 @@ def _detach(target: Callable[[], None], keep_fd: int | None, nice: bool) -> int 
             except OSError:
                 pass
         os._exit(0)
+
+
+def _reap(pid: int) -> None:
+    """Reap the intermediate child ``pid`` (it exits right after forking the worker)."""
+    try:
+        os.waitpid(pid, 0)
+    except ChildProcessError:  # reaped already (a SIGCHLD handler, os.wait elsewhere)
+        pass
 
 
 def run_detached(target: Callable[[], None], nice: bool = True) -> bool:
@@ -106,7 +117,8 @@ class Worker:
                     return
                 view = view[n:]
 
-        if _detach(child, write_fd, nice=False) is None:
+        self._pid = _detach(child, write_fd, nice=False, reap=False)
+        if self._pid is None:
             os.close(read_fd)
             os.close(write_fd)
             raise OSError("fork failed")
@@ -133,6 +145,9 @@ class Worker:
         if self._fd is not None:
             os.close(self._fd)
             self._fd = None
+        if getattr(self, "_pid", None) is not None:
+            pid, self._pid = self._pid, None
+            _reap(pid)
 
     def __del__(self):
         self.close()

@@ -77,11 +77,22 @@ def code_version(*parts: str) -> str:
     package = Path(__file__).resolve().parent.parent
     h = hashlib.sha256()
     roots = [package / p for p in parts] if parts else [package]
-    files = sorted({f for root in roots for f in ([root] if root.is_file() else root.rglob("*.py"))})
+    files = sorted({f for root in roots for f in _sources(root)})
     for path in files:
         h.update(str(path.relative_to(package)).encode())
-        h.update(path.read_bytes())
+        h.update(_source_digest(path))
     return content_key("code", __version__, casadi.__version__, sys.version_info[:2], sorted(parts), h.hexdigest())
+
+
+@functools.cache
+def _sources(root: Path) -> tuple[Path, ...]:
+    """The ``.py`` files of a package part (once per process: keys of several entries share them)."""
+    return (root,) if root.is_file() else tuple(root.rglob("*.py"))
+
+
+@functools.cache
+def _source_digest(path: Path) -> bytes:
+    return hashlib.sha256(path.read_bytes()).digest()
 
 
 def compile_policy() -> str:

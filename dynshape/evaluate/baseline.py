@@ -18,8 +18,10 @@ The baseline never dominates the plan it accompanies:
   record in the cache even when the caller stopped waiting;
 * **on a budget**: the caller waits for it at most ``budget_s`` after its own plan is done
   (default :func:`default_budget`: as long as the plan took, at least
-  :data:`MIN_BUDGET_S`). Where no child process can be forked (another Python thread alive,
-  Windows, ``DYNSHAPE_BACKGROUND=0``) the search runs in the caller with that wall-time deadline
+  :data:`MIN_BUDGET_S`), and only when it reads the record (:meth:`BaselineJob.collector`:
+  ``plan()`` returns once its own plan is post-checked). Where no child process can be forked
+  (another Python thread alive, Windows, ``DYNSHAPE_BACKGROUND=0``) the search runs in the
+  caller (when the record is read) with that wall-time deadline
   (:data:`dynshape.planners.randomized_search.SEARCH_DEADLINE`); a search cut short is reported
   as such and not cached.
 
@@ -168,6 +170,18 @@ class BaselineJob:
         record, _ = _compute(self.problem, self.seed)
         store_baseline(self.problem, self.seed, record)
         return json.dumps(record, default=_plain).encode()
+
+    def collector(self, budget_s: float):
+        """The record now when it is known, else a callable collecting it later (for
+        :attr:`~dynshape.evaluate.check.CheckReport.baseline`, read after the plan returns): the
+        child is waited for only for what is left of ``budget_s`` (counted from this call) at
+        the first read; a search in the caller (no child) gets the whole budget then."""
+        if self._record is not None:
+            return self._record
+        if self._worker is None:
+            return lambda: self.figures(budget_s)
+        deadline = time.monotonic() + budget_s
+        return lambda: self.figures(max(deadline - time.monotonic(), 0.0))
 
     def figures(self, budget_s: float) -> dict:
         """The record, waiting at most ``budget_s`` seconds for it (``inf``: until it is done)."""

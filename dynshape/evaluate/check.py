@@ -55,7 +55,24 @@ class CheckReport:
     passed: bool
     failures: list[str] = field(default_factory=list)
     figures: dict = field(default_factory=dict)
-    baseline: dict | None = None
+    _baseline: object = field(default=None, repr=False, compare=False)
+
+    @property
+    def baseline(self) -> dict | None:
+        """The baseline's record; one still running (a callable, :func:`attach_check`) is
+        collected here, on first access, not on the plan's critical path."""
+        if callable(self._baseline):
+            self._baseline = self._baseline()
+        return self._baseline
+
+    @baseline.setter
+    def baseline(self, value) -> None:
+        self._baseline = value
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_baseline"] = self.baseline  # a pending collection does not pickle
+        return state
 
     @property
     def summary(self) -> str:
@@ -183,10 +200,11 @@ def _tracking_failures(problem: Problem, result: PlanResult, fig: dict) -> list[
     return []
 
 
-def attach_check(problem: Problem, result: PlanResult, baseline: dict | None = None) -> PlanResult:
+def attach_check(problem: Problem, result: PlanResult, baseline=None) -> PlanResult:
     """Post-check ``result`` in place (when it has a trajectory) and demote it if the check fails.
 
-    ``baseline`` (the randomized planner's figures) is attached to the report for comparison.
+    ``baseline`` (the randomized planner's figures, or a callable returning them: collected when
+    :attr:`CheckReport.baseline` is first read) is attached to the report for comparison.
     """
     if result.trajectory is None:
         return result

@@ -32,9 +32,11 @@ def plan(problem: Problem, planner: str = "randomized", seed: int = 0, check: bo
         concurrently with the plan (:mod:`dynshape.evaluate.baseline`).
     baseline_budget_s : float, optional
         Longest wait for an uncached baseline once the plan is done, s (default: as long as the
-        plan took, at least 0.5 s; ``math.inf``: until it is done). A baseline that misses it is
-        reported as pending (or cut short) in ``check.baseline["source"]``; the Pinocchio checks
-        of the plan itself always run.
+        plan took, at least 0.5 s; ``math.inf``: until it is done). The wait happens when
+        ``check.baseline`` is first read, not inside this call (which returns once the plan is
+        post-checked), and only for what is left of the budget then. A baseline that misses it
+        is reported as pending (or cut short) in ``check.baseline["source"]``; the Pinocchio
+        checks of the plan itself always run.
     **options
         Planner options (override the problem file's ``[planner.NAME]``).
     """
@@ -48,7 +50,8 @@ def plan(problem: Problem, planner: str = "randomized", seed: int = 0, check: bo
         figures = None
         if job is not None and result.trajectory is not None:
             budget = default_budget(elapsed) if baseline_budget_s is None else float(baseline_budget_s)
-            figures = job.figures(max(budget, 0.0))
+            # Collected when check.baseline is first read, within the budget counted from now.
+            figures = job.collector(max(budget, 0.0))
         attach_check(problem, result, figures)
         if planner == "randomized" and not options:
             # Every randomized plan of the problem's own options is a baseline for later plans.

@@ -25,7 +25,6 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 from scipy.optimize import minimize
-from scipy.stats import qmc
 
 from dynshape.cache import jit_options
 from dynshape.errors import DynshapeError
@@ -180,6 +179,8 @@ def max_inertia_diagonal(robot: Robot, samples: int = 4096, starts: int = 8, see
     def compute() -> np.ndarray:
         n = robot.n
         lo, hi = _search_box(robot)
+        from scipy.stats import qmc  # here: scipy.stats takes a third of dynshape's import time
+
         u = qmc.Sobol(d=n, scramble=True, seed=seed).random(samples)
         Q = np.vstack([lo + u * (hi - lo), 0.5 * (lo + hi), np.clip(np.zeros(n), lo, hi)])
         Ms = np.asarray(robot.mapped("mass_matrix", Q.shape[0])(Q.T)).reshape(n, Q.shape[0], n)

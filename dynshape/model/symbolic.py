@@ -22,7 +22,7 @@ Every function is built once as an SX expression graph; callers that need it at 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import threading
 
 import casadi as ca
 import numpy as np
@@ -143,11 +143,12 @@ def cholesky_solve(A, B):
     return ca.horzcat(*cols)
 
 
-@dataclass(frozen=True)
 class SymbolicRobot:
     """CasADi functions mirroring :class:`dynshape.Robot`'s numeric methods.
 
-    Same names and argument order as the numeric methods; all shapes are column vectors.
+    Same names and argument order as the numeric methods; all shapes are column vectors. Each
+    function is built on first access (a plan needs a few of them; building all would cost
+    tens of milliseconds of a cold plan), then kept; read-only.
 
     Attributes
     ----------
@@ -169,16 +170,26 @@ class SymbolicRobot:
         ``(q, v, tau) -> a (n)``.
     """
 
-    n: int
-    m: int
-    position: ca.Function
-    rotation: ca.Function
-    jacobian: ca.Function
-    mass_matrix: ca.Function
-    gravity: ca.Function
-    gravity_derivative: ca.Function
-    inverse_dynamics: ca.Function
-    forward_dynamics: ca.Function
+    FUNCTIONS = ("position", "rotation", "jacobian", "mass_matrix", "gravity", "gravity_derivative",
+                 "inverse_dynamics", "forward_dynamics")
+
+    def __init__(self, n: int, m: int, builders: dict):
+        object.__setattr__(self, "n", n)
+        object.__setattr__(self, "m", m)
+        object.__setattr__(self, "_builders", builders)
+        object.__setattr__(self, "_lock", threading.RLock())
+
+    def __getattr__(self, name: str):
+        builders = self.__dict__.get("_builders", {})
+        if name not in builders:
+            raise AttributeError(name)
+        with self.__dict__["_lock"]:
+            if name not in self.__dict__:
+                object.__setattr__(self, name, builders[name]())
+        return self.__dict__[name]
+
+    def __setattr__(self, name, value):
+        raise AttributeError("SymbolicRobot is read-only")
 
 
 class _Chain:
@@ -328,32 +339,42 @@ def build_symbolic(model: pin.Model, frame_id: int, rows: list[int]) -> Symbolic
     v = ca.SX.sym("v", n)
     a = ca.SX.sym("a", n)
     tau = ca.SX.sym("tau", n)
+    memo: dict = {}
 
-    frame = model.frames[frame_id]
-    _, o = chain.forward_kinematics(q)
-    oMf = o[frame.parentJoint] * _se3_from_pin(frame.placement)
-    p_full = oMf.p
-    p = ca.vertcat(*[p_full[r] for r in rows])
-    J = ca.jacobian(p, q)
-    M = chain.crba(q)
-    g = chain.rnea(q, ca.SX.zeros(n), ca.SX.zeros(n), with_gravity=True)
-    G = ca.jacobian(g, q)
-    rnea = chain.rnea(q, v, a, with_gravity=True)
-    bias = chain.rnea(q, v, ca.SX.zeros(n), with_gravity=True)
-    fd = cholesky_solve(M, tau - bias)
+    def once(key, build):
+        if key not in memo:
+            memo[key] = build()
+        return memo[key]
+
+    def tool():  # the tool frame's placement and its task coordinates
+        def build():
+            frame = model.frames[frame_id]
+            _, o = chain.forward_kinematics(q)
+            oMf = o[frame.parentJoint] * _se3_from_pin(frame.placement)
+            return oMf, ca.vertcat(*[oMf.p[r] for r in rows])
+        return once("tool", build)
+
+    def mass():
+        return once("M", lambda: chain.crba(q))
+
+    def gravity():
+        return once("g", lambda: chain.rnea(q, ca.SX.zeros(n), ca.SX.zeros(n), with_gravity=True))
+
+    def forward():
+        bias = chain.rnea(q, v, ca.SX.zeros(n), with_gravity=True)
+        return cholesky_solve(mass(), tau - bias)
 
     def fn(name, ins, outs, in_names, out_names):
-        return ca.Function(name, ins, outs, in_names, out_names, {"cse": True})
+        return lambda: ca.Function(name, ins, outs(), in_names, out_names, {"cse": True})
 
-    return SymbolicRobot(
-        n=n,
-        m=len(rows),
-        position=fn("position", [q], [p], ["q"], ["p"]),
-        rotation=fn("rotation", [q], [oMf.R], ["q"], ["R"]),
-        jacobian=fn("jacobian", [q], [J], ["q"], ["J"]),
-        mass_matrix=fn("mass_matrix", [q], [M], ["q"], ["M"]),
-        gravity=fn("gravity", [q], [g], ["q"], ["g"]),
-        gravity_derivative=fn("gravity_derivative", [q], [G], ["q"], ["G"]),
-        inverse_dynamics=fn("inverse_dynamics", [q, v, a], [rnea], ["q", "v", "a"], ["tau"]),
-        forward_dynamics=fn("forward_dynamics", [q, v, tau], [fd], ["q", "v", "tau"], ["a"]),
-    )
+    return SymbolicRobot(n, len(rows), {
+        "position": fn("position", [q], lambda: [tool()[1]], ["q"], ["p"]),
+        "rotation": fn("rotation", [q], lambda: [tool()[0].R], ["q"], ["R"]),
+        "jacobian": fn("jacobian", [q], lambda: [ca.jacobian(tool()[1], q)], ["q"], ["J"]),
+        "mass_matrix": fn("mass_matrix", [q], lambda: [mass()], ["q"], ["M"]),
+        "gravity": fn("gravity", [q], lambda: [gravity()], ["q"], ["g"]),
+        "gravity_derivative": fn("gravity_derivative", [q], lambda: [ca.jacobian(gravity(), q)], ["q"], ["G"]),
+        "inverse_dynamics": fn("inverse_dynamics", [q, v, a],
+                               lambda: [chain.rnea(q, v, a, with_gravity=True)], ["q", "v", "a"], ["tau"]),
+        "forward_dynamics": fn("forward_dynamics", [q, v, tau], lambda: [forward()], ["q", "v", "tau"], ["a"]),
+    })

@@ -81,8 +81,8 @@ PLANNER_OPTIONS: dict[str, dict[str, Option]] = {
                             "objectives do not use it)", choices=("penalty", "constraint")),
         "midpoints": Option(True, "bool", "also constrain torques and velocities inside the segments"),
         "torque_margin": Option(0.0, "fraction", "fraction of the torque limit kept free"),
-        "graph": Option(None, "choice", "expression graph: sx evaluates fastest, mx builds faster (default: sx "
-                        "for up to 4 joints, else mx)", choices=("sx", "mx")),
+        "graph": Option(None, "choice", "expression graph: sx evaluates fastest, mx builds faster and is what "
+                        "the cache compiles (default: mx)", choices=("sx", "mx")),
         "max_iter": Option(1000, "integer", "Ipopt iterations"),
         "tol": Option(1e-8, "positive", "Ipopt tolerance"),
         "verbose": Option(False, "bool", "let Ipopt print"),

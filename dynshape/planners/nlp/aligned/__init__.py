@@ -15,7 +15,7 @@ best chain. For small redundancy that chain is found exactly:
    set instead (a sample, not an enumeration).
 
 :func:`aligned_chain` runs these for a :class:`~dynshape.task.problem.Problem`;
-:func:`cached_chain` keeps the default run per problem content (a small LRU), so that
+:func:`cached_chain` keeps the default run per problem content (a small LRU, and on disk), so that
 :func:`resolve_alignment` (called before the program is built) and the initial guess
 (:func:`dynshape.planners.nlp.guess.initial_guesses`) enumerate once.
 """
@@ -35,6 +35,7 @@ from dynshape.planners.nlp.aligned.chain import AlignedChain, best_chain, first_
 from dynshape.planners.nlp.aligned.common import AlignedSet
 from dynshape.planners.nlp.aligned.enumeration import can_enumerate, enumerate_aligned, scan_free_joints
 from dynshape.planners.nlp.aligned.multistart import aligned_multistart
+from dynshape.planners.nlp.aligned.stored import load_outcome, store_outcome
 from dynshape.task.problem import Problem
 
 __all__ = ["AlignedChain", "AlignedSet", "ChainOutcome", "aligned_chain", "aligned_multistart", "best_chain",
@@ -153,7 +154,8 @@ def aligned_chain(problem: Problem, method: str = "auto", free: Sequence[int] | 
 
 
 def cached_chain(problem: Problem) -> ChainOutcome:
-    """:func:`aligned_chain` at its defaults, once per problem content (:attr:`Problem.fingerprint`).
+    """:func:`aligned_chain` at its defaults, once per problem content (:attr:`Problem.fingerprint`)
+    in a process and once per machine (the disk cache, :mod:`.stored`: read back to the last bit).
 
     Thread-safe; two threads asking at once may both search (the result is the same).
     """
@@ -162,12 +164,19 @@ def cached_chain(problem: Problem) -> ChainOutcome:
         if key in _CACHE:
             _CACHE.move_to_end(key)
             return _CACHE[key]
-    outcome = aligned_chain(problem)
+    outcome = load_outcome(problem, ChainOutcome)
+    if outcome is None:
+        outcome = aligned_chain(problem)
+        store_outcome(problem, outcome)
+    _remember(key, outcome)
+    return outcome
+
+
+def _remember(key: str, outcome: ChainOutcome) -> None:
     with _LOCK:
         _CACHE[key] = outcome
         while len(_CACHE) > _CACHE_SIZE:
             _CACHE.popitem(last=False)
-    return outcome
 
 
 def _points(idx: Sequence[int]) -> str:
@@ -199,8 +208,10 @@ def resolve_alignment(problem: Problem, options: dict) -> tuple[dict, str]:
       0.001 deg target is then met exactly); else ``"penalty"``, with a note naming the path
       points without an aligned posture (or the step no chain makes). Without a search (a held
       tool axis) ``"penalty"``;
-    * ``graph``: ``"sx"`` for n <= 4 joints (evaluates fastest), ``"mx"`` otherwise (builds
-      in a fraction of the time).
+    * ``graph``: ``"mx"`` (builds in a fraction of the time, and is the graph a compiled program
+      is generated from: a plan built in the process and one loaded from the cache agree to
+      rounding); ``"sx"`` evaluates faster in CasADi's virtual machine but its build (the
+      symbolic Hessian) costs more than a whole cold plan saves.
 
     Parameters
     ----------
@@ -214,11 +225,10 @@ def resolve_alignment(problem: Problem, options: dict) -> tuple[dict, str]:
         The options with those keys set, and a note (empty when there is nothing to say).
     """
     opts = dict(options)
-    robot = problem.robot
     if opts.get("objective") is None:
         opts["objective"] = default_objective(problem)
     if opts.get("graph") is None:
-        opts["graph"] = "sx" if robot.n <= 4 else "mx"
+        opts["graph"] = "mx"
     note = ""
     if opts["objective"] == "paper" and opts.get("alignment") is None:
         opts["alignment"], note = _default_alignment(problem)
