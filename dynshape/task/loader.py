@@ -43,7 +43,7 @@ from dynshape.model.orientation import Orientation
 from dynshape.task.path import Path
 from dynshape.task.problem import Disturbance, Problem
 
-__all__ = ["load_problem", "problem_from_dict", "default_problem_path"]
+__all__ = ["load_problem", "problem_from_dict", "default_problem_path", "read_toml"]
 
 _SCHEMA: dict[str, dict[str, tuple]] = {
     "robot": {"urdf": (str,), "frame": (str,), "task": (str,), "torque_limits": (list,)},
@@ -97,15 +97,21 @@ def load_problem(path: str | os.PathLike) -> Problem:
         Naming the key or file when the file is missing, malformed or inconsistent.
     """
     path = FsPath(path)
-    if not path.is_file():
-        raise ProblemError(f"problem file not found: {path}")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ProblemError(f"problem file {path} is not valid TOML: {exc}") from None
-    except UnicodeDecodeError:
-        raise ProblemError(f"problem file {path} is not a text file") from None
+    data = read_toml(path, "problem file", ProblemError)
     return problem_from_dict(data, base_dir=path.parent, name=path.stem, source=path.resolve())
+
+
+def read_toml(path: FsPath, what: str, error: type[DynshapeError]) -> dict:
+    """The parsed TOML file ``path``, or ``error`` in one line naming ``what`` and the file
+    (missing, not text, not valid TOML)."""
+    if not path.is_file():
+        raise error(f"{what} not found: {path}")
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{what} {path} is not valid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise error(f"{what} {path} is not a text file") from None
 
 
 def problem_from_dict(data: dict, base_dir: str | os.PathLike = ".", name: str = "problem",

@@ -29,13 +29,13 @@ from __future__ import annotations
 
 import glob
 import os
-import tomllib
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from dynshape.errors import DynshapeError, ProblemError
+from dynshape.task.loader import read_toml
 from dynshape.task.options import PLANNER_NAMES, check_options
 
 __all__ = ["SpecError", "Variant", "CampaignSpec", "load_spec", "spec_from_dict", "PLANNERS"]
@@ -271,14 +271,7 @@ def load_spec(path: str | os.PathLike) -> CampaignSpec:
         One line naming the file and the offending key.
     """
     path = Path(path)
-    if not path.is_file():
-        raise SpecError(f"campaign spec not found: {path}")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise SpecError(f"campaign spec {path} is not valid TOML: {exc}") from None
-    except UnicodeDecodeError:
-        raise SpecError(f"campaign spec {path} is not a text file") from None
+    data = read_toml(path, "campaign spec", SpecError)
     return spec_from_dict(data, base_dir=path.parent, name=path.stem, source=path.resolve())
 
 
