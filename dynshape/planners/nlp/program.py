@@ -52,7 +52,7 @@ from dynshape.planners.nlp import terms as T
 from dynshape.planners.nlp.derivatives import DERIVATIVES, build_cost, oracle_functions
 from dynshape.planners.nlp.guess import initial_guesses
 from dynshape.planners.nlp.refine import dense_grid, dense_samples, tighten
-from dynshape.planners.nlp.solution import IpoptRun, NLPResult, QuinticMotion, WarmStart
+from dynshape.planners.nlp.solution import IpoptRun, NLPResult, QuinticMotion, WarmStart, call_dense
 from dynshape.planners.nlp.stored import (COST_NAME, G_NAME, TERMS_NAME, compile_program, load_program,
                                           program_key, schedule_compile)
 from dynshape.planners.nlp.transcription import Transcription
@@ -73,8 +73,12 @@ _REFINE_ROUNDS = 6  # dense-grid limit refinements (re-solves) at most
 # not push the point or the slacks off their bounds, and start the barrier parameter where a
 # converged solve ends (about tol / barrier_tol_factor = tol / 10, see _warm_options); a cold
 # start's mu = 0.1 would first walk away from the solution. After a weight change on the paper
-# task this converges in 1-3 iterations instead of 6-7.
+# task this converges in 1-3 iterations instead of 6-7. Per-call overhead: MUMPS's permuting scaling
+# (MC64, redone by every Ipopt call) is off, and the constraint block is always regularized, as Ipopt
+# does anyway after the first factorization finds the (structurally) singular KKT matrix: 2.5 of 7 ms.
 _WARM_OPTIONS = {
+    "ipopt.mumps_permuting_scaling": 0,
+    "ipopt.perturb_always_cd": "yes",
     "ipopt.warm_start_init_point": "yes",
     "ipopt.warm_start_bound_push": 1e-9,
     "ipopt.warm_start_bound_frac": 1e-9,
@@ -149,7 +153,7 @@ class NLPPlanner:
         self._dense_memo: tuple[bytes, Samples] | None = None
         self._dense_t = dense_grid(self.t)  # the post-check's grid
         self._dense_tau = None  # RNEA mapped over that grid, compiled (set when loaded from the cache)
-        self._dense_basis: list | None = None  # Hermite weights on that grid (.refine)
+        self._dense_basis = None  # Hermite weights on that grid, one sparse operator (.refine)
         self._measure = PostureMeasure(self.robot)
         self.source = "cache" if cache and load_program(self) else "built"
         if self.source == "built":
@@ -225,7 +229,7 @@ class NLPPlanner:
 
     def term_values(self, x: np.ndarray) -> dict[str, float]:
         """Unweighted value of every cost term at the decision vector ``x``."""
-        return {k: float(v) for k, v in zip(self._term_names, self._term_fn.call([x]))}
+        return {k: float(v[0]) for k, v in zip(self._term_names, call_dense(self._term_fn, x)[0])}
 
     def _pack(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         return np.clip(self.tr.layout.pack(q, qd, qdd), self._lbx, self._ubx)
@@ -366,25 +370,19 @@ class NLPPlanner:
     def _run(self, x0: np.ndarray, pvec: np.ndarray, bounds: tuple, warm: WarmStart | None = None) -> IpoptRun:
         """One Ipopt run within ``bounds = (lbx, ubx, lbg, ubg)``, warm-started from ``warm``."""
         lbx, ubx, lbg, ubg = bounds
-        args = dict(x0=np.clip(x0, lbx, ubx), p=pvec, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-        solver = self.solver
-        if warm is not None:
-            solver = self._warm_solver()
-            args.update(lam_x0=warm.lam_x, lam_g0=warm.lam_g)
-        try:
-            sol = solver(**args)
+        solver = self.solver if warm is None else self._warm_solver()
+        lam = (np.zeros(lbx.size), np.zeros(lbg.size)) if warm is None else (warm.lam_x, warm.lam_g)
+        try:  # inputs x0, p, lbx, ubx, lbg, ubg, lam_x0, lam_g0; outputs x, f, g, lam_x, lam_g, lam_p
+            (xs, f, _, lam_x, lam_g, _), buf = call_dense(solver, np.clip(x0, lbx, ubx), pvec, lbx, ubx, lbg, ubg, *lam)
         except RuntimeError as exc:  # casadi wraps evaluation crashes (NaN in a function...)
             return IpoptRun({"status": f"Ipopt error: {str(exc).splitlines()[0]}", "success": False, "warm": warm is not None})
-        stats = solver.stats()
-        xs = np.asarray(sol["x"]).ravel()
-        f = float(sol["f"])
+        stats, f = buf.stats(), float(f[0])
         viol = self._violation(xs, lbg, ubg)
         ok = bool(stats.get("success", False)) and bool(np.all(np.isfinite(xs)))
         status = stats.get("return_status", "?")
         record = {"status": status, "success": ok, "f": f, "iterations": int(stats.get("iter_count", 0)),
                   "max_violation": viol, "warm": warm is not None}
-        return IpoptRun(record, ok=ok, x=xs, f=f, violation=viol, lam_x=np.asarray(sol["lam_x"]).ravel(),
-                    lam_g=np.asarray(sol["lam_g"]).ravel(), status=status)
+        return IpoptRun(record, ok=ok, x=xs, f=f, violation=viol, lam_x=lam_x, lam_g=lam_g, status=status)
 
     def dense_samples(self, xs: np.ndarray) -> Samples:
         """The motion of ``xs`` on the post-check's dense grid (:func:`.refine.dense_samples`)."""
@@ -406,7 +404,7 @@ class NLPPlanner:
         return out
 
     def _violation(self, xs: np.ndarray, lbg: np.ndarray | None = None, ubg: np.ndarray | None = None) -> float:
-        gv = np.asarray(self._g_fn(xs)).ravel()
+        gv = call_dense(self._g_fn, xs)[0][0]
         lbg = self._lbg if lbg is None else lbg
         ubg = self._ubg if ubg is None else ubg
         return float(max(np.max(np.maximum(lbg - gv, 0.0), initial=0.0),

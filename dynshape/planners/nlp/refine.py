@@ -46,8 +46,8 @@ def dense_samples(program, xs: np.ndarray) -> Samples:
     motion = QuinticMotion(program.t, *program.unpack(xs))
     t = program._dense_t
     if program._dense_basis is None:  # the grid is the program's: its weights are computed once
-        program._dense_basis = [QuinticMotion.basis(program.t, t, order) for order in range(3)]
-    q, qd, qdd = (motion.apply(*b) for b in program._dense_basis)
+        program._dense_basis = QuinticMotion.operator(program.t, t)
+    q, qd, qdd = np.split(program._dense_basis @ motion.coef.reshape(-1, motion.coef.shape[2]), 3)
     rnea = program._dense_tau if program._dense_tau is not None else program.robot.mapped("inverse_dynamics", t.size)
     tau = _call_buffered(rnea, q, qd, qdd)
     samples = Samples(t=t, q=q, qd=qd, qdd=qdd, tau=tau, tool=np.zeros((t.size, 0)))
@@ -95,7 +95,7 @@ def tighten(program, xs: np.ndarray, bounds: tuple):
             continue
         # Per joint, the worst overshoot over all segments: a motion riding the limit would
         # otherwise just move its overshoot to the next segment at every round.
-        ratio = term.dense_ratio(program.tr, samples).max(axis=0)  # (n,)
+        ratio = _worst_ratio(program, term, samples)  # (n,)
         scale = np.where(ratio > 1.0 + DENSE_TOL, (1.0 - DENSE_TOL) / np.maximum(ratio, 1e-300), 1.0)
         if np.all(scale == 1.0):
             continue
@@ -106,6 +106,14 @@ def tighten(program, xs: np.ndarray, bounds: tuple):
             lbg[rows] *= scale[block.joint]
             ubg[rows] *= scale[block.joint]
     return (lbx, ubx, lbg, ubg) if changed else None
+
+
+def _worst_ratio(program, term, samples) -> np.ndarray:
+    """``term.dense_ratio(...).max(axis=0)``: the worst ratio per joint over the whole grid (the
+    default ``dense_ratio`` directly, without its per-segment maxima)."""
+    if type(term).dense_ratio is T.SymmetricLimit.dense_ratio:
+        return np.max(np.abs(term.dense_values(samples)) / term.limit(program.tr), axis=0, initial=0.0)
+    return term.dense_ratio(program.tr, samples).max(axis=0)
 
 
 def _rows(program, term):

@@ -10,12 +10,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
+import scipy.sparse as sp
 
 from dynshape.planners.nlp.hermite import _H
 from dynshape.planners.result import PlanResult
 
-__all__ = ["WarmStart", "NLPResult", "QuinticMotion", "IpoptRun"]
+__all__ = ["WarmStart", "NLPResult", "QuinticMotion", "IpoptRun", "call_dense"]
 
 
 @dataclass(frozen=True)
@@ -107,6 +109,18 @@ class QuinticMotion:
         """The motion for a precomputed :meth:`basis`, (T, n)."""
         return np.einsum("ti,tin->tn", weights, self.coef[seg])
 
+    @classmethod
+    def operator(cls, knots: np.ndarray, t: np.ndarray) -> sp.csr_matrix:
+        """Sparse (3T, 6(K - 1)): :meth:`basis` of orders 0, 1, 2 at times ``t`` (T,) stacked, to
+        multiply :attr:`coef` reshaped to (6(K - 1), n); the same sums as :meth:`apply`, one product."""
+        rows = []
+        for order in range(3):
+            seg, w = cls.basis(knots, t, order)
+            cols = (6 * seg[:, None] + np.arange(6)).ravel()
+            rows.append(sp.csr_matrix((w.ravel(), (np.repeat(np.arange(seg.size), 6), cols)),
+                                      shape=(seg.size, 6 * (knots.size - 1))))
+        return sp.vstack(rows, format="csr")
+
 
 @dataclass
 class IpoptRun:
@@ -125,3 +139,22 @@ class IpoptRun:
     def rank(self) -> tuple:
         """Higher is better: success, then the least violation, then the lowest cost."""
         return (self.ok, -self.violation if not self.ok else 0.0, -self.f)
+
+
+def call_dense(fn, *args: np.ndarray) -> tuple[list[np.ndarray], object]:
+    """``fn`` (dense vector inputs and outputs) at ``args``: its outputs as flat arrays and the
+    buffer (``.stats()``), through CasADi's buffer interface: raw memory in and out, no conversion
+    to and from casadi matrices (which costs more than a compiled evaluation). Every input is given."""
+    if not all(fn.sparsity_out(i).is_dense() for i in range(fn.n_out())):  # sparse: the ordinary call
+        return [np.asarray(ca.densify(r)).ravel(order="F") for r in fn.call(list(args))], fn
+    buf, evaluate = fn.buffer()
+    ins = [np.ascontiguousarray(a, dtype=float) for a in args]
+    outs = [np.empty(fn.nnz_out(i)) for i in range(fn.n_out())]
+    for i, a in enumerate(ins):
+        buf.set_arg(i, memoryview(a))
+    for i, o in enumerate(outs):
+        buf.set_res(i, memoryview(o))
+    evaluate()
+    if buf.ret():
+        raise RuntimeError(f"{fn.name()} returned {buf.ret()}")
+    return outs, buf
