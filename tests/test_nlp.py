@@ -7,6 +7,7 @@ import pytest
 
 import dynshape
 from dynshape.evaluate import plan, post_check
+from dynshape.planners import Status
 from dynshape.planners.nlp import get_planner, knot_times
 
 from conftest import PROBLEMS, ROBOTS
@@ -121,7 +122,9 @@ def test_ipopt_failure_never_raises(paper_problem):
     res = plan(paper_problem, planner="nlp", max_iter=1, starts=1, check_baseline=False)
     assert not res.success
     assert res.trajectory is not None
-    assert "Maximum_Iterations" in res.status or "infeasible" in res.status or "post-check" in res.status
+    # An iteration limit is "not converged", never "infeasible": it proves nothing about the limits.
+    assert res.code == Status.NOT_CONVERGED, res.status
+    assert "Maximum_Iterations_Exceeded" in res.status and "infeasible" not in res.status
 
 
 def test_failed_check_is_not_success(paper_problem):

@@ -443,5 +443,7 @@ class NLPPlanner:
         joint = f" of joint '{self.robot.joint_names[jnt]}'" if jnt >= 0 else ""
         bound = self._ubg[i] if gv[i] > self._ubg[i] else self._lbg[i]
         detail = block.term.explain(block, float(gv[i]), float(over[i]), float(bound))
-        return Status.INFEASIBLE, (f"infeasible ({ipopt_status}): {block.label}{joint} binds at {where} "
-                                   f"(t = {tk:.3f} s){detail}")
+        # An iteration or time limit proves nothing about feasibility: name the worst row all the same.
+        code, word = ((Status.NOT_CONVERGED, "not converged") if ipopt_status.startswith("Maximum_")
+                      else (Status.INFEASIBLE, "infeasible"))
+        return code, f"{word} ({ipopt_status}): {block.label}{joint} binds at {where} (t = {tk:.3f} s){detail}"
