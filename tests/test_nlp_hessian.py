@@ -164,6 +164,26 @@ def test_per_knot_constraint_hessian_equals_casadi_hessian(arm):
     assert rest and rest[0].size_in(3)[0] < st._lbg.size  # lam:g of the rows left to CasADi
 
 
+@pytest.mark.parametrize("arm", ["ur5", "panda"])
+def test_per_point_constraint_jacobian_equals_casadi_jacobian(arm):
+    """``nlp_jac_g`` with per-point Jacobians of the local rows (``jac_g`` option) has CasADi's
+    signature, names and sparsity and equals CasADi's Jacobian of the whole ``g`` at random points."""
+    st, au = _programs(12, arm)["structured"], _programs(12, arm)["auto"]
+    assert "jac_g" in st._oracle_opts and "jac_g" not in au._oracle_opts
+    js, ja = st.solver.get_function("nlp_jac_g"), au.solver.get_function("nlp_jac_g")
+    assert js.find_functions() and any(f.name() == "local_jac" for f in js.find_functions())
+    assert js.name_in() == ja.name_in() == ["x", "p"] and js.name_out() == ja.name_out() == ["g", "jac_g_x"]
+    assert js.sparsity_out(1) == ja.sparsity_out(1)
+    rng = np.random.default_rng(2)
+    for scale in (1e-2, 1e-1):
+        x = st.initial_guesses(None, 1, 0)[0] + scale * rng.normal(size=st.tr.layout.size)
+        p = st.tr.parameter_values(dynshape.planners.nlp.program.DEFAULT_WEIGHTS, st._scales(x, None))
+        (gs, Js), (ga, Ja) = js(x, p), ja(x, p)
+        np.testing.assert_array_equal(np.asarray(gs), np.asarray(ga))
+        Js, Ja = np.asarray(Js.nonzeros()), np.asarray(Ja.nonzeros())
+        np.testing.assert_allclose(Js, Ja, rtol=1e-10, atol=1e-10 * np.abs(Ja).max())
+
+
 def test_sx_programs_keep_casadis_constraint_hessian():
     """``graph="sx"`` (the planar paper task): no per-knot constraint Hessians, CasADi's own oracle."""
     from dynshape.planners.nlp import derivatives
@@ -195,11 +215,12 @@ def test_structured_program_generates_code(tmp_path):
     progs = _programs()
     prog = progs["structured"]
     cg = ca.CodeGenerator("program.c", {"with_header": False})
-    for name in ("nlp_f", "nlp_grad_f", "nlp_hess_l"):
+    for name in ("nlp_f", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l"):
         cg.add(prog.solver.get_function(name))
     cg.generate(str(tmp_path) + os.sep)
     source = (tmp_path / "program.c").read_text()
     assert "casadi_qr" in source and "lapack" not in source.lower()
+    assert "local_jac" in source  # the per-point constraint Jacobian
     assert progs["structured"].key != progs["auto"].key  # never one cache entry for both
 
 

@@ -13,7 +13,9 @@ exact one: only its evaluation is structured.
 
 On ``graph="mx"`` programs the constraint blocks that declare a per-point form (:class:`.local.Local`:
 path, orientation, torques) likewise give their part of the Hessian from exact per-knot (per-segment)
-Hessians mapped over the grid (:func:`.local.local_hessian`); CasADi differentiates the other rows.
+Hessians mapped over the grid (:func:`.local.local_hessian`), and their rows of the constraint
+Jacobian (``jac_g``, ``nlp_jac_g``) from exact per-point Jacobians (:func:`.local.local_jacobian`);
+CasADi differentiates the other rows.
 ``graph="sx"`` programs keep CasADi's Hessian of the constraints.
 
 :func:`build_cost` sums the cost terms; :func:`oracle_functions` makes the ``hess_lag`` and
@@ -29,7 +31,7 @@ import casadi as ca
 import numpy as np
 
 from dynshape.planners.nlp.costs import CostTerm, SeparableCost
-from dynshape.planners.nlp.local import local_hessian
+from dynshape.planners.nlp.local import local_hessian, local_jacobian
 from dynshape.planners.nlp.transcription import Transcription
 
 __all__ = ["CostParts", "build_cost", "oracle_functions", "DERIVATIVES"]
@@ -41,6 +43,8 @@ DERIVATIVES = ("structured", "auto")
 #: Structured constraint Hessians on ``graph="mx"`` programs with ``derivatives="structured"``
 #: (a switch for benchmarks: False gives CasADi's Hessian of every constraint, as before).
 STRUCTURED_CONSTRAINTS = True
+#: With it, the constraint Jacobian (``jac_g``) of those blocks from their per-point Jacobians too.
+STRUCTURED_JACOBIAN = True
 
 
 @dataclass
@@ -121,20 +125,23 @@ def _separable_gradient(tr: Transcription, sep: SeparableCost):
 
 def oracle_functions(tr: Transcription, parts: CostParts, g, blocks: list | None = None) -> dict:
     """``nlpsol`` options ``hess_lag`` and ``grad_f`` for the separable terms and the constraint
-    ``blocks`` (the rows of ``g``, in order) with a per-point form ({} when there are none).
+    ``blocks`` (the rows of ``g``, in order) with a per-point form, and ``jac_g`` for those blocks
+    (``(x, p) -> (g, jac_g_x)``) ({} when there are none).
 
     ``hess_lag``: ``(x, p, lam_f, lam_g) -> triu(Hess_x (lam_f f + lam_g^T g))``; ``grad_f``:
     ``(x, p) -> (f, grad_x f)``, the signatures and sparsity of the functions ``nlpsol`` would make.
     """
     x, p = tr.x, tr.parameters()
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel())
-    local, rest_rows = None, None
+    local, rest_rows, jac = None, None, None
     if (STRUCTURED_CONSTRAINTS and blocks and tr.graph == "mx" and parts.derivatives == "structured"
             and any(b.local is not None for b in blocks)):
         starts = np.cumsum([0] + [b.size for b in blocks])[:-1]
         local, rest_rows = local_hessian(blocks, starts, lam_g, tr.n, tr.layout.size)
+        jac = _jacobian(x, p, g, blocks, tr) if STRUCTURED_JACOBIAN else None
+    out = {} if jac is None else {"jac_g": jac}
     if not parts.separable and local is None:
-        return {}
+        return out
     rest_value = parts.rest if isinstance(parts.rest, ca.MX) else ca.MX(float(parts.rest))
     g_rest, lam_rest = (g, lam_g) if local is None else rest_rows
     rest = ca.Function("nlp_rest", [x, p], [rest_value, g_rest], ["x", "p"], ["f", "g"])
@@ -151,7 +158,23 @@ def oracle_functions(tr: Transcription, parts: CostParts, g, blocks: list | None
         fs, gs = _separable_gradient(tr, sep)
         f, grad = f + coef * fs, grad + coef * gs
     return {
+        **out,
         "hess_lag": ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [hess], ["x", "p", "lam_f", "lam_g"],
                                 ["triu_hess_gamma_x_x"]),
         "grad_f": ca.Function("nlp_grad_f", [x, p], [f, grad], ["x", "p"], ["f", "grad_f_x"]),
     }
+
+
+def _jacobian(x, p, g, blocks: list, tr: Transcription) -> ca.Function | None:
+    """``nlp_jac_g: (x, p) -> (g, jac_g_x)``: the rows with a per-point form from
+    :func:`.local.local_jacobian`, the others as ``nlpsol`` would differentiate them (None: no
+    such rows)."""
+    def rest_jacobian(expr):
+        rest = ca.Function("nlp_rest_g", [x, p], [expr], ["x", "p"], ["g"])
+        return rest.factory("nlp_rest_jac", ["x", "p"], ["jac:g:x"])(x, p)
+
+    starts = np.cumsum([0] + [b.size for b in blocks])[:-1]
+    jac = local_jacobian(blocks, starts, rest_jacobian, tr.n, tr.layout.size)
+    if jac is None:
+        return None
+    return ca.Function("nlp_jac_g", [x, p], [g, jac], ["x", "p"], ["g", "jac_g_x"])

@@ -9,6 +9,10 @@ contributes ``sum_j lam_j^T Hess g(z_j)`` instead, from one exact ``3 n x 3 n`` 
 point (the function's own SX Hessian, mapped over the points), carried to the decision vector by
 the sample's linear map ``z_j = (W_j kron I_n) [x_j; x_{j+1}]`` and summed into the sparse upper
 triangle. The Hessian is the exact one: only its evaluation is structured.
+
+The constraint Jacobian likewise (:func:`local_jacobian`): one exact ``r x 3 n`` Jacobian per grid
+point (times the same linear map), scattered to the blocks' rows; CasADi's Jacobian of the other
+blocks' expressions fills their rows.
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ import numpy as np
 
 from dynshape.planners.nlp.hermite import _hermite_rows, sparse_dm
 
-__all__ = ["Local", "segment_weights", "local_hessian"]
+__all__ = ["Local", "segment_weights", "local_hessian", "local_jacobian"]
 
 
 @dataclass(eq=False)
@@ -72,6 +76,30 @@ class Local:
             return None
         return ca.Function("local_hess", args, [ca.vertcat(*H.nonzeros())]), H.sparsity()
 
+    def point_jacobian(self) -> tuple[ca.Function, ca.Sparsity] | None:
+        """``(z, *data[, W]) -> nonzeros of d fn / d y`` (y: the point's window of knots) and its
+        pattern (r, 3 n w), or None (rows constant in x)."""
+        fn = self.fn
+        n = fn.size1_in(0)
+        z = ca.SX.sym("z", 3 * n)
+        data = [ca.SX.sym(f"d{i}", fn.sparsity_in(3 + i)) for i in range(fn.n_in() - 3)]
+        J = ca.jacobian(fn(z[:n], z[n:2 * n], z[2 * n:], *data), z)
+        args = [z, *data]
+        if self.weights is not None:
+            W = ca.SX.sym("W", 3, 3 * self.window)
+            J = ca.mtimes(J, ca.kron(W, ca.SX.eye(n)))
+            args.append(W)
+        if J.nnz() == 0:
+            return None
+        return ca.Function("local_jac", args, [ca.vertcat(*J.nonzeros())]), J.sparsity()
+
+    def arguments(self) -> list:
+        """The mapped per-point functions' arguments after the point's own: data, then weights."""
+        out = [ca.DM(np.asarray(d, float)) for d in self.data]
+        if self.weights is not None:
+            out.append(ca.DM(np.hstack(list(self.weights))))
+        return out
+
 
 def segment_weights(t: np.ndarray, frac: float) -> np.ndarray:
     """``W_j`` (K - 1, 3, 6) of the sample at ``frac`` of every segment (as :func:`.hermite.interior_maps`)."""
@@ -111,9 +139,8 @@ def local_hessian(blocks: list, starts: np.ndarray, lam_g, n: int, size: int):
             row = b.local_row + rb
         if row < r:
             pieces.append(ca.MX(r - row, G))
-        args = [ca.vertcat(*local.z), *[ca.DM(np.asarray(d, float)) for d in local.data], ca.vertcat(*pieces)]
-        if local.weights is not None:
-            args.append(ca.DM(np.hstack(list(local.weights))))
+        extra = local.arguments()
+        args = [ca.vertcat(*local.z), *extra[:len(local.data)], ca.vertcat(*pieces), *extra[len(local.data):]]
         values.append(ca.vec(hfn.map(G)(*args)))
         lr, lc = (np.asarray(v) for v in sp.get_triplet())
         off = 3 * n * np.arange(G)
@@ -130,3 +157,56 @@ def local_hessian(blocks: list, starts: np.ndarray, lam_g, n: int, size: int):
         raise AssertionError("local Hessian pattern out of column-major order")  # a programming error
     gather = sparse_dm(inverse.tolist(), list(range(inverse.size)), [1.0] * inverse.size, key.size, inverse.size)
     return ca.MX(pattern, ca.mtimes(gather, ca.vertcat(*values))), rest
+
+
+def local_jacobian(blocks: list, starts: np.ndarray, rest_jacobian, n: int, size: int):
+    """``d g / d x`` (rows of ``g``, size) casadi MX: the blocks with a :class:`Local` form from their
+    per-point Jacobians, the others from ``rest_jacobian(expression)`` (their stacked expressions,
+    in row order) placed at their rows. None when no block has a local form.
+    """
+    groups: dict[int, list] = {}
+    rest_expr, rest_rows = [], []
+    for b, start in zip(blocks, starts):
+        if b.local is None:
+            rest_expr.append(b.expr)
+            rest_rows.extend(range(int(start), int(start) + b.size))
+        else:
+            groups.setdefault(id(b.local), []).append((b, int(start)))
+    if not groups:
+        return None
+    n_g = int(sum(b.size for b in blocks))
+    values, rows, cols, index, offset = [], [], [], [], 0
+    for members in groups.values():
+        local = members[0][0].local
+        form = local.point_jacobian()
+        if form is None:
+            continue  # constant rows: no Jacobian
+        jfn, sp = form
+        G, r = local.points, local.fn.size1_out(0)
+        base, stride = np.full(r, -1), np.zeros(r, int)  # row of output i at point j: base + stride j
+        for b, start in members:
+            rb = b.size // G
+            base[b.local_row:b.local_row + rb] = start + np.arange(rb)
+            stride[b.local_row:b.local_row + rb] = rb
+        lr, lc = (np.asarray(v) for v in sp.get_triplet())
+        keep = base[lr] >= 0  # outputs no block uses are dropped
+        j = np.arange(G)[:, None]
+        rows.append((base[lr][keep][None, :] + stride[lr][keep][None, :] * j).ravel())
+        cols.append((lc[keep][None, :] + 3 * n * j).ravel())
+        index.append((offset + np.flatnonzero(keep)[None, :] + sp.nnz() * j).ravel())
+        values.append(ca.vec(jfn.map(G)(ca.vertcat(*local.z), *local.arguments())))
+        offset += sp.nnz() * G
+    jac = ca.MX(n_g, size)
+    if values:
+        rows, cols, index = np.concatenate(rows), np.concatenate(cols), np.concatenate(index)
+        order = np.lexsort((rows, cols))  # column-major
+        ur, uc = rows[order].tolist(), cols[order].tolist()
+        pattern = ca.Sparsity.triplet(n_g, size, ur, uc)
+        if pattern.nnz() != len(ur) or pattern.get_triplet() != (ur, uc):
+            raise AssertionError("local Jacobian rows overlap")  # a programming error
+        gather = sparse_dm(list(range(len(ur))), index[order].tolist(), [1.0] * len(ur), len(ur), offset)
+        jac = ca.MX(pattern, ca.mtimes(gather, ca.vertcat(*values)))
+    if rest_expr:
+        place = sparse_dm(rest_rows, list(range(len(rest_rows))), [1.0] * len(rest_rows), n_g, len(rest_rows))
+        jac = jac + ca.mtimes(place, rest_jacobian(ca.vertcat(*rest_expr)))
+    return jac
