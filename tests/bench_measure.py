@@ -18,8 +18,7 @@ Usage::
 
     python tests/bench_measure.py [--samples 2000] [--robots arm7,panda,paper_3r,planar_4r] [--out f.json]
 
-Prints a table per robot; ``--out`` writes the same numbers as JSON. Only the public API is used,
-so the script measures any version of the closed forms (before / after a change).
+Prints a table per robot; ``--out`` writes the same numbers as JSON.
 """
 
 from __future__ import annotations
@@ -36,6 +35,7 @@ import numpy as np
 
 import dynshape
 from dynshape.measure import sensitivity, symbolic_measure
+from dynshape.studies.bench import build_times
 
 ROBOTS = Path(__file__).resolve().parent.parent / "problems" / "robots"
 
@@ -83,12 +83,8 @@ def _best_time(call, repeats: int = 3) -> float:
 def bench_robot(name: str, samples: int, seed: int) -> dict:
     """Build, evaluation and accuracy figures of one robot (see the module docstring)."""
     robot = load(name)
-    t0 = time.perf_counter()
-    _ = robot.symbolic
-    t_mirror = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t_mirror, t_measure = build_times(robot)
     meas = symbolic_measure(robot)
-    t_measure = time.perf_counter() - t0
 
     qs = ca.SX.sym("q", robot.n)
     ts = ca.SX.sym("t", robot.m)

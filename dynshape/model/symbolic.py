@@ -191,6 +191,12 @@ class SymbolicRobot:
     def __setattr__(self, name, value):
         raise AttributeError("SymbolicRobot is read-only")
 
+    def build_all(self) -> "SymbolicRobot":
+        """Build every function now (what timing the mirror's build needs: access is lazy)."""
+        for name in self.FUNCTIONS:
+            getattr(self, name)
+        return self
+
 
 class _Chain:
     """Symbolic recursions over a ``pin.Model`` (tree-structured, 1-DoF joints)."""

@@ -88,6 +88,19 @@ def bench_knots(problem: Problem, knots=(40, 80, 160, 320), repeats: int = 3, se
     return out
 
 
+def build_times(robot: Robot) -> tuple[float, float]:
+    """Seconds to build ``robot``'s whole CasADi mirror and then its symbolic measure.
+
+    ``robot`` should be fresh (its mirror not yet built): both are cached on the robot.
+    """
+    t0 = time.perf_counter()
+    robot.symbolic.build_all()
+    mirror = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    symbolic_measure(robot)
+    return mirror, time.perf_counter() - t0
+
+
 def bench_symbolic(robots: dict[str, Robot], evaluations: int = 2000, seed: int = 0) -> dict:
     """Build time of the CasADi mirror and of the symbolic measure, and per-call evaluation time.
 
@@ -98,12 +111,8 @@ def bench_symbolic(robots: dict[str, Robot], evaluations: int = 2000, seed: int 
     out = {}
     for name, robot in robots.items():
         fresh = Robot(robot.model, robot.frame, robot.task, name=robot.name)
-        t0 = time.perf_counter()
-        sym = fresh.symbolic
-        build = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        meas = symbolic_measure(fresh)
-        build_measure = time.perf_counter() - t0
+        build, build_measure = build_times(fresh)
+        sym, meas = fresh.symbolic, symbolic_measure(fresh)
         q = rng.uniform(-1, 1, (evaluations, robot.n))
         row = {"n": robot.n, "build_mirror_s": build, "build_measure_s": build_measure}
         for fname in ("position", "jacobian", "mass_matrix", "inverse_dynamics", "forward_dynamics"):
