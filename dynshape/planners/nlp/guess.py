@@ -33,6 +33,7 @@ from dynshape.model.limits import within_position_limits
 from dynshape.model.orientation import Orientation
 from dynshape.model.robot import Robot
 from dynshape.planners.nlp.aligned import can_search, cached_chain
+from dynshape.planners.nlp.aligned.chain import cheapest_chain, step_bounds
 from dynshape.planners.nlp.transcription import Transcription
 from dynshape.planners.result import GlobalStart
 from dynshape.task.options import NLP_WEIGHTS, default_options
@@ -101,31 +102,13 @@ def roadmap_chain(robot: Robot, samples_per_point: list[np.ndarray], costs: list
     last interval: the motion starts and ends at rest, so it cannot cover a full-speed step
     there); its cost is ``motion_weight * |dq|^2 / dt``.
     """
-    vmax = np.where(np.isfinite(robot.velocity_limits), robot.velocity_limits, 1e3)
-    P = len(samples_per_point)
     if any(len(s) == 0 for s in samples_per_point):
         return None
-    value = costs[0].copy()
-    back = []
-    for j in range(1, P):
-        A, B = samples_per_point[j - 1], samples_per_point[j]
-        dt = times[j] - times[j - 1]
-        dq = B[None, :, :] - A[:, None, :]  # (SA, SB, n)
-        factor = speed_factor * (rest_factor if j in (1, P - 1) else 1.0)
-        too_fast = np.any(np.abs(dq) > factor * vmax * dt, axis=2)
-        edge = motion_weight * np.sum(dq ** 2, axis=2) / dt
-        total = value[:, None] + edge
-        total[too_fast] = np.inf
-        best_prev = np.argmin(total, axis=0)
-        value = total[best_prev, np.arange(len(B))] + costs[j]
-        back.append(best_prev)
-    if not np.isfinite(value).any():
+    bounds = step_bounds(robot, times, speed_factor, rest_factor)
+    found = cheapest_chain(samples_per_point, costs, times, bounds, motion_weight)
+    if found is None:
         return None
-    idx = [int(np.argmin(value))]
-    for bp in reversed(back):
-        idx.append(int(bp[idx[-1]]))
-    idx.reverse()
-    return np.array([samples_per_point[j][i] for j, i in enumerate(idx)])
+    return np.array([samples_per_point[j][i] for j, i in enumerate(found[0])])
 
 
 def path_rates(robot: Robot, Q: np.ndarray, t: np.ndarray, v_des: np.ndarray, a_des: np.ndarray,

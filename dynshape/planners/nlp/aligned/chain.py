@@ -5,7 +5,8 @@ Viterbi over the aligned postures (one per path point), maximizing
 objective with the alignment held (``alignment="constraint"``), ties broken towards less motion.
 A step is allowed only if no joint moves more than ``speed_factor`` times its velocity limit times
 the time between the points (``rest_factor`` times less on the first and last interval, which
-start or end at rest), the test :func:`dynshape.planners.nlp.guess.roadmap_chain` applies. With
+start or end at rest). :func:`cheapest_chain` is that dynamic program for any per-posture cost; the
+roadmap guess (:func:`dynshape.planners.nlp.guess.roadmap_chain`) runs it on sampled postures. With
 ``speed_factor = rest_factor = 1`` the test is necessary for any motion within the velocity
 limits, so when no chain passes it (and the enumeration is complete, r = 1) the constrained NLP
 is infeasible.
@@ -21,7 +22,7 @@ from dynshape.model.redundancy import wide_joints
 from dynshape.model.robot import Robot
 from dynshape.planners.nlp.aligned.common import TWO_PI, AlignedSet
 
-__all__ = ["AlignedChain", "best_chain", "first_break"]
+__all__ = ["AlignedChain", "best_chain", "cheapest_chain", "first_break", "step_bounds"]
 
 
 @dataclass(frozen=True)
@@ -85,12 +86,57 @@ def _with_turn_copies(robot: Robot, Q: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return np.concatenate(out), np.concatenate(src)
 
 
-def _bounds(robot: Robot, times: np.ndarray, speed_factor: float, rest_factor: float) -> list[np.ndarray]:
+def step_bounds(robot: Robot, times: np.ndarray, speed_factor: float, rest_factor: float) -> list[np.ndarray]:
     """Largest joint step (n,) allowed into each path point j >= 1, rad (m)."""
     vmax = np.where(np.isfinite(robot.velocity_limits), robot.velocity_limits, 1e3)
     P = len(times)
     return [speed_factor * (rest_factor if j in (1, P - 1) else 1.0) * vmax * (times[j] - times[j - 1])
             for j in range(1, P)]
+
+
+def cheapest_chain(nodes: list[np.ndarray], costs: list[np.ndarray], times: np.ndarray, bounds: list[np.ndarray],
+                   motion_weight: float) -> tuple[list[int], float] | None:
+    """Viterbi: one posture per path point minimizing ``sum_j costs[j][i_j] + motion_weight *
+    sum_j |dq_j|^2 / dt_j`` over the steps within ``bounds`` (:func:`step_bounds`).
+
+    Parameters
+    ----------
+    nodes : list of ndarray (S_j, n)
+        Candidate postures per path point.
+    costs : list of ndarray (S_j,)
+        Their costs.
+    times : ndarray (P,)
+        Times of the path points, s.
+    bounds : list of ndarray (n,)
+        Largest joint step into each point j >= 1, rad.
+    motion_weight : float
+        Weight of ``|dq|^2 / dt`` (rad^2/s).
+
+    Returns
+    -------
+    (list of int, float) or None
+        The index of the chosen posture at every point and the number of feasible chains (a float:
+        it overflows integers); None when no chain is feasible.
+    """
+    value = costs[0].copy()
+    count = np.ones(len(value))  # feasible partial chains ending at each node
+    back = []
+    for j, bound in enumerate(bounds, start=1):
+        dq = nodes[j][None, :, :] - nodes[j - 1][:, None, :]  # (A, B, n)
+        feasible = ~np.any(np.abs(dq) > bound, axis=2)
+        total = value[:, None] + motion_weight * np.sum(dq ** 2, axis=2) / (times[j] - times[j - 1])
+        total[~feasible] = np.inf
+        arg = np.argmin(total, axis=0)
+        value = total[arg, np.arange(total.shape[1])] + costs[j]
+        count = count @ feasible
+        back.append(arg)
+    if not np.isfinite(value).any():
+        return None
+    idx = [int(np.argmin(value))]
+    for arg in reversed(back):
+        idx.append(int(arg[idx[-1]]))
+    idx.reverse()
+    return idx, float(count.sum())
 
 
 def best_chain(robot: Robot, sets: list[AlignedSet], times: np.ndarray, speed_factor: float = 0.8,
@@ -126,38 +172,25 @@ def best_chain(robot: Robot, sets: list[AlignedSet], times: np.ndarray, speed_fa
         values.append(np.log(s.condition_number[src]) if len(src) else np.zeros(0))
     if any(len(v) == 0 for v in values):
         return None
-    score = values[0].copy()
-    count = np.ones(len(score))  # feasible partial chains ending at each node
-    back = []
-    for j, bound in enumerate(_bounds(robot, times, speed_factor, rest_factor), start=1):
-        dt = times[j] - times[j - 1]
-        dq = nodes[j][None, :, :] - nodes[j - 1][:, None, :]  # (A, B, n)
-        feasible = ~np.any(np.abs(dq) > bound, axis=2)
-        total = score[:, None] - motion_weight * np.sum(dq ** 2, axis=2) / dt
-        total[~feasible] = -np.inf
-        arg = np.argmax(total, axis=0)
-        score = total[arg, np.arange(total.shape[1])] + values[j]
-        count = count @ feasible
-        back.append(arg)
-    if not np.isfinite(score).any():
+    # Maximizing conditioning is minimizing -log cond (negation is exact: the same chain and ties).
+    found = cheapest_chain(nodes, [-v for v in values], times, step_bounds(robot, times, speed_factor, rest_factor),
+                           motion_weight)
+    if found is None:
         return None
-    idx = [int(np.argmax(score))]
-    for arg in reversed(back):
-        idx.append(int(arg[idx[-1]]))
-    idx.reverse()
+    idx, count = found
     Q = np.array([nodes[j][i] for j, i in enumerate(idx)])
     return {"q": Q, "index": np.array([sources[j][i] for j, i in enumerate(idx)]),
             "sum_log_condition": float(sum(values[j][i] for j, i in enumerate(idx))),
             "motion_cost": float(sum(np.sum((Q[j] - Q[j - 1]) ** 2) / (times[j] - times[j - 1])
                                      for j in range(1, len(Q)))),
-            "chains": int(min(float(count.sum()), 2.0 ** 62)), "postures": int(sum(len(v) for v in values))}
+            "chains": int(min(count, 2.0 ** 62)), "postures": int(sum(len(v) for v in values))}
 
 
 def first_break(robot: Robot, sets: list[AlignedSet], times: np.ndarray, speed_factor: float = 0.8,
                 rest_factor: float = 0.5) -> int:
     """The first path point that no velocity-feasible chain from point 0 reaches (P if all are)."""
     reach = np.ones(len(sets[0]), bool)
-    for j, bound in enumerate(_bounds(robot, times, speed_factor, rest_factor), start=1):
+    for j, bound in enumerate(step_bounds(robot, times, speed_factor, rest_factor), start=1):
         A, B = sets[j - 1].q[reach], sets[j].q
         reach = (~np.any(np.abs(B[None] - A[:, None]) > bound, axis=2)).any(axis=0)
         if not reach.any():
