@@ -95,26 +95,18 @@ def test_per_knot_derivatives_match_casadi_ad(arm, tracking, linsol):
 
 
 @lru_cache(maxsize=None)
-def _ur5_short():
-    """The UR5 seam made small: 0.5 s, 4 path points, PD tracking (gravity: the covariance objective)."""
-    data = tomllib.loads((PROBLEMS / "ur5_seam.toml").read_text())
-    data["timing"]["duration"] = 0.5
+def _short(arm: str):
+    """The shipped seam of ``arm`` made small: 4 path points, 0.5 s (UR5: the covariance objective
+    under PD tracking) or 0.6 s (Panda: a held tool axis, the orientation rows)."""
+    data = tomllib.loads((PROBLEMS / f"{arm}_seam.toml").read_text())
+    data["timing"]["duration"] = {"ur5": 0.5, "panda": 0.6}[arm]
     data["path"]["points"] = 4
-    return problem_from_dict(data, base_dir=PROBLEMS, name="ur5_seam_small")
-
-
-@lru_cache(maxsize=None)
-def _panda_short():
-    """The Panda seam made small (a held tool axis: the orientation rows)."""
-    data = tomllib.loads((PROBLEMS / "panda_seam.toml").read_text())
-    data["timing"]["duration"] = 0.6
-    data["path"]["points"] = 4
-    return problem_from_dict(data, base_dir=PROBLEMS, name="panda_seam_small")
+    return problem_from_dict(data, base_dir=PROBLEMS, name=f"{arm}_seam_small")
 
 
 @lru_cache(maxsize=None)
 def _programs(knots: int = 12, arm: str = "ur5"):
-    problem = _ur5_short() if arm == "ur5" else _panda_short()
+    problem = _short(arm)
     return {mode: NLPPlanner(problem, knots=knots, objective="covariance", graph="mx", cache=False,
                              derivatives=mode) for mode in ("structured", "auto")}
 
@@ -206,7 +198,7 @@ def test_structured_and_automatic_derivatives_reach_the_same_optimum():
 
 def test_derivatives_option_is_checked():
     with pytest.raises(dynshape.errors.ProblemError, match="derivatives"):
-        NLPPlanner(_ur5_short(), knots=4, objective="covariance", derivatives="finite")
+        NLPPlanner(_short("ur5"), knots=4, objective="covariance", derivatives="finite")
 
 
 def test_structured_program_generates_code(tmp_path):
@@ -230,7 +222,7 @@ def test_compiled_structured_program_solves_as_built(tmp_path, monkeypatch):
     from dynshape import cache
     monkeypatch.setenv("DYNSHAPE_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(cache.compiled, "COMPILE_FLAGS", ("-O0",))
-    problem = _ur5_short()
+    problem = _short("ur5")
     built = NLPPlanner(problem, knots=12, objective="covariance", graph="mx")
     built.compile()
     loaded = NLPPlanner(problem, knots=12, objective="covariance", graph="mx")
