@@ -36,15 +36,11 @@ from dynshape.planners.nlp.transcription import Transcription
 
 __all__ = ["CostParts", "build_cost", "oracle_functions", "DERIVATIVES"]
 
-#: ``"structured"``: separable terms' derivatives from their per-knot functions; ``"auto"``:
-#: CasADi's automatic derivatives of the terms' reference expressions (:meth:`CostTerm.expression`).
+#: ``"structured"``: separable terms' derivatives from their per-knot functions, and on MX graphs
+#: the per-point Hessians and Jacobians of constraint blocks with a :class:`.local.Local` form;
+#: ``"auto"``: CasADi's automatic derivatives of the whole program (the terms' reference expressions,
+#: :meth:`CostTerm.expression`) — the comparison for benchmarks and tests.
 DERIVATIVES = ("structured", "auto")
-
-#: Structured constraint Hessians on ``graph="mx"`` programs with ``derivatives="structured"``
-#: (a switch for benchmarks: False gives CasADi's Hessian of every constraint, as before).
-STRUCTURED_CONSTRAINTS = True
-#: With it, the constraint Jacobian (``jac_g``) of those blocks from their per-point Jacobians too.
-STRUCTURED_JACOBIAN = True
 
 
 @dataclass
@@ -134,11 +130,11 @@ def oracle_functions(tr: Transcription, parts: CostParts, g, blocks: list | None
     x, p = tr.x, tr.parameters()
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel())
     local, rest_rows, jac = None, None, None
-    if (STRUCTURED_CONSTRAINTS and blocks and tr.graph == "mx" and parts.derivatives == "structured"
+    if (blocks and tr.graph == "mx" and parts.derivatives == "structured"
             and any(b.local is not None for b in blocks)):
         starts = np.cumsum([0] + [b.size for b in blocks])[:-1]
         local, rest_rows = local_hessian(blocks, starts, lam_g, tr.n, tr.layout.size)
-        jac = _jacobian(x, p, g, blocks, tr) if STRUCTURED_JACOBIAN else None
+        jac = _jacobian(x, p, g, blocks, tr)
     out = {} if jac is None else {"jac_g": jac}
     if not parts.separable and local is None:
         return out
