@@ -496,7 +496,7 @@ def test_square_solve_is_numpy_solve_bit_for_bit():
 
 def test_status_names_the_limit_holding_a_point_back(arm7):
     """A threshold miss on a spatial task: the points whose posture sits at a (margined) limit are named."""
-    from dynshape.planners.randomized import _held_back
+    from dynshape.planners.randomized_search import held_back
     from dynshape.planners.result import Knot
 
     ctx = SearchContext(robot=arm7, measure=PostureMeasure(arm7), free=[2, 4, 5, 6], solved=[0, 1, 3],
@@ -506,5 +506,5 @@ def test_status_names_the_limit_holding_a_point_back(arm7):
     at_lo[3] = ctx.lo[3] + 1e-6  # the descent stopped POLISH_STEP-close to the bound
     knots = [Knot(index=k, t=0.0, point=np.zeros(3), q=q, deviation_deg=1.0, condition_number=1.0, converged=False)
              for k, q in enumerate((at_lo, inside, at_lo))]
-    assert _held_back(ctx, knots) == f"; points 0, 2 held back by the limit of {arm7.joint_names[3]}"
-    assert _held_back(ctx, knots[1:2]) == ""
+    assert held_back(ctx, knots) == f"; points 0, 2 held back by the limit of {arm7.joint_names[3]}"
+    assert held_back(ctx, knots[1:2]) == ""

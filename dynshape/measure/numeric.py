@@ -211,6 +211,12 @@ class PostureMeasure:
 
         ``J`` (m, n), the tool position Jacobian at ``q``, may be passed when already known.
         """
+        s, u = self.singular(q, J)
+        cond = float(s[0] / s[-1]) if s[-1] > 0 else math.inf
+        return _unit_line_angle(u, u_t), cond
+
+    def singular(self, q: np.ndarray, J: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(singular values (m,), u_max (m,))`` of N at ``q`` (n,); ``u_max``'s sign is arbitrary."""
         robot = self.robot
         if J is None:
             J = robot.jacobian(q)
@@ -229,9 +235,7 @@ class PostureMeasure:
         if s_u is None:
             sens = sensitivity(robot, q)
             s_u = sens.singular_values, sens.u_max
-        s, u = s_u
-        cond = float(s[0] / s[-1]) if s[-1] > 0 else math.inf
-        return _unit_line_angle(u, u_t), cond
+        return s_u
 
     def _with_gravity(self, q: np.ndarray, M: np.ndarray, J: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """Singular values and ``u_max`` of N from one Cholesky of ``M``; None if it fails."""

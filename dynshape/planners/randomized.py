@@ -58,10 +58,11 @@ phase 2 follows each such minimum along the path (:mod:`dynshape.planners.random
 and the chain whose largest deviation is least is kept. ``SOLVED`` when every point reached its
 local minimum and the limits hold, the status saying "least deviation on the self-motion" with
 the figures. With r >= m - 1 the paper's search runs unchanged; on spatial tasks a point that
-misses ``epsilon`` is then polished the same way and, k >= 1, point k-1's posture followed along
-the self-motion (the aligned postures cross folds of the free joints), the better kept; if a point
-still misses, phase 2 also runs from phase 1's other searches (an aligned curve can end at a joint
-limit), the chain missing fewest points kept. ``NOT_CONVERGED`` names the points missed, their
+misses ``epsilon`` is then aligned by Gauss-Newton along the self-motion (else polished) and,
+k >= 1, point k-1's posture followed too, the better kept; points before a chain's first converged
+one are searched again backwards from it (:mod:`~dynshape.planners.randomized_phase2`); if a
+point still misses, phase 2 also runs from phase 1's other searches (an aligned curve can end at a
+joint limit), the chain missing fewest points kept. ``NOT_CONVERGED`` names the points missed, their
 best deviation and the joint limits holding them back (planar tasks: the paper's search, bit for bit).
 
 The measure: :class:`dynshape.measure.numeric.PostureMeasure` (one SVD per posture); with gravity
@@ -86,7 +87,8 @@ from dynshape.model.redundancy import elbow_pair, held_motion, one_turn_range, w
 from dynshape.model.robot import Robot
 from dynshape.model.task_space import task_rows
 from dynshape.planners.randomized_phase1 import branches_to_search, least_starts, other_starts, phase1
-from dynshape.planners.randomized_search import Key, Search, SearchContext, chain_score, phase2, pick
+from dynshape.planners.randomized_phase2 import backfill, phase2
+from dynshape.planners.randomized_search import Key, Search, SearchContext, chain_score, held_back, pick
 from dynshape.planners.result import Knot, PlanResult, Status
 from dynshape.task.options import check_options, default_options
 from dynshape.task.problem import Problem
@@ -208,17 +210,6 @@ def _knots(ctx: SearchContext, chosen: list[Search], t_pts, points, tangents, le
                         deviation_deg=float(np.rad2deg(dev)), condition_number=float(cond),
                         converged=bool(s.converged or (least and s.local_min))))
     return out
-
-
-def _held_back(ctx: SearchContext, knots: list[Knot], tol: float = 1e-4) -> str:
-    """Why the descent stopped short: the points whose posture is within ``tol`` (rad) of the search's
-    bounds (position limits less ``_LIMIT_MARGIN``; the descent's last steps are ``POLISH_STEP``)."""
-    held: dict[str, list[int]] = {}
-    for k in knots:
-        for j in np.flatnonzero((k.q - ctx.lo < tol) | (ctx.hi - k.q < tol)):
-            held.setdefault(ctx.robot.joint_names[j], []).append(k.index)
-    return "".join(f"; point{'s' if len(v) > 1 else ''} {', '.join(map(str, v))} held back by the "
-                   f"limit of {name}" for name, v in held.items())
 
 
 def _held_axis_motion(problem: Problem, ctx: SearchContext, t_pts: np.ndarray,
@@ -363,7 +354,7 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
             solve_time_s=time.perf_counter() - t_start, iterations=iterations, info=info)
     # Least deviation: every branch's start is followed along the path, the best chain kept.
     starts = least_starts(ctx, points[0], tangents[0], searches1, banks) if least else [chosen1]
-    if ctx.fallback and len(searches1) > 1:
+    if ctx.fallback:
         starts += other_starts(ctx, points[0], tangents[0], searches1, chosen1)
     info.update({"least_starts": len(starts)} if least else {})
 
@@ -374,10 +365,14 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
     phase2_s = 0.0
     for attempt, fraction in enumerate(fractions):
         t2 = time.perf_counter()
-        chains = []
+        chains, bound = [], None
         for s1 in starts:
-            chains.append(phase2(ctx, problem, s1, opts, fraction, rng))
-            if not least and not chains[-1][1] and all(s.converged for s in chains[-1][0]):
+            chain, fail, *rest = phase2(ctx, problem, s1, opts, fraction, rng, max_missed=bound)
+            if ctx.fallback and not fail:  # a spatial threshold search: fewer misses, or a later start
+                chain = backfill(ctx, problem, chain, opts, fraction, rng)
+                bound = min(chain_score(chain, least)[0], len(chain) if bound is None else bound)
+            chains.append((chain, fail, *rest))
+            if not least and not fail and all(s.converged for s in chain):
                 break  # threshold search: the first chain converged at every point is the paper's
         chosen, failure, trials2, iters2, dmax_used = min(
             chains, key=lambda c: (bool(c[1]), chain_score(c[0], least)))
@@ -428,7 +423,7 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
         parts.append(f"path {word} {idx} did not reach a local minimum of the deviation (best {best} deg)" if least
                      else f"path {word} {idx} did not reach {opts['epsilon_deg']:g} deg in i_max = "
                      f"{opts['i_max']} iterations (best {best} deg" + (
-                         " after a descent along the self-motion" + _held_back(ctx, unconverged) + ")"
+                         " after a descent along the self-motion" + held_back(ctx, unconverged) + ")"
                          if ctx.fallback else ")"))
     parts.extend(violations)
     if least:

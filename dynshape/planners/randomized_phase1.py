@@ -162,17 +162,23 @@ def least_starts(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, searches: l
 
 def other_starts(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, searches: list[Search],
                  chosen: Search) -> list[Search]:
-    """Threshold search on a spatial task: phase 1's other searches, polished, least deviation first.
+    """Threshold search on a spatial task: phase 1's other searches, aligned or polished, distinct.
 
     The aligned postures form curves along the path that can end (at a joint limit, or where two
     meet); the curve the paper's choice starts on may end early while another one, from a branch
-    phase 1 did not converge on, covers more of the path. Followed only when the first chain misses.
+    phase 1 did not converge on, covers more of the path. The converged ones first, largest
+    condition number first (the paper's choice), then the others by deviation. Followed only when
+    the first chain misses.
     """
     out = [s for s in searches if s is not chosen and s.best is not None]
-    mid, wide = ctx.robot.mid_configuration(), wide_joints(ctx.robot)
     for s in out:
         if not s.converged:
             ctx.fall_back(s, p, u_t)
-            # The descent may carry a wide joint past a turn: a start is within one of mid.
-            s.best.q = nearest_turn(s.best.q, mid, wide)
-    return sorted(out, key=lambda s: s.best.dev)
+    mid, wide = ctx.robot.mid_configuration(), wide_joints(ctx.robot)
+    distinct: list[Search] = []
+    for s in sorted(out, key=lambda s: (not s.converged, -s.best.cond if s.converged else s.best.dev)):
+        # The descent may carry a wide joint past a turn: a start is within one of mid.
+        s.best.q = nearest_turn(s.best.q, mid, wide)
+        if not any(same_posture(ctx.robot, s.best.q, d.best.q, 1e-3) for d in [chosen, *distinct]):
+            distinct.append(s)
+    return distinct

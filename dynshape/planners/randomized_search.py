@@ -1,9 +1,10 @@
-"""The paper's search at one path point (Sec. III-A steps 1-5), and phase 2, for the randomized planner.
+"""The paper's search at one path point (Sec. III-A steps 1-5) for the randomized planner.
 
 A :class:`SearchContext` holds what the searches of a plan share; :meth:`SearchContext.search`
 runs steps 1-5 at one point from a sampler of global draws (step 1), :func:`pick` keeps the
 converged search with the largest condition number (the paper's choice), :func:`phase2` runs
-them along the path (Sec. III-B; phase 1 at path point 0: :mod:`dynshape.planners.randomized_phase1`).
+them along the path (Sec. III-B, :mod:`dynshape.planners.randomized_phase2`; phase 1 at path point 0:
+:mod:`dynshape.planners.randomized_phase1`).
 
 A search stays on one IK branch, labelled by :func:`dynshape.model.redundancy.branch_key` (signs
 of ``det J_s`` and, for a 3-joint positioning remainder, of the elbow factor): a posture whose key
@@ -37,16 +38,15 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg.lapack import dgesv
 
-from dynshape.measure.numeric import PostureMeasure
+from dynshape.measure.numeric import PostureMeasure, normal_basis
 from dynshape.model.free_joints import AxisEquations, PositionEquations, newton_on
 from dynshape.model.ik import newton_ik
 from dynshape.model.limits import POSITION_TOL
 from dynshape.model.redundancy import det_sign, elbow_sign, nearest_on_task, nearest_turn, self_motion_descent
 from dynshape.model.robot import Robot
-from dynshape.task.problem import Problem
 
-__all__ = ["Posture", "Search", "SearchContext", "pick", "chain_score", "det_sign", "Key", "phase2",
-           "STALL_RTOL", "POLISH_STEP"]
+__all__ = ["Posture", "Search", "SearchContext", "pick", "chain_score", "det_sign", "Key",
+           "STALL_RTOL", "POLISH_STEP", "held_back"]
 
 Key = tuple[int, ...]  # an IK branch: signs of det J_s (and of the elbow factor)
 
@@ -61,6 +61,10 @@ POLISH_STEP = 1e-7
 # The polish: least improvement, rad (the deviation rounds at ~1e-13 rad), evaluations (about 20
 # halvings x 2r are needed), largest step along the self-motion, rad.
 _POLISH_GAIN, _POLISH_MAX, _POLISH_MAX_STEP = 1e-11, 600, 0.05
+# The alignment's Gauss-Newton (:meth:`SearchContext.align`): iterations (quadratic once near: a few
+# suffice from degrees), forward-difference step and largest step along the self-motion, rad,
+# step halvings before it gives up.
+_ALIGN_ITERS, _ALIGN_FD, _ALIGN_MAX_STEP, _ALIGN_HALVINGS = 30, 1e-7, 0.2, 12
 
 
 @dataclass
@@ -248,10 +252,62 @@ class SearchContext:
         return s
 
     def fall_back(self, s: Search, p: np.ndarray, u_t: np.ndarray) -> None:
-        """A threshold search that missed ``epsilon``: polish its best, relabel its branch (the descent
-        may cross a fold of the free joints, where ``det J_s`` changes sign)."""
-        self.polish(s, p, u_t)
+        """A threshold search that missed ``epsilon``: :meth:`align` its best, then :meth:`polish`
+        what still misses (an aligned posture beyond a joint limit), and relabel its branch (the
+        descent may cross a fold of the free joints, where ``det J_s`` changes sign)."""
+        self.align(s, p, u_t)
+        if not s.converged:
+            self.polish(s, p, u_t)
         s.branch = self.key(s.best.q, self._task(s.best.q, p)[1])
+
+    def align(self, s: Search, p: np.ndarray, u_t: np.ndarray) -> None:
+        """Gauss-Newton along the self-motion on ``u_max``'s components across ``u_t`` (m - 1).
+
+        Exact alignment is ``m - 1`` smooth equations in the ``r >= m - 1`` coordinates of the
+        self-motion (the deviation angle itself is a cone there: the compass descent of
+        :meth:`polish` creeps down its narrow valleys and can stop degrees short, Panda seam: 0.07
+        -> 5e-3 deg in its whole budget). Their Jacobian by forward differences of :meth:`project`
+        steps, minimum-norm steps of at most ``_ALIGN_MAX_STEP`` rad, halved until the deviation
+        falls, inside the limits and ``step_bound``. Sets ``s.converged`` below ``epsilon``.
+        """
+        if s.best is None or s.best.dev < self.epsilon:
+            return
+        m = self.robot.m
+        basis = normal_basis(u_t).T  # (m - 1, m)
+
+        def across(b: Posture) -> np.ndarray:
+            u = self.measure.singular(b.q)[1]
+            return basis @ (u if u @ u_t >= 0.0 else -u)
+
+        def within(c: Posture | None) -> bool:
+            return c is not None and (self.step_bound is None or bool(
+                np.all(np.abs(c.q - self.step_bound[0]) <= self.step_bound[1])))
+
+        b, e = s.best, across(s.best)
+        for _ in range(_ALIGN_ITERS):
+            J = self._task(b.q, p)[1]
+            V = np.linalg.svd(J)[2][J.shape[0]:].T  # (n, r): the self-motion's tangent
+            D = np.empty((m - 1, V.shape[1]))
+            for i in range(V.shape[1]):
+                c = self.project(b.q + _ALIGN_FD * V[:, i], p, u_t)
+                if c is None:
+                    return
+                D[:, i] = (across(c) - e) / _ALIGN_FD
+            dq = V @ -np.linalg.lstsq(D, e, rcond=None)[0]
+            dq *= min(1.0, _ALIGN_MAX_STEP / max(float(np.abs(dq).max()), 1e-300))
+            for _ in range(_ALIGN_HALVINGS):
+                c = self.project(b.q + dq, p, u_t)
+                if within(c) and c.dev < b.dev:
+                    break
+                dq *= 0.5
+            else:
+                return  # no descent: a joint limit, a step bound or a fold of the self-motion
+            b, e = c, across(c)
+            s.best = b
+            s.history.append(b.q)
+            if b.dev < self.epsilon:
+                s.converged = True
+                return
 
     def polish(self, s: Search, p: np.ndarray, u_t: np.ndarray) -> None:
         """Descend from ``s.best`` to a local minimum of the deviation along the self-motion.
@@ -271,74 +327,6 @@ class SearchContext:
         s.converged = bool(s.converged or s.best.dev < self.epsilon)
 
 
-# --- phase 2 (Sec. III-B) --------------------------------------------------------------------------
-
-# Phase-2 range when a free joint has no velocity limit in the URDF, deg.
-_FALLBACK_DTHETA_DEG = 20.0
-
-
-def _phase2_point(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, prev: np.ndarray, key: Key,
-                  dmax: np.ndarray, n_cand: int, rng: np.random.Generator) -> list[Search]:
-    def sample() -> Posture | None:
-        return ctx.evaluate(prev[ctx.free] + rng.uniform(-dmax, dmax), prev, p, u_t, key)
-
-    return [ctx.search(p, u_t, key, sample) for _ in range(n_cand)]
-
-
-def phase2(ctx: SearchContext, problem: Problem, chosen1: Search, opts: dict, fraction: float,
-           rng: np.random.Generator) -> tuple[list[Search], str, list[int], list[int], list]:
-    """Phase 2 over path points 1..K-1 from phase 1's posture; ``fraction`` scales the step bounds.
-
-    Returns the searches per point (point 0's first), the failure message (empty when every
-    point has a posture), the trials and iterations per point, and the draw ranges used (deg).
-    """
-    robot, free = ctx.robot, ctx.free
-    points = problem.path.points
-    tangents = problem.path.tangent(problem.path.point_s())
-    t_pts = problem.point_times()
-    vlim = robot.velocity_limits[free]
-    chosen = [chosen1]
-    trials, iters, dmax_used = [], [], []
-    for k in range(1, len(points)):
-        prev, key = chosen[-1].best.q, chosen[-1].branch
-        dt = t_pts[k] - t_pts[k - 1]
-        if opts["dtheta_max_deg"] is not None:
-            dmax = np.full(len(free), np.deg2rad(opts["dtheta_max_deg"]))
-        else:
-            dmax = np.where(np.isfinite(vlim), fraction * vlim * dt, np.deg2rad(_FALLBACK_DTHETA_DEG))
-        dmax_used.append(np.rad2deg(dmax).tolist())
-        if opts["bound_joint_steps"]:
-            ctx.step_bound = (prev, fraction * robot.velocity_limits * dt)
-        if ctx.stall_window is not None:
-            # Least deviation: follow the local minimum from point k-1 (module docstring).
-            best = ctx.follow(prev, points[k], tangents[k], key)
-            trials.append(1)
-            iters.append(0 if best is None else len(best.history))
-        else:
-            searches = _phase2_point(ctx, points[k], tangents[k], prev, key, dmax, opts["candidates"], rng)
-            best = pick(searches)
-            trials.append(sum(s.trials for s in searches) if best is None else best.trials)
-            iters.append(sum(s.iterations for s in searches) if best is None else best.iterations)
-            if ctx.fallback and (best is None or not best.converged):
-                # Missed epsilon: also follow point k-1's posture along the self-motion, which
-                # crosses the folds of the free joints where the aligned postures change branch.
-                if best is not None:
-                    ctx.fall_back(best, points[k], tangents[k])
-                found = [s for s in (ctx.follow(prev, points[k], tangents[k], key), best) if s is not None]
-                best = min(found, key=lambda s: (not s.converged, s.best.dev), default=None)
-        if best is None:
-            # No draw produced a posture: keep the free joints of point k-1 (continuation).
-            held = ctx.evaluate(prev[free], prev, points[k], tangents[k], key)
-            if held is None:
-                return chosen, (f"path point {k}: no posture on the IK branch of point {k - 1} found in "
-                                f"{opts['i_max']} iterations (the branch may not reach it within the joint "
-                                f"and velocity limits)"), trials, iters, dmax_used
-            best = Search(best=held, branch=key)
-        chosen.append(best)
-    ctx.step_bound = None
-    return chosen, "", trials, iters, dmax_used
-
-
 def pick(searches: list[Search]) -> Search | None:
     """The converged search with the largest condition number, else the smallest deviation."""
     done = [s for s in searches if s.converged]
@@ -352,3 +340,14 @@ def chain_score(chain: list[Search], least: bool) -> tuple[int, float, float]:
     """A chain's rank (smaller wins): points that missed their criterion, largest deviation, -smallest cond."""
     missed = sum(not (s.converged or (least and s.local_min)) for s in chain)
     return missed, max(s.best.dev for s in chain), -min(s.best.cond for s in chain)
+
+
+def held_back(ctx: SearchContext, knots: list, tol: float = 1e-4) -> str:
+    """Why the descent stopped short: the points whose posture is within ``tol`` (rad) of the search's
+    bounds (position limits less ``limit_margin``; the descent's last steps are ``POLISH_STEP``)."""
+    held: dict[str, list[int]] = {}
+    for k in knots:
+        for j in np.flatnonzero((k.q - ctx.lo < tol) | (ctx.hi - k.q < tol)):
+            held.setdefault(ctx.robot.joint_names[j], []).append(k.index)
+    return "".join(f"; point{'s' if len(v) > 1 else ''} {', '.join(map(str, v))} held back by the "
+                   f"limit of {name}" for name, v in held.items())

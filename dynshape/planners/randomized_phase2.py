@@ -1,0 +1,136 @@
+"""Phase 2 of the randomized planner (Sec. III-B): the paper's search along the path from phase 1's posture.
+
+:func:`phase2` runs the search of :class:`~dynshape.planners.randomized_search.SearchContext` at
+points 1..K-1, each continuing the posture of the point before (draws of the free joints within
+their velocity limit times the time between the points, IK seeded from it); :func:`backfill`
+(spatial tasks, threshold search) runs it backwards from a chain's first converged point.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dynshape.planners.randomized_search import Key, Posture, Search, SearchContext, pick
+from dynshape.task.problem import Problem
+
+__all__ = ["phase2", "backfill"]
+
+# Phase-2 range when a free joint has no velocity limit in the URDF, deg.
+_FALLBACK_DTHETA_DEG = 20.0
+
+
+def _phase2_point(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, prev: np.ndarray, key: Key,
+                  dmax: np.ndarray, n_cand: int, rng: np.random.Generator) -> list[Search]:
+    def sample() -> Posture | None:
+        return ctx.evaluate(prev[ctx.free] + rng.uniform(-dmax, dmax), prev, p, u_t, key)
+
+    return [ctx.search(p, u_t, key, sample) for _ in range(n_cand)]
+
+
+def _point_step(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, prev: Search, dt: float, opts: dict,
+                fraction: float, rng: np.random.Generator) -> tuple[Search | None, int, int, list]:
+    """The search at target ``p`` continuing ``prev`` (the neighbouring point's, ``dt`` s away).
+
+    Returns the search (None: no posture), its trials and iterations, and the draw range (deg).
+    """
+    robot, free = ctx.robot, ctx.free
+    vlim = robot.velocity_limits[free]
+    q, key = prev.best.q, prev.branch
+    if opts["dtheta_max_deg"] is not None:
+        dmax = np.full(len(free), np.deg2rad(opts["dtheta_max_deg"]))
+    else:
+        dmax = np.where(np.isfinite(vlim), fraction * vlim * dt, np.deg2rad(_FALLBACK_DTHETA_DEG))
+    if opts["bound_joint_steps"]:
+        ctx.step_bound = (q, fraction * robot.velocity_limits * dt)
+    if ctx.stall_window is not None:
+        # Least deviation: follow the local minimum from the neighbouring point (module docstring).
+        best = ctx.follow(q, p, u_t, key)
+        return best, 1, 0 if best is None else len(best.history), np.rad2deg(dmax).tolist()
+    searches = _phase2_point(ctx, p, u_t, q, key, dmax, opts["candidates"], rng)
+    best = pick(searches)
+    trials = sum(s.trials for s in searches) if best is None else best.trials
+    iters = sum(s.iterations for s in searches) if best is None else best.iterations
+    if ctx.fallback and (best is None or not best.converged):
+        # Missed epsilon: also follow the neighbour's posture along the self-motion, which
+        # crosses the folds of the free joints where the aligned postures change branch.
+        if best is not None:
+            ctx.fall_back(best, p, u_t)
+        found = [s for s in (ctx.follow(q, p, u_t, key), best) if s is not None]
+        best = min(found, key=lambda s: (not s.converged, s.best.dev), default=None)
+    if best is None:
+        # No draw produced a posture: keep the free joints of the neighbour (continuation).
+        held = ctx.evaluate(q[free], q, p, u_t, key)
+        best = None if held is None else Search(best=held, branch=key)
+    return best, trials, iters, np.rad2deg(dmax).tolist()
+
+
+def _missed(s: Search, least: bool) -> bool:
+    return not (s.converged or (least and s.local_min))
+
+
+def phase2(ctx: SearchContext, problem: Problem, chosen1: Search, opts: dict, fraction: float,
+           rng: np.random.Generator, max_missed: int | None = None
+           ) -> tuple[list[Search], str, list[int], list[int], list]:
+    """Phase 2 over path points 1..K-1 from phase 1's posture; ``fraction`` scales the step bounds.
+
+    ``max_missed``: give the chain up (a failure) once more points than that missed their criterion
+    (a chain that can no longer beat one already found). Returns the searches per point (point
+    0's first), the failure message (empty when every point has a posture), the trials and
+    iterations per point, and the draw ranges used (deg).
+    """
+    points = problem.path.points
+    tangents = problem.path.tangent(problem.path.point_s())
+    t_pts = problem.point_times()
+    least = ctx.stall_window is not None
+    chosen = [chosen1]
+    trials, iters, dmax_used = [], [], []
+    for k in range(1, len(points)):
+        best, n_trials, n_iters, dmax = _point_step(ctx, points[k], tangents[k], chosen[-1],
+                                                    t_pts[k] - t_pts[k - 1], opts, fraction, rng)
+        trials.append(n_trials)
+        iters.append(n_iters)
+        dmax_used.append(dmax)
+        if best is None:
+            ctx.step_bound = None
+            return chosen, (f"path point {k}: no posture on the IK branch of point {k - 1} found in "
+                            f"{opts['i_max']} iterations (the branch may not reach it within the joint "
+                            f"and velocity limits)"), trials, iters, dmax_used
+        chosen.append(best)
+        if max_missed is not None and sum(_missed(s, least) for s in chosen) > max_missed:
+            ctx.step_bound = None
+            return chosen, f"path point {k}: given up, more points missed than a chain already found", \
+                trials, iters, dmax_used
+    ctx.step_bound = None
+    return chosen, "", trials, iters, dmax_used
+
+
+def backfill(ctx: SearchContext, problem: Problem, chain: list[Search], opts: dict, fraction: float,
+             rng: np.random.Generator) -> list[Search]:
+    """Threshold search on a spatial task: the points before a chain's first converged one, again
+    from it backwards (the same search, continuing the later point's posture).
+
+    An aligned curve phase 2 reaches only at point k may extend back to point 0 while the start
+    it came from lay on none (Panda seam). The backward postures replace the chain's first k when
+    fewer of them miss (ties: the chain's own). Returns the chain, possibly with a new prefix.
+    """
+    first = next((i for i, s in enumerate(chain) if s.converged), 0)
+    if first == 0:
+        return chain
+    points = problem.path.points
+    tangents = problem.path.tangent(problem.path.point_s())
+    t_pts = problem.point_times()
+    back = [chain[first]]
+    for k in range(first - 1, -1, -1):
+        best, *_ = _point_step(ctx, points[k], tangents[k], back[-1], t_pts[k + 1] - t_pts[k], opts, fraction, rng)
+        if best is None:
+            break
+        back.append(best)
+    ctx.step_bound = None
+    if len(back) < first + 1:
+        return chain
+    prefix = back[:0:-1]  # points 0..first-1
+    if sum(not s.converged for s in prefix) < sum(not s.converged for s in chain[:first]):
+        return prefix + chain[first:]
+    return chain
+
+

@@ -1,0 +1,90 @@
+"""The randomized planner's additions for spatial threshold searches (r = m - 1, a held tool axis):
+the alignment's Gauss-Newton along the self-motion and the backward search of a chain's prefix,
+on the Panda seam, where the aligned postures form several curves (some leaving the limits)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import dynshape
+from dynshape.measure.numeric import PostureMeasure
+from dynshape.model.free_joints import AxisEquations, choose_free_joints
+from dynshape.model.ik import solved_joints
+from dynshape.model.redundancy import elbow_pair, wide_joints
+from dynshape.planners import randomized as R
+from dynshape.planners.randomized_phase2 import backfill
+from dynshape.planners.randomized_search import Search, SearchContext
+
+from conftest import PROBLEMS
+
+# Near aligned postures of the Panda seam at path points 0 and 1 (deg), found by a bounded
+# least-squares multistart on [tool position, axis, u_max across the tangent] (checked below).
+_NEAR_0 = [18.1, -64.5, -58.1, -169.8, -63.6, 138.9, -27.8]
+_NEAR_1 = [18.8, -64.3, -53.4, -172.5, -63.0, 139.5, -21.8]
+
+
+@pytest.fixture(scope="module")
+def panda():
+    problem = dynshape.load_problem(PROBLEMS / "panda_seam.toml")
+    robot, points = problem.robot, problem.path.points
+    opts = R._resolve_options(robot, {}, problem.orientation)
+    eqs = AxisEquations(robot, points, problem.orientation)
+    free = choose_free_joints(robot, points, seed=0, equations=eqs).free
+    solved = solved_joints(robot, free)
+    ctx = SearchContext(robot=robot, measure=PostureMeasure(robot), free=free, solved=solved,
+                        epsilon=np.deg2rad(opts["epsilon_deg"]), eps_factor=opts["eps_factor"],
+                        i_max=opts["i_max"], pair=elbow_pair(robot, solved),
+                        wide=[j for j in wide_joints(robot) if j in solved], limit_margin=R._LIMIT_MARGIN,
+                        equations=eqs)
+    ctx.fallback, ctx.det_only = True, True
+    return problem, opts, ctx
+
+
+def _start(ctx, problem, k, q_deg):
+    tangent = problem.path.tangent(problem.path.point_s())[k]
+    held = ctx.project(np.deg2rad(q_deg), problem.path.points[k], tangent)
+    assert held is not None
+    return Search(best=held, branch=ctx.key(held.q, ctx._task(held.q, problem.path.points[k])[1]), trials=1), tangent
+
+
+def test_align_reaches_epsilon_on_the_task_within_the_limits(panda):
+    problem, _, ctx = panda
+    s, tangent = _start(ctx, problem, 0, _NEAR_0)
+    assert np.rad2deg(s.best.dev) > 0.1  # the rounded posture is off by a fraction of a degree
+    used = ctx.evaluations
+    ctx.align(s, problem.path.points[0], tangent)
+    assert s.converged and s.best.dev < ctx.epsilon
+    assert ctx.evaluations - used < 100  # a handful of Gauss-Newton steps, not a compass budget
+    residual, _ = ctx._task(s.best.q, problem.path.points[0])
+    assert np.abs(residual).max() < 1e-9  # tool on the point, axis held
+    assert np.all(s.best.q >= ctx.lo) and np.all(s.best.q <= ctx.hi)
+    # The reported deviation is the measure's at the posture.
+    assert ctx.measure(s.best.q, tangent)[0] == pytest.approx(s.best.dev, abs=1e-12)
+
+
+def test_align_stops_at_a_joint_limit(panda):
+    """The aligned curve through the later points leaves panda_joint2's limit before point 2:
+    started next to it, the Gauss-Newton gives up at the bound instead of leaving the limits."""
+    problem, _, ctx = panda
+    s, tangent = _start(ctx, problem, 0, [40.4, -99.9, -66.9, -169.3, -88.3, 99.1, -5.2])
+    ctx.align(s, problem.path.points[0], tangent)
+    assert not s.converged and np.rad2deg(s.best.dev) > 1.0
+    assert np.all(s.best.q >= ctx.lo) and np.all(s.best.q <= ctx.hi)
+
+
+def test_backfill_replaces_a_missed_prefix(panda):
+    problem, opts, ctx = panda
+    points, tangents = problem.path.points, problem.path.tangent(problem.path.point_s())
+    missed, _ = _start(ctx, problem, 0, [40.4, -99.9, -66.9, -169.3, -88.3, 99.1, -5.2])
+    first, _ = _start(ctx, problem, 1, _NEAR_1)
+    ctx.align(first, points[1], tangents[1])
+    assert first.converged and not missed.converged
+    chain = backfill(ctx, problem, [missed, first], opts, 1.0, np.random.default_rng(0))
+    assert chain[1] is first
+    assert chain[0].converged and chain[0].best.dev < ctx.epsilon
+    # The new point-0 posture continues point 1's within the velocity step bound.
+    dt = np.diff(problem.point_times())[0]
+    assert np.all(np.abs(chain[0].best.q - first.best.q) <= problem.robot.velocity_limits * dt)
+    # A chain converged from its start is returned as it is.
+    assert backfill(ctx, problem, chain, opts, 1.0, np.random.default_rng(0)) is chain
