@@ -86,5 +86,6 @@ def test_backfill_replaces_a_missed_prefix(panda):
     # The new point-0 posture continues point 1's within the velocity step bound.
     dt = np.diff(problem.point_times())[0]
     assert np.all(np.abs(chain[0].best.q - first.best.q) <= problem.robot.velocity_limits * dt)
-    # A chain converged from its start is returned as it is.
-    assert backfill(ctx, problem, chain, opts, 1.0, np.random.default_rng(0)) is chain
+    # A chain converged at every point is returned as it is.
+    again = backfill(ctx, problem, chain, opts, 1.0, np.random.default_rng(0))
+    assert len(again) == 2 and all(x is y for x, y in zip(again, chain))

@@ -3,7 +3,8 @@
 :func:`phase2` runs the search of :class:`~dynshape.planners.randomized_search.SearchContext` at
 points 1..K-1, each continuing the posture of the point before (draws of the free joints within
 their velocity limit times the time between the points, IK seeded from it); :func:`backfill`
-(spatial tasks, threshold search) runs it backwards from a chain's first converged point.
+(spatial tasks, threshold search) runs it backwards over a chain's missed points from the
+converged point after them.
 """
 
 from __future__ import annotations
@@ -106,31 +107,42 @@ def phase2(ctx: SearchContext, problem: Problem, chosen1: Search, opts: dict, fr
 
 def backfill(ctx: SearchContext, problem: Problem, chain: list[Search], opts: dict, fraction: float,
              rng: np.random.Generator) -> list[Search]:
-    """Threshold search on a spatial task: the points before a chain's first converged one, again
-    from it backwards (the same search, continuing the later point's posture).
+    """Threshold search on a spatial task: every run of points that missed ``epsilon`` followed by
+    a converged point, searched again from that point backwards (the same search, continuing the
+    later point's posture).
 
-    An aligned curve phase 2 reaches only at point k may extend back to point 0 while the start
-    it came from lay on none (Panda seam). The backward postures replace the chain's first k when
-    fewer of them miss (ties: the chain's own). Returns the chain, possibly with a new prefix.
+    An aligned curve phase 2 reaches only at point b may extend back over the points before it,
+    while the curve the chain came along ended (Panda seam: at a joint limit, or where two aligned
+    curves meet). The backward postures replace the run when fewer of them miss (ties: the
+    chain's own) and, inside the chain, the point before the run is within the step bound
+    (``bound_joint_steps``: velocity limit x ``fraction`` x time) of the run's first posture.
+    Returns the chain, possibly with runs replaced.
     """
-    first = next((i for i, s in enumerate(chain) if s.converged), 0)
-    if first == 0:
-        return chain
     points = problem.path.points
     tangents = problem.path.tangent(problem.path.point_s())
     t_pts = problem.point_times()
-    back = [chain[first]]
-    for k in range(first - 1, -1, -1):
-        best, *_ = _point_step(ctx, points[k], tangents[k], back[-1], t_pts[k + 1] - t_pts[k], opts, fraction, rng)
-        if best is None:
-            break
-        back.append(best)
-    ctx.step_bound = None
-    if len(back) < first + 1:
-        return chain
-    prefix = back[:0:-1]  # points 0..first-1
-    if sum(not s.converged for s in prefix) < sum(not s.converged for s in chain[:first]):
-        return prefix + chain[first:]
+    vlim = ctx.robot.velocity_limits
+    chain = list(chain)
+    b = len(chain) - 1
+    while b > 0:
+        if not chain[b].converged or chain[b - 1].converged:
+            b -= 1
+            continue
+        a = b - 1
+        while a > 0 and not chain[a - 1].converged:
+            a -= 1
+        back = [chain[b]]
+        for k in range(b - 1, a - 1, -1):
+            best, *_ = _point_step(ctx, points[k], tangents[k], back[-1], t_pts[k + 1] - t_pts[k], opts, fraction, rng)
+            if best is None:
+                break
+            back.append(best)
+        ctx.step_bound = None
+        run = back[:0:-1]  # points a..b-1
+        joins = a == 0 or not opts["bound_joint_steps"] or bool(np.all(
+            np.abs(run[0].best.q - chain[a - 1].best.q) <= fraction * vlim * (t_pts[a] - t_pts[a - 1])))
+        if len(run) == b - a and joins and (sum(not s.converged for s in run)
+                                            < sum(not s.converged for s in chain[a:b])):
+            chain[a:b] = run
+        b = a - 1
     return chain
-
-
