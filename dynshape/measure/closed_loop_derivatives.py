@@ -30,6 +30,12 @@ Adjoint
     (``Phi`` is affine in ``z``, so there is no ``z z`` block). Three numeric solves with ``L``
     (``n^2 x n^2``: ``z``, ``lam`` and the ``n`` columns of ``Z``), dense matrix products, and two
     small symbolic functions of ``q``: ``B`` and the weighted Hessian of ``b``.
+Stacked directions
+    Every term of ``Phi`` is a triple product of factors affine in ``(b, z)`` (``M``, ``K``, ``D``,
+    ``J``, ``X``, ``Y``), so ``dr/db B`` and the first term of ``H`` are sums over the factors (pairs
+    of factors) of products with the ``n`` directional derivatives stacked side by side
+    (:func:`_chain_second`): about a hundred MX nodes, where ``jtimes`` of the Lagrangian's gradient
+    along ``n`` directions ran ``n`` forward sweeps (1.7x faster Hessian on 7 joints).
 Posture data
     ``b(q) = [vec M; vec G; vec J]`` (computed torque: no ``G``), CasADi SX functions of the
     robot's mirror (:mod:`dynshape.model.symbolic`).
@@ -120,6 +126,133 @@ def _unpack(b, kp, kd, n: int, m: int, kind: str):
     return M, M @ ca.diag(kp), M @ ca.diag(kd), J
 
 
+def _transposed(stack, r: int, c: int, k: int):
+    """``horzcat(A_1^T, ..., A_k^T)`` (c, r k) from ``stack = horzcat(A_1, ..., A_k)`` (r, c k)."""
+    index = [r * c * b + i + r * j for b in range(k) for i in range(r) for j in range(c)]
+    return ca.reshape(ca.vec(stack)[index], c, r * k)
+
+
+class _Factor:
+    """A factor of a matrix product, affine in the unknowns: its value and the stacks of its ``k``
+    directional derivatives, ``horzcat(dF_i)`` and ``horzcat(dF_i^T)`` (None: a constant factor)."""
+
+    def __init__(self, value, stack=None, k: int = 0):
+        self.value, self.stack = value, stack
+        r, c = value.shape
+        self.stack_t = None if stack is None else _transposed(stack, r, c, k)
+
+    @property
+    def T(self) -> "_Factor":
+        out = _Factor.__new__(_Factor)
+        out.value, out.stack, out.stack_t = self.value.T, self.stack_t, self.stack
+        return out
+
+
+def _times(*mats):
+    """The product of the matrices that are not None (None when all are)."""
+    mats = [a for a in mats if a is not None]
+    if not mats:
+        return None
+    out = mats[0]
+    for a in mats[1:]:
+        out = out @ a
+    return out
+
+
+def _chain_second(lam, factors: list, k: int):
+    """``S`` (k, k) with ``S + S^T = [d^2 <lam, F1 F2 F3> / dt_i dt_j]``: the second derivative of
+    a triple product along ``k`` directions, each factor affine (:class:`_Factor`).
+
+    One pair of factors ``(a, b)`` gives ``S_ij = <lam, L dFa_i Mid dFb_j R> = <A dFa_i Mid, dFb_j^T>``,
+    ``A = R lam^T L``: all ``i`` by one product with the stack ``horzcat(dFa_i)`` and one with the
+    block diagonal of ``Mid``, then all ``(i, j)`` by one ``(r c, k)^T (r c, k)`` product; a handful
+    of MX nodes instead of ``k`` forward sweeps through the Lagrangian's gradient.
+    """
+    S = 0
+    values = [f.value for f in factors]
+    for a in range(3):
+        for b in range(a + 1, 3):
+            if factors[a].stack is None or factors[b].stack is None:
+                continue
+            A = _times(_times(*values[b + 1:]), lam.T, _times(*values[:a]))
+            W = factors[a].stack if A is None else A @ factors[a].stack
+            mid = _times(*values[a + 1:b])
+            if mid is not None:
+                W = W @ ca.diagcat(*([mid] * k))
+            size = W.numel() // k
+            S = S + ca.reshape(W, size, k).T @ ca.reshape(factors[b].stack_t, size, k)
+    return S
+
+
+#: ``E1`` and ``E2`` of the module docstring as signed triple products ("K'": K transposed).
+_E1 = ((1.0, "D", "X", "K'"), (1.0, "K", "X", "D'"), (1.0, "K", "Y", "M"), (-1.0, "M", "Y", "K'"))
+_E2 = ((1.0, "K", "X", "M"), (-1.0, "D", "Y", "M"), (-1.0, "M", "X", "K'"), (-1.0, "M", "Y", "D'"))
+
+
+@dataclass(frozen=True)
+class _SecondOrder:
+    """``residual_dir: (b, z, kp, kd, B) -> (dr/db) B`` (n^2, n) and ``hessian: (b, z, lam, nb, kp,
+    kd, B, Z) -> S`` (n, n), ``S + S^T = [B; Z]^T Hess_(b,z) Phi [B; Z]`` (module docstring)."""
+
+    residual_dir: ca.Function
+    hessian: ca.Function
+
+
+def _second_order(co: _Coordinates, n: int, m: int, kind: str, nbd: int) -> _SecondOrder:
+    """The first and second directional derivatives of the residual and the Lagrangian along the
+    ``n`` posture directions, from stacked matrix products (:func:`_chain_second`)."""
+    k = n
+    b, z, lam = ca.MX.sym("b", nbd), ca.MX.sym("z", n * n), ca.MX.sym("lam", n * n)
+    nb, kp, kd = ca.MX.sym("nb", m, max(m - 1, 1)), ca.MX.sym("kp", n), ca.MX.sym("kd", n)
+    B, Z = ca.MX.sym("B", nbd, k), ca.MX.sym("Z", n * n, k)
+    M, K, D, J = _unpack(b, kp, kd, n, m, kind)
+    X, Y = co.xy(z)
+    dM = ca.reshape(B[:n * n, :], n, n * k)
+    if kind == "pd":
+        dK, dD = ca.reshape(B[n * n:2 * n * n, :], n, n * k), None
+    else:  # K = M Kp, D = M Kd
+        dK, dD = (dM @ ca.diagcat(*([ca.diag(g)] * k)) for g in (kp, kd))
+    dJ = ca.reshape(B[nbd - m * n:, :], m, n * k)
+    posture = {"M": _Factor(M, dM, k), "K": _Factor(K, dK, k), "D": _Factor(D, dD, k),
+               "X": _Factor(X), "Y": _Factor(Y)}
+
+    def factors(names, table):
+        return [table[a[0]].T if a.endswith("'") else table[a] for a in names]
+
+    def first(table, terms):
+        """``horzcat`` over the directions of the derivative of ``sum sign F1 F2 F3`` (n, n k)."""
+        out = 0
+        for sign, *names in terms:
+            F = factors(names, table)
+            for a in range(3):
+                if F[a].stack is None:
+                    continue
+                left, right = _times(*[f.value for f in F[:a]]), _times(*[f.value for f in F[a + 1:]])
+                W = F[a].stack if left is None else left @ F[a].stack
+                out = out + sign * (W if right is None else W @ ca.diagcat(*([right] * k)))
+        return ca.reshape(out, n * n, k)
+
+    dr = ca.vertcat(first(posture, _E1)[co.rows1, :], first(posture, _E2)[co.rows2, :])
+    residual_dir = ca.Function("residual_dir", [b, z, kp, kd, B], [dr])
+    # The multipliers as matrices: <lam, r> = <L1, E1> + <L2, E2>.
+    n1 = len(co.rows1)
+    L1 = ca.reshape(ca.mtimes(_selection(co.rows1, n * n), lam[:n1]), n, n)
+    L2 = ca.reshape(ca.mtimes(_selection(co.rows2, n * n), lam[n1:]), n, n)
+    full = dict(posture, X=_Factor(X, ca.reshape(ca.mtimes(co.px, Z), n, n * k), k),
+                Y=_Factor(Y, ca.reshape(ca.mtimes(co.py, Z), n, n * k), k), J=_Factor(J, dJ, k))
+    S = _chain_second(nb @ nb.T, factors(("J", "X", "J'"), full), k)
+    for L, terms in ((L1, _E1), (L2, _E2)):
+        for sign, *names in terms:
+            S = S + sign * _chain_second(L, factors(names, full), k)
+    hessian = ca.Function("lagrangian_second", [b, z, lam, nb, kp, kd, B, Z], [S])
+    return _SecondOrder(residual_dir, hessian)
+
+
+def _selection(rows: list[int], size: int) -> ca.DM:
+    """Sparse (size, len(rows)): column ``i`` the unit vector ``rows[i]``."""
+    return ca.DM(ca.Sparsity.triplet(size, len(rows), list(rows), list(range(len(rows)))), 1.0)
+
+
 def across_variance_functions(robot: Robot, kind: str, linsol: str = "qr") -> AcrossVarianceFunctions:
     """The stationary across-path variance's value, gradient and Hessian functions, built once per robot.
 
@@ -161,16 +294,8 @@ def across_variance_functions(robot: Robot, kind: str, linsol: str = "qr") -> Ac
         Mm, Km, Dm, Jm = _unpack(wz[:nbd], kpm, kdm, n, m, kind)
         Xm, Ym = co.xy(wz[nbd:])
         phi = ca.dot(ca.vec(Jm.T @ nbm @ nbm.T @ Jm), ca.vec(Xm)) + ca.dot(lam, co.residual(Mm, Km, Dm, Xm, Ym))
-        grad_phi = ca.gradient(phi, wz)
-        dirs = ca.MX.sym("V", nbd + n * n, n)
-        phi_grad = ca.Function("lagrangian_grad", [wz, lam, nbm, kpm, kdm], [grad_phi[:nbd]])
-        phi_hv = ca.Function("lagrangian_hv", [wz, lam, nbm, kpm, kdm, dirs],
-                             [grad_phi[:nbd], ca.jtimes(grad_phi, wz, dirs)])
-        bm, zm, Bm = ca.MX.sym("b", nbd), ca.MX.sym("z", n * n), ca.MX.sym("B", nbd, n)
-        M2, K2, D2, _ = _unpack(bm, kpm, kdm, n, m, kind)
-        r_dir = ca.Function("residual_dir", [bm, zm, kpm, kdm, Bm],
-                            [ca.jtimes(co.residual(M2, K2, D2, *co.xy(zm)), bm, Bm)])
-
+        phi_grad = ca.Function("lagrangian_grad", [wz, lam, nbm, kpm, kdm], [ca.gradient(phi, wz)[:nbd]])
+        second = _second_order(co, n, m, kind, nbd)
         # --- the per-posture functions ---
         qm, nb = ca.MX.sym("q", n), ca.MX.sym("nb", nbm.shape[0], nbm.shape[1])
         kp, kd, s = ca.MX.sym("kp", n), ca.MX.sym("kd", n), ca.MX.sym("s", n)
@@ -194,10 +319,10 @@ def across_variance_functions(robot: Robot, kind: str, linsol: str = "qr") -> Ac
         bv, Bq = b_jac(qm)
         L, z, c = solved(bv)
         lamv = ca.solve(L.T, -c, linsol)
-        Zq = -ca.solve(L, r_dir(bv, z, kp, kd, Bq), linsol)
-        V = ca.vertcat(Bq, Zq)
-        gb, HV = phi_hv(ca.vertcat(bv, z), lamv, nb, kp, kd, V)
-        H = ca.mtimes(V.T, HV) + b_whess(qm, gb)
+        gb = phi_grad(ca.vertcat(bv, z), lamv, nb, kp, kd)
+        dr = second.residual_dir(bv, z, kp, kd, Bq)
+        S = second.hessian(bv, z, lamv, nb, kp, kd, Bq, -ca.solve(L, dr, linsol))
+        H = S + S.T + b_whess(qm, gb)
         hessian = ca.Function("across_variance_hess", ins, [ca.dot(c, z), ca.mtimes(Bq.T, gb), 0.5 * (H + H.T)],
                               names, ["f", "g", "H"])
         return AcrossVarianceFunctions(value, gradient, hessian)

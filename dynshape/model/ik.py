@@ -29,7 +29,7 @@ from dynshape.errors import DynshapeError
 from dynshape.model.limits import limit_violation
 from dynshape.model.orientation import Orientation
 from dynshape.model.robot import Robot
-from dynshape.model.task_space import task_and_jacobian, task_error, task_function, task_jacobian, task_rows
+from dynshape.model.task_space import batch_task, task_and_jacobian, task_error, task_jacobian, task_rows
 
 __all__ = ["IKResult", "axis_along", "solve_ik", "newton_ik", "solve_ik_batch", "closest_ik", "solved_joints"]
 
@@ -349,7 +349,8 @@ def _min_norm_ik(robot: Robot, p: np.ndarray, q: np.ndarray, solved: list[int], 
 
 
 def solve_ik_batch(robot: Robot, p: np.ndarray, Q: np.ndarray, iters: int = 30, damping: float = 1e-8,
-                   tol: float = 1e-9, orientation: Orientation | None = None) -> tuple[np.ndarray, np.ndarray]:
+                   tol: float = 1e-9, orientation: Orientation | None = None, freeze: bool = False
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """The minimum-norm rule of :func:`solve_ik` for many postures at once.
 
     Parameters
@@ -360,6 +361,10 @@ def solve_ik_batch(robot: Robot, p: np.ndarray, Q: np.ndarray, iters: int = 30, 
         Start postures, rad.
     orientation : Orientation, optional
         Also hold the tool axis along its direction.
+    freeze : bool
+        Stop stepping a posture once its task error is below 1e-11 (only the others are evaluated:
+        far fewer evaluations when some starts converge slowly or never). False: every posture
+        steps until all have converged (or ``iters``), as before, so results agree bit for bit.
 
     Returns
     -------
@@ -375,21 +380,20 @@ def solve_ik_batch(robot: Robot, p: np.ndarray, Q: np.ndarray, iters: int = 30, 
         return Q, np.zeros(0, dtype=bool)
     rows = task_rows(robot, orientation)
     target = np.concatenate([np.asarray(p, float), np.zeros(rows - robot.m)])
-    fn = robot.cached(("task_map", None if orientation is None else (orientation.axis, tuple(orientation.direction)), S),
-                      lambda: task_function(robot, orientation).map(S))
-
-    def evaluate(Q):
-        value, J = fn(Q.T)
-        return (target - np.asarray(value).T,
-                np.asarray(J).reshape(rows, S, robot.n).transpose(1, 0, 2))
-
+    err, active = np.empty((S, rows)), np.arange(S)  # the postures still stepped
     for _ in range(iters):
-        err, J = evaluate(Q)
-        if np.all(np.linalg.norm(err, axis=1) < 1e-11):
+        value, J = batch_task(robot, Q[active], orientation)
+        err[active] = target - value
+        done = np.linalg.norm(err[active], axis=1) < 1e-11
+        keep = ~done if freeze else np.full(active.size, not done.all())
+        active, J = active[keep], J[keep]
+        if not active.size:
             break
         JJt = J @ J.transpose(0, 2, 1) + damping * np.eye(rows)
-        Q += (J.transpose(0, 2, 1) @ np.linalg.solve(JJt, err[:, :, None]))[:, :, 0]
-    ok = np.linalg.norm(evaluate(Q)[0], axis=1) < tol
+        Q[active] += (J.transpose(0, 2, 1) @ np.linalg.solve(JJt, err[active][:, :, None]))[:, :, 0]
+    if active.size:  # the postures stepped last
+        err[active] = target - batch_task(robot, Q[active], orientation)[0]
+    ok = np.linalg.norm(err, axis=1) < tol
     ok[ok] = axis_along(robot, Q[ok], orientation)
     return Q, ok
 

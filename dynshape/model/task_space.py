@@ -16,7 +16,7 @@ from dynshape.model.orientation import Orientation
 from dynshape.model.robot import Robot
 
 __all__ = ["task_rows", "task_error", "task_jacobian", "task_jacobian_derivative", "task_acceleration_rhs",
-           "pseudo_inverse_rates", "task_function", "task_and_jacobian"]
+           "pseudo_inverse_rates", "task_function", "task_and_jacobian", "batch_task"]
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -62,6 +62,31 @@ def task_function(robot: Robot, orientation: Orientation | None):
 
     key = None if orientation is None else (orientation.axis, tuple(orientation.direction))
     return robot.cached(("task_function", key), build)
+
+
+def batch_task(robot: Robot, Q: np.ndarray, orientation: Orientation | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`task_function` at postures ``Q`` (S, n): task values (S, rows) and Jacobians (S, rows, n).
+
+    One call of the function mapped over a power of two ``>= S`` postures (the batch padded with its
+    last posture, so that a few mapped functions serve every batch size), through CasADi's buffer
+    interface (raw memory in and out, no casadi matrices). Every posture's numbers are those of a
+    call of :func:`task_function` alone: a serial map runs the same code column by column.
+    """
+    S, n = Q.shape
+    rows, size = task_rows(robot, orientation), 1 << max(0, int(S - 1).bit_length())
+    key = None if orientation is None else (orientation.axis, tuple(orientation.direction))
+    fn = robot.cached(("task_map", key, size), lambda: task_function(robot, orientation).map(size))
+    q = np.empty((size, n))
+    q[:S], q[S:] = Q, Q[-1]
+    value, jac = np.empty((size, rows)), np.empty((size, n, rows))  # column-major (rows, size), (rows, n size)
+    buf, evaluate = fn.buffer()
+    buf.set_arg(0, memoryview(q))
+    buf.set_res(0, memoryview(value))
+    buf.set_res(1, memoryview(jac))
+    evaluate()
+    # Row-major matrices: numpy's batched products then take the kernels (and rounding) they took
+    # on the casadi matrices this replaces.
+    return value[:S], np.ascontiguousarray(jac[:S].transpose(0, 2, 1))
 
 
 def pseudo_inverse_rates(robot: Robot, q: np.ndarray, v: np.ndarray, a: np.ndarray | None = None,

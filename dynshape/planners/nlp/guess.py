@@ -62,8 +62,13 @@ def _dedupe(Q: np.ndarray, tol: float = 1e-3) -> np.ndarray:
 
 
 def sample_postures(robot: Robot, points: np.ndarray, samples: int, rng: np.random.Generator,
-                    orientation: Orientation | None = None) -> list[np.ndarray]:
-    """Postures reaching each path point (with the held tool axis), (S_j, n) per point."""
+                    orientation: Orientation | None = None, freeze: bool = False) -> list[np.ndarray]:
+    """Postures reaching each path point (with the held tool axis), (S_j, n) per point.
+
+    ``freeze``: :func:`solve_ik_batch` stops stepping the postures that have converged (a third
+    fewer task evaluations on a 7-joint arm; the postures differ from lockstep Newton in their last
+    bits, below 1e-11 m of task error).
+    """
     lo_s, hi_s = robot.sampling_range()
     out = []
     prev = np.zeros((0, robot.n))
@@ -71,7 +76,7 @@ def sample_postures(robot: Robot, points: np.ndarray, samples: int, rng: np.rand
         fresh = rng.uniform(lo_s, hi_s, size=(samples - min(len(prev), samples // 2), robot.n))
         carried = prev[: samples // 2]
         Q = np.vstack([carried, fresh])
-        Q, ok = solve_ik_batch(robot, p, Q, orientation=orientation)
+        Q, ok = solve_ik_batch(robot, p, Q, orientation=orientation, freeze=freeze)
         Q = Q[ok & within_position_limits(robot, Q, tol=1e-9)]
         Q = _dedupe(Q)
         out.append(Q)
@@ -187,7 +192,8 @@ def roadmap_guess(tr: Transcription, objective: str, weights: dict, seed: int, s
     """
     robot, problem = tr.robot, tr.problem
     rng = np.random.default_rng([seed, 7])
-    postures = sample_postures(robot, problem.path.points, samples, rng, problem.orientation)
+    # Spatial tasks only freeze converged samples: planar guesses (and plans) stay bit for bit as they were.
+    postures = sample_postures(robot, problem.path.points, samples, rng, problem.orientation, freeze=robot.m == 3)
     costs = [pointwise_cost(problem, Q, tr.point_tangents[j], objective, weights)
              if len(Q) else Q[:, 0] for j, Q in enumerate(postures)]
     if objective in ("across", "covariance") and any(len(c) for c in costs):  # dimensionless, as in the program

@@ -166,8 +166,7 @@ class NLPPlanner:
     @staticmethod
     def _ipopt_options(verbose: bool, max_iter: int, tol: float) -> dict:
         return {
-            "ipopt.print_level": 5 if verbose else 0,
-            "print_time": bool(verbose),
+            "ipopt.print_level": 5 if verbose else 0, "print_time": bool(verbose),
             "ipopt.sb": "yes",
             "ipopt.max_iter": int(max_iter),
             "ipopt.tol": float(tol),
@@ -175,9 +174,10 @@ class NLPPlanner:
             "ipopt.acceptable_tol": 1e-6,
             "ipopt.mu_strategy": "adaptive",
             # Initial guesses are feasible (on the path, inside the limits): keep them there.
-            "ipopt.bound_push": 1e-6,
-            "ipopt.bound_frac": 1e-6,
-            "error_on_fail": False,
+            "ipopt.bound_push": 1e-6, "ipopt.bound_frac": 1e-6,
+            # CasADi's per-iteration callback (stats()["iterations"], unused) fetches the iterate, which
+            # with fixed variables (rest to rest) costs Ipopt a second grad_f per iterate: iteration 0 only.
+            "error_on_fail": False, "iteration_callback_step": 1 << 30,
         }
 
     def _build(self) -> None:
