@@ -75,3 +75,12 @@ def random_states(robot: dynshape.Robot, count: int, seed: int = 0):
     for _ in range(count):
         yield (rng.uniform(lo, hi), rng.normal(size=robot.n), rng.normal(size=robot.n),
                rng.normal(size=robot.n) * 5)
+
+
+def one_error_line(err: str) -> str:
+    """The CLI's error output: one line, ``dynshape: error: ...``, no traceback; returns it."""
+    lines = err.strip().splitlines()
+    assert "Traceback" not in err
+    assert len(lines) == 1, err
+    assert lines[0].startswith("dynshape: error: ")
+    return lines[0]

@@ -28,7 +28,7 @@ from dynshape.cli import main
 from dynshape.output.campaign import campaign_lock, results_csv_text
 from dynshape.studies.campaign import COLUMNS, clear_problem_cache, merge_tracking
 
-from conftest import PROBLEMS
+from conftest import PROBLEMS, one_error_line
 
 SMALL = PROBLEMS / "paper_3r_small_noise.toml"
 PD = '[[variant]]\nname = "open"\n[[variant]]\nname = "pd"\ntracking = { controller = "pd", bandwidth = 10.0 }\n'
@@ -62,14 +62,6 @@ def write_spec(directory: Path, body: str = "", problems=None, planners=("quinti
 
 def without_times(rows):
     return [{k: v for k, v in r.items() if k not in TIME_COLUMNS} for r in rows]
-
-
-def one_error_line(err: str) -> str:
-    lines = err.strip().splitlines()
-    assert "Traceback" not in err
-    assert len(lines) == 1, err
-    assert lines[0].startswith("dynshape: error: ")
-    return lines[0]
 
 
 def cli_command(*args) -> list[str]:

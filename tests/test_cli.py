@@ -15,18 +15,7 @@ from dynshape.cli import main
 from dynshape.task import default_problem_path
 from dynshape.measure.selfmotion import self_motion
 
-from conftest import PAPER_POSTURE_A, ROBOTS
-
-
-
-
-
-def _one_error_line(err: str) -> str:
-    lines = err.strip().splitlines()
-    assert "Traceback" not in err
-    assert len(lines) == 1, err
-    assert lines[0].startswith("dynshape: error: ")
-    return lines[0]
+from conftest import PAPER_POSTURE_A, ROBOTS, one_error_line
 
 
 def _snapshot(d):
@@ -89,7 +78,7 @@ def test_bad_input_one_line_exit_2(argv, match, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert main(argv) == 2
     captured = capsys.readouterr()
-    assert match in _one_error_line(captured.err)
+    assert match in one_error_line(captured.err)
     assert list(tmp_path.iterdir()) == []  # nothing written
 
 
@@ -100,9 +89,9 @@ def test_unknown_toml_key_exit_2(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text(text)
     assert main(["sensitivity", "--problem", str(bad)]) == 2
-    assert "timing.speed" in _one_error_line(capsys.readouterr().err)
+    assert "timing.speed" in one_error_line(capsys.readouterr().err)
     assert main(["solve", str(bad), "--planner", "randomized", "--out", str(tmp_path / "o")]) == 2
-    assert "timing.speed" in _one_error_line(capsys.readouterr().err)
+    assert "timing.speed" in one_error_line(capsys.readouterr().err)
     assert not (tmp_path / "o").exists()
 
 
@@ -167,7 +156,7 @@ def test_solve_failure_midway_leaves_previous_result(tmp_path, monkeypatch, caps
     monkeypatch.setattr(dynshape.evaluate, "simulate", bad_sim)
     capsys.readouterr()
     assert main(argv) == 2
-    assert "diverged" in _one_error_line(capsys.readouterr().err)
+    assert "diverged" in one_error_line(capsys.readouterr().err)
     assert _snapshot(out) == before
 
 
