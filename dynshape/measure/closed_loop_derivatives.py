@@ -35,7 +35,8 @@ Stacked directions
     ``J``, ``X``, ``Y``), so ``dr/db B`` and the first term of ``H`` are sums over the factors (pairs
     of factors) of products with the ``n`` directional derivatives stacked side by side
     (:func:`_chain_second`): about a hundred MX nodes, where ``jtimes`` of the Lagrangian's gradient
-    along ``n`` directions ran ``n`` forward sweeps (1.7x faster Hessian on 7 joints).
+    along ``n`` directions ran ``n`` forward sweeps (7 joints: 1.7x faster per knot, 1.2x for
+    the program's Hessian mapped over 40 knots).
 Posture data
     ``b(q) = [vec M; vec G; vec J]`` (computed torque: no ``G``), CasADi SX functions of the
     robot's mirror (:mod:`dynshape.model.symbolic`).
@@ -109,10 +110,26 @@ class _Coordinates:
         return ca.reshape(ca.mtimes(self.px, z), n, n), ca.reshape(ca.mtimes(self.py, z), n, n)
 
     def residual(self, M, K, D, X, Y):
-        """``L(b) z`` as ``[lower(E1); strict lower(E2)]`` (n^2,), by matrix products."""
-        E1 = D @ X @ K.T + K @ X @ D.T + K @ Y @ M - M @ Y @ K.T
-        E2 = K @ X @ M - D @ Y @ M - M @ X @ K.T - M @ Y @ D.T
+        """``L(b) z`` as ``[lower(E1); strict lower(E2)]`` (n^2,), by matrix products (:data:`_E1`, :data:`_E2`)."""
+        table = {"M": M, "K": K, "D": D, "X": X, "Y": Y}
+        E1, E2 = (_signed_sum(terms, table) for terms in (_E1, _E2))
         return ca.vertcat(ca.vec(E1)[self.rows1], ca.vec(E2)[self.rows2])
+
+
+#: ``E1`` and ``E2`` of the module docstring as signed triple products ("K'": K transposed); the
+#: residual and its stacked directional derivatives (:func:`_second_order`) both read them.
+_E1 = ((1.0, "D", "X", "K'"), (1.0, "K", "X", "D'"), (1.0, "K", "Y", "M"), (-1.0, "M", "Y", "K'"))
+_E2 = ((1.0, "K", "X", "M"), (-1.0, "D", "Y", "M"), (-1.0, "M", "X", "K'"), (-1.0, "M", "Y", "D'"))
+
+
+def _signed_sum(terms, table: dict):
+    """``sum sign F1 F2 F3`` over ``terms`` (:data:`_E1`), the factors from ``table`` by name."""
+    out = None
+    for sign, *names in terms:
+        a, b, c = (table[x[0]].T if x.endswith("'") else table[x] for x in names)
+        product = a @ b @ c
+        out = product if out is None else (out + product if sign > 0 else out - product)
+    return out
 
 
 def _unpack(b, kp, kd, n: int, m: int, kind: str):
@@ -182,11 +199,6 @@ def _chain_second(lam, factors: list, k: int):
             size = W.numel() // k
             S = S + ca.reshape(W, size, k).T @ ca.reshape(factors[b].stack_t, size, k)
     return S
-
-
-#: ``E1`` and ``E2`` of the module docstring as signed triple products ("K'": K transposed).
-_E1 = ((1.0, "D", "X", "K'"), (1.0, "K", "X", "D'"), (1.0, "K", "Y", "M"), (-1.0, "M", "Y", "K'"))
-_E2 = ((1.0, "K", "X", "M"), (-1.0, "D", "Y", "M"), (-1.0, "M", "X", "K'"), (-1.0, "M", "Y", "D'"))
 
 
 @dataclass(frozen=True)

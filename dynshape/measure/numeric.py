@@ -211,9 +211,15 @@ class PostureMeasure:
 
         ``J`` (m, n), the tool position Jacobian at ``q``, may be passed when already known.
         """
+        return self.with_direction(q, u_t, J)[:2]
+
+    def with_direction(self, q: np.ndarray, u_t: np.ndarray, J: np.ndarray | None = None
+                       ) -> tuple[float, float, np.ndarray]:
+        """``(deviation angle rad, condition number, u_max (m,))``: :meth:`__call__` and the direction
+        it measured (sign arbitrary)."""
         s, u = self.singular(q, J)
         cond = float(s[0] / s[-1]) if s[-1] > 0 else math.inf
-        return _unit_line_angle(u, u_t), cond
+        return _unit_line_angle(u, u_t), cond, u
 
     def singular(self, q: np.ndarray, J: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``(singular values (m,), u_max (m,))`` of N at ``q`` (n,); ``u_max``'s sign is arbitrary."""

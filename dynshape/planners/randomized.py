@@ -370,7 +370,8 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
             chain, fail, *rest = phase2(ctx, problem, s1, opts, fraction, rng, max_missed=bound)
             if ctx.fallback and not fail:  # a spatial threshold search: fewer misses, or a later start
                 chain = backfill(ctx, problem, chain, opts, fraction, rng)
-                bound = min(chain_score(chain, least)[0], len(chain) if bound is None else bound)
+                score = chain_score(chain, least)[0]
+                bound = score if bound is None else min(bound, score)
             chains.append((chain, fail, *rest))
             if not least and not fail and all(s.converged for s in chain):
                 break  # threshold search: the first chain converged at every point is the paper's

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dynshape.planners.randomized_search import Key, Posture, Search, SearchContext, pick
+from dynshape.planners.randomized_search import Key, Posture, Search, SearchContext, missed, pick
 from dynshape.task.problem import Problem
 
 __all__ = ["phase2", "backfill"]
@@ -65,10 +65,6 @@ def _point_step(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, prev: Search
     return best, trials, iters, np.rad2deg(dmax).tolist()
 
 
-def _missed(s: Search, least: bool) -> bool:
-    return not (s.converged or (least and s.local_min))
-
-
 def phase2(ctx: SearchContext, problem: Problem, chosen1: Search, opts: dict, fraction: float,
            rng: np.random.Generator, max_missed: int | None = None
            ) -> tuple[list[Search], str, list[int], list[int], list]:
@@ -97,7 +93,7 @@ def phase2(ctx: SearchContext, problem: Problem, chosen1: Search, opts: dict, fr
                             f"{opts['i_max']} iterations (the branch may not reach it within the joint "
                             f"and velocity limits)"), trials, iters, dmax_used
         chosen.append(best)
-        if max_missed is not None and sum(_missed(s, least) for s in chosen) > max_missed:
+        if max_missed is not None and sum(missed(s, least) for s in chosen) > max_missed:
             ctx.step_bound = None
             return chosen, f"path point {k}: given up, more points missed than a chain already found", \
                 trials, iters, dmax_used

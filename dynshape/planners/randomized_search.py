@@ -46,7 +46,7 @@ from dynshape.model.redundancy import det_sign, elbow_sign, nearest_on_task, nea
 from dynshape.model.robot import Robot
 
 __all__ = ["Posture", "Search", "SearchContext", "pick", "chain_score", "det_sign", "Key",
-           "STALL_RTOL", "POLISH_STEP", "held_back"]
+           "STALL_RTOL", "POLISH_STEP", "held_back", "missed"]
 
 Key = tuple[int, ...]  # an IK branch: signs of det J_s (and of the elbow factor)
 
@@ -73,6 +73,7 @@ class Posture:
     dev: float  # rad
     cond: float
     J: np.ndarray | None = None  # held axis: the task Jacobian at q (the local steps' predictor)
+    u: np.ndarray | None = None  # u_max at q, when kept (:meth:`SearchContext.project`; sign arbitrary)
 
 
 @dataclass
@@ -156,8 +157,7 @@ class SearchContext:
         if err > 1e-10 or ((q < self.lo) | (q > self.hi)).any():
             self.ik_failures += 1
             return None
-        if self.step_bound is not None and np.any(np.abs(q - self.step_bound[0]) > self.step_bound[1]):
-            self.step_rejections += 1
+        if self._beyond_step(q):
             return None
         if (det_sign(J[:, self.solved]) != key[0]) if self.det_only else (self.key(q, J) != key):
             self.ik_failures += 1  # Newton jumped to another branch: not continuous with the seed
@@ -167,6 +167,13 @@ class SearchContext:
             return None
         dev, cond = self.measure(q, u_t, J[:self.robot.m])  # the sensitivity output: the tool position
         return Posture(q, dev, cond, None if self.equations is None else J)
+
+    def _beyond_step(self, q: np.ndarray) -> bool:
+        """Whether ``q`` moves a joint beyond ``step_bound`` (counted as a step rejection)."""
+        if self.step_bound is None or not np.any(np.abs(q - self.step_bound[0]) > self.step_bound[1]):
+            return False
+        self.step_rejections += 1
+        return True
 
     def _stalled(self, out: Search) -> bool:
         """Least deviation: no improvement by STALL_RTOL within the last stall_window iterations."""
@@ -230,14 +237,13 @@ class SearchContext:
             self.ik_failures += 1
             return None
         q, J = sol
-        if self.step_bound is not None and np.any(np.abs(q - self.step_bound[0]) > self.step_bound[1]):
-            self.step_rejections += 1
+        if self._beyond_step(q):
             return None
         if self.equations is not None and not self.equations.along(q):
             self.axis_reversals += 1
             return None
-        dev, cond = self.measure(q, u_t, J[:self.robot.m])
-        return Posture(q, dev, cond)
+        dev, cond, u = self.measure.with_direction(q, u_t, J[:self.robot.m])
+        return Posture(q, dev, cond, u=u)
 
     def follow(self, q: np.ndarray, p: np.ndarray, u_t: np.ndarray, key: Key) -> Search | None:
         """Point ``p``'s posture continuing ``q`` (point k-1's): :meth:`project`, then :meth:`polish`.
@@ -265,10 +271,10 @@ class SearchContext:
 
         Exact alignment is ``m - 1`` smooth equations in the ``r >= m - 1`` coordinates of the
         self-motion (the deviation angle itself is a cone there: the compass descent of
-        :meth:`polish` creeps down its narrow valleys and can stop degrees short, Panda seam: 0.07
-        -> 5e-3 deg in its whole budget). Their Jacobian by forward differences of :meth:`project`
-        steps, minimum-norm steps of at most ``_ALIGN_MAX_STEP`` rad, halved until the deviation
-        falls, inside the limits and ``step_bound``. Sets ``s.converged`` below ``epsilon``.
+        :meth:`polish` creeps down its narrow valleys and can stop short, Panda seam: 0.86 -> 5e-3
+        deg). Their Jacobian by forward differences of :meth:`project` steps, minimum-norm steps of
+        at most ``_ALIGN_MAX_STEP`` rad, halved until the deviation falls (:meth:`project` keeps
+        them inside the limits and ``step_bound``). Sets ``s.converged`` below ``epsilon``.
         """
         if s.best is None or s.best.dev < self.epsilon:
             return
@@ -276,12 +282,8 @@ class SearchContext:
         basis = normal_basis(u_t).T  # (m - 1, m)
 
         def across(b: Posture) -> np.ndarray:
-            u = self.measure.singular(b.q)[1]
+            u = self.measure.singular(b.q)[1] if b.u is None else b.u
             return basis @ (u if u @ u_t >= 0.0 else -u)
-
-        def within(c: Posture | None) -> bool:
-            return c is not None and (self.step_bound is None or bool(
-                np.all(np.abs(c.q - self.step_bound[0]) <= self.step_bound[1])))
 
         b, e = s.best, across(s.best)
         for _ in range(_ALIGN_ITERS):
@@ -297,7 +299,7 @@ class SearchContext:
             dq *= min(1.0, _ALIGN_MAX_STEP / max(float(np.abs(dq).max()), 1e-300))
             for _ in range(_ALIGN_HALVINGS):
                 c = self.project(b.q + dq, p, u_t)
-                if within(c) and c.dev < b.dev:
+                if c is not None and c.dev < b.dev:
                     break
                 dq *= 0.5
             else:
@@ -336,10 +338,14 @@ def pick(searches: list[Search]) -> Search | None:
     return min(found, key=lambda s: s.best.dev) if found else None
 
 
+def missed(s: Search, least: bool) -> bool:
+    """Whether a point's search missed its criterion (epsilon; least deviation: a local minimum)."""
+    return not (s.converged or (least and s.local_min))
+
+
 def chain_score(chain: list[Search], least: bool) -> tuple[int, float, float]:
     """A chain's rank (smaller wins): points that missed their criterion, largest deviation, -smallest cond."""
-    missed = sum(not (s.converged or (least and s.local_min)) for s in chain)
-    return missed, max(s.best.dev for s in chain), -min(s.best.cond for s in chain)
+    return sum(missed(s, least) for s in chain), max(s.best.dev for s in chain), -min(s.best.cond for s in chain)
 
 
 def held_back(ctx: SearchContext, knots: list, tol: float = 1e-4) -> str:
