@@ -1,6 +1,7 @@
 """The randomized planner's additions for spatial threshold searches (r = m - 1, a held tool axis):
-the alignment's Gauss-Newton along the self-motion and the backward search of a chain's prefix,
-on the Panda seam, where the aligned postures form several curves (some leaving the limits)."""
+the alignment's Gauss-Newton along the self-motion, the backward search of a chain's prefix, the
+scan for aligned postures at a point and the chain through one, on the Panda seam, where the
+aligned postures form several curves (some leaving the limits, one along the whole seam)."""
 
 from __future__ import annotations
 
@@ -11,9 +12,10 @@ import dynshape
 from dynshape.measure.numeric import PostureMeasure
 from dynshape.model.free_joints import AxisEquations, choose_free_joints
 from dynshape.model.ik import solved_joints
-from dynshape.model.redundancy import elbow_pair, wide_joints
+from dynshape.model.redundancy import elbow_pair, one_turn_range, wide_joints
 from dynshape.planners import randomized as R
-from dynshape.planners.randomized_phase2 import backfill
+from dynshape.planners.randomized_phase1 import scan_aligned
+from dynshape.planners.randomized_phase2 import backfill, through
 from dynshape.planners.randomized_search import Search, SearchContext
 
 from conftest import PROBLEMS
@@ -89,3 +91,45 @@ def test_backfill_replaces_a_missed_prefix(panda):
     # A chain converged at every point is returned as it is.
     again = backfill(ctx, problem, chain, opts, 1.0, np.random.default_rng(0))
     assert len(again) == 2 and all(x is y for x, y in zip(again, chain))
+
+
+@pytest.fixture(scope="module")
+def scanned(panda):
+    problem, _, ctx = panda
+    ranges = one_turn_range(problem.robot, ctx.free)
+    return scan_aligned(ctx, problem.path.points, problem.path.tangent(problem.path.point_s()), 2, ranges, 0)
+
+
+def test_scan_finds_the_aligned_postures_where_the_self_motion_folds(panda, scanned):
+    problem, _, ctx = panda
+    point, tangent = problem.path.points[2], problem.path.tangent(problem.path.point_s())[2]
+    assert scanned, "no aligned posture found at path point 2"
+    for s in scanned:
+        assert s.converged and ctx.measure(s.best.q, tangent)[0] < ctx.epsilon
+        residual, J = ctx._task(s.best.q, point)
+        assert np.abs(residual).max() < 1e-9 and ctx.equations.along(s.best.q)
+        assert np.all(s.best.q >= ctx.lo) and np.all(s.best.q <= ctx.hi)
+        assert s.branch == ctx.key(s.best.q, J)
+    conds = [s.best.cond for s in scanned]
+    assert conds == sorted(conds, reverse=True)  # the paper's choice first
+    # The curve aligned along the whole seam (panda_joint2 ~ 69 deg) is among them; there 2 deg of
+    # the free panda_joint1 move the solved panda_joint3 by more than 10 deg: its draws miss it.
+    c = next(s for s in scanned if np.rad2deg(s.best.q[1]) > 60.0)
+    z = c.best.q[ctx.free] + np.deg2rad([2.0, 0.0])
+    moved = ctx.evaluate(z, c.best.q, point, tangent, c.branch)
+    assert moved is not None and np.rad2deg(abs(moved.q[2] - c.best.q[2])) > 10.0
+    assert np.rad2deg(moved.dev) > 10.0
+
+
+def test_through_follows_a_scanned_posture_both_ways(panda, scanned):
+    problem, opts, ctx = panda
+    start = next(s for s in scanned if np.rad2deg(s.best.q[1]) > 60.0)
+    chain, failure, trials, iters, dmax = through(ctx, problem, 2, start, opts, 1.0, np.random.default_rng(0))
+    K = len(problem.path.points)
+    assert failure == "" and len(chain) == K and chain[2] is start
+    assert len(trials) == len(iters) == len(dmax) == K - 1  # every point but the start
+    assert all(s.converged for s in chain)
+    dt = np.diff(problem.point_times())
+    steps = np.abs(np.diff([s.best.q for s in chain], axis=0))
+    assert np.all(steps <= problem.robot.velocity_limits * dt[:, None])
+    assert ctx.step_bound is None  # left as found

@@ -61,9 +61,12 @@ the figures. With r >= m - 1 the paper's search runs unchanged; on spatial tasks
 misses ``epsilon`` is then aligned by Gauss-Newton along the self-motion (else polished) and,
 k >= 1, point k-1's posture followed too, the better kept; points before a chain's first converged
 one are searched again backwards from it (:mod:`~dynshape.planners.randomized_phase2`); if a
-point still misses, phase 2 also runs from phase 1's other searches (an aligned curve can end at a
-joint limit), the chain missing fewest points kept. ``NOT_CONVERGED`` names the points missed, their
-best deviation and the joint limits holding them back (planar tasks: the paper's search, bit for bit).
+point still misses, the aligned postures a scan finds at each point missed
+(:func:`~dynshape.planners.randomized_phase1.scan_aligned`: also where the self-motion folds over
+the free joints, out of their random draws' reach) are followed along their curves both ways, then
+phase 2 also runs from phase 1's other searches (an aligned curve can end at a joint limit); the
+chain missing fewest points kept. ``NOT_CONVERGED`` names the points missed, their best deviation
+and the joint limits holding them back (planar tasks: the paper's search, bit for bit).
 
 The measure: :class:`dynshape.measure.numeric.PostureMeasure` (one SVD per posture); with gravity
 the knots' figures are recomputed by :func:`dynshape.measure.numeric.sensitivity` (the post-check's
@@ -86,9 +89,9 @@ from dynshape.model.reach import check_reachable, unreachable_message
 from dynshape.model.redundancy import elbow_pair, held_motion, one_turn_range, wide_joints
 from dynshape.model.robot import Robot
 from dynshape.model.task_space import task_rows
-from dynshape.planners.randomized_phase1 import branches_to_search, least_starts, other_starts, phase1
-from dynshape.planners.randomized_phase2 import backfill, phase2
-from dynshape.planners.randomized_search import Key, Search, SearchContext, chain_score, held_back, pick
+from dynshape.planners.randomized_phase1 import branches_to_search, least_starts, other_starts, phase1, scan_aligned
+from dynshape.planners.randomized_phase2 import best_chain
+from dynshape.planners.randomized_search import Key, Search, SearchContext, held_back, pick
 from dynshape.planners.result import Knot, PlanResult, Status
 from dynshape.task.options import check_options, default_options
 from dynshape.task.problem import Problem
@@ -254,12 +257,14 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
         deviation: a local minimum) and the motion respects the limits; otherwise ``status``
         names the path points (0-based) or the joint and time; unreachable points: no knots or
         trajectory. ``iterations``: ``phase1_trials`` / ``phase1_iterations`` (the chosen
-        phase-1 search's draws and i), ``phase1_trials_total``, ``phase2_trials`` /
-        ``phase2_iterations`` (per point k >= 1), ``posture_evaluations``, ``ik_failures``,
+        chain's search at point 0: draws and i), ``phase1_trials_total``, ``phase2_trials`` /
+        ``phase2_iterations`` (per point but the chain's start), ``posture_evaluations``, ``ik_failures``,
         ``step_rejections``, ``branch_enumerations`` (held axis or least deviation also
         ``axis_reversals``, ``polish_evaluations``). ``info``: the options, ``free_joint_choice``
         (:meth:`FreeJointChoice.summary`), ``free_joints_s``, ``branch_scan``, ``branch`` (the
-        phase-1 key), ``phase1_searches``, ``dtheta_max_deg`` per point, ``phase1_s`` /
+        phase-1 key), ``phase1_searches``, ``chain_start_point`` (0, or the point whose aligned
+        scan started the chain), ``aligned_scan`` (per point scanned: postures found, s),
+        ``dtheta_max_deg`` per point, ``phase1_s`` /
         ``phase2_s`` / ``phase3_s`` (wall time), ``max_abs_torque``, ``max_abs_velocity``,
         ``torque_limits``, ``path_error_max_m``; held axis: ``orientation``; held axis or least
         deviation: ``alignment_dof`` (degrees of freedom needed and free, the search run), least
@@ -360,23 +365,22 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
 
     # Phases 2 and 3; again with tighter step bounds while only the spline's speed is wrong.
     ctx.det_only = bool(opts["bound_joint_steps"])
+    scanned: dict[int, list[Search]] = {}  # aligned postures by point, found once for every attempt
+
+    def scan(k: int) -> list[Search]:
+        if k not in scanned:
+            t = time.perf_counter()
+            scanned[k] = scan_aligned(ctx, points, tangents, k, ranges, int(seed))
+            info.setdefault("aligned_scan", {})[str(k)] = {"found": len(scanned[k]), "s": time.perf_counter() - t}
+        return scanned[k]
+
     fractions = _STEP_FRACTIONS if opts["bound_joint_steps"] else _STEP_FRACTIONS[:1]
     attempts = []
     phase2_s = 0.0
     for attempt, fraction in enumerate(fractions):
         t2 = time.perf_counter()
-        chains, bound = [], None
-        for s1 in starts:
-            chain, fail, *rest = phase2(ctx, problem, s1, opts, fraction, rng, max_missed=bound)
-            if ctx.fallback and not fail:  # a spatial threshold search: fewer misses, or a later start
-                chain = backfill(ctx, problem, chain, opts, fraction, rng)
-                score = chain_score(chain, least)[0]
-                bound = score if bound is None else min(bound, score)
-            chains.append((chain, fail, *rest))
-            if not least and not fail and all(s.converged for s in chain):
-                break  # threshold search: the first chain converged at every point is the paper's
-        chosen, failure, trials2, iters2, dmax_used = min(
-            chains, key=lambda c: (bool(c[1]), chain_score(c[0], least)))
+        chosen, failure, trials2, iters2, dmax_used, info["chain_start_point"] = best_chain(
+            ctx, problem, starts, opts, fraction, rng, scan if ctx.fallback else None)
         phase2_s += time.perf_counter() - t2
         iterations["phase2_trials"], iterations["phase2_iterations"] = trials2, iters2
         knots = _knots(ctx, chosen, t_pts, points, tangents, least)

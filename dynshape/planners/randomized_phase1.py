@@ -11,18 +11,24 @@ seed, which leaves the planner's stream unchanged).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
+from scipy.stats import qmc
 
 from dynshape.model.free_joints import task_branches
 from dynshape.model.redundancy import branch_key, branch_solutions, ik_branches, nearest_turn, same_posture, wide_joints
 from dynshape.planners.randomized_search import Key, Posture, Search, SearchContext
 
-__all__ = ["branches_to_search", "phase1", "least_starts", "other_starts", "remember"]
+__all__ = ["branches_to_search", "phase1", "scan_aligned", "least_starts", "other_starts", "remember"]
 
 # Draws of the free joints at which ik_branches finds the branches (remainders with an elbow factor).
 _BRANCH_SCAN_DRAWS = 16
 # Held axis: full-IK starts at point 0 that give the branches and Newton seeds; seeds per draw.
 _AXIS_STARTS, _AXIS_SEEDS = 32, 3
+# scan_aligned: draws per branch (a power of 2: Sobol), alignments from the least deviations and
+# their least distance apart (rad, max over joints). Panda seam: ~1 s a branch.
+_SCAN_SAMPLES, _SCAN_ALIGNS, _SCAN_APART = 512, 40, 0.05
 
 
 def remember(rep: list[np.ndarray], q: np.ndarray, several: bool) -> None:
@@ -37,9 +43,10 @@ def remember(rep: list[np.ndarray], q: np.ndarray, several: bool) -> None:
 
 # --- phase 1 (Sec. III-A) ------------------------------------------------------------------------
 
-def branches_to_search(ctx: SearchContext, p: np.ndarray, ranges: np.ndarray, seed: int
+def branches_to_search(ctx: SearchContext, p: np.ndarray, ranges: np.ndarray, seed: int, k: int = 0
                        ) -> tuple[list[Key], dict, dict]:
-    """The branch keys phase 1 searches, in order, the scan behind them, and Newton seeds per key.
+    """The branch keys phase 1 searches at path point ``k`` (``p``), in order, the scan behind them,
+    and Newton seeds per key.
 
     ``det J_s`` alone (a 2R remainder): both signs, as the paper does. With the elbow factor: the
     keys :func:`ik_branches` finds at no fewer than a quarter of ``_BRANCH_SCAN_DRAWS`` draws of
@@ -47,18 +54,20 @@ def branches_to_search(ctx: SearchContext, p: np.ndarray, ranges: np.ndarray, se
     failing draws, 27 Newton solves each, spend ``i_max`` for a start phase 2 could hardly
     continue). With a held axis: every key among ``_AXIS_STARTS`` full-IK postures
     (:func:`~dynshape.model.free_joints.task_branches`), most frequent first, with those postures
-    as seeds. Generators of their own: the planner's stream is unchanged.
+    as seeds. Generators of their own (derived from ``seed`` and, k > 0, ``k``): the planner's
+    stream is unchanged.
     """
+    at = [k] if k else []
     if ctx.equations is not None:
-        banks, reached = task_branches(ctx.robot, ctx.equations, 0, _AXIS_STARTS,
-                                       np.random.default_rng([int(seed), 0xA515]), ctx.key, ctx.lo, ctx.hi)
+        banks, reached = task_branches(ctx.robot, ctx.equations, k, _AXIS_STARTS,
+                                       np.random.default_rng([int(seed), 0xA515, *at]), ctx.key, ctx.lo, ctx.hi)
         keys = sorted(banks, key=lambda k: (-len(banks[k]), tuple(-x for x in k)))
         return keys, {"starts": _AXIS_STARTS, "reached": reached,
                       "found": {str(list(k)): len(banks[k]) for k in keys}}, banks
     if ctx.pair is None:
         return [(1,), (-1,)], {}, {}
     keys = [(a, b) for a in (1, -1) for b in (1, -1)]
-    rng = np.random.default_rng([int(seed), 0xB4A])
+    rng = np.random.default_rng([int(seed), 0xB4A, *at])
     counts = dict.fromkeys(keys, 0)
     reached = 0
     robot = ctx.robot
@@ -77,17 +86,21 @@ def branches_to_search(ctx: SearchContext, p: np.ndarray, ranges: np.ndarray, se
     return [k for k in keys if counts[k] > 0 and 4 * counts[k] >= reached], scan, {}
 
 
-def phase1(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, ranges: np.ndarray, n_cand: int,
-           rng: np.random.Generator, keys: list[Key], banks: dict) -> list[Search]:
-    """Phase 1 at point ``p``: ``n_cand`` searches per branch of ``keys`` (polished: least deviation)."""
-    robot, searches = ctx.robot, []
+def _sampler(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, key: Key, banks: dict,
+             draw: Callable[[], np.ndarray], rng: np.random.Generator) -> Callable[[], Posture | None]:
+    """Step 1 of the search on branch ``key`` at ``p``: IK for the free joints at ``draw()``.
+
+    Without a held axis: Newton from the branch's last postures, else the branches enumerated at
+    the draw (``rng`` picks among the paper's two branches' solutions); with one: Newton from the
+    branch's postures (``banks``, growing) nearest the draw in the free joints, modulo a turn.
+    """
+    robot = ctx.robot
     mid = robot.mid_configuration()
-    revolute = np.array([robot.kinds[j] == "R" for j in ctx.free])
-    for key in keys:
+    if ctx.equations is None:
         rep: list[np.ndarray] = []  # last postures found on this branch: cheap seeds for Newton
 
-        def sample(key=key, rep=rep) -> Posture | None:
-            z = rng.uniform(ranges[:, 0], ranges[:, 1])
+        def sample() -> Posture | None:
+            z = draw()
             for seed_q in rep:
                 # A fresh start: wide joints at the turn nearest the mid configuration.
                 cand = ctx.evaluate(z, seed_q, p, u_t, key, ref=mid)
@@ -113,28 +126,77 @@ def phase1(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, ranges: np.ndarra
             remember(rep, q, ctx.pair is not None)
             return ctx.evaluate(z, q, p, u_t, key)
 
-        bank = list(banks.get(key, []))  # postures on this branch, and their free joints:
-        zb = [np.array([b[ctx.free] for b in bank]).reshape(len(bank), len(ctx.free))]
+        return sample
+    revolute = np.array([robot.kinds[j] == "R" for j in ctx.free])
+    bank = list(banks.get(key, []))  # postures on this branch, and their free joints:
+    zb = np.array([b[ctx.free] for b in bank]).reshape(len(bank), len(ctx.free))
 
-        def sample_axis(key=key, bank=bank, zb=zb) -> Posture | None:
-            # Newton from the branch's postures nearest in the free joints (modulo a turn).
-            z = rng.uniform(ranges[:, 0], ranges[:, 1])
-            d = np.abs(zb[0] - z)
-            d = np.where(revolute, np.minimum(d % (2 * np.pi), 2 * np.pi - d % (2 * np.pi)), d).max(axis=1)
-            for i in np.argsort(d, kind="stable")[:_AXIS_SEEDS]:
-                cand = ctx.evaluate(z, bank[i], p, u_t, key, ref=mid)
-                if cand is not None:
-                    bank.append(cand.q)
-                    zb[0] = np.vstack([zb[0], cand.q[ctx.free]])
-                    return cand
-            return None
+    def sample_axis() -> Posture | None:
+        nonlocal zb
+        z = draw()
+        d = np.abs(zb - z)
+        d = np.where(revolute, np.minimum(d % (2 * np.pi), 2 * np.pi - d % (2 * np.pi)), d).max(axis=1)
+        for i in np.argsort(d, kind="stable")[:_AXIS_SEEDS]:
+            cand = ctx.evaluate(z, bank[i], p, u_t, key, ref=mid)
+            if cand is not None:
+                bank.append(cand.q)
+                zb = np.vstack([zb, cand.q[ctx.free]])
+                return cand
+        return None
 
+    return sample_axis
+
+
+def phase1(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, ranges: np.ndarray, n_cand: int,
+           rng: np.random.Generator, keys: list[Key], banks: dict) -> list[Search]:
+    """Phase 1 at point ``p``: ``n_cand`` searches per branch of ``keys`` (polished: least deviation)."""
+    searches = []
+    for key in keys:
+        sample = _sampler(ctx, p, u_t, key, banks, lambda: rng.uniform(ranges[:, 0], ranges[:, 1]), rng)
         for _ in range(n_cand):
-            s = ctx.search(p, u_t, key, sample if ctx.equations is None else sample_axis)
+            s = ctx.search(p, u_t, key, sample)
             if ctx.stall_window is not None:
                 ctx.polish(s, p, u_t)
             searches.append(s)
     return searches
+
+
+def scan_aligned(ctx: SearchContext, points: np.ndarray, tangents: np.ndarray, k: int, ranges: np.ndarray,
+                 seed: int) -> list[Search]:
+    """Threshold search on a spatial task: the aligned postures a scan finds at path point ``k``.
+
+    Per branch at ``k`` (:func:`branches_to_search`), the free joints at ``_SCAN_SAMPLES`` points of a
+    scrambled Sobol sequence over ``ranges`` (IK as in step 1); from the ``_SCAN_ALIGNS`` of least
+    deviation, at least ``_SCAN_APART`` rad apart, :meth:`SearchContext.align`. The paper's random
+    search walks the free joints, and an aligned posture where the self-motion folds over them
+    (Panda seam: 2 deg of joint 1 turn joint 3 by 15 deg and the deviation from 0 to 24 deg) has
+    a basin too small for its draws; the alignment moves along the self-motion instead. Returns
+    the distinct converged postures (branch relabelled), largest condition number first (the
+    paper's choice). Generators of its own, derived from ``seed`` and ``k``.
+    """
+    p, u_t = points[k], tangents[k]
+    keys, _, banks = branches_to_search(ctx, p, ranges, seed, k)
+    lo, span = ranges[:, 0], ranges[:, 1] - ranges[:, 0]
+    found: list[Search] = []
+    for i, key in enumerate(keys):
+        z = iter(lo + span * qmc.Sobol(len(ctx.free), seed=np.random.default_rng([int(seed), 0x5CA4, k, i]))
+                 .random(_SCAN_SAMPLES))
+        sample = _sampler(ctx, p, u_t, key, banks, lambda: next(z), np.random.default_rng([int(seed), 0x5CA5, k, i]))
+        postures = [c for c in (sample() for _ in range(_SCAN_SAMPLES)) if c is not None]
+        starts: list[Posture] = []
+        for c in sorted(postures, key=lambda c: c.dev):
+            if len(starts) == _SCAN_ALIGNS:
+                break
+            if not any(np.abs(c.q - b.q).max() < _SCAN_APART for b in starts):
+                starts.append(c)
+        for c in starts:
+            s = Search(best=c, branch=key, trials=1)
+            ctx.align(s, p, u_t)
+            if s.converged and not any(same_posture(ctx.robot, s.best.q, f.best.q, 1e-3) for f in found):
+                s.branch = ctx.key(s.best.q, ctx.equations.at(s.best.q, p)[1] if ctx.equations is not None
+                                   else ctx.robot.jacobian(s.best.q))
+                found.append(s)
+    return sorted(found, key=lambda s: -s.best.cond)
 
 
 def least_starts(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, searches: list[Search],

@@ -9,12 +9,14 @@ converged point after them.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
-from dynshape.planners.randomized_search import Key, Posture, Search, SearchContext, missed, pick
+from dynshape.planners.randomized_search import Key, Posture, Search, SearchContext, chain_score, missed, pick
 from dynshape.task.problem import Problem
 
-__all__ = ["phase2", "backfill"]
+__all__ = ["phase2", "through", "backfill", "best_chain"]
 
 # Phase-2 range when a free joint has no velocity limit in the URDF, deg.
 _FALLBACK_DTHETA_DEG = 20.0
@@ -29,10 +31,13 @@ def _phase2_point(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, prev: np.n
 
 
 def _point_step(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, prev: Search, dt: float, opts: dict,
-                fraction: float, rng: np.random.Generator) -> tuple[Search | None, int, int, list]:
+                fraction: float, rng: np.random.Generator, follow_only: bool = False
+                ) -> tuple[Search | None, int, int, list]:
     """The search at target ``p`` continuing ``prev`` (the neighbouring point's, ``dt`` s away).
 
-    Returns the search (None: no posture), its trials and iterations, and the draw range (deg).
+    ``follow_only`` (threshold search, spatial task): :meth:`SearchContext.follow` alone, no
+    draws (an aligned curve followed; where it ends the point misses). Returns the search (None:
+    no posture), its trials and iterations, and the draw range (deg).
     """
     robot, free = ctx.robot, ctx.free
     vlim = robot.velocity_limits[free]
@@ -45,6 +50,9 @@ def _point_step(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, prev: Search
         ctx.step_bound = (q, fraction * robot.velocity_limits * dt)
     if ctx.stall_window is not None:
         # Least deviation: follow the local minimum from the neighbouring point (module docstring).
+        best = ctx.follow(q, p, u_t, key)
+        return best, 1, 0 if best is None else len(best.history), np.rad2deg(dmax).tolist()
+    if follow_only and ctx.fallback:
         best = ctx.follow(q, p, u_t, key)
         return best, 1, 0 if best is None else len(best.history), np.rad2deg(dmax).tolist()
     searches = _phase2_point(ctx, p, u_t, q, key, dmax, opts["candidates"], rng)
@@ -75,30 +83,47 @@ def phase2(ctx: SearchContext, problem: Problem, chosen1: Search, opts: dict, fr
     0's first), the failure message (empty when every point has a posture), the trials and
     iterations per point, and the draw ranges used (deg).
     """
+    return through(ctx, problem, 0, chosen1, opts, fraction, rng, max_missed)
+
+
+def through(ctx: SearchContext, problem: Problem, k0: int, start: Search, opts: dict, fraction: float,
+            rng: np.random.Generator, max_missed: int | None = None, follow_only: bool = False
+            ) -> tuple[list[Search], str, list[int], list[int], list]:
+    """Phase 2 from ``start``, point ``k0``'s posture: backwards to point 0, then forwards to K-1.
+
+    As :func:`phase2` (which is ``k0 = 0``); ``follow_only``: see :func:`_point_step`. The
+    trials, iterations and draw ranges are listed by point, point ``k0``'s left out. The chain is
+    returned in point order (on a failure, the points reached).
+    """
     points = problem.path.points
     tangents = problem.path.tangent(problem.path.point_s())
     t_pts = problem.point_times()
     least = ctx.stall_window is not None
-    chosen = [chosen1]
-    trials, iters, dmax_used = [], [], []
-    for k in range(1, len(points)):
-        best, n_trials, n_iters, dmax = _point_step(ctx, points[k], tangents[k], chosen[-1],
-                                                    t_pts[k] - t_pts[k - 1], opts, fraction, rng)
-        trials.append(n_trials)
-        iters.append(n_iters)
-        dmax_used.append(dmax)
+    K = len(points)
+    got = {k0: start}
+    figures: dict[int, tuple] = {}
+    failure = ""
+    for k in [*range(k0 - 1, -1, -1), *range(k0 + 1, K)]:
+        prev = k + 1 if k < k0 else k - 1
+        best, n_trials, n_iters, dmax = _point_step(ctx, points[k], tangents[k], got[prev],
+                                                    abs(t_pts[k] - t_pts[prev]), opts, fraction, rng,
+                                                    follow_only)
+        figures[k] = (n_trials, n_iters, dmax)
         if best is None:
-            ctx.step_bound = None
-            return chosen, (f"path point {k}: no posture on the IK branch of point {k - 1} found in "
-                            f"{opts['i_max']} iterations (the branch may not reach it within the joint "
-                            f"and velocity limits)"), trials, iters, dmax_used
-        chosen.append(best)
-        if max_missed is not None and sum(missed(s, least) for s in chosen) > max_missed:
-            ctx.step_bound = None
-            return chosen, f"path point {k}: given up, more points missed than a chain already found", \
-                trials, iters, dmax_used
+            failure = (f"path point {k}: the aligned curve from point {k0} ends, no posture continues point "
+                       f"{prev}'s within the joint and velocity limits" if follow_only else
+                       f"path point {k}: no posture on the IK branch of point {prev} found in "
+                       f"{opts['i_max']} iterations (the branch may not reach it within the joint "
+                       f"and velocity limits)")
+            break
+        got[k] = best
+        if max_missed is not None and sum(missed(s, least) for s in got.values()) > max_missed:
+            failure = f"path point {k}: given up, more points missed than a chain already found"
+            break
     ctx.step_bound = None
-    return chosen, "", trials, iters, dmax_used
+    order = sorted(figures)
+    return ([got[k] for k in sorted(got)], failure, [figures[k][0] for k in order], [figures[k][1] for k in order],
+            [figures[k][2] for k in order])
 
 
 def backfill(ctx: SearchContext, problem: Problem, chain: list[Search], opts: dict, fraction: float,
@@ -142,3 +167,47 @@ def backfill(ctx: SearchContext, problem: Problem, chain: list[Search], opts: di
             chain[a:b] = run
         b = a - 1
     return chain
+
+
+def best_chain(ctx: SearchContext, problem: Problem, starts: list[Search], opts: dict, fraction: float,
+               rng: np.random.Generator, scan: Callable[[int], list[Search]] | None = None) -> tuple:
+    """Phase 2 from each of phase 1's ``starts`` in turn; the best chain, as :func:`phase2` returns it.
+
+    A threshold search stops at the first chain converged at every point (the paper's). On a
+    spatial task (``ctx.fallback``) every chain is backfilled (:func:`backfill`), a later chain is
+    given up once it misses more points than the best so far, and when the first chain missed, the
+    aligned postures ``scan(k)`` finds at each point k it missed are followed both ways
+    (:func:`through`) before the other starts, each given up at its first miss that leaves it no
+    fewer misses than the best: any chain aligned at every point passes through one of them. They
+    follow the aligned curve from point to point (``follow_only``): with r = m - 1 an aligned
+    posture is isolated on its point's aligned set, the paper's draws would find the same one,
+    slowly, and where the curve ends the chain misses at once. Best: no failure, then
+    :func:`chain_score`. Returns :func:`through`'s tuple and the point it started from.
+    """
+    least = ctx.stall_window is not None
+    chains: list[tuple] = []
+    bound = None
+
+    def run(k0: int, s1: Search, fewer: bool = False) -> bool:
+        nonlocal bound
+        chain, fail, *rest = through(ctx, problem, k0, s1, opts, fraction, rng,
+                                     max_missed=bound - 1 if fewer and bound else bound, follow_only=fewer)
+        if ctx.fallback and not fail:
+            chain = backfill(ctx, problem, chain, opts, fraction, rng)
+            score = chain_score(chain, least)[0]
+            bound = score if bound is None else min(bound, score)
+        chains.append((chain, fail, *rest, k0))
+        return not least and not fail and all(s.converged for s in chain)
+
+    def best() -> tuple:
+        return min(chains, key=lambda c: (bool(c[1]), chain_score(c[0], least)))
+
+    if run(0, starts[0]):
+        return best()
+    # The scan before phase 1's other starts: it looks where the chain missed, and a chain that
+    # misses spends i_max at every point it misses.
+    for k in [] if scan is None else [k for k, s in enumerate(best()[0]) if missed(s, least)]:
+        if any(run(k, s, fewer=True) for s in scan(k)):
+            return best()
+    any(run(0, s1) for s1 in starts[1:])
+    return best()
