@@ -508,3 +508,32 @@ def test_status_names_the_limit_holding_a_point_back(arm7):
              for k, q in enumerate((at_lo, inside, at_lo))]
     assert held_back(ctx, knots) == f"; points 0, 2 held back by the limit of {arm7.joint_names[3]}"
     assert held_back(ctx, knots[1:2]) == ""
+
+
+def test_a_failed_tighter_retry_keeps_the_earlier_plan(paper_problem, monkeypatch):
+    """Only a velocity limit broken: phase 2 runs again with tighter step bounds; when that run
+    finds no chain, the plan is the earlier attempt's, its status the limit it breaks (not the
+    retry's failure)."""
+    import dynshape.planners.randomized as R
+
+    real_chain, real_phase3 = R.best_chain, R.phase3
+    calls = []
+
+    def chain(*args, **kwargs):
+        out = real_chain(*args, **kwargs)
+        calls.append(out)
+        return out if len(calls) == 1 else (out[0][:3], "path point 3: no posture (forced)", *out[2:])
+
+    def too_fast(*args):
+        traj, violations, on_path = real_phase3(*args)
+        return traj, violations + ["velocity limit exceeded: forced"], on_path
+
+    monkeypatch.setattr(R, "best_chain", chain)
+    monkeypatch.setattr(R, "phase3", too_fast)
+    r = plan_randomized(paper_problem, seed=0)
+    assert len(calls) == 2
+    assert r.code is dynshape.Status.LIMIT_VIOLATED and "velocity limit exceeded: forced" in r.status
+    assert "forced)" not in r.status and r.trajectory is not None
+    first = calls[0][0]
+    assert [k.q.tolist() for k in r.knots] == [s.best.q.tolist() for s in first]
+    assert [a["step_fraction"] for a in r.info["phase2_attempts"]] == [1.0, 2.0 / 3.0]

@@ -80,22 +80,21 @@ import time
 import numpy as np
 
 from dynshape.errors import ProblemError
-from dynshape.measure.numeric import PostureMeasure, sensitivity
+from dynshape.measure.numeric import PostureMeasure
 from dynshape.model.free_joints import AxisEquations, FreeJointChoice, choose_free_joints
 from dynshape.model.ik import solved_joints
-from dynshape.model.limits import motion_violations
 from dynshape.model.orientation import Orientation
 from dynshape.model.reach import check_reachable, unreachable_message
-from dynshape.model.redundancy import elbow_pair, held_motion, one_turn_range, wide_joints
+from dynshape.model.redundancy import elbow_pair, one_turn_range, wide_joints
 from dynshape.model.robot import Robot
 from dynshape.model.task_space import task_rows
 from dynshape.planners.randomized_phase1 import branches_to_search, least_starts, other_starts, phase1, scan_aligned
 from dynshape.planners.randomized_phase2 import best_chain
+from dynshape.planners.randomized_phase3 import knots_of, phase3
 from dynshape.planners.randomized_search import Key, Search, SearchContext, held_back, pick
-from dynshape.planners.result import Knot, PlanResult, Status
+from dynshape.planners.result import PlanResult, Status
 from dynshape.task.options import check_options, default_options
 from dynshape.task.problem import Problem
-from dynshape.trajectory import Trajectory
 
 __all__ = ["plan_randomized"]
 
@@ -111,9 +110,6 @@ _STEP_FRACTIONS = (1.0, 2.0 / 3.0, 4.0 / 9.0)
 _LIMIT_MARGIN = float(np.deg2rad(1.0))
 # Least deviation: a search stops after this many iterations without a 0.1 % improvement.
 _STALL_WINDOW = 200
-# s: grid of the held-axis motion (phase 3); the cubic between its samples keeps the axis to 1e-6 deg
-# (a few 1e-6 where the reference is clipped at a limit, a kink in the motion).
-_HELD_AXIS_DT = 0.005
 
 
 # --- options -------------------------------------------------------------------------------------
@@ -193,43 +189,6 @@ def _cannot_start(robot: Robot, choice: FreeJointChoice, why: str) -> str:
         f", e.g. {_names(robot, choice.suggestion)}")
     return (f"phase 1 cannot start: with free joints {_names(robot, choice.free)} {why}; set "
             f"planner.randomized.free_joints (the joints the search sets; the others are solved by IK){hint}")
-
-
-# --- phase 3 and the figures at the knots ------------------------------------------------------
-
-def _knots(ctx: SearchContext, chosen: list[Search], t_pts, points, tangents, least: bool) -> list[Knot]:
-    """The knots of the chosen searches; with gravity their figures by :func:`sensitivity`.
-
-    The search's lean measure agrees with :func:`sensitivity` to rounding, but rounding in the
-    condition number grows with it (1e-7 relative at 1e8) and the post-check compares the two.
-    """
-    out = []
-    for k, s in enumerate(chosen):
-        dev, cond = s.best.dev, s.best.cond
-        if ctx.measure.gravity:
-            sens = sensitivity(ctx.robot, s.best.q)
-            dev, cond = sens.deviation_angle(tangents[k]), sens.condition_number
-        out.append(Knot(index=k, t=float(t_pts[k]), point=points[k].copy(), q=s.best.q.copy(),
-                        deviation_deg=float(np.rad2deg(dev)), condition_number=float(cond),
-                        converged=bool(s.converged or (least and s.local_min))))
-    return out
-
-
-def _held_axis_motion(problem: Problem, ctx: SearchContext, t_pts: np.ndarray,
-                      knots: list[Knot]) -> tuple[Trajectory | None, str]:
-    """Phase 3 with a held axis: the task's postures nearest the paper's spline (module docstring)."""
-    Qk = np.array([k.q for k in knots])
-    lo, hi = ctx.robot.position_limits.T  # the reference clipped half a margin inside them
-    t, Q = held_motion(ctx.equations.at, t_pts, Qk, problem.time_law.position, _HELD_AXIS_DT,
-                       bounds=(lo + 0.5 * _LIMIT_MARGIN, hi - 0.5 * _LIMIT_MARGIN))
-    if np.ndim(t) == 0:
-        Q = max(int(Q), 1)  # the knot after the failure (a failure at t_0 is on the first segment)
-        return None, (f"between path points {Q - 1} and {Q} no posture near the spline holds the tool axis "
-                      f"at t = {t:.3f} s")
-    gap = np.abs(Q[np.searchsorted(t, t_pts)] - Qk).max(axis=1)
-    if gap.max() > 1e-6:
-        return None, f"the held-axis motion reaches path point {np.argmax(gap)} {gap.max():.3g} rad from its posture"
-    return Trajectory.cubic_spline(ctx.robot, t, Q), ""
 
 
 # --- entry point ---------------------------------------------------------------------------------
@@ -377,25 +336,26 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
     fractions = _STEP_FRACTIONS if opts["bound_joint_steps"] else _STEP_FRACTIONS[:1]
     attempts = []
     phase2_s = 0.0
+    kept = None  # the last attempt whose phase 2 found a chain: a tighter one that fails is dropped
     for attempt, fraction in enumerate(fractions):
         t2 = time.perf_counter()
-        chosen, failure, trials2, iters2, dmax_used, info["chain_start_point"] = best_chain(
+        chosen, failure, trials2, iters2, dmax_used, start = best_chain(
             ctx, problem, starts, opts, fraction, rng, scan if ctx.fallback else None)
         phase2_s += time.perf_counter() - t2
+        if failure and kept is not None:
+            attempts.append({"step_fraction": fraction, "outcome": failure})
+            chosen, failure, trials2, iters2, dmax_used, start, knots, traj, violations, record["claims_path"] = kept
+            break
         iterations["phase2_trials"], iterations["phase2_iterations"] = trials2, iters2
-        knots = _knots(ctx, chosen, t_pts, points, tangents, least)
+        info["chain_start_point"] = start
+        knots = knots_of(ctx, chosen, t_pts, points, tangents, least)
         if failure:
             attempts.append({"step_fraction": fraction, "outcome": failure})
             break
-        # Phase 3.
         t3 = time.perf_counter()
-        traj, axis_failure = (None, "") if eqs is None else _held_axis_motion(problem, ctx, t_pts, knots)
-        record["claims_path"] = traj is not None  # the held-axis motion keeps the tool on the path
-        if traj is None:
-            traj = Trajectory.cubic_spline(robot, t_pts, np.array([k.q for k in knots]))
-        violations = ([f"the tool axis is held at the path points only: {axis_failure}"] if axis_failure else [])
-        violations += motion_violations(robot, traj.t, traj.q, traj.qd, traj.tau)
+        traj, violations, record["claims_path"] = phase3(problem, ctx, t_pts, knots)
         info["phase3_s"] = info.get("phase3_s", 0.0) + time.perf_counter() - t3
+        kept = (chosen, failure, trials2, iters2, dmax_used, start, knots, traj, violations, record["claims_path"])
         attempts.append({"step_fraction": fraction, "outcome": "; ".join(violations) or "limits respected"})
         speed_only = bool(violations) and all(v.startswith("velocity limit") for v in violations)
         if not (speed_only and all(k.converged for k in knots)) or attempt + 1 == len(fractions):

@@ -193,8 +193,7 @@ def scan_aligned(ctx: SearchContext, points: np.ndarray, tangents: np.ndarray, k
             s = Search(best=c, branch=key, trials=1)
             ctx.align(s, p, u_t)
             if s.converged and not any(same_posture(ctx.robot, s.best.q, f.best.q, 1e-3) for f in found):
-                s.branch = ctx.key(s.best.q, ctx.equations.at(s.best.q, p)[1] if ctx.equations is not None
-                                   else ctx.robot.jacobian(s.best.q))
+                s.branch = ctx.branch_at(s.best.q, p)
                 found.append(s)
     return sorted(found, key=lambda s: -s.best.cond)
 

@@ -222,6 +222,10 @@ class SearchContext:
                     break  # back to step 1
         return out  # step 5: i > i_max
 
+    def branch_at(self, q: np.ndarray, p: np.ndarray) -> Key:
+        """The branch of ``q`` on the task at ``p`` (:meth:`key` with the task Jacobian there)."""
+        return self.key(q, self._task(q, p)[1])
+
     def _task(self, q: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(residual, task Jacobian)`` at ``q`` for the target ``p`` (position rows first)."""
         return self._eqs.at(q, p)
@@ -264,7 +268,7 @@ class SearchContext:
         self.align(s, p, u_t)
         if not s.converged:
             self.polish(s, p, u_t)
-        s.branch = self.key(s.best.q, self._task(s.best.q, p)[1])
+        s.branch = self.branch_at(s.best.q, p)
 
     def align(self, s: Search, p: np.ndarray, u_t: np.ndarray) -> None:
         """Gauss-Newton along the self-motion on ``u_max``'s components across ``u_t`` (m - 1).
