@@ -133,3 +133,14 @@ def test_through_follows_a_scanned_posture_both_ways(panda, scanned):
     steps = np.abs(np.diff([s.best.q for s in chain], axis=0))
     assert np.all(steps <= problem.robot.velocity_limits * dt[:, None])
     assert ctx.step_bound is None  # left as found
+
+
+def test_no_held_axis_posture_at_point_0_is_said(panda, monkeypatch):
+    """With a held axis the branches come from full-IK postures at point 0: when none is inside the
+    limits with the axis along, the status says so (not '0 draws on 0 branches' and free_joints)."""
+    problem, _, _ = panda
+    monkeypatch.setattr(R, "branches_to_search", lambda *a, **k: ([], {"starts": 32, "reached": 14, "found": {}}, {}))
+    r = R.plan_randomized(problem, seed=0)
+    assert r.code is dynshape.Status.NOT_CONVERGED and r.trajectory is None
+    assert r.status.startswith("phase 1 cannot start: of 32 full-IK solves at path point 0, 14 reached it")
+    assert "tool z axis along its direction" in r.status and "free_joints" not in r.status

@@ -312,10 +312,17 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
                           branch_enumerations=ctx.branch_enumerations)
         info["phase1_s"] = phase1_s
         where = "on the IK branch searched" if len(keys) == 1 else f"on any of the {len(keys)} IK branches searched"
-        return PlanResult(**record, code=Status.NOT_CONVERGED, status=_cannot_start(robot, choice, (
-            f"no draw of them gave a posture reaching path point 0 {where} "
-            f"({iterations['phase1_trials_total']} draws, i_max = {opts['i_max']} per branch)")),
-            solve_time_s=time.perf_counter() - t_start, iterations=iterations, info=info)
+        why = (f"no draw of them gave a posture reaching path point 0 {where} "
+               f"({iterations['phase1_trials_total']} draws, i_max = {opts['i_max']} per branch)")
+        if not keys:  # held axis: no branch to search (the free joints do not matter then)
+            scan = info["branch_scan"]
+            return PlanResult(**record, code=Status.NOT_CONVERGED, status=(
+                f"phase 1 cannot start: of {scan['starts']} full-IK solves at path point 0, {scan['reached']} "
+                f"reached it and none inside the joint limits (less {np.rad2deg(_LIMIT_MARGIN):g} deg) with the "
+                f"tool {orient.axis} axis along its direction and a regular Jacobian of the solved joints"),
+                solve_time_s=time.perf_counter() - t_start, iterations=iterations, info=info)
+        return PlanResult(**record, code=Status.NOT_CONVERGED, status=_cannot_start(robot, choice, why),
+                          solve_time_s=time.perf_counter() - t_start, iterations=iterations, info=info)
     # Least deviation: every branch's start is followed along the path, the best chain kept.
     starts = least_starts(ctx, points[0], tangents[0], searches1, banks) if least else [chosen1]
     if ctx.fallback:
