@@ -144,3 +144,19 @@ def test_no_held_axis_posture_at_point_0_is_said(panda, monkeypatch):
     assert r.code is dynshape.Status.NOT_CONVERGED and r.trajectory is None
     assert r.status.startswith("phase 1 cannot start: of 32 full-IK solves at path point 0, 14 reached it")
     assert "tool z axis along its direction" in r.status and "free_joints" not in r.status
+
+
+def test_more_full_ik_starts_while_none_is_usable(panda, monkeypatch):
+    import dynshape.planners.randomized_phase1 as P1
+
+    problem, _, ctx = panda
+    real, calls = P1.task_branches, []
+
+    def first_misses(robot, equations, k, starts, rng, *rest):
+        calls.append(starts)
+        return ({}, 3) if len(calls) == 1 else real(robot, equations, k, starts, rng, *rest)
+
+    monkeypatch.setattr(P1, "task_branches", first_misses)
+    keys, scan, banks = P1.branches_to_search(ctx, problem.path.points[0], one_turn_range(problem.robot, ctx.free), 0)
+    assert calls == [32, 96] and scan["starts"] == 128 and scan["reached"] > 3
+    assert keys and set(keys) == set(banks)

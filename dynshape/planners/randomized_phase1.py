@@ -52,17 +52,26 @@ def branches_to_search(ctx: SearchContext, p: np.ndarray, ranges: np.ndarray, se
     keys :func:`ik_branches` finds at no fewer than a quarter of ``_BRANCH_SCAN_DRAWS`` draws of
     the free joints that reach the point (a rarer branch spans a sliver of their range: its
     failing draws, 27 Newton solves each, spend ``i_max`` for a start phase 2 could hardly
-    continue). With a held axis: every key among ``_AXIS_STARTS`` full-IK postures
+    continue). With a held axis: every key among ``_AXIS_STARTS`` full-IK postures (4 and 16
+    times as many while none is usable)
     (:func:`~dynshape.model.free_joints.task_branches`), most frequent first, with those postures
     as seeds. Generators of their own (derived from ``seed`` and, k > 0, ``k``): the planner's
     stream is unchanged.
     """
     at = [k] if k else []
     if ctx.equations is not None:
-        banks, reached = task_branches(ctx.robot, ctx.equations, k, _AXIS_STARTS,
-                                       np.random.default_rng([int(seed), 0xA515, *at]), ctx.key, ctx.lo, ctx.hi)
+        rng = np.random.default_rng([int(seed), 0xA515, *at])
+        starts = reached = 0
+        banks: dict = {}
+        # Where few postures hold the axis inside the limits (Unitree Z1 on a seam: 5 of 128 solves)
+        # the first starts can all miss: more, up to 128 and then 512 in all, before giving up.
+        for more in (_AXIS_STARTS, 3 * _AXIS_STARTS, 12 * _AXIS_STARTS):
+            if banks:
+                break
+            banks, got = task_branches(ctx.robot, ctx.equations, k, more, rng, ctx.key, ctx.lo, ctx.hi)
+            starts, reached = starts + more, reached + got
         keys = sorted(banks, key=lambda k: (-len(banks[k]), tuple(-x for x in k)))
-        return keys, {"starts": _AXIS_STARTS, "reached": reached,
+        return keys, {"starts": starts, "reached": reached,
                       "found": {str(list(k)): len(banks[k]) for k in keys}}, banks
     if ctx.pair is None:
         return [(1,), (-1,)], {}, {}
