@@ -76,11 +76,12 @@ def test_bench_end_to_end_cold_and_warm(tmp_path, monkeypatch):
     """Fresh processes: a cold cache builds the program, a warm one loads it and the cached baseline.
 
     A small program compiled without optimization keeps this quick; times are reported, not tested.
+    The plans wait for their baseline (a loaded machine would leave it pending at the default budget).
     """
     monkeypatch.setenv("DYNSHAPE_CFLAGS", "-O0")
     monkeypatch.chdir(tmp_path)
     small = {"objective": "across", "midpoints": False, "knots": 10}
-    data = bench_end_to_end(PROBLEMS / "paper_3r.toml", repeats=1, nlp_options=small)
+    data = bench_end_to_end(PROBLEMS / "paper_3r.toml", repeats=1, nlp_options=small, baseline_budget_s=300.0)
     cold, warm, rnd = data["cold"], data["warm"], data["randomized"]
     if warm["key"] != data["compiled_key"]:
         pytest.skip("dynshape's sources changed while the test ran (another program key)")

@@ -150,9 +150,10 @@ import dynshape
 from dynshape.evaluate import post_check
 t_import = time.perf_counter() - t0
 path, planner, seed, options = sys.argv[1], sys.argv[2], int(sys.argv[3]), json.loads(sys.argv[4])
+budget = json.loads(sys.argv[5]) if len(sys.argv) > 5 else None
 problem = dynshape.load_problem(path)
 t0 = time.perf_counter()
-result = dynshape.plan(problem, planner=planner, seed=seed, **options)
+result = dynshape.plan(problem, planner=planner, seed=seed, baseline_budget_s=budget, **options)
 wall = time.perf_counter() - t0
 t0 = time.perf_counter()
 post_check(problem, result)
@@ -201,7 +202,8 @@ def _median_record(records: list[dict]) -> dict:
 
 
 def bench_end_to_end(problem_path: str | os.PathLike, repeats: int = 3, seed: int = 0, other_seed: int = 1,
-                     nlp_options: dict | None = None, resolve: bool = True) -> dict:
+                     nlp_options: dict | None = None, resolve: bool = True,
+                     baseline_budget_s: float | None = None) -> dict:
     """``plan(nlp)`` in fresh processes, cold and warm disk cache, against ``plan(randomized)``.
 
     Per repeat: a cold process (an empty cache), a warm one (the cache filled by a cold process and
@@ -212,23 +214,26 @@ def bench_end_to_end(problem_path: str | os.PathLike, repeats: int = 3, seed: in
     time; ``build_s`` the program's build or load, ``solve_s``, ``check_s`` a post-check's time,
     ``import_s``; ``program`` and ``baseline``: where they came from), ``compile_s``, and the
     ratios ``warm_over_randomized`` and ``cold_over_randomized``; with ``resolve``, ``resolve``:
-    :func:`bench_resolve` on the compiled program, in this process.
+    :func:`bench_resolve` on the compiled program, in this process. ``baseline_budget_s``: the
+    NLP plans' wait for their randomized baseline (default: ``plan``'s; a long one makes where the
+    baseline came from independent of the machine's load).
     """
     path = str(Path(problem_path).resolve())
     options = json.dumps(nlp_options or {})
+    nlp_args = [options, json.dumps(baseline_budget_s)]
     root = Path(tempfile.mkdtemp(prefix="dynshape-bench-"))
     try:
         warm_root = root / "warm"
         warm_root.mkdir()
         # Fill the warm cache as a user's earlier processes would: a plan, then a compile.
-        _fresh(_FRESH, [path, "nlp", str(seed), options], warm_root)
+        _fresh(_FRESH, [path, "nlp", str(seed), *nlp_args], warm_root)
         compiled = _fresh(_COMPILE, [path, options], warm_root, compile_policy="sync")
         cold, warm, rnd = [], [], []
         for i in range(repeats):
             cold_root = root / f"cold{i}"
             cold_root.mkdir()
-            cold.append(_fresh(_FRESH, [path, "nlp", str(seed), options], cold_root))
-            warm.append(_fresh(_FRESH, [path, "nlp", str(seed), options], warm_root))
+            cold.append(_fresh(_FRESH, [path, "nlp", str(seed), *nlp_args], cold_root))
+            warm.append(_fresh(_FRESH, [path, "nlp", str(seed), *nlp_args], warm_root))
             rnd_root = root / f"rnd{i}"
             rnd_root.mkdir()
             rnd.append(_fresh(_FRESH, [path, "randomized", str(other_seed), "{}"], rnd_root))
