@@ -119,6 +119,54 @@ def _index(n: int) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
     return lower, strict
 
 
+def _numeric_form(robot: Robot, kind: str, linsol: str, fname: str, names: tuple) -> ca.Function:
+    """The reduced system with its posture-dependent matrices computed numerically (MX).
+
+    ``Ka``, ``Da`` and ``W`` come from one pivoted numeric solve with ``M`` instead of a symbolic
+    Cholesky factor inside an SX graph: the small SX function left (the operator ``L`` as a
+    function of ``Ka`` and ``Da``) builds in milliseconds where the symbolic form took ~0.3 s for
+    7 joints (the first covariance roadmap of a process paid it), and evaluates no slower.
+    """
+    n, sym = robot.n, robot.symbolic
+    Ks, Dsx = ca.SX.sym("Ka", n, n), ca.SX.sym("Da", n, n)
+    lower, strict = _index(n)
+    z = ca.SX.sym("z", len(lower) + len(strict))
+    X, Y = _xy(z, n, lower, strict)
+    E1 = Ks @ X @ Dsx.T + Dsx @ X @ Ks.T + Ks @ Y - Y @ Ks.T
+    E2 = X @ Ks.T - Ks @ X + Y @ Dsx.T + Dsx @ Y
+    res = ca.vertcat(*[E1[i, j] for (i, j) in lower], *[E2[i, j] for (i, j) in strict])
+    # The residual is L z - [lower(W); 0]; L depends on (Ka, Da) only.
+    operator = ca.Function("reduced_operator", [Ks, Dsx], [ca.jacobian(res, z)], {"cse": True})
+    Zs = X @ Ks.T + Y @ Dsx.T
+    P = ca.vertcat(ca.horzcat(X, Y), ca.horzcat(Y.T, 0.5 * (Zs + Zs.T)))
+    assemble = ca.Function("assemble", [z, Ks, Dsx], [P], {"cse": True})
+    q, kp, kd, s = (ca.MX.sym(nm, n) for nm in ("q", "kp", "kd", "s"))
+    M = sym.mass_matrix(q)
+    Minv = ca.solve(M, ca.DM.eye(n), linsol)
+    if kind == "pd":
+        Ka, Da = Minv @ (ca.diag(kp) + sym.gravity_derivative(q)), Minv @ ca.diag(kd)
+    else:
+        Ka, Da = ca.diag(kp), ca.diag(kd)
+    W = Minv @ ca.diag(s) @ Minv.T
+    rhs = ca.vertcat(*[W[i, j] for (i, j) in lower], ca.MX(len(strict), 1))
+    # A pivoted numeric solve is accurate to rounding (1e-13 against scipy on 7 joints): no
+    # refinement, which would double the factorizations and their derivatives.
+    zm = ca.solve(operator(Ka, Da), rhs, linsol)
+    Pm = assemble(zm, Ka, Da)
+    return ca.Function(fname, [q, kp, kd, s], [Pm, Pm[:n, :n]], *names)
+
+
+def _xy(z, n: int, lower: list, strict: list):
+    """``(X, Y)`` (n, n) SX, symmetric and skew, from the unknowns ``z``."""
+    X, Y = ca.SX.zeros(n, n), ca.SX.zeros(n, n)
+    for k, (i, j) in enumerate(lower):
+        X[i, j] = X[j, i] = z[k]
+    for k, (i, j) in enumerate(strict):
+        Y[i, j] = z[len(lower) + k]
+        Y[j, i] = -z[len(lower) + k]
+    return X, Y
+
+
 def stationary_covariance_function(robot: Robot, kind: str, linsol: str | None = None) -> ca.Function:
     """Smooth CasADi stationary covariance: ``(q, kp, kd, s) -> (P, X)``, built once per robot.
 
@@ -146,14 +194,18 @@ def stationary_covariance_function(robot: Robot, kind: str, linsol: str | None =
     linsol : str, optional
         ``None``: one SX graph with CasADi's symbolic ``solve`` (for SX programs; ~2e3 nodes for
         n = 3, ~2.5e5 for n = 7). A linear-solver plugin (``"lapacklu"``, ``"qr"``...): an MX
-        function solving the ``n^2`` system numerically, differentiated through the solver (a
-        small graph for 7 joints; MX programs only).
+        function solving ``M`` and the ``n^2`` system numerically, differentiated through the
+        solver (a small graph for 7 joints; MX programs only; :func:`_numeric_form`).
     """
     if kind not in ("pd", "computed-torque"):
         raise DynshapeError("an open-loop arm has no stationary covariance")
 
     def build() -> ca.Function:
         n = robot.n
+        names = (["q", "kp", "kd", "s"], ["P", "X"])
+        fname = "stationary_" + kind.replace("-", "_")
+        if linsol is not None:
+            return _numeric_form(robot, kind, linsol, fname, names)
         sym = robot.symbolic
         q, kp, kd, s = (ca.SX.sym(nm, n) for nm in ("q", "kp", "kd", "s"))
         M = sym.mass_matrix(q)
@@ -166,12 +218,7 @@ def stationary_covariance_function(robot: Robot, kind: str, linsol: str | None =
         W = Minv @ ca.diag(s) @ Minv
         lower, strict = _index(n)
         z = ca.SX.sym("z", len(lower) + len(strict))
-        X, Y = ca.SX.zeros(n, n), ca.SX.zeros(n, n)
-        for k, (i, j) in enumerate(lower):
-            X[i, j] = X[j, i] = z[k]
-        for k, (i, j) in enumerate(strict):
-            Y[i, j] = z[len(lower) + k]
-            Y[j, i] = -z[len(lower) + k]
+        X, Y = _xy(z, n, lower, strict)
         E1 = Ka @ X @ Da.T + Da @ X @ Ka.T + Ka @ Y - Y @ Ka.T - W
         E2 = X @ Ka.T - Ka @ X + Y @ Da.T + Da @ Y
         res = ca.vertcat(*[E1[i, j] for (i, j) in lower], *[E2[i, j] for (i, j) in strict])
@@ -179,21 +226,9 @@ def stationary_covariance_function(robot: Robot, kind: str, linsol: str | None =
         r0 = ca.substitute(res, z, ca.SX.zeros(z.shape[0]))
         Zs = X @ Ka.T + Y @ Da.T
         P = ca.vertcat(ca.horzcat(X, Y), ca.horzcat(Y.T, 0.5 * (Zs + Zs.T)))
-        names = (["q", "kp", "kd", "s"], ["P", "X"])
-        fname = "stationary_" + kind.replace("-", "_")
-        if linsol is None:
-            zs = ca.solve(L, -r0)
-            zs = zs + ca.solve(L, -r0 - L @ zs)
-            Ps = ca.substitute(P, z, zs)
-            return ca.Function(fname, [q, kp, kd, s], [Ps, Ps[:n, :n]], *names, {"cse": True})
-        system = ca.Function("system", [q, kp, kd, s], [L, r0], {"cse": True})
-        assemble = ca.Function("assemble", [z, q, kp, kd], [P], {"cse": True})
-        qm, kpm, kdm, sm = (ca.MX.sym(nm, n) for nm in ("q", "kp", "kd", "s"))
-        Lm, rm = system(qm, kpm, kdm, sm)
-        # A pivoted numeric solve is accurate to rounding (1e-13 against scipy on 7 joints): no
-        # refinement, which would double the factorizations and their derivatives.
-        zm = ca.solve(Lm, -rm, linsol)
-        Pm = assemble(zm, qm, kpm, kdm)
-        return ca.Function(fname, [qm, kpm, kdm, sm], [Pm, Pm[:n, :n]], *names)
+        zs = ca.solve(L, -r0)
+        zs = zs + ca.solve(L, -r0 - L @ zs)
+        Ps = ca.substitute(P, z, zs)
+        return ca.Function(fname, [q, kp, kd, s], [Ps, Ps[:n, :n]], *names, {"cse": True})
 
     return robot.cached(("stationary_covariance", kind, linsol), build)

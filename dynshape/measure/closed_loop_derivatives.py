@@ -39,7 +39,8 @@ Stacked directions
     the program's Hessian mapped over 40 knots).
 Posture data
     ``b(q) = [vec M; vec G; vec J]`` (computed torque: no ``G``), CasADi SX functions of the
-    robot's mirror (:mod:`dynshape.model.symbolic`).
+    robot's mirror (:mod:`dynshape.model.symbolic`), ``G`` symmetrized from its lower triangle
+    (:func:`_symmetric_from_lower`).
 
 The value agrees with the reduced form's to rounding (1e-14 relative), the derivatives with
 CasADi's automatic ones to ~1e-13. The linear solves run through a CasADi linear-solver plugin:
@@ -176,16 +177,18 @@ def _times(*mats):
     return out
 
 
-def _chain_second(lam, factors: list, k: int):
-    """``S`` (k, k) with ``S + S^T = [d^2 <lam, F1 F2 F3> / dt_i dt_j]``: the second derivative of
-    a triple product along ``k`` directions, each factor affine (:class:`_Factor`).
+def _chain_second(lam, factors: list, k: int, keys, acc: dict, sign: float = 1.0) -> None:
+    """Add to ``acc`` the pieces of ``S`` (k, k) with ``S + S^T = [d^2 <lam, F1 F2 F3> / dt_i dt_j]``:
+    the second derivative of ``sign`` times a triple product along ``k`` directions, each factor
+    affine (:class:`_Factor`), ``keys`` the factors' names (one per distinct stack).
 
     One pair of factors ``(a, b)`` gives ``S_ij = <lam, L dFa_i Mid dFb_j R> = <A dFa_i Mid, dFb_j^T>``,
     ``A = R lam^T L``: all ``i`` by one product with the stack ``horzcat(dFa_i)`` and one with the
     block diagonal of ``Mid``, then all ``(i, j)`` by one ``(r c, k)^T (r c, k)`` product; a handful
-    of MX nodes instead of ``k`` forward sweeps through the Lagrangian's gradient.
+    of MX nodes instead of ``k`` forward sweeps through the Lagrangian's gradient. That last product
+    is linear in ``A dFa_i Mid``, so the pairs of every term sharing the stack of ``dFb`` share it
+    too: ``acc[key of b]`` sums their left factors (:func:`_chain_total`).
     """
-    S = 0
     values = [f.value for f in factors]
     for a in range(3):
         for b in range(a + 1, 3):
@@ -196,8 +199,19 @@ def _chain_second(lam, factors: list, k: int):
             mid = _times(*values[a + 1:b])
             if mid is not None:
                 W = W @ ca.diagcat(*([mid] * k))
-            size = W.numel() // k
-            S = S + ca.reshape(W, size, k).T @ ca.reshape(factors[b].stack_t, size, k)
+            W = W if sign == 1.0 else sign * W
+            if keys[b] in acc:
+                acc[keys[b]][0] = acc[keys[b]][0] + W
+            else:
+                acc[keys[b]] = [W, factors[b].stack_t]
+
+
+def _chain_total(acc: dict, k: int):
+    """``S`` (k, k) from the sums :func:`_chain_second` collected: one product per stack."""
+    S = 0
+    for W, stack_t in acc.values():
+        size = W.numel() // k
+        S = S + ca.reshape(W, size, k).T @ ca.reshape(stack_t, size, k)
     return S
 
 
@@ -252,12 +266,27 @@ def _second_order(co: _Coordinates, n: int, m: int, kind: str, nbd: int) -> _Sec
     L2 = ca.reshape(ca.mtimes(_selection(co.rows2, n * n), lam[n1:]), n, n)
     full = dict(posture, X=_Factor(X, ca.reshape(ca.mtimes(co.px, Z), n, n * k), k),
                 Y=_Factor(Y, ca.reshape(ca.mtimes(co.py, Z), n, n * k), k), J=_Factor(J, dJ, k))
-    S = _chain_second(nb @ nb.T, factors(("J", "X", "J'"), full), k)
+    acc: dict = {}
+    _chain_second(nb @ nb.T, factors(("J", "X", "J'"), full), k, ("J", "X", "J'"), acc)
     for L, terms in ((L1, _E1), (L2, _E2)):
         for sign, *names in terms:
-            S = S + sign * _chain_second(L, factors(names, full), k)
+            _chain_second(L, factors(names, full), k, names, acc, sign)
+    S = _chain_total(acc, k)
     hessian = ca.Function("lagrangian_second", [b, z, lam, nb, kp, kd, B, Z], [S])
     return _SecondOrder(residual_dir, hessian)
+
+
+def _symmetric_from_lower(A):
+    """``A`` (n, n) SX, symmetric in exact arithmetic, with its upper triangle the same nodes as its
+    lower one.
+
+    ``G = dg/dq`` is the Hessian of the potential energy, but CasADi's Jacobian of the gravity
+    torques computes ``G_ij`` and ``G_ji`` by different graphs; one node per pair halves the
+    graph of ``G`` and of its derivatives (7 joints: the weighted Hessian of ``G`` 23,000 ->
+    7,600 instructions, its Jacobian 10,400 -> 4,900), the posture data's share of a knot's
+    Hessian.
+    """
+    return ca.densify(ca.tril(A) + ca.tril(A, False).T)
 
 
 def _selection(rows: list[int], size: int) -> ca.DM:
@@ -284,7 +313,7 @@ def across_variance_functions(robot: Robot, kind: str, linsol: str = "qr") -> Ac
         q = ca.SX.sym("q", n)
         parts = [ca.vec(sym.mass_matrix(q))]
         if kind == "pd":
-            parts.append(ca.vec(sym.gravity_derivative(q)))
+            parts.append(ca.vec(_symmetric_from_lower(sym.gravity_derivative(q))))
         parts.append(ca.vec(sym.jacobian(q)))
         b = ca.vertcat(*parts)
         nbd = b.numel()

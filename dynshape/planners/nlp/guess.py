@@ -207,7 +207,16 @@ def roadmap_guess(tr: Transcription, objective: str, weights: dict, seed: int, s
 
 def mid_track(tr: Transcription):
     """The minimum-norm IK track of the motion from the posture nearest the mid configuration:
-    ``(q, qd, qdd)`` each (K, n), or None."""
+    ``(q, qd, qdd)`` each (K, n), or None.
+
+    It depends on the transcription alone (no seed, no weights), so it is computed once per
+    program (:meth:`Transcription.memo`; a built program computes it with the build), which spares
+    every cold solve on a 7-joint arm ~0.1 s of IK.
+    """
+    return tr.memo("mid_track", lambda: _mid_track(tr))
+
+
+def _mid_track(tr: Transcription):
     robot, orientation = tr.robot, tr.problem.orientation
     start = closest_ik(robot, tr.p_des[0], robot.mid_configuration(), orientation=orientation)
     if not start.success:

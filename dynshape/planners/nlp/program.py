@@ -50,7 +50,7 @@ from dynshape.errors import InfeasibleError, ProblemError
 from dynshape.measure.numeric import PostureMeasure
 from dynshape.planners.nlp import terms as T
 from dynshape.planners.nlp.derivatives import DERIVATIVES, build_cost, oracle_functions
-from dynshape.planners.nlp.guess import initial_guesses
+from dynshape.planners.nlp.guess import initial_guesses, mid_track
 from dynshape.planners.nlp.refine import dense_grid, dense_samples, tighten
 from dynshape.planners.nlp.solution import IpoptRun, NLPResult, QuinticMotion, WarmStart, call_dense
 from dynshape.planners.nlp.stored import (COST_NAME, G_NAME, TERMS_NAME, compile_program, load_program,
@@ -61,8 +61,7 @@ from dynshape.task.options import NLP_WEIGHTS, check_options, default_options
 from dynshape.task.problem import Problem
 from dynshape.trajectory import Samples, Trajectory
 
-__all__ = ["NLPPlanner", "NLPResult", "WarmStart", "QuinticMotion", "program_key", "DEFAULT_WEIGHTS",
-           "DEFAULT_STARTS"]
+__all__ = ["NLPPlanner", "NLPResult", "WarmStart", "QuinticMotion", "program_key", "DEFAULT_WEIGHTS", "DEFAULT_STARTS"]
 
 _DEFAULTS = default_options("nlp")
 DEFAULT_WEIGHTS = {k: _DEFAULTS[k] for k in NLP_WEIGHTS}
@@ -146,8 +145,7 @@ class NLPPlanner:
         self.constraints, self.costs = T.select_terms(objective, alignment, midpoints, torque_margin)
         self.key = program_key(problem, objective, alignment, midpoints, torque_margin, self.K, derivatives)
         self._opts = self._ipopt_options(verbose, max_iter, tol)
-        self._lock = threading.Lock()
-        self._warm_solver_fn = None
+        self._lock, self._warm_solver_fn = threading.Lock(), None
         self._library: Path | None = None
         self._nlp: dict | None = None
         self._dense_memo: tuple[bytes, Samples] | None = None
@@ -200,6 +198,8 @@ class NLPPlanner:
         self._g_fn = ca.Function(G_NAME, [x], [g])
         self._term_fn = ca.Function(TERMS_NAME, [x], list(values.values()))
         self._term_names = list(values)
+        if self.objective != "paper":  # a start of every cold solve, fixed by the program (.guess)
+            mid_track(tr)
 
     def _set_rows(self) -> None:
         """Row offsets and bounds of the constraint vector from :attr:`blocks`."""
