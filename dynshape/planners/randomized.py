@@ -35,9 +35,10 @@ Jacobian is well conditioned, else the best-conditioned subset: on a 6-7 joint a
 would leave the wrist to place the tool). Joints beyond one turn (UR: +-2 pi) are drawn over one
 turn and solved modulo 2 pi nearest the posture they continue.
 
-Phase 3 (Sec. III-C): a clamped cubic spline in joint space through the knots at the times
-``problem.point_times()`` of the time law, zero end velocity; RNEA torques, torque, velocity and
-position limits on the 1 ms grid. It leaves the path between the points (``path_error_max_m``).
+Phase 3 (Sec. III-C, :mod:`~dynshape.planners.randomized_phase3`): a clamped cubic spline in joint
+space through the knots at the times ``problem.point_times()`` of the time law, zero end velocity;
+RNEA torques, torque, velocity and position limits on the 1 ms grid. It leaves the path between
+the points (``path_error_max_m``).
 
 **Held tool axis** (``problem.orientation``: a torch held down, its roll free): m + 2 equations,
 so m + 2 joints are solved (:class:`dynshape.model.free_joints.AxisEquations`, every solution
