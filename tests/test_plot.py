@@ -6,6 +6,8 @@ import os
 import subprocess
 import sys
 
+from dataclasses import replace
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -279,6 +281,19 @@ def test_knot_measures(plan_and_sim):
                                np.maximum([k.deviation_deg for k in result.knots], 1e-4))
     with pytest.raises(DynshapeError):
         plot.knot_measures({})
+
+
+def test_knot_measures_condition_axis_is_log_across_decades(plan_and_sim):
+    """Condition numbers decades apart (Panda seam: 1e2 and 7e6) go on a log axis, else linear."""
+    _, result, _ = plan_and_sim
+    knots = result.knots
+    close = PlanResult("quintic", Status.SOLVED, "ok", knots=[replace(k, condition_number=2.0 * k.condition_number)
+                                                              for k in knots])
+    far = PlanResult("quintic", Status.SOLVED, "ok", knots=[replace(k, condition_number=1e3 * max(
+        x.condition_number for x in knots)) for k in knots])
+    assert plot.knot_measures({"a": result, "b": close}).axes[1].get_yscale() == "linear"
+    ax_c = plot.knot_measures({"a": result, "b": far}).axes[1]
+    assert ax_c.get_yscale() == "log" and "(log)" in ax_c.get_ylabel()
 
 
 def test_all_figures_render(plan_and_sim, tmp_path):

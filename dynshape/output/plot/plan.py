@@ -278,13 +278,14 @@ def knot_measures(results: Mapping[str, PlanResult], axes: Sequence[Axes] | None
         raise DynshapeError("knot_measures needs at least one plan")
     fig, (ax_d, ax_c) = new_axes_row(axes, 2, figsize=(10.0, 3.8))
     floor = 1e-4
-    all_dev = []
+    all_dev, all_cond = [], []
     markers = "osD^v<>p*h"
     for i, (label, res) in enumerate(results.items()):
         idx = [k.index for k in res.knots]
         dev = np.array([k.deviation_deg for k in res.knots], float)
         all_dev.append(dev)
         cond = [k.condition_number for k in res.knots]
+        all_cond.extend(cond)
         mk = markers[i % len(markers)]
         ax_d.plot(idx, np.maximum(dev, floor), "-" + mk, ms=5, label=label)
         ax_c.plot(idx, cond, "-" + mk, ms=5, label=label)
@@ -294,7 +295,14 @@ def knot_measures(results: Mapping[str, PlanResult], axes: Sequence[Axes] | None
         ax_d.set_ylabel(f"deviation of $u_{{\\max}}$ from path [deg] (log, floor {floor:g})")
     else:
         ax_d.set_ylabel(r"deviation of $u_{\max}$ from path [deg]")
-    ax_c.set_ylabel("condition number c")
+    cond = np.array(all_cond, float)
+    cond = cond[np.isfinite(cond) & (cond > 0)]
+    # Plans whose condition numbers differ by decades (Panda seam: 1e2 against 7e6) on a linear
+    # axis would show all but the largest as zero.
+    log_c = cond.size > 0 and cond.max() / cond.min() > 100
+    if log_c:
+        ax_c.set_yscale("log")
+    ax_c.set_ylabel("condition number c" + (" (log)" if log_c else ""))
     for a in (ax_d, ax_c):
         a.set_xlabel("path point")
         a.grid(True, lw=0.4, alpha=0.5)
