@@ -182,3 +182,25 @@ duration = 1.0
     assert res.success, res.status
     assert res.check.figures["nominal_path_error_m"] <= 1e-4
     assert len(res.knots) == 4
+
+
+def test_limit_refinement_re_solves_warm(paper_problem, monkeypatch):
+    """A dense-grid refinement re-solves from the optimum warm (its primal-dual point): with the
+    bounds unchanged it stays there in a few iterations, where a cold start from the optimum wanders
+    (xArm7 seam: 40 iterations back, once 578 to another optimum)."""
+    from dynshape.planners.nlp import NLPPlanner
+
+    nlp = NLPPlanner(paper_problem, objective="across", midpoints=False, knots=10, cache=False)
+    rounds = []
+
+    def once(xs, bounds):
+        rounds.append(xs)
+        return bounds if len(rounds) == 1 else None  # one refinement, same bounds
+
+    monkeypatch.setattr(nlp, "_tighten", once)
+    res = nlp.solve()
+    first, again = res.info["runs"]
+    assert res.success and res.info["limit_refinements"] == 1
+    assert not first["warm"] and again["warm"] and again["success"]
+    assert again["iterations"] <= 3 < first["iterations"]
+    assert again["f"] == pytest.approx(first["f"], rel=1e-8)

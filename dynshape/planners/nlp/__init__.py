@@ -2,7 +2,8 @@
 
 :mod:`.hermite` (quintic pieces between knots), :mod:`.transcription` (symbols and grids),
 :mod:`.terms` (one class per constraint and cost), :mod:`.guess` (global initial guesses),
-:mod:`.program` (the program: build, solve, decode, diagnose), :mod:`.planner` (entry point).
+:mod:`.program` (the program: build, solve, decode), :mod:`.diagnosis` (why a run failed, in one
+line), :mod:`.planner` (entry point).
 """
 
 from dynshape.planners.nlp.hermite import knot_times

@@ -50,6 +50,7 @@ from dynshape.errors import InfeasibleError, ProblemError
 from dynshape.measure.numeric import PostureMeasure
 from dynshape.planners.nlp import terms as T
 from dynshape.planners.nlp.derivatives import DERIVATIVES, build_cost, oracle_functions
+from dynshape.planners.nlp.diagnosis import diagnose
 from dynshape.planners.nlp.guess import initial_guesses, mid_track
 from dynshape.planners.nlp.refine import dense_grid, dense_samples, tighten
 from dynshape.planners.nlp.solution import IpoptRun, NLPResult, QuinticMotion, WarmStart, call_dense
@@ -303,15 +304,13 @@ class NLPPlanner:
         bounds = (self._lbx, self._ubx, self._lbg, self._ubg)
         with self._lock:  # one Ipopt run at a time per built program
             for i, x0 in enumerate(guesses):
-                run = self._run(x0, pvec, bounds, warm if i == 0 else None)
-                if warm is not None and i == 0 and not run.ok:
-                    runs.append(run.record)  # the warm run failed: the same point, cold
-                    run = self._run(x0, pvec, bounds)
-                runs.append(run.record)
+                run = self._run_from(x0, pvec, bounds, warm if i == 0 else None, runs)
                 if run.x is not None and (best is None or run.rank > best.rank):
                     best = run
             # Limits are sampled on a grid; check them on the dense grid and tighten where the
-            # motion exceeds them between samples (at most a few rounds, each a warm re-solve).
+            # motion exceeds them between samples (at most a few rounds, each a warm re-solve: a
+            # cold one from the optimum leaves it, xArm7 seam: 40 iterations back, once 578 to
+            # another optimum, for a bound moved by 1e-6 rad).
             refinements = 0
             while best is not None and best.ok and refinements < _REFINE_ROUNDS:
                 tightened = self._tighten(best.x, bounds)
@@ -319,8 +318,8 @@ class NLPPlanner:
                     break
                 bounds = tightened
                 refinements += 1
-                run = self._run(best.x, pvec, bounds)
-                runs.append(run.record)
+                run = self._run_from(best.x, pvec, bounds, WarmStart(best.x, best.lam_x, best.lam_g, self.key)
+                                     if best.lam_x is not None else None, runs)
                 if run.x is None:
                     break
                 best = run
@@ -334,7 +333,7 @@ class NLPPlanner:
         if best.ok:
             code, status = Status.SOLVED, "solved"
         else:
-            code, status = self.diagnose(xs, best.status)
+            code, status = diagnose(self, xs, best.status)
         finite = bool(np.all(np.isfinite(xs)))
         iters = sum(r.get("iterations", 0) for r in runs)
         return NLPResult(
@@ -366,6 +365,16 @@ class NLPPlanner:
             else:
                 self._warm_solver_fn = ca.nlpsol("dynshape_nlp_warm", "ipopt", self._nlp, {**opts, **self._oracle_opts})
         return self._warm_solver_fn
+
+    def _run_from(self, x0: np.ndarray, pvec: np.ndarray, bounds: tuple, warm: WarmStart | None,
+                  runs: list) -> IpoptRun:
+        """:meth:`_run`, again cold from the same point when the warm run fails; records in ``runs``."""
+        run = self._run(x0, pvec, bounds, warm)
+        if warm is not None and not run.ok:
+            runs.append(run.record)
+            run = self._run(x0, pvec, bounds)
+        runs.append(run.record)
+        return run
 
     def _run(self, x0: np.ndarray, pvec: np.ndarray, bounds: tuple, warm: WarmStart | None = None) -> IpoptRun:
         """One Ipopt run within ``bounds = (lbx, ubx, lbg, ubg)``, warm-started from ``warm``."""
@@ -409,41 +418,3 @@ class NLPPlanner:
         ubg = self._ubg if ubg is None else ubg
         return float(max(np.max(np.maximum(lbg - gv, 0.0), initial=0.0),
                          np.max(np.maximum(gv - ubg, 0.0), initial=0.0)))
-
-    def _locate(self, i: int) -> tuple[T.Block, int, float]:
-        """The block of constraint row ``i``, the row's knot (segment) and its time, s."""
-        b = int(np.searchsorted(self._starts, i, side="right") - 1)
-        block = self.blocks[b]
-        k = int(block.knot[i - self._starts[b]])
-        tk = self.t[k] + (block.frac * (self.t[k + 1] - self.t[k]) if block.interior else 0.0)
-        return block, k, tk
-
-    def diagnose(self, xs: np.ndarray, ipopt_status: str) -> tuple[Status, str]:
-        """The code and one line naming the most violated constraint (term, joint, knot) at ``xs``.
-
-        A NaN or infinite number in the iterate or the constraints is a numerical failure, never
-        a binding limit.
-        """
-        gv = np.asarray(self._g_fn(xs)).ravel() if np.all(np.isfinite(xs)) else np.full(self._lbg.size, np.nan)
-        bad = ~np.isfinite(gv)
-        if bad.any() or ipopt_status in ("Invalid_Number_Detected", "Restoration_Failed") and bad.any():
-            block, k, tk = self._locate(int(np.flatnonzero(bad)[0]))
-            return Status.NUMERICAL_FAILURE, (f"numerical failure ({ipopt_status}): NaN in {block.label} at "
-                                              f"knot {k} (t = {tk:.3f} s)")
-        over = np.maximum(self._lbg - gv, 0.0) + np.maximum(gv - self._ubg, 0.0)
-        scale = np.where(np.isfinite(self._ubg) & (np.abs(self._ubg) > 0), np.abs(self._ubg), 1.0)
-        rel = over / scale
-        if not np.any(rel > 1e-8):
-            code = Status.NUMERICAL_FAILURE if ipopt_status == "Invalid_Number_Detected" else Status.NOT_CONVERGED
-            return code, f"Ipopt: {ipopt_status} (constraints satisfied at the last iterate)"
-        i = int(np.argmax(rel))
-        block, k, tk = self._locate(i)
-        jnt = int(block.joint[i - self._starts[self.blocks.index(block)]])
-        where = f"segment {k}-{k + 1} interior" if block.interior else f"knot {k}"
-        joint = f" of joint '{self.robot.joint_names[jnt]}'" if jnt >= 0 else ""
-        bound = self._ubg[i] if gv[i] > self._ubg[i] else self._lbg[i]
-        detail = block.term.explain(block, float(gv[i]), float(over[i]), float(bound))
-        # An iteration or time limit proves nothing about feasibility: name the worst row all the same.
-        code, word = ((Status.NOT_CONVERGED, "not converged") if ipopt_status.startswith("Maximum_")
-                      else (Status.INFEASIBLE, "infeasible"))
-        return code, f"{word} ({ipopt_status}): {block.label}{joint} binds at {where} (t = {tk:.3f} s){detail}"

@@ -14,7 +14,7 @@ An entry holds what the planner needs besides the expression graph:
   the inverse dynamics mapped over the dense grid of the limit refinement (:mod:`.refine`);
 * ``arrays.npz``: the variable and row bounds, the knot and joint of every row;
 * ``manifest.json``: sizes, the constraint blocks' labels, terms and grids (for
-  :meth:`~.program.NLPPlanner.diagnose`), the cost terms' and scales' names, the digests of the
+  :func:`~.diagnosis.diagnose`), the cost terms' and scales' names, the digests of the
   two files. Written last: an entry without it is incomplete.
 
 The transcription's numeric data and the terms are recomputed from the problem (milliseconds,
