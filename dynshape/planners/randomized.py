@@ -352,7 +352,8 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
         phase2_s += time.perf_counter() - t2
         if failure and kept is not None:
             attempts.append({"step_fraction": fraction, "outcome": failure})
-            chosen, failure, trials2, iters2, dmax_used, start, knots, traj, violations, record["claims_path"] = kept
+            failure = ""
+            chosen, trials2, iters2, dmax_used, start, knots, traj, violations, record["claims_path"] = kept
             break
         iterations["phase2_trials"], iterations["phase2_iterations"] = trials2, iters2
         info["chain_start_point"] = start
@@ -363,7 +364,7 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
         t3 = time.perf_counter()
         traj, violations, record["claims_path"] = phase3(problem, ctx, t_pts, knots)
         info["phase3_s"] = info.get("phase3_s", 0.0) + time.perf_counter() - t3
-        kept = (chosen, failure, trials2, iters2, dmax_used, start, knots, traj, violations, record["claims_path"])
+        kept = (chosen, trials2, iters2, dmax_used, start, knots, traj, violations, record["claims_path"])
         attempts.append({"step_fraction": fraction, "outcome": "; ".join(violations) or "limits respected"})
         speed_only = bool(violations) and all(v.startswith("velocity limit") for v in violations)
         if not (speed_only and all(k.converged for k in knots)) or attempt + 1 == len(fractions):

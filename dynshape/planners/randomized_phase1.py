@@ -196,7 +196,7 @@ def scan_aligned(ctx: SearchContext, points: np.ndarray, tangents: np.ndarray, k
         for c in sorted(postures, key=lambda c: c.dev):
             if len(starts) == _SCAN_ALIGNS:
                 break
-            if not any(np.abs(c.q - b.q).max() < _SCAN_APART for b in starts):
+            if not any(same_posture(ctx.robot, c.q, b.q, _SCAN_APART) for b in starts):
                 starts.append(c)
         for c in starts:
             s = Search(best=c, branch=key, trials=1)

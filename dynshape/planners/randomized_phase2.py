@@ -48,11 +48,9 @@ def _point_step(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, prev: Search
         dmax = np.where(np.isfinite(vlim), fraction * vlim * dt, np.deg2rad(_FALLBACK_DTHETA_DEG))
     if opts["bound_joint_steps"]:
         ctx.step_bound = (q, fraction * robot.velocity_limits * dt)
-    if ctx.stall_window is not None:
-        # Least deviation: follow the local minimum from the neighbouring point (module docstring).
-        best = ctx.follow(q, p, u_t, key)
-        return best, 1, 0 if best is None else len(best.history), np.rad2deg(dmax).tolist()
-    if follow_only and ctx.fallback:
+    if ctx.stall_window is not None or (follow_only and ctx.fallback):
+        # Least deviation: follow the local minimum from the neighbouring point (module docstring);
+        # follow_only: the aligned curve.
         best = ctx.follow(q, p, u_t, key)
         return best, 1, 0 if best is None else len(best.history), np.rad2deg(dmax).tolist()
     searches = _phase2_point(ctx, p, u_t, q, key, dmax, opts["candidates"], rng)

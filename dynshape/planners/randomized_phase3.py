@@ -13,7 +13,7 @@ import numpy as np
 from dynshape.measure.numeric import sensitivity
 from dynshape.model.limits import motion_violations
 from dynshape.model.redundancy import held_motion
-from dynshape.planners.randomized_search import Search, SearchContext
+from dynshape.planners.randomized_search import Search, SearchContext, missed
 from dynshape.planners.result import Knot
 from dynshape.task.problem import Problem
 from dynshape.trajectory import Trajectory
@@ -39,7 +39,7 @@ def knots_of(ctx: SearchContext, chosen: list[Search], t_pts, points, tangents, 
             dev, cond = sens.deviation_angle(tangents[k]), sens.condition_number
         out.append(Knot(index=k, t=float(t_pts[k]), point=points[k].copy(), q=s.best.q.copy(),
                         deviation_deg=float(np.rad2deg(dev)), condition_number=float(cond),
-                        converged=bool(s.converged or (least and s.local_min))))
+                        converged=not missed(s, least)))
     return out
 
 
