@@ -13,6 +13,7 @@ import numpy as np
 import pinocchio as pin
 
 from dynshape.model.orientation import Orientation
+from dynshape.model.casadi_call import call_dense
 from dynshape.model.robot import Robot
 
 __all__ = ["task_rows", "task_error", "task_jacobian", "task_jacobian_derivative", "task_acceleration_rhs",
@@ -78,12 +79,8 @@ def batch_task(robot: Robot, Q: np.ndarray, orientation: Orientation | None = No
     fn = robot.cached(("task_map", key, size), lambda: task_function(robot, orientation).map(size))
     q = np.empty((size, n))
     q[:S], q[S:] = Q, Q[-1]
-    value, jac = np.empty((size, rows)), np.empty((size, n, rows))  # column-major (rows, size), (rows, n size)
-    buf, evaluate = fn.buffer()
-    buf.set_arg(0, memoryview(q))
-    buf.set_res(0, memoryview(value))
-    buf.set_res(1, memoryview(jac))
-    evaluate()
+    (value, jac), _ = call_dense(fn, q)  # column-major (rows, size) and (rows, n size)
+    value, jac = value.reshape(size, rows), jac.reshape(size, n, rows)
     # Row-major matrices: numpy's batched products then take the kernels (and rounding) they took
     # on the casadi matrices this replaces.
     return value[:S], np.ascontiguousarray(jac[:S].transpose(0, 2, 1))

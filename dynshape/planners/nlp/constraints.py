@@ -110,7 +110,7 @@ class SymmetricLimit(ConstraintTerm):
 
     A limit sampled at a few points of every segment can still be exceeded between the samples.
     :meth:`dense_ratio` measures the motion on the post-check's dense grid, and the planner
-    tightens the rows of the segments that exceed and re-solves (adaptive constraint sampling),
+    tightens the rows of the joints that exceed and re-solves (adaptive constraint sampling),
     so that a plan the NLP calls solved also passes the independent check.
     """
 
@@ -125,12 +125,9 @@ class SymmetricLimit(ConstraintTerm):
         """Scale the variable bounds this term set by ``scale`` (n,) per joint (default: none)."""
 
     def dense_ratio(self, tr: Transcription, samples) -> np.ndarray:
-        """``max |value| / limit`` over every segment and joint on the dense grid, (K - 1, n)."""
-        seg = np.clip(np.searchsorted(tr.t, samples.t, side="right") - 1, 0, tr.K - 2)
-        ratio = np.abs(self.dense_values(samples)) / self.limit(tr)
-        out = np.zeros((tr.K - 1, tr.n))
-        np.maximum.at(out, seg, ratio)
-        return out
+        """``max |value| / limit`` per joint over the dense grid, (n,): the worst overshoot of each
+        joint (the refinement scales its bounds by it, whichever segment it is in)."""
+        return np.max(np.abs(self.dense_values(samples)) / self.limit(tr), axis=0, initial=0.0)
 
 
 # --- constraints ---------------------------------------------------------------------------------

@@ -48,12 +48,13 @@ import numpy as np
 from dynshape.cache import cache_dir
 from dynshape.errors import InfeasibleError, ProblemError
 from dynshape.measure.numeric import PostureMeasure
+from dynshape.model.casadi_call import call_dense
 from dynshape.planners.nlp import terms as T
 from dynshape.planners.nlp.derivatives import DERIVATIVES, build_cost, oracle_functions
 from dynshape.planners.nlp.diagnosis import diagnose
 from dynshape.planners.nlp.guess import initial_guesses, mid_track
 from dynshape.planners.nlp.refine import dense_grid, dense_samples, tighten
-from dynshape.planners.nlp.solution import IpoptRun, NLPResult, QuinticMotion, WarmStart, call_dense
+from dynshape.planners.nlp.solution import IpoptRun, NLPResult, QuinticMotion, WarmStart
 from dynshape.planners.nlp.stored import (COST_NAME, G_NAME, TERMS_NAME, compile_program, load_program,
                                           program_key, schedule_compile)
 from dynshape.planners.nlp.transcription import Transcription
@@ -318,8 +319,7 @@ class NLPPlanner:
                     break
                 bounds = tightened
                 refinements += 1
-                run = self._run_from(best.x, pvec, bounds, WarmStart(best.x, best.lam_x, best.lam_g, self.key)
-                                     if best.lam_x is not None else None, runs)
+                run = self._run_from(best.x, pvec, bounds, best.warm_start(self.key), runs)
                 if run.x is None:
                     break
                 best = run
@@ -343,8 +343,7 @@ class NLPPlanner:
             solve_time_s=solve_time, objective=f,
             solver_iterations=iters, starts=len(guesses),
             iterations={"ipopt": iters, "starts": len(guesses)},
-            warm_start=(WarmStart(xs.copy(), best.lam_x, best.lam_g, self.key)
-                        if finite and best.lam_x is not None else None),
+            warm_start=best.warm_start(self.key) if finite else None,
             info={"objective": self.objective, "knots": self.K, "weights": wv, "cost": f,
                   "limit_refinements": refinements, "program": self.source, "warm_start": warm is not None,
                   "scales": scales, "terms": self.term_values(xs) if finite else {},

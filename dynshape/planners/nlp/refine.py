@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from dynshape.model.casadi_call import call_dense
 from dynshape.planners.nlp import terms as T
 from dynshape.planners.nlp.constraints import PositionLimit
 from dynshape.planners.nlp.solution import QuinticMotion
@@ -49,24 +50,10 @@ def dense_samples(program, xs: np.ndarray) -> Samples:
         program._dense_basis = QuinticMotion.operator(program.t, t)
     q, qd, qdd = np.split(program._dense_basis @ motion.coef.reshape(-1, motion.coef.shape[2]), 3)
     rnea = program._dense_tau if program._dense_tau is not None else program.robot.mapped("inverse_dynamics", t.size)
-    tau = _call_buffered(rnea, q, qd, qdd)
+    tau = call_dense(rnea, q, qd, qdd)[0][0].reshape(q.shape)
     samples = Samples(t=t, q=q, qd=qd, qdd=qdd, tau=tau, tool=np.zeros((t.size, 0)))
     program._dense_memo = (key, samples)
     return samples
-
-
-def _call_buffered(fn, *args: np.ndarray) -> np.ndarray:
-    """``fn`` of (n, T) matrices given as C-ordered (T, n) arrays, result (T, n), through CasADi's
-    buffer interface: raw memory in and out, no conversion to and from casadi matrices (which
-    costs more than the compiled evaluation itself)."""
-    buf, evaluate = fn.buffer()
-    arrays = [np.ascontiguousarray(a, dtype=float) for a in args]
-    out = np.empty_like(arrays[0])
-    for i, a in enumerate(arrays):
-        buf.set_arg(i, memoryview(a))
-    buf.set_res(0, memoryview(out))
-    evaluate()
-    return out
 
 
 def tighten(program, xs: np.ndarray, bounds: tuple):
@@ -95,7 +82,7 @@ def tighten(program, xs: np.ndarray, bounds: tuple):
             continue
         # Per joint, the worst overshoot over all segments: a motion riding the limit would
         # otherwise just move its overshoot to the next segment at every round.
-        ratio = _worst_ratio(program, term, samples)  # (n,)
+        ratio = term.dense_ratio(program.tr, samples)  # (n,)
         scale = np.where(ratio > 1.0 + DENSE_TOL, (1.0 - DENSE_TOL) / np.maximum(ratio, 1e-300), 1.0)
         if np.all(scale == 1.0):
             continue
@@ -106,14 +93,6 @@ def tighten(program, xs: np.ndarray, bounds: tuple):
             lbg[rows] *= scale[block.joint]
             ubg[rows] *= scale[block.joint]
     return (lbx, ubx, lbg, ubg) if changed else None
-
-
-def _worst_ratio(program, term, samples) -> np.ndarray:
-    """``term.dense_ratio(...).max(axis=0)``: the worst ratio per joint over the whole grid (the
-    default ``dense_ratio`` directly, without its per-segment maxima)."""
-    if type(term).dense_ratio is T.SymmetricLimit.dense_ratio:
-        return np.max(np.abs(term.dense_values(samples)) / term.limit(program.tr), axis=0, initial=0.0)
-    return term.dense_ratio(program.tr, samples).max(axis=0)
 
 
 def _rows(program, term):

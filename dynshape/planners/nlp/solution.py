@@ -10,14 +10,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
 from dynshape.planners.nlp.hermite import _H
 from dynshape.planners.result import PlanResult
 
-__all__ = ["WarmStart", "NLPResult", "QuinticMotion", "IpoptRun", "call_dense"]
+__all__ = ["WarmStart", "NLPResult", "QuinticMotion", "IpoptRun"]
 
 
 @dataclass(frozen=True)
@@ -140,21 +139,6 @@ class IpoptRun:
         """Higher is better: success, then the least violation, then the lowest cost."""
         return (self.ok, -self.violation if not self.ok else 0.0, -self.f)
 
-
-def call_dense(fn, *args: np.ndarray) -> tuple[list[np.ndarray], object]:
-    """``fn`` (dense vector inputs and outputs) at ``args``: its outputs as flat arrays and the
-    buffer (``.stats()``), through CasADi's buffer interface: raw memory in and out, no conversion
-    to and from casadi matrices (which costs more than a compiled evaluation). Every input is given."""
-    if not all(fn.sparsity_out(i).is_dense() for i in range(fn.n_out())):  # sparse: the ordinary call
-        return [np.asarray(ca.densify(r)).ravel(order="F") for r in fn.call(list(args))], fn
-    buf, evaluate = fn.buffer()
-    ins = [np.ascontiguousarray(a, dtype=float) for a in args]
-    outs = [np.empty(fn.nnz_out(i)) for i in range(fn.n_out())]
-    for i, a in enumerate(ins):
-        buf.set_arg(i, memoryview(a))
-    for i, o in enumerate(outs):
-        buf.set_res(i, memoryview(o))
-    evaluate()
-    if buf.ret():
-        raise RuntimeError(f"{fn.name()} returned {buf.ret()}")
-    return outs, buf
+    def warm_start(self, program: str) -> WarmStart | None:
+        """Where a re-solve of ``program`` (its key) starts from this run, or None without multipliers."""
+        return None if self.lam_x is None else WarmStart(self.x.copy(), self.lam_x, self.lam_g, program)
