@@ -134,7 +134,7 @@ def oracle_functions(tr: Transcription, parts: CostParts, g, blocks: list | None
             and any(b.local is not None for b in blocks)):
         starts = np.cumsum([0] + [b.size for b in blocks])[:-1]
         local, rest_rows = local_hessian(blocks, starts, lam_g, tr.n, tr.layout.size)
-        jac = _jacobian(x, p, g, blocks, tr)
+        jac = _jacobian(x, p, g, blocks, starts, tr)
     out = {} if jac is None else {"jac_g": jac}
     if not parts.separable and local is None:
         return out
@@ -161,15 +161,14 @@ def oracle_functions(tr: Transcription, parts: CostParts, g, blocks: list | None
     }
 
 
-def _jacobian(x, p, g, blocks: list, tr: Transcription) -> ca.Function | None:
+def _jacobian(x, p, g, blocks: list, starts: np.ndarray, tr: Transcription) -> ca.Function | None:
     """``nlp_jac_g: (x, p) -> (g, jac_g_x)``: the rows with a per-point form from
     :func:`.local.local_jacobian`, the others as ``nlpsol`` would differentiate them (None: no
-    such rows)."""
+    such rows); ``starts`` the first row of every block."""
     def rest_jacobian(expr):
         rest = ca.Function("nlp_rest_g", [x, p], [expr], ["x", "p"], ["g"])
         return rest.factory("nlp_rest_jac", ["x", "p"], ["jac:g:x"])(x, p)
 
-    starts = np.cumsum([0] + [b.size for b in blocks])[:-1]
     jac = local_jacobian(blocks, starts, rest_jacobian, tr.n, tr.layout.size)
     if jac is None:
         return None

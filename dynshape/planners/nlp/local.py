@@ -57,40 +57,42 @@ class Local:
     def window(self) -> int:
         return 1 if self.weights is None else int(self.weights.shape[2]) // 3
 
-    def point_hessian(self) -> tuple[ca.Function, ca.Sparsity] | None:
-        """``(z, *data, lam[, W]) -> nonzeros of triu(Hess_y lam^T fn)`` and its pattern, or None (linear rows)."""
+    def _point(self) -> tuple:
+        """``(z, data, rows, W, lift)``: the point's SX symbols, ``fn``'s rows at them, and the
+        window's weights with their lift ``W kron I_n`` (None, None at a knot)."""
         fn = self.fn
         n = fn.size1_in(0)
         z = ca.SX.sym("z", 3 * n)
         data = [ca.SX.sym(f"d{i}", fn.sparsity_in(3 + i)) for i in range(fn.n_in() - 3)]
-        lam = ca.SX.sym("lam", fn.size1_out(0))
-        H = ca.hessian(ca.dot(lam, fn(z[:n], z[n:2 * n], z[2 * n:], *data)), z)[0]
-        args = [z, *data, lam]
-        if self.weights is not None:
-            W = ca.SX.sym("W", 3, 3 * self.window)
-            lift = ca.kron(W, ca.SX.eye(n))
+        rows = fn(z[:n], z[n:2 * n], z[2 * n:], *data)
+        if self.weights is None:
+            return z, data, rows, None, None
+        W = ca.SX.sym("W", 3, 3 * self.window)
+        return z, data, rows, W, ca.kron(W, ca.SX.eye(n))
+
+    def point_hessian(self) -> tuple[ca.Function, ca.Sparsity] | None:
+        """``(z, *data, lam[, W]) -> nonzeros of triu(Hess_y lam^T fn)`` and its pattern, or None (linear rows)."""
+        z, data, rows, W, lift = self._point()
+        lam = ca.SX.sym("lam", self.fn.size1_out(0))
+        H = ca.hessian(ca.dot(lam, rows), z)[0]
+        if lift is not None:
             H = ca.mtimes(lift.T, ca.mtimes(H, lift))
-            args.append(W)
         H = ca.triu(H)
         if H.nnz() == 0:
             return None
+        args = [z, *data, lam] + ([] if W is None else [W])
         return ca.Function("local_hess", args, [ca.vertcat(*H.nonzeros())]), H.sparsity()
 
     def point_jacobian(self) -> tuple[ca.Function, ca.Sparsity] | None:
         """``(z, *data[, W]) -> nonzeros of d fn / d y`` (y: the point's window of knots) and its
         pattern (r, 3 n w), or None (rows constant in x)."""
-        fn = self.fn
-        n = fn.size1_in(0)
-        z = ca.SX.sym("z", 3 * n)
-        data = [ca.SX.sym(f"d{i}", fn.sparsity_in(3 + i)) for i in range(fn.n_in() - 3)]
-        J = ca.jacobian(fn(z[:n], z[n:2 * n], z[2 * n:], *data), z)
-        args = [z, *data]
-        if self.weights is not None:
-            W = ca.SX.sym("W", 3, 3 * self.window)
-            J = ca.mtimes(J, ca.kron(W, ca.SX.eye(n)))
-            args.append(W)
+        z, data, rows, W, lift = self._point()
+        J = ca.jacobian(rows, z)
+        if lift is not None:
+            J = ca.mtimes(J, lift)
         if J.nnz() == 0:
             return None
+        args = [z, *data] + ([] if W is None else [W])
         return ca.Function("local_jac", args, [ca.vertcat(*J.nonzeros())]), J.sparsity()
 
     def arguments(self) -> list:
@@ -109,19 +111,27 @@ def segment_weights(t: np.ndarray, frac: float) -> np.ndarray:
     return np.stack([rows[o][None, :] * scale / h[:, None] ** o for o in range(3)], axis=1)
 
 
+def _by_form(blocks: list, starts: np.ndarray) -> tuple[dict[int, list], list]:
+    """The blocks with a :class:`Local` form grouped by that form, and the others, in row order:
+    ``(block, first row)`` each (``starts``: the first row of every block)."""
+    groups: dict[int, list] = {}
+    others: list = []
+    for b, start in zip(blocks, starts):
+        if b.local is None:
+            others.append((b, int(start)))
+        else:
+            groups.setdefault(id(b.local), []).append((b, int(start)))
+    return groups, others
+
+
 def local_hessian(blocks: list, starts: np.ndarray, lam_g, n: int, size: int):
     """``triu(sum lam^T Hess g)`` of the blocks with a :class:`Local` form, (size, size) casadi MX,
     and the rows left to the automatic Hessian: ``(expression, multipliers)`` of the other blocks.
 
     ``starts``: the first row of every block in the constraint vector; ``lam_g`` its multipliers.
     """
-    groups: dict[int, list] = {}
-    rest: list = []
-    for b, start in zip(blocks, starts):
-        if b.local is None:
-            rest.append((b.expr, lam_g[int(start):int(start) + b.size]))
-        else:
-            groups.setdefault(id(b.local), []).append((b, int(start)))
+    groups, others = _by_form(blocks, starts)
+    rest = [(b.expr, lam_g[start:start + b.size]) for b, start in others]
     values, rows, cols = [], [], []
     for members in groups.values():
         local = members[0][0].local
@@ -164,14 +174,9 @@ def local_jacobian(blocks: list, starts: np.ndarray, rest_jacobian, n: int, size
     per-point Jacobians, the others from ``rest_jacobian(expression)`` (their stacked expressions,
     in row order) placed at their rows. None when no block has a local form.
     """
-    groups: dict[int, list] = {}
-    rest_expr, rest_rows = [], []
-    for b, start in zip(blocks, starts):
-        if b.local is None:
-            rest_expr.append(b.expr)
-            rest_rows.extend(range(int(start), int(start) + b.size))
-        else:
-            groups.setdefault(id(b.local), []).append((b, int(start)))
+    groups, others = _by_form(blocks, starts)
+    rest_expr = [b.expr for b, _ in others]
+    rest_rows = [row for b, start in others for row in range(start, start + b.size)]
     if not groups:
         return None
     n_g = int(sum(b.size for b in blocks))
