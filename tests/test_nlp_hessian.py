@@ -201,11 +201,20 @@ def test_derivatives_option_is_checked():
         NLPPlanner(_short("ur5"), knots=4, objective="covariance", derivatives="finite")
 
 
+def _planar_programs(knots: int = 12):
+    """The paper arm's covariance programs (PD tracking): small enough to be compiled whole."""
+    problem = dynshape.load_problem(PROBLEMS / "paper_3r_pd.toml")
+    return {mode: NLPPlanner(problem, knots=knots, objective="covariance", graph="mx", cache=False,
+                             derivatives=mode) for mode in ("structured", "auto")}
+
+
 def test_structured_program_generates_code(tmp_path):
     """The compiled-program path: the structured oracle functions (``"qr"`` solves) generate
-    self-contained C (no LAPACK), and an automatic program is another cache entry."""
-    progs = _programs()
+    self-contained C (no LAPACK), and an automatic program is another cache entry. (A 6-7 joint
+    program has kernels instead: tests/test_kernels.py.)"""
+    progs = _planar_programs()
     prog = progs["structured"]
+    assert not prog.tr.kernels
     cg = ca.CodeGenerator("program.c", {"with_header": False})
     for name in ("nlp_f", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l"):
         cg.add(prog.solver.get_function(name))
@@ -222,7 +231,7 @@ def test_compiled_structured_program_solves_as_built(tmp_path, monkeypatch):
     from dynshape import cache
     monkeypatch.setenv("DYNSHAPE_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(cache.compiled, "COMPILE_FLAGS", ("-O0",))
-    problem = _short("ur5")
+    problem = dynshape.load_problem(PROBLEMS / "paper_3r_pd.toml")
     built = NLPPlanner(problem, knots=12, objective="covariance", graph="mx")
     built.compile()
     loaded = NLPPlanner(problem, knots=12, objective="covariance", graph="mx")

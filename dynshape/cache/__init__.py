@@ -14,7 +14,8 @@ manifest) and treat anything unreadable as a miss: a corrupt entry is removed an
 a crash.
 
 Compiled functions (:mod:`.compiled`): generated C compiled into a shared library with the shell
-compiler, once per machine, then loaded in milliseconds by every later process. Work that should
+compiler, once per machine, then loaded in milliseconds by every later process; small functions
+keyed by their own content (:mod:`.kernels`), shared by every program that uses them. Work that should
 not block the caller (compiling a large program, the randomized baseline) runs in a detached child
 process (:mod:`.detached`).
 
@@ -23,23 +24,24 @@ Environment
 ``DYNSHAPE_CACHE_DIR``
     The cache root.
 ``DYNSHAPE_COMPILE``
-    When the NLP program is compiled to C into the cache (:func:`compile_policy`): ``auto``
-    (default: in the background, the second time a process builds the same program, so that
-    one-off programs never cost a compile), ``background`` (the first time), ``sync`` (at once,
-    in the caller) or ``never``.
+    When the NLP program, or a kernel (:mod:`.kernels`), is compiled to C into the cache
+    (:func:`compile_policy`): ``auto`` (default: in the background, the second time a process
+    builds the same program or asks for the same kernel, so that one-off programs never cost a
+    compile), ``background`` (the first time), ``sync`` (at once, in the caller) or ``never``.
 ``DYNSHAPE_BACKGROUND``
     ``0`` disables detached child processes (work then runs in the caller, or not at all).
 ``DYNSHAPE_CFLAGS``
     The C compiler's flags for compiled functions (default ``-O1``).
 """
 
-from dynshape.cache.compiled import (COMPILE_FLAGS, compile_library, compiled_function, compiler, is_compiled,
-                                     jit_options)
+from dynshape.cache.compiled import (COMPILE_FLAGS, compile_library, compiled_function, compiler, compiler_slot,
+                                     is_compiled, jit_options)
 from dynshape.cache.detached import Worker, can_fork, run_detached
+from dynshape.cache.kernels import compile_queue, kernel, kernel_key
 from dynshape.cache.store import (Claim, cache_dir, code_version, compile_policy, content_key, file_digest,
-                                  prune, publish_dir, read_json, remove_entry, staging_dir, write_atomic)
+                                  prune, publish_dir, read_json, remove_entry, seen_before, staging_dir, write_atomic)
 
 __all__ = ["cache_dir", "content_key", "code_version", "jit_options", "compiler", "compile_policy",
            "write_atomic", "read_json", "file_digest", "staging_dir", "publish_dir", "remove_entry", "prune",
            "Claim", "compile_library", "compiled_function", "is_compiled", "can_fork", "run_detached", "Worker",
-           "COMPILE_FLAGS"]
+           "COMPILE_FLAGS", "compiler_slot", "kernel", "kernel_key", "compile_queue", "seen_before"]

@@ -17,9 +17,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from dynshape.cache.store import cache_dir, file_digest, read_json, remove_entry, staging_dir, write_atomic
+from dynshape.cache.store import Claim, cache_dir, file_digest, read_json, remove_entry, staging_dir, write_atomic
 
-__all__ = ["COMPILE_FLAGS", "compiler", "jit_options", "compile_library", "compiled_function", "is_compiled"]
+__all__ = ["COMPILE_FLAGS", "compiler", "compiler_slot", "jit_options", "compile_library", "compiled_function",
+           "load_compiled", "is_compiled"]
 
 #: Flags of compiled functions (``$DYNSHAPE_CFLAGS`` overrides them): -O1 evaluates the NLP's
 #: Hessian ~3x faster than -O0 and compiles in a fraction of -O2's time (the generated functions
@@ -36,6 +37,11 @@ def compiler() -> str | None:
         if shutil.which(name):
             return name
     return None
+
+
+def compiler_slot() -> Claim:
+    """The machine's one background-compile slot: detached children compile one at a time."""
+    return Claim(cache_dir("nlp-claims") / "compiler.lock")
 
 
 def jit_options(flags: tuple[str, ...] = ("-O1",)) -> dict:
@@ -82,14 +88,14 @@ def compile_library(source: Path, library: Path, flags: tuple[str, ...] | None =
 
 
 def compiled_function(name: str, kind: str, key: str, build: Callable[[], Any],
-                      flags: tuple[str, ...] | None = None):
+                      flags: tuple[str, ...] | None = None, nice: bool = False):
     """The casadi.Function ``name`` compiled to C once per ``key``, then loaded from the cache.
 
     The first call (per machine and key) builds the function (``build()``), generates C for it
     and compiles it into ``cache_dir(kind)/KEY.so`` (with a manifest ``KEY.json`` holding its
     digest, written last); every later call, in any process, loads the library (milliseconds)
     without building anything. ``key`` must digest everything the function depends on (include
-    :func:`dynshape.cache.code_version`).
+    :func:`dynshape.cache.code_version`). ``nice`` runs the compiler at the lowest priority.
 
     Returns the compiled function (``casadi.external``: same name, inputs and outputs).
 
@@ -115,13 +121,27 @@ def compiled_function(name: str, kind: str, key: str, build: Callable[[], Any],
             cg = ca.CodeGenerator("fn.c", {"with_header": False})
             cg.add(fn)
             cg.generate(str(staging) + os.sep)
-            compile_library(staging / "fn.c", library, flags)
+            compile_library(staging / "fn.c", library, flags, nice)
         finally:
             shutil.rmtree(staging, ignore_errors=True)
         write_atomic(manifest, json.dumps({"name": name, "sha256": file_digest(library)}))
         out = _load_function(library, manifest, name)
         if out is None:
             raise RuntimeError(f"compiled {name} could not be loaded from {library}")
+    with _LOADED_LOCK:
+        return _LOADED.setdefault(key, out)
+
+
+def load_compiled(name: str, kind: str, key: str):
+    """The function ``name`` of a :func:`compiled_function` entry when the cache has it (loaded,
+    never built or compiled), else None (a corrupt entry is removed)."""
+    with _LOADED_LOCK:
+        if key in _LOADED:
+            return _LOADED[key]
+    root = cache_dir(kind)
+    out = _load_function(root / f"{key}.so", root / f"{key}.json", name)
+    if out is None:
+        return None
     with _LOADED_LOCK:
         return _LOADED.setdefault(key, out)
 

@@ -18,7 +18,7 @@ from typing import Any
 
 import platformdirs
 
-__all__ = ["cache_dir", "content_key", "code_version", "compile_policy", "write_atomic", "read_json",
+__all__ = ["cache_dir", "content_key", "code_version", "compile_policy", "seen_before", "write_atomic", "read_json",
            "file_digest", "staging_dir", "publish_dir", "remove_entry", "prune", "Claim"]
 
 ENV_VAR = "DYNSHAPE_CACHE_DIR"
@@ -99,6 +99,22 @@ def compile_policy() -> str:
     """``$DYNSHAPE_COMPILE`` (:mod:`dynshape.cache`), ``"auto"`` when unset or not understood."""
     value = os.environ.get(COMPILE_ENV, "auto").strip().lower()
     return value if value in COMPILE_POLICIES else "auto"
+
+
+def seen_before(kind: str, key: str, keep: int = 256) -> bool:
+    """Whether another process asked for the entry ``key`` of ``kind`` before (and record this sighting).
+
+    The ``auto`` compile policy compiles what a second process asks for, so that one-off programs
+    and functions never cost a compile; the sightings live in ``cache_dir(kind + "-seen")``.
+    """
+    marker = cache_dir(f"{kind}-seen") / key
+    first = read_json(marker)
+    if isinstance(first, dict) and first.get("pid") != os.getpid():
+        return True
+    if first is None:
+        write_atomic(marker, json.dumps({"pid": os.getpid(), "time": time.time()}))
+        prune(f"{kind}-seen", keep=keep)
+    return False
 
 
 def write_atomic(path: Path, data: bytes | str) -> Path:
@@ -223,6 +239,10 @@ class Claim:
         except OSError:
             pass  # alive (another user's process)
         return False
+
+    def held(self) -> bool:
+        """Whether a live process holds the claim now."""
+        return self.path.exists() and not self._stale()
 
     def acquire(self) -> bool:
         for _ in range(2):

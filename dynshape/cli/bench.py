@@ -38,6 +38,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-end-to-end", dest="end_to_end", action="store_false",
                    help="skip plan() in fresh processes with a cold and a warm cache (it compiles the program: "
                         "up to a minute)")
+    p.add_argument("--kernels", action="store_true",
+                   help="also time build and solve with the per-point functions compiled (6-7 joint arms) "
+                        "against CasADi's virtual machine, in fresh processes (the first compiles them: a minute)")
     p.add_argument("--out", default=None, metavar="DIR", help="write bench.json to DIR")
 
 
@@ -79,6 +82,8 @@ def run(args: argparse.Namespace) -> int:
                 ("forward_dynamics_mapped_us", "fd mapped us", "{:.2f}"),
                 ("pinocchio_rnea_call_us", "pin rnea call us", "{:.1f}"), ("gram_call_us", "W(q) call us", "{:.1f}")]
         print(format_table([{"name": k, **v} for k, v in sym.items()], [("name", "robot", "{}"), *cols]))
+    if args.kernels:
+        data["kernels"] = _kernels(args, problem, options, format_table)
     if args.end_to_end:
         data["end_to_end"] = _end_to_end(args, problem, options, format_table)
     if args.out is not None:
@@ -86,6 +91,24 @@ def run(args: argparse.Namespace) -> int:
         path = write_json_atomic(FsPath(args.out) / "bench.json", data)
         print(f"wrote {path}")
     return 0
+
+
+def _kernels(args: argparse.Namespace, problem, options: dict, format_table) -> dict:
+    """Run and print :func:`dynshape.studies.bench.bench_kernels` for the problem file."""
+    from dynshape.studies.bench import bench_kernels
+
+    path = problem.source if problem.source is not None else default_problem_path()
+    out = bench_kernels(path, knots=args.knots, repeats=args.repeats, structure=options)
+    print(f"\nkernels, {problem.name}: fresh processes, median of {args.repeats} "
+          f"({'has kernels' if out['kernels'] else 'no kernels: a small arm, the same code both ways'}; "
+          f"compiling them took {out['compile_s']:.1f} s)")
+    print(format_table(out["rows"], [("knots", "knots", "{}"), ("vm_build_s", "build s (VM)", "{:.3f}"),
+                                     ("vm_solve_s", "solve s (VM)", "{:.3f}"),
+                                     ("kernels_build_s", "build s (kernels)", "{:.3f}"),
+                                     ("kernels_solve_s", "solve s (kernels)", "{:.3f}"),
+                                     ("solve_ratio", "solve ratio", "{:.2f}"), ("iterations", "iters", "{}"),
+                                     ("same_objective", "same optimum", "{}"), ("success", "ok", "{}")]))
+    return out
 
 
 def _end_to_end(args: argparse.Namespace, problem, options: dict, format_table) -> dict:

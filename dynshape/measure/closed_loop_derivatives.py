@@ -55,6 +55,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from dynshape.cache import kernel
 from dynshape.errors import DynshapeError
 from dynshape.model.robot import Robot
 
@@ -294,7 +295,8 @@ def _selection(rows: list[int], size: int) -> ca.DM:
     return ca.DM(ca.Sparsity.triplet(size, len(rows), list(rows), list(range(len(rows)))), 1.0)
 
 
-def across_variance_functions(robot: Robot, kind: str, linsol: str = "qr") -> AcrossVarianceFunctions:
+def across_variance_functions(robot: Robot, kind: str, linsol: str = "qr",
+                              compiled: bool = False) -> AcrossVarianceFunctions:
     """The stationary across-path variance's value, gradient and Hessian functions, built once per robot.
 
     Parameters
@@ -302,7 +304,13 @@ def across_variance_functions(robot: Robot, kind: str, linsol: str = "qr") -> Ac
     kind : {"pd", "computed-torque"}
     linsol : str
         CasADi linear-solver plugin for the ``n^2 x n^2`` solves (module docstring).
+    compiled : bool
+        The posture data's derivatives (SX, 7 joints: 17,000-31,000 instructions, half a knot's
+        Hessian in the virtual machine) evaluate as compiled kernels (:func:`dynshape.cache.kernel`:
+        when the cache has them); the gradient and Hessian can then not be generated as C, nor
+        differentiated (the value keeps the plain posture data: optimizers differentiate it).
     """
+    wrap = kernel if compiled else (lambda fn: fn)
     if kind not in ("pd", "computed-torque"):
         raise DynshapeError("an open-loop arm has no stationary covariance")
 
@@ -320,9 +328,9 @@ def across_variance_functions(robot: Robot, kind: str, linsol: str = "qr") -> Ac
         w = ca.SX.sym("w", nbd)
         opts = {"cse": True}
         b_fn = ca.Function("posture_data", [q], [b], opts)
-        b_jac = ca.Function("posture_data_jac", [q], [b, ca.jacobian(b, q)], opts)
-        b_vjp = ca.Function("posture_data_vjp", [q, w], [ca.gradient(ca.dot(w, b), q)], opts)
-        b_whess = ca.Function("posture_data_whess", [q, w], [ca.hessian(ca.dot(w, b), q)[0]], opts)
+        b_jac = wrap(ca.Function("posture_data_jac", [q], [b, ca.jacobian(b, q)], opts))
+        b_vjp = wrap(ca.Function("posture_data_vjp", [q, w], [ca.gradient(ca.dot(w, b), q)], opts))
+        b_whess = wrap(ca.Function("posture_data_whess", [q, w], [ca.hessian(ca.dot(w, b), q)[0]], opts))
         # --- the operator L(b) as an explicit matrix, for the factorization (SX, never differentiated) ---
         bs, kps, kds, zs = ca.SX.sym("b", nbd), ca.SX.sym("kp", n), ca.SX.sym("kd", n), ca.SX.sym("z", n * n)
         Ms, Ks, Ds, _ = _unpack(bs, kps, kds, n, m, kind)
@@ -368,4 +376,4 @@ def across_variance_functions(robot: Robot, kind: str, linsol: str = "qr") -> Ac
                               names, ["f", "g", "H"])
         return AcrossVarianceFunctions(value, gradient, hessian)
 
-    return robot.cached(("across_variance_functions", kind, linsol), build)
+    return robot.cached(("across_variance_functions", kind, linsol, compiled), build)

@@ -12,8 +12,9 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from dynshape.model.orientation import Orientation
+from dynshape.cache import kernel
 from dynshape.model.casadi_call import call_dense
+from dynshape.model.orientation import Orientation
 from dynshape.model.robot import Robot
 
 __all__ = ["task_rows", "task_error", "task_jacobian", "task_jacobian_derivative", "task_acceleration_rhs",
@@ -70,13 +71,14 @@ def batch_task(robot: Robot, Q: np.ndarray, orientation: Orientation | None = No
 
     One call of the function mapped over a power of two ``>= S`` postures (the batch padded with its
     last posture, so that a few mapped functions serve every batch size), through CasADi's buffer
-    interface (raw memory in and out, no casadi matrices). Every posture's numbers are those of a
-    call of :func:`task_function` alone: a serial map runs the same code column by column.
+    interface (raw memory in and out, no casadi matrices), compiled when the cache has it
+    (:func:`dynshape.cache.kernel`). Every posture's numbers are those of a call of
+    :func:`task_function` alone: a serial map runs the same code column by column.
     """
     S, n = Q.shape
     rows, size = task_rows(robot, orientation), 1 << max(0, int(S - 1).bit_length())
     key = None if orientation is None else (orientation.axis, tuple(orientation.direction))
-    fn = robot.cached(("task_map", key, size), lambda: task_function(robot, orientation).map(size))
+    fn = robot.cached(("task_map", key, size), lambda: kernel(task_function(robot, orientation)).map(size))
     q = np.empty((size, n))
     q[:S], q[S:] = Q, Q[-1]
     (value, jac), _ = call_dense(fn, q)  # column-major (rows, size) and (rows, n size)

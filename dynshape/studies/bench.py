@@ -33,7 +33,7 @@ from dynshape.planners.nlp import DEFAULT_STARTS, NLPPlanner
 from dynshape.task.options import NLP_STRUCTURE, NLP_WEIGHTS
 from dynshape.task.problem import Problem
 
-__all__ = ["bench_knots", "bench_symbolic", "bench_end_to_end", "bench_resolve", "loglog_slope"]
+__all__ = ["bench_knots", "bench_kernels", "bench_symbolic", "bench_end_to_end", "bench_resolve", "loglog_slope"]
 
 
 def loglog_slope(x, y) -> float:
@@ -191,6 +191,66 @@ def _fresh(code: str, args: list[str], cache_root: Path, compile_policy: str = "
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+# Build and solve one program in a fresh process: prints one JSON line (times in s).
+_KNOTS = """
+import json, sys, time
+import dynshape
+from dynshape.planners.nlp import NLPPlanner
+from dynshape.planners.nlp.planner import structure_of
+problem = dynshape.load_problem(sys.argv[1])
+structure = {**structure_of(problem, json.loads(sys.argv[3])), "knots": int(sys.argv[2])}
+t0 = time.perf_counter()
+nlp = NLPPlanner(problem, cache=False, **structure)
+build = time.perf_counter() - t0
+res = nlp.solve(seed=0)
+print(json.dumps({"build_s": build, "solve_s": res.solve_time_s, "iterations": res.solver_iterations,
+                  "success": res.success, "objective": res.objective, "kernels": nlp.tr.kernels,
+                  "cost": nlp.objective}))
+"""
+
+
+def bench_kernels(problem_path: str | os.PathLike, knots=(40, 100), repeats: int = 3,
+                  structure: dict | None = None) -> dict:
+    """Build and solve time with the per-point functions in CasADi's virtual machine and compiled
+    (:mod:`dynshape.cache.kernels`), each in fresh processes, interleaved; medians per knot count.
+    The program is the one ``plan`` builds for the problem (its ``[planner.nlp]`` and ``structure``;
+    ``objective``: its cost) at every knot count.
+
+    One process with ``DYNSHAPE_COMPILE=sync`` compiles the kernels first (``compile_s``, that
+    process's wall time with its build and solve: about what a background compile costs, once per
+    robot, tool and controller); the timed ones never compile. ``kernels``: whether the program
+    has kernels at all (:attr:`~dynshape.planners.nlp.transcription.Transcription.kernels`).
+    ``same_objective``: both variants reached the same optimum to the last bit.
+    """
+    path = str(Path(problem_path).resolve())
+    options = json.dumps(structure or {})
+    root = Path(tempfile.mkdtemp(prefix="dynshape-bench-kernels-"))
+    try:
+        vm_root, kernel_root = root / "vm", root / "kernels"
+        vm_root.mkdir()
+        kernel_root.mkdir()
+        t0 = time.perf_counter()
+        first = _fresh(_KNOTS, [path, str(knots[0]), options], kernel_root, compile_policy="sync")
+        compile_s = time.perf_counter() - t0
+        rows = []
+        for K in knots:
+            vm, fast = [], []
+            for _ in range(repeats):
+                vm.append(_fresh(_KNOTS, [path, str(K), options], vm_root))
+                fast.append(_fresh(_KNOTS, [path, str(K), options], kernel_root))
+            a, b = _median_record(vm), _median_record(fast)
+            rows.append({"knots": int(K), "vm_build_s": a["build_s"], "vm_solve_s": a["solve_s"],
+                         "kernels_build_s": b["build_s"], "kernels_solve_s": b["solve_s"],
+                         "iterations": [a["iterations"], b["iterations"]],
+                         "success": a["success"] and b["success"],
+                         "same_objective": all(r["objective"] == vm[0]["objective"] for r in vm + fast),
+                         "solve_ratio": b["solve_s"] / a["solve_s"]})
+        return {"problem": path, "repeats": repeats, "kernels": first["kernels"], "objective": first["cost"],
+                "compile_s": compile_s, "rows": rows}
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
 def _median_record(records: list[dict]) -> dict:
     """Median of every time (``*_s``) over the records, the other fields of the first."""
     out = dict(records[0])
@@ -240,7 +300,7 @@ def bench_end_to_end(problem_path: str | os.PathLike, repeats: int = 3, seed: in
         out = {"problem": path, "repeats": repeats, "seed": seed, "randomized_seed": other_seed,
                "nlp_options": nlp_options or {}, "cold": _median_record(cold), "warm": _median_record(warm),
                "randomized": _median_record(rnd), "compile_s": compiled["compile_s"],
-               "compiled": compiled["done"] == "compiled", "compiled_key": compiled["key"]}
+               "compiled": compiled["done"] in ("compiled", "kernels"), "compiled_key": compiled["key"]}
         base = out["randomized"]["plan_s"]
         out["warm_over_randomized"] = out["warm"]["plan_s"] / base
         out["cold_over_randomized"] = out["cold"]["plan_s"] / base

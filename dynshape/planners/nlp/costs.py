@@ -70,7 +70,7 @@ class SeparableCost:
 
     def expression(self, tr: Transcription):
         """The term's value on the transcription: ``weights . f(Q, data)``, a casadi scalar."""
-        vals = self.value.map(tr.K)(tr.Q, ca.DM(self.data))
+        vals = tr.point_map(self.value, tr.K, compile=False)(tr.Q, ca.DM(self.data))
         return ca.dot(ca.DM(self.weights), vals.T)
 
 
@@ -178,8 +178,13 @@ class CovarianceCost(CostTerm):
     """
 
     name, weight, normalize = "covariance", "w_across", True
-    #: Linear solver of the separable form's solves: "qr" generates C code (compiled programs).
-    linsol = "qr"
+
+    @staticmethod
+    def linsol(tr) -> str:
+        """Linear solver of the separable form's solves: ``"qr"`` generates C (programs compiled
+        whole); a program with kernels (:attr:`.transcription.Transcription.kernels`) never is, and
+        LAPACK's LU halves its 49 x 49 solves on 7 joints."""
+        return "lapacklu" if tr.kernels else "qr"
 
     @staticmethod
     def _law(tr):
@@ -199,7 +204,7 @@ class CovarianceCost(CostTerm):
         def build():
             law, intensity = self._law(tr)
             n, m = tr.n, tr.m
-            fns = across_variance_functions(tr.robot, law.kind, self.linsol)
+            fns = across_variance_functions(tr.robot, law.kind, self.linsol(tr), compiled=tr.kernels)
             q, d = ca.MX.sym("q", n), ca.MX.sym("d", m * (m - 1))
             args = [q, ca.reshape(d, m, m - 1), ca.DM(law.kp), ca.DM(law.kd), ca.DM(intensity)]
             value, grad, hess = (ca.Function(f"covariance_{tag}", [q, d], fn.call(args), ["q", "d"], fn.name_out())

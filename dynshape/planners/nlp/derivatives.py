@@ -101,7 +101,7 @@ def _knot_block_rows(n: int, K: int, stride: int) -> tuple[list[int], list[int],
 def _separable_hessian(tr: Transcription, sep: SeparableCost):
     """``sum_k w_k Hess f(q_k)`` as a sparse upper-triangular (N, N) casadi MX."""
     n, K, N = tr.n, tr.K, tr.layout.size
-    Hk = sep.hessian.map(K)(tr.Q, ca.DM(sep.data))[2]  # (n, n K)
+    Hk = tr.point_map(sep.hessian, K, compile=False)(tr.Q, ca.DM(sep.data))[2]  # (n, n K)
     rows, cols, index = _knot_block_rows(n, K, 3 * n)  # q_k starts at 3 n k (Layout)
     sp = ca.Sparsity.triplet(N, N, rows, cols)
     if sp.nnz() != len(index) or sp.get_triplet() != (rows, cols):
@@ -113,7 +113,7 @@ def _separable_hessian(tr: Transcription, sep: SeparableCost):
 def _separable_gradient(tr: Transcription, sep: SeparableCost):
     """``(sum_k w_k f(q_k), d/dx)``: the value and its gradient (N,) (zero outside the ``q`` blocks)."""
     n, K = tr.n, tr.K
-    fk, gk = sep.gradient.map(K)(tr.Q, ca.DM(sep.data))  # (1, K), (n, K)
+    fk, gk = tr.point_map(sep.gradient, K, compile=False)(tr.Q, ca.DM(sep.data))  # (1, K), (n, K)
     w = ca.DM(np.asarray(sep.weights, float)).T
     g = ca.vertcat(gk * ca.repmat(w, n, 1), ca.MX(2 * n, K))
     return ca.dot(w, fk), ca.vec(g)
@@ -133,7 +133,7 @@ def oracle_functions(tr: Transcription, parts: CostParts, g, blocks: list | None
     if (blocks and tr.graph == "mx" and parts.derivatives == "structured"
             and any(b.local is not None for b in blocks)):
         starts = np.cumsum([0] + [b.size for b in blocks])[:-1]
-        local, rest_rows = local_hessian(blocks, starts, lam_g, tr.n, tr.layout.size)
+        local, rest_rows = local_hessian(blocks, starts, lam_g, tr.n, tr.layout.size, tr.point_map)
         jac = _jacobian(x, p, g, blocks, starts, tr)
     out = {} if jac is None else {"jac_g": jac}
     if not parts.separable and local is None:
@@ -169,7 +169,7 @@ def _jacobian(x, p, g, blocks: list, starts: np.ndarray, tr: Transcription) -> c
         rest = ca.Function("nlp_rest_g", [x, p], [expr], ["x", "p"], ["g"])
         return rest.factory("nlp_rest_jac", ["x", "p"], ["jac:g:x"])(x, p)
 
-    jac = local_jacobian(blocks, starts, rest_jacobian, tr.n, tr.layout.size)
+    jac = local_jacobian(blocks, starts, rest_jacobian, tr.n, tr.layout.size, tr.point_map)
     if jac is None:
         return None
     return ca.Function("nlp_jac_g", [x, p], [g, jac], ["x", "p"], ["g", "jac_g_x"])

@@ -124,11 +124,17 @@ def _by_form(blocks: list, starts: np.ndarray) -> tuple[dict[int, list], list]:
     return groups, others
 
 
-def local_hessian(blocks: list, starts: np.ndarray, lam_g, n: int, size: int):
+def _serial(fn: ca.Function, count: int) -> ca.Function:
+    return fn.map(count)
+
+
+def local_hessian(blocks: list, starts: np.ndarray, lam_g, n: int, size: int, point_map=_serial):
     """``triu(sum lam^T Hess g)`` of the blocks with a :class:`Local` form, (size, size) casadi MX,
     and the rows left to the automatic Hessian: ``(expression, multipliers)`` of the other blocks.
 
-    ``starts``: the first row of every block in the constraint vector; ``lam_g`` its multipliers.
+    ``starts``: the first row of every block in the constraint vector; ``lam_g`` its multipliers;
+    ``point_map(fn, count)`` maps a per-point function over the grid
+    (:meth:`.transcription.Transcription.point_map`).
     """
     groups, others = _by_form(blocks, starts)
     rest = [(b.expr, lam_g[start:start + b.size]) for b, start in others]
@@ -151,7 +157,7 @@ def local_hessian(blocks: list, starts: np.ndarray, lam_g, n: int, size: int):
             pieces.append(ca.MX(r - row, G))
         extra = local.arguments()
         args = [ca.vertcat(*local.z), *extra[:len(local.data)], ca.vertcat(*pieces), *extra[len(local.data):]]
-        values.append(ca.vec(hfn.map(G)(*args)))
+        values.append(ca.vec(point_map(hfn, G)(*args)))
         lr, lc = (np.asarray(v) for v in sp.get_triplet())
         off = 3 * n * np.arange(G)
         rows.append((lr[None, :] + off[:, None]).ravel())
@@ -169,10 +175,11 @@ def local_hessian(blocks: list, starts: np.ndarray, lam_g, n: int, size: int):
     return ca.MX(pattern, ca.mtimes(gather, ca.vertcat(*values))), rest
 
 
-def local_jacobian(blocks: list, starts: np.ndarray, rest_jacobian, n: int, size: int):
+def local_jacobian(blocks: list, starts: np.ndarray, rest_jacobian, n: int, size: int, point_map=_serial):
     """``d g / d x`` (rows of ``g``, size) casadi MX: the blocks with a :class:`Local` form from their
     per-point Jacobians, the others from ``rest_jacobian(expression)`` (their stacked expressions,
-    in row order) placed at their rows. None when no block has a local form.
+    in row order) placed at their rows. None when no block has a local form. ``point_map`` as
+    :func:`local_hessian`'s.
     """
     groups, others = _by_form(blocks, starts)
     rest_expr = [b.expr for b, _ in others]
@@ -199,7 +206,7 @@ def local_jacobian(blocks: list, starts: np.ndarray, rest_jacobian, n: int, size
         rows.append((base[lr][keep][None, :] + stride[lr][keep][None, :] * j).ravel())
         cols.append((lc[keep][None, :] + 3 * n * j).ravel())
         index.append((offset + np.flatnonzero(keep)[None, :] + sp.nnz() * j).ravel())
-        values.append(ca.vec(jfn.map(G)(ca.vertcat(*local.z), *local.arguments())))
+        values.append(ca.vec(point_map(jfn, G)(ca.vertcat(*local.z), *local.arguments())))
         offset += sp.nnz() * G
     jac = ca.MX(n_g, size)
     if values:

@@ -25,7 +25,9 @@ A program is loaded from the disk cache when it was compiled there (milliseconds
 (:mod:`.stored`); ``get_planner`` schedules the compilation of a built program
 (:func:`dynshape.cache.compile_policy`: by default in a detached background process, the second
 time a process builds it), so the first processes solve in CasADi's virtual machine while the
-compiler runs and the next ones load. :attr:`NLPPlanner.source` says which.
+compiler runs and the next ones load. :attr:`NLPPlanner.source` says which. A 6-7 joint arm's program
+is never compiled whole: its per-point functions are, one by one, by content
+(:attr:`.transcription.Transcription.kernels`, :func:`dynshape.cache.kernel`).
 
 Warm re-solves
 --------------
@@ -159,7 +161,7 @@ class NLPPlanner:
         if self.source == "built":
             self._build()
         self.build_time_s = time.perf_counter() - t0
-        #: What was done about compiling a built program: "compiled", "background" or "".
+        #: What was done about compiling a built program: "compiled", "background", "kernels" or "".
         self.compile_scheduled = schedule_compile(self) if cache and self.source == "built" else ""
 
     # ..........................................................................................

@@ -29,16 +29,17 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import time
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-from dynshape.cache import (Claim, cache_dir, code_version, compile_library, compile_policy, compiler, content_key,
-                            file_digest, prune, publish_dir, read_json, remove_entry, run_detached, staging_dir,
-                            write_atomic)
+from dynshape.cache import (Claim, cache_dir, code_version, compile_library, compile_policy, compiler, compiler_slot,
+                            content_key,
+                            file_digest, prune, publish_dir, read_json, remove_entry, run_detached, seen_before,
+                            staging_dir, write_atomic)
 from dynshape.planners.nlp import terms as T
+from dynshape.planners.nlp.transcription import large_arm
 from dynshape.task.problem import Problem
 
 __all__ = ["program_key", "load_program", "compile_program", "schedule_compile", "FORMAT", "ORACLE",
@@ -135,9 +136,14 @@ def compile_program(program, nice: bool = False) -> Path:
     Raises
     ------
     RuntimeError
-        No C compiler, or it failed.
+        No C compiler, or it failed, or the program is of a large arm (never compiled whole:
+        :func:`.transcription.large_arm`).
     """
     from dynshape.planners.nlp.program import NLPPlanner
+
+    if large_arm(program.robot):
+        raise RuntimeError(f"{program.problem.name}: a program with kernels is not compiled whole; its per-point "
+                           "functions are compiled one by one (DYNSHAPE_COMPILE=sync compiles them at once)")
 
     source = program
     if program.graph != "mx" or program.source != "built":
@@ -194,13 +200,17 @@ def schedule_compile(program) -> str:
     """Compile a just-built ``program`` into the cache as :func:`dynshape.cache.compile_policy` says.
 
     Returns what was done: ``"compiled"`` (at once), ``"background"`` (a detached child process
-    compiles it), or ``""`` (nothing: policy, no compiler, first sighting under ``auto``, or no
-    child process possible).
+    compiles it), ``"kernels"`` (a program of a large arm, :func:`.transcription.large_arm`, is
+    never compiled whole: its per-point functions were compiled one by one as it was built, or
+    queued, as the policy says), or ``""`` (nothing: policy, no compiler, first sighting under
+    ``auto``, or no child process possible).
     """
     policy = compile_policy()
     if policy == "never" or compiler() is None:
         return ""
-    if policy == "auto" and not _seen_before(program.key):
+    if large_arm(program.robot):
+        return "kernels"
+    if policy == "auto" and not seen_before("nlp", program.key):
         return ""
     if policy == "sync":
         try:
@@ -211,22 +221,10 @@ def schedule_compile(program) -> str:
     return "background" if run_detached(lambda: _compile_once(program)) else ""
 
 
-def _seen_before(key: str) -> bool:
-    """Whether another process built the program ``key`` before (and record this sighting)."""
-    marker = cache_dir("nlp-seen") / key
-    first = read_json(marker)
-    if isinstance(first, dict) and first.get("pid") != os.getpid():
-        return True
-    if first is None:
-        write_atomic(marker, json.dumps({"pid": os.getpid(), "time": time.time()}))
-        prune("nlp-seen", keep=256)
-    return False
-
-
 def _compile_once(program) -> None:
     """In the detached child: one compile per program, and one at a time on the machine."""
     claims = cache_dir("nlp-claims")
-    mine, slot = Claim(claims / f"{program.key}.lock"), Claim(claims / "compiler.lock")
+    mine, slot = Claim(claims / f"{program.key}.lock"), compiler_slot()
     if not mine.acquire():
         return
     try:

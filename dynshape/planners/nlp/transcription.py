@@ -10,6 +10,11 @@ Per-knot functions (kinematics residuals, RNEA, the measure) are built and diffe
 SX functions and mapped over the grid; ``graph="sx"`` inlines the maps into one expression graph
 (slower to build, fastest to evaluate), ``graph="mx"`` keeps them as mapped calls (builds in a
 fraction of the time, evaluates its Hessian ~2x slower).
+
+On a 6-7 joint arm (:attr:`Transcription.kernels`) the per-point functions of an ``"mx"`` graph are
+large (10,000-60,000 instructions): :meth:`Transcription.point_map` evaluates them compiled one by
+one (:func:`dynshape.cache.kernel`) and over the machine's cores; such a program is never compiled
+as a whole (minutes of gcc for no more speed).
 """
 
 from __future__ import annotations
@@ -17,12 +22,25 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from dynshape.cache import kernel
 from dynshape.measure.numeric import normal_basis
+from dynshape.model.casadi_call import parallel_map
 from dynshape.planners.nlp.hermite import Layout, interior_maps, knot_times
 from dynshape.task.options import NLP_WEIGHTS
 from dynshape.task.problem import Problem
 
-__all__ = ["Transcription"]
+__all__ = ["Transcription", "KERNEL_WORK", "large_arm"]
+
+#: An arm whose inverse dynamics has at least this many SX instructions (6-7 joint arms: 636-1,349;
+#: planar arms: 122-188) gets kernels (:attr:`Transcription.kernels`): its per-point Hessians have
+#: 10,000-60,000 instructions, the planar arms' fewer than 4,000.
+KERNEL_WORK = 400
+
+
+def large_arm(robot) -> bool:
+    """Whether ``robot``'s per-point functions are large (:data:`KERNEL_WORK`): its ``"mx"``
+    programs have kernels and are never compiled whole."""
+    return robot.symbolic.inverse_dynamics.n_instructions() >= KERNEL_WORK
 
 
 class Transcription:
@@ -56,6 +74,9 @@ class Transcription:
         Unit path tangents at the path points.
     knot_tangents : ndarray (K, m)
         Unit path tangents at the prescribed positions of the knots.
+    kernels : bool
+        Per-point functions are compiled one by one and mapped over threads (:meth:`point_map`):
+        an ``"mx"`` graph of an arm with large per-point functions (:data:`KERNEL_WORK`).
     """
 
     def __init__(self, problem: Problem, knots: int | None = None, graph: str = "sx"):
@@ -82,6 +103,14 @@ class Transcription:
         self.Q, self.V, self.A = X[:n, :], X[n:2 * n, :], X[2 * n:, :]
         self._interior: dict[float, tuple] = {}
         self._memo: dict = {}
+        self.kernels = graph == "mx" and large_arm(self.robot)
+
+    def point_map(self, fn: ca.Function, count: int, compile: bool = True) -> ca.Function:
+        """``fn`` (one grid point's function) mapped over ``count`` points: with :attr:`kernels`
+        compiled (``compile``: the function can be generated as C) and over threads, else serial."""
+        if not self.kernels:
+            return fn.map(count)
+        return parallel_map(kernel(fn) if compile else fn, count)
 
     def memo(self, key, build):
         """``build()`` once per ``key`` for this program (terms share per-grid functions)."""
