@@ -1,7 +1,7 @@
-"""Kernels: per-point functions compiled one by one, by content, and mapped over threads.
+"""Kernels: per-point functions compiled one by one, by content.
 
-The compiled twin and the threaded map must give the virtual machine's numbers to the last bit:
-a plan must not depend on whether the cache had a kernel or how many cores the machine has.
+The compiled twin must give the virtual machine's numbers to the last bit: a plan must not depend
+on whether the cache had a kernel.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import dynshape
 import dynshape.cache as cache
 from dynshape.cache import compiler, kernel, kernel_key
 from dynshape.cache.kernels import compile_queue
-from dynshape.model.casadi_call import parallel_map
+from dynshape.model.casadi_call import single_threaded_casadi_blas
 from dynshape.planners.nlp import NLPPlanner
 from dynshape.planners.nlp.transcription import Transcription
 from dynshape.planners.result import Status
@@ -89,12 +89,12 @@ def test_a_second_sighting_queues_the_kernel_and_the_queue_compiles_it(tmp_cache
     assert kernel(fn, policy="never") is not fn
 
 
-def test_a_threaded_map_gives_the_serial_maps_numbers():
-    fn = _rnea_hessian("ur5_seam.toml")
-    args = _points(fn, 37, seed=1)
-    want = np.asarray(ca.densify(fn.map(37)(*args)))
-    got = np.asarray(ca.densify(parallel_map(fn, 37)(*args)))
-    assert np.array_equal(want, got)
+def test_casadis_openblas_runs_on_one_thread():
+    import ctypes
+
+    assert single_threaded_casadi_blas()
+    lib = ctypes.CDLL(str(Path(ca.__file__).resolve().parent / "libcasadi-tp-openblas.so.0"))
+    assert lib.openblas_get_num_threads() == 1
 
 
 @pytest.mark.parametrize("problem_file, kernels", [("paper_3r.toml", False), ("planar_4r_arc.toml", False),

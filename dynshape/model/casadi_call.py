@@ -4,36 +4,42 @@
 costs more than a compiled evaluation. Callers that evaluate the same function over and over keep
 their own buffers instead (:mod:`dynshape.evaluate.integrate`, the aligned chain's maps).
 
-:func:`parallel_map` maps an expensive per-point function over the machine's cores.
+:func:`single_threaded_casadi_blas` keeps CasADi's own OpenBLAS on one thread.
 """
 
 from __future__ import annotations
 
-import os
+import ctypes
+import functools
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-__all__ = ["call_dense", "parallel_map", "workers"]
+__all__ = ["call_dense", "single_threaded_casadi_blas"]
 
 
-def workers() -> int:
-    """The cores this process may run on."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):
-        return max(1, os.cpu_count() or 1)
+@functools.cache
+def single_threaded_casadi_blas() -> bool:
+    """Run CasADi's bundled OpenBLAS (LAPACK of the ``lapacklu`` solves, MUMPS inside Ipopt) on one
+    thread, once per process; whether it was found.
 
-
-def parallel_map(fn: ca.Function, count: int) -> ca.Function:
-    """``fn`` mapped over ``count`` points, the points shared out among :func:`workers` threads.
-
-    For functions whose one evaluation is worth a thread (tens of microseconds and more: the
-    per-point Hessians of a 6-7 joint arm); each column is computed by the same code either way,
-    so the numbers do not depend on the number of threads.
+    The matrices are small (49 x 49 solves, an Ipopt KKT system of a few thousand rows): OpenBLAS's
+    threads only spin (Panda seam, 40 knots, 2 cores: 0.69 s of system time in a solve's function
+    evaluations, 0.07 s on one thread; the solve 1.52 -> 1.24 s). The planar plans are the same to
+    the last bit either way. numpy's OpenBLAS is another library, untouched. (Mapping the per-point
+    functions over threads, CasADi's ``map(..., "thread")``, was slower still on 2 cores: 1.5 s
+    against 0.89 s with compiled kernels, 2.3 against 2.0 s without.)
     """
-    threads = min(workers(), int(count))
-    return fn.map(count, "thread", threads) if threads > 1 else fn.map(count)
+    for name in ("libcasadi-tp-openblas.so.0", "libcasadi-tp-openblas.so", "libcasadi-tp-openblas.dylib"):
+        path = Path(ca.__file__).resolve().parent / name
+        if path.is_file():
+            try:
+                ctypes.CDLL(str(path)).openblas_set_num_threads(1)
+            except (OSError, AttributeError):
+                return False
+            return True
+    return False
 
 
 def call_dense(fn, *args: np.ndarray) -> tuple[list[np.ndarray], object]:

@@ -70,7 +70,7 @@ class SeparableCost:
 
     def expression(self, tr: Transcription):
         """The term's value on the transcription: ``weights . f(Q, data)``, a casadi scalar."""
-        vals = tr.point_map(self.value, tr.K, compile=False)(tr.Q, ca.DM(self.data))
+        vals = self.value.map(tr.K)(tr.Q, ca.DM(self.data))
         return ca.dot(ca.DM(self.weights), vals.T)
 
 

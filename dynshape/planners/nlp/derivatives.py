@@ -101,7 +101,7 @@ def _knot_block_rows(n: int, K: int, stride: int) -> tuple[list[int], list[int],
 def _separable_hessian(tr: Transcription, sep: SeparableCost):
     """``sum_k w_k Hess f(q_k)`` as a sparse upper-triangular (N, N) casadi MX."""
     n, K, N = tr.n, tr.K, tr.layout.size
-    Hk = tr.point_map(sep.hessian, K, compile=False)(tr.Q, ca.DM(sep.data))[2]  # (n, n K)
+    Hk = sep.hessian.map(K)(tr.Q, ca.DM(sep.data))[2]  # (n, n K)
     rows, cols, index = _knot_block_rows(n, K, 3 * n)  # q_k starts at 3 n k (Layout)
     sp = ca.Sparsity.triplet(N, N, rows, cols)
     if sp.nnz() != len(index) or sp.get_triplet() != (rows, cols):
@@ -113,7 +113,7 @@ def _separable_hessian(tr: Transcription, sep: SeparableCost):
 def _separable_gradient(tr: Transcription, sep: SeparableCost):
     """``(sum_k w_k f(q_k), d/dx)``: the value and its gradient (N,) (zero outside the ``q`` blocks)."""
     n, K = tr.n, tr.K
-    fk, gk = tr.point_map(sep.gradient, K, compile=False)(tr.Q, ca.DM(sep.data))  # (1, K), (n, K)
+    fk, gk = sep.gradient.map(K)(tr.Q, ca.DM(sep.data))  # (1, K), (n, K)
     w = ca.DM(np.asarray(sep.weights, float)).T
     g = ca.vertcat(gk * ca.repmat(w, n, 1), ca.MX(2 * n, K))
     return ca.dot(w, fk), ca.vec(g)

@@ -13,8 +13,8 @@ fraction of the time, evaluates its Hessian ~2x slower).
 
 On a 6-7 joint arm (:attr:`Transcription.kernels`) the per-point functions of an ``"mx"`` graph are
 large (10,000-60,000 instructions): :meth:`Transcription.point_map` evaluates them compiled one by
-one (:func:`dynshape.cache.kernel`) and over the machine's cores; such a program is never compiled
-as a whole (minutes of gcc for no more speed).
+one (:func:`dynshape.cache.kernel`); such a program is never compiled as a whole (minutes of gcc
+for no more speed).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import numpy as np
 
 from dynshape.cache import kernel
 from dynshape.measure.numeric import normal_basis
-from dynshape.model.casadi_call import parallel_map
+from dynshape.model.casadi_call import single_threaded_casadi_blas
 from dynshape.planners.nlp.hermite import Layout, interior_maps, knot_times
 from dynshape.task.options import NLP_WEIGHTS
 from dynshape.task.problem import Problem
@@ -75,8 +75,8 @@ class Transcription:
     knot_tangents : ndarray (K, m)
         Unit path tangents at the prescribed positions of the knots.
     kernels : bool
-        Per-point functions are compiled one by one and mapped over threads (:meth:`point_map`):
-        an ``"mx"`` graph of an arm with large per-point functions (:data:`KERNEL_WORK`).
+        Per-point functions are compiled one by one (:meth:`point_map`): an ``"mx"`` graph of an
+        arm with large per-point functions (:data:`KERNEL_WORK`).
     """
 
     def __init__(self, problem: Problem, knots: int | None = None, graph: str = "sx"):
@@ -104,13 +104,12 @@ class Transcription:
         self._interior: dict[float, tuple] = {}
         self._memo: dict = {}
         self.kernels = graph == "mx" and large_arm(self.robot)
+        single_threaded_casadi_blas()  # a program's matrices are small (its docstring)
 
-    def point_map(self, fn: ca.Function, count: int, compile: bool = True) -> ca.Function:
-        """``fn`` (one grid point's function) mapped over ``count`` points: with :attr:`kernels`
-        compiled (``compile``: the function can be generated as C) and over threads, else serial."""
-        if not self.kernels:
-            return fn.map(count)
-        return parallel_map(kernel(fn) if compile else fn, count)
+    def point_map(self, fn: ca.Function, count: int) -> ca.Function:
+        """``fn`` (one grid point's SX function) mapped over ``count`` points, compiled
+        (:func:`dynshape.cache.kernel`) when the program has :attr:`kernels`."""
+        return (kernel(fn) if self.kernels else fn).map(count)
 
     def memo(self, key, build):
         """``build()`` once per ``key`` for this program (terms share per-grid functions)."""
