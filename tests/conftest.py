@@ -27,6 +27,24 @@ def _private_cache(tmp_path_factory):
     else:
         os.environ["DYNSHAPE_CACHE_DIR"] = old
 
+
+@pytest.fixture()
+def tmp_cache(tmp_path, monkeypatch):
+    """A private cache and a clean working directory; nothing compiles unless a test asks, and what
+    is compiled is compiled without optimization (small functions and programs, quick compiles)."""
+    import dynshape.cache as cache
+
+    root, work = tmp_path / "cache", tmp_path / "work"
+    work.mkdir()
+    monkeypatch.setenv("DYNSHAPE_CACHE_DIR", str(root))
+    monkeypatch.setenv("DYNSHAPE_COMPILE", "never")
+    monkeypatch.chdir(work)
+    monkeypatch.setattr(cache.compiled, "COMPILE_FLAGS", ("-O0",))
+    monkeypatch.setattr(cache.kernels, "COMPILE_FLAGS", ("-O0",))
+    monkeypatch.setattr(cache.compiled, "_LOADED", {})  # functions loaded from other tests' caches
+    return root
+
+
 ROOT = Path(__file__).resolve().parent.parent
 PROBLEMS = ROOT / "problems"
 ROBOTS = PROBLEMS / "robots"

@@ -33,18 +33,6 @@ SMALL = {"objective": "across", "midpoints": False, "knots": 10}
 needs_cc = pytest.mark.skipif(compiler() is None, reason="no C compiler")
 
 
-@pytest.fixture()
-def tmp_cache(tmp_path, monkeypatch):
-    """A private cache and a clean working directory; nothing compiles unless a test asks."""
-    root, work = tmp_path / "cache", tmp_path / "work"
-    work.mkdir()
-    monkeypatch.setenv("DYNSHAPE_CACHE_DIR", str(root))
-    monkeypatch.setenv("DYNSHAPE_COMPILE", "never")
-    monkeypatch.chdir(work)
-    monkeypatch.setattr(cache.compiled, "COMPILE_FLAGS", ("-O0",))  # small programs, quick compiles
-    return root
-
-
 def _replace(path: Path, data: bytes) -> None:
     """Overwrite ``path`` by renaming a new file onto it (a library loaded in this process keeps its
     old file: writing into a mapped library would crash the process, which the cache never does)."""

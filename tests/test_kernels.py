@@ -28,17 +28,6 @@ from conftest import PROBLEMS
 needs_cc = pytest.mark.skipif(compiler() is None, reason="no C compiler")
 
 
-@pytest.fixture()
-def tmp_cache(tmp_path, monkeypatch):
-    root, work = tmp_path / "cache", tmp_path / "work"
-    work.mkdir()
-    monkeypatch.setenv("DYNSHAPE_CACHE_DIR", str(root))
-    monkeypatch.setenv("DYNSHAPE_COMPILE", "never")
-    monkeypatch.setattr(cache.compiled, "_LOADED", {})  # functions loaded from other tests' caches
-    monkeypatch.chdir(work)
-    return root
-
-
 def _rnea_hessian(problem_file: str) -> ca.Function:
     """A real per-point function: the weighted Hessian of a robot's inverse dynamics (SX)."""
     robot = dynshape.load_problem(PROBLEMS / problem_file).robot
@@ -60,7 +49,9 @@ def test_without_a_compiled_twin_the_function_itself_is_used(tmp_cache):
 
 
 @needs_cc
-def test_a_compiled_kernel_gives_the_functions_numbers_to_the_last_bit(tmp_cache):
+def test_a_compiled_kernel_gives_the_functions_numbers_to_the_last_bit(tmp_cache, monkeypatch):
+    monkeypatch.setattr(cache.compiled, "COMPILE_FLAGS", ("-O1",))  # the shipped default
+    monkeypatch.setattr(cache.kernels, "COMPILE_FLAGS", ("-O1",))
     fn = _rnea_hessian("planar_4r_arc.toml")
     compiled = kernel(fn, policy="sync")
     assert compiled is not fn and compiled.name() == fn.name()
@@ -108,8 +99,6 @@ def test_six_and_seven_joint_programs_use_kernels_and_are_not_compiled_whole(pro
 @needs_cc
 def test_a_plan_with_compiled_kernels_is_the_plan_without(tmp_cache, monkeypatch):
     """The UR5 seam's covariance program, solved before and after its kernels are compiled."""
-    monkeypatch.setattr(cache.compiled, "COMPILE_FLAGS", ("-O0",))  # quick compiles; the same numbers
-    monkeypatch.setattr(cache.kernels, "COMPILE_FLAGS", ("-O0",))
     plain = NLPPlanner(dynshape.load_problem(PROBLEMS / "ur5_seam.toml"), objective="covariance", knots=13,
                        cache=False)
     monkeypatch.setenv("DYNSHAPE_COMPILE", "sync")
