@@ -137,3 +137,15 @@ def test_the_kernel_benchmark_compares_both_ways_in_fresh_processes():
     (row,) = out["rows"]
     assert row["knots"] == 12 and row["success"] and row["same_objective"]
     assert row["vm_solve_s"] > 0 and row["kernels_solve_s"] > 0 and out["compile_s"] > 0
+
+
+@needs_cc
+def test_the_least_recently_used_kernels_are_pruned(tmp_cache, monkeypatch):
+    old, new = _rnea_hessian("paper_3r.toml"), _rnea_hessian("planar_4r_arc.toml")
+    kernel(old, policy="sync")
+    library = tmp_cache / "kernel" / f"{kernel_key(old)}.so"
+    os.utime(library, (1.0, 1.0))  # used long ago
+    monkeypatch.setattr(cache.kernels, "_KEEP", 1)
+    kernel(new, policy="sync")
+    assert not library.exists() and not library.with_suffix(".json").exists()
+    assert (tmp_cache / "kernel" / f"{kernel_key(new)}.so").is_file()

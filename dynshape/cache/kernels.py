@@ -42,6 +42,7 @@ KIND = "kernel"
 # A build asks for a dozen kernels within a second: one compiling child takes them all (it waits
 # _SETTLE_S before reading the queue, and this process starts no other for _RESPAWN_S).
 _SETTLE_S, _RESPAWN_S = 1.0, 30.0
+_KEEP = 256  # kernels kept (0.1-1 MB each; least recently used go first): ~20 arm configurations
 _last_spawn = -float("inf")
 
 
@@ -73,9 +74,11 @@ def kernel(fn, policy: str | None = None):
         return fn
     if policy == "sync":
         try:
-            return compiled_function(fn.name(), KIND, key, lambda: fn)
+            out = compiled_function(fn.name(), KIND, key, lambda: fn)
         except RuntimeError:
             return fn
+        _prune()
+        return out
     if policy == "background" or seen_before(KIND, key, keep=1024):
         _enqueue(fn, key)
     return fn
@@ -126,5 +129,20 @@ def compile_queue(settle_s: float = 0.0) -> int:
                 except (OSError, RuntimeError, ValueError):
                     pass
                 remove_entry(entry)
+            _prune()
     finally:
         slot.release()
+
+
+def _prune() -> None:
+    """Keep the :data:`_KEEP` most recently used kernels (a library and its manifest each)."""
+    libraries = []
+    for path in cache_dir(KIND).glob("*.so"):
+        try:
+            libraries.append((path.stat().st_mtime, path))
+        except OSError:
+            continue
+    libraries.sort(reverse=True)
+    for _, path in libraries[_KEEP:]:
+        remove_entry(path.with_suffix(".json"))  # the manifest first: a reader then sees no entry
+        remove_entry(path)
