@@ -149,3 +149,13 @@ def test_the_least_recently_used_kernels_are_pruned(tmp_cache, monkeypatch):
     kernel(new, policy="sync")
     assert not library.exists() and not library.with_suffix(".json").exists()
     assert (tmp_cache / "kernel" / f"{kernel_key(new)}.so").is_file()
+
+
+def test_a_cache_that_cannot_be_written_costs_only_speed(tmp_path, monkeypatch):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    monkeypatch.setenv("DYNSHAPE_CACHE_DIR", str(blocker / "cache"))  # below a file: never a directory
+    monkeypatch.setattr(cache.compiled, "_LOADED", {})
+    fn = _rnea_hessian("paper_3r.toml")
+    for policy in ("never", "auto", "background", "sync"):
+        assert kernel(fn, policy=policy) is fn

@@ -63,13 +63,19 @@ def kernel(fn, policy: str | None = None):
     policy : str, optional
         :func:`~dynshape.cache.compile_policy` (default: ``$DYNSHAPE_COMPILE``).
 
-    A failed compile only costs speed: ``fn`` is returned.
+    A failed compile, or a cache that cannot be written, only costs speed: ``fn`` is returned.
     """
+    try:
+        return _kernel(fn, compile_policy() if policy is None else policy)
+    except OSError:  # an unwritable or vanished cache: the function itself, as without a compiler
+        return fn
+
+
+def _kernel(fn, policy: str):
     key = kernel_key(fn)
     loaded = load_compiled(fn.name(), KIND, key)
     if loaded is not None:
         return loaded
-    policy = compile_policy() if policy is None else policy
     if policy == "never" or compiler() is None:
         return fn
     if policy == "sync":
