@@ -106,28 +106,26 @@ def compiled_function(name: str, kind: str, key: str, build: Callable[[], Any],
     """
     import casadi as ca
 
-    with _LOADED_LOCK:
-        if key in _LOADED:
-            return _LOADED[key]
+    out = load_compiled(name, kind, key)
+    if out is not None:
+        return out
     root = cache_dir(kind)
     library, manifest = root / f"{key}.so", root / f"{key}.json"
+    fn = build()
+    if fn.name() != name:
+        raise ValueError(f"built function is named {fn.name()!r}, not {name!r}")
+    staging = staging_dir(kind)  # the generated C never sits beside the published libraries
+    try:
+        cg = ca.CodeGenerator("fn.c", {"with_header": False})
+        cg.add(fn)
+        cg.generate(str(staging) + os.sep)
+        compile_library(staging / "fn.c", library, flags, nice)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    write_atomic(manifest, json.dumps({"name": name, "sha256": file_digest(library)}))
     out = _load_function(library, manifest, name)
     if out is None:
-        fn = build()
-        if fn.name() != name:
-            raise ValueError(f"built function is named {fn.name()!r}, not {name!r}")
-        staging = staging_dir(kind)  # the generated C never sits beside the published libraries
-        try:
-            cg = ca.CodeGenerator("fn.c", {"with_header": False})
-            cg.add(fn)
-            cg.generate(str(staging) + os.sep)
-            compile_library(staging / "fn.c", library, flags, nice)
-        finally:
-            shutil.rmtree(staging, ignore_errors=True)
-        write_atomic(manifest, json.dumps({"name": name, "sha256": file_digest(library)}))
-        out = _load_function(library, manifest, name)
-        if out is None:
-            raise RuntimeError(f"compiled {name} could not be loaded from {library}")
+        raise RuntimeError(f"compiled {name} could not be loaded from {library}")
     with _LOADED_LOCK:
         return _LOADED.setdefault(key, out)
 

@@ -122,7 +122,7 @@ def compile_queue(settle_s: float = 0.0) -> int:
     try:
         time.sleep(settle_s)
         while True:
-            entries = sorted(_queue().glob("*.casadi"), key=lambda p: p.stat().st_mtime if p.exists() else 0.0)
+            entries = [entry for _, entry in sorted(_by_age(_queue().glob("*.casadi")))]
             if not entries:
                 return done
             for entry in entries:
@@ -140,15 +140,19 @@ def compile_queue(settle_s: float = 0.0) -> int:
         slot.release()
 
 
-def _prune() -> None:
-    """Keep the :data:`_KEEP` most recently used kernels (a library and its manifest each)."""
-    libraries = []
-    for path in cache_dir(KIND).glob("*.so"):
+def _by_age(paths) -> list[tuple[float, Path]]:
+    """``(modification time, path)`` of the paths that still exist (another process may remove one)."""
+    out = []
+    for path in paths:
         try:
-            libraries.append((path.stat().st_mtime, path))
+            out.append((path.stat().st_mtime, path))
         except OSError:
             continue
-    libraries.sort(reverse=True)
-    for _, path in libraries[_KEEP:]:
+    return out
+
+
+def _prune() -> None:
+    """Keep the :data:`_KEEP` most recently used kernels (a library and its manifest each)."""
+    for _, path in sorted(_by_age(cache_dir(KIND).glob("*.so")), reverse=True)[_KEEP:]:
         remove_entry(path.with_suffix(".json"))  # the manifest first: a reader then sees no entry
         remove_entry(path)

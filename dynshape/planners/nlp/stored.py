@@ -35,9 +35,8 @@ import casadi as ca
 import numpy as np
 
 from dynshape.cache import (Claim, cache_dir, code_version, compile_library, compile_policy, compiler, compiler_slot,
-                            content_key,
-                            file_digest, prune, publish_dir, read_json, remove_entry, run_detached, seen_before,
-                            staging_dir, write_atomic)
+                            content_key, file_digest, prune, publish_dir, read_json, remove_entry, run_detached,
+                            seen_before, staging_dir, write_atomic)
 from dynshape.planners.nlp import terms as T
 from dynshape.planners.nlp.transcription import large_arm
 from dynshape.task.problem import Problem
