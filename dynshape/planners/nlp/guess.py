@@ -205,6 +205,16 @@ def roadmap_guess(tr: Transcription, objective: str, weights: dict, seed: int, s
     return chain_to_knots(robot, chain, tr.point_index, tr.t, tr.p_des, tr.v_des, tr.a_des, problem.orientation)
 
 
+def prepare(tr: Transcription, objective: str, weights: dict) -> None:
+    """Build, with the program, what every cold solve's guess uses and that depends on the program
+    alone: the mid track (not for the paper objective, whose guesses do not use it) and the
+    per-point cost's functions (cached on the robot: the closed-loop covariance's numeric
+    Lyapunov map takes ~0.05 s to build on 7 joints)."""
+    if objective != "paper":
+        mid_track(tr)
+    pointwise_cost(tr.problem, tr.robot.mid_configuration()[None, :], tr.point_tangents[0], objective, weights)
+
+
 def mid_track(tr: Transcription):
     """The minimum-norm IK track of the motion from the posture nearest the mid configuration:
     ``(q, qd, qdd)`` each (K, n), or None.

@@ -54,7 +54,7 @@ from dynshape.model.casadi_call import call_dense
 from dynshape.planners.nlp import terms as T
 from dynshape.planners.nlp.derivatives import DERIVATIVES, build_cost, oracle_functions
 from dynshape.planners.nlp.diagnosis import diagnose
-from dynshape.planners.nlp.guess import initial_guesses, mid_track
+from dynshape.planners.nlp.guess import initial_guesses, prepare
 from dynshape.planners.nlp.refine import dense_grid, dense_samples, tighten
 from dynshape.planners.nlp.solution import IpoptRun, NLPResult, QuinticMotion, WarmStart
 from dynshape.planners.nlp.stored import (COST_NAME, G_NAME, TERMS_NAME, compile_program, load_program,
@@ -155,7 +155,7 @@ class NLPPlanner:
         self._dense_memo: tuple[bytes, Samples] | None = None
         self._dense_t = dense_grid(self.t)  # the post-check's grid
         self._dense_tau = None  # RNEA mapped over that grid, compiled (set when loaded from the cache)
-        self._dense_basis = None  # Hermite weights on that grid, one sparse operator (.refine)
+        self._dense_basis = QuinticMotion.operator(self.t, self._dense_t)  # Hermite weights on it (.refine)
         self._measure = PostureMeasure(self.robot)
         self.source = "cache" if cache and load_program(self) else "built"
         if self.source == "built":
@@ -202,8 +202,7 @@ class NLPPlanner:
         self._g_fn = ca.Function(G_NAME, [x], [g])
         self._term_fn = ca.Function(TERMS_NAME, [x], list(values.values()))
         self._term_names = list(values)
-        if self.objective != "paper":  # a start of every cold solve, fixed by the program (.guess)
-            mid_track(tr)
+        prepare(tr, self.objective, DEFAULT_WEIGHTS)  # what every cold solve's guess builds (.guess)
 
     def _set_rows(self) -> None:
         """Row offsets and bounds of the constraint vector from :attr:`blocks`."""

@@ -46,8 +46,6 @@ def dense_samples(program, xs: np.ndarray) -> Samples:
         return memo[1]
     motion = QuinticMotion(program.t, *program.unpack(xs))
     t = program._dense_t
-    if program._dense_basis is None:  # the grid is the program's: its weights are computed once
-        program._dense_basis = QuinticMotion.operator(program.t, t)
     q, qd, qdd = np.split(program._dense_basis @ motion.coef.reshape(-1, motion.coef.shape[2]), 3)
     rnea = program._dense_tau if program._dense_tau is not None else program.robot.mapped("inverse_dynamics", t.size)
     tau = call_dense(rnea, q, qd, qdd)[0][0].reshape(q.shape)
