@@ -40,7 +40,6 @@ def tmp_cache(tmp_path, monkeypatch):
     monkeypatch.setenv("DYNSHAPE_COMPILE", "never")
     monkeypatch.chdir(work)
     monkeypatch.setattr(cache.compiled, "COMPILE_FLAGS", ("-O0",))
-    monkeypatch.setattr(cache.kernels, "COMPILE_FLAGS", ("-O0",))
     monkeypatch.setattr(cache.compiled, "_LOADED", {})  # functions loaded from other tests' caches
     return root
 

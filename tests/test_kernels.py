@@ -51,7 +51,6 @@ def test_without_a_compiled_twin_the_function_itself_is_used(tmp_cache):
 @needs_cc
 def test_a_compiled_kernel_gives_the_functions_numbers_to_the_last_bit(tmp_cache, monkeypatch):
     monkeypatch.setattr(cache.compiled, "COMPILE_FLAGS", ("-O1",))  # the shipped default
-    monkeypatch.setattr(cache.kernels, "COMPILE_FLAGS", ("-O1",))
     fn = _rnea_hessian("planar_4r_arc.toml")
     compiled = kernel(fn, policy="sync")
     assert compiled is not fn and compiled.name() == fn.name()

@@ -31,10 +31,11 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from dynshape.cache.compiled import (COMPILE_FLAGS, compiled_function, compiler, compiler_slot, is_compiled,
-                                     load_compiled)
+import dynshape.cache.compiled as _compiled
+from dynshape.cache.compiled import compiled_function, compiler, compiler_slot, is_compiled, load_compiled
 from dynshape.cache.detached import run_detached
-from dynshape.cache.store import cache_dir, compile_policy, content_key, remove_entry, seen_before, write_atomic
+from dynshape.cache.store import (by_age, cache_dir, compile_policy, content_key, remove_entry, seen_before,
+                                  write_atomic)
 
 __all__ = ["kernel", "kernel_key", "compile_queue"]
 
@@ -47,10 +48,11 @@ _last_spawn = -float("inf")
 
 
 def kernel_key(fn) -> str:
-    """The cache key of ``fn`` (a casadi.Function): its serialization, CasADi's version, the flags."""
+    """The cache key of ``fn`` (a casadi.Function): its serialization, CasADi's version, the flags
+    it is compiled with (:data:`dynshape.cache.COMPILE_FLAGS`, read at the call)."""
     import casadi as ca
 
-    return content_key(KIND, ca.__version__, COMPILE_FLAGS, fn.serialize())
+    return content_key(KIND, ca.__version__, _compiled.COMPILE_FLAGS, fn.serialize())
 
 
 def kernel(fn, policy: str | None = None):
@@ -122,7 +124,7 @@ def compile_queue(settle_s: float = 0.0) -> int:
     try:
         time.sleep(settle_s)
         while True:
-            entries = [entry for _, entry in sorted(_by_age(_queue().glob("*.casadi")))]
+            entries = [entry for _, entry in sorted(by_age(_queue().glob("*.casadi")))]
             if not entries:
                 return done
             for entry in entries:
@@ -140,19 +142,8 @@ def compile_queue(settle_s: float = 0.0) -> int:
         slot.release()
 
 
-def _by_age(paths) -> list[tuple[float, Path]]:
-    """``(modification time, path)`` of the paths that still exist (another process may remove one)."""
-    out = []
-    for path in paths:
-        try:
-            out.append((path.stat().st_mtime, path))
-        except OSError:
-            continue
-    return out
-
-
 def _prune() -> None:
     """Keep the :data:`_KEEP` most recently used kernels (a library and its manifest each)."""
-    for _, path in sorted(_by_age(cache_dir(KIND).glob("*.so")), reverse=True)[_KEEP:]:
+    for _, path in sorted(by_age(cache_dir(KIND).glob("*.so")), reverse=True)[_KEEP:]:
         remove_entry(path.with_suffix(".json"))  # the manifest first: a reader then sees no entry
         remove_entry(path)

@@ -18,8 +18,8 @@ from typing import Any
 
 import platformdirs
 
-__all__ = ["cache_dir", "content_key", "code_version", "compile_policy", "seen_before", "write_atomic", "read_json",
-           "file_digest", "staging_dir", "publish_dir", "remove_entry", "prune", "Claim"]
+__all__ = ["cache_dir", "content_key", "code_version", "compile_policy", "seen_before", "by_age", "write_atomic",
+           "read_json", "file_digest", "staging_dir", "publish_dir", "remove_entry", "prune", "Claim"]
 
 ENV_VAR = "DYNSHAPE_CACHE_DIR"
 COMPILE_ENV = "DYNSHAPE_COMPILE"
@@ -189,20 +189,27 @@ def remove_entry(path: Path) -> None:
         path.unlink(missing_ok=True)
 
 
+def by_age(paths) -> list[tuple[float, Path]]:
+    """``(modification time, path)`` of those ``paths`` that still exist (another process may
+    remove an entry meanwhile), in the given order."""
+    out = []
+    for path in paths:
+        try:
+            out.append((path.stat().st_mtime, path))
+        except OSError:
+            continue
+    return out
+
+
 def prune(kind: str, keep: int, stale_s: float = 3600.0) -> None:
     """Keep the ``keep`` most recently used entries of ``cache_dir(kind)``, remove the others.
 
     Entries are touched when loaded (their modification time is their last use). Hidden files
     (staging directories, temporary files) older than ``stale_s`` are a crashed writer's: removed.
     """
-    root = cache_dir(kind)
     now = time.time()
     entries = []
-    for path in root.iterdir():
-        try:
-            mtime = path.stat().st_mtime
-        except OSError:
-            continue
+    for mtime, path in by_age(cache_dir(kind).iterdir()):
         if path.name.startswith("."):
             if now - mtime > stale_s:
                 remove_entry(path)

@@ -1,4 +1,4 @@
-"""Evaluating CasADi functions fast: through the buffer interface, and mapped over threads.
+"""Evaluating CasADi functions fast: through the buffer interface, with CasADi's BLAS on one thread.
 
 :func:`call_dense` hands raw memory in and out: no conversion to and from casadi matrices, which
 costs more than a compiled evaluation. Callers that evaluate the same function over and over keep

@@ -204,8 +204,8 @@ nlp = NLPPlanner(problem, cache=False, **structure)
 build = time.perf_counter() - t0
 res = nlp.solve(seed=0)
 print(json.dumps({"build_s": build, "solve_s": res.solve_time_s, "iterations": res.solver_iterations,
-                  "success": res.success, "objective": res.objective, "kernels": nlp.tr.kernels,
-                  "cost": nlp.objective}))
+                  "success": res.success, "objective_value": res.objective, "kernels": nlp.tr.kernels,
+                  "objective": nlp.objective}))
 """
 
 
@@ -243,9 +243,9 @@ def bench_kernels(problem_path: str | os.PathLike, knots=(40, 100), repeats: int
                          "kernels_build_s": b["build_s"], "kernels_solve_s": b["solve_s"],
                          "iterations": [a["iterations"], b["iterations"]],
                          "success": a["success"] and b["success"],
-                         "same_objective": all(r["objective"] == vm[0]["objective"] for r in vm + fast),
+                         "same_objective": all(r["objective_value"] == vm[0]["objective_value"] for r in vm + fast),
                          "solve_ratio": b["solve_s"] / a["solve_s"]})
-        return {"problem": path, "repeats": repeats, "kernels": first["kernels"], "objective": first["cost"],
+        return {"problem": path, "repeats": repeats, "kernels": first["kernels"], "objective": first["objective"],
                 "compile_s": compile_s, "rows": rows}
     finally:
         shutil.rmtree(root, ignore_errors=True)

@@ -124,11 +124,7 @@ def _by_form(blocks: list, starts: np.ndarray) -> tuple[dict[int, list], list]:
     return groups, others
 
 
-def _serial(fn: ca.Function, count: int) -> ca.Function:
-    return fn.map(count)
-
-
-def local_hessian(blocks: list, starts: np.ndarray, lam_g, n: int, size: int, point_map=_serial):
+def local_hessian(blocks: list, starts: np.ndarray, lam_g, n: int, size: int, point_map):
     """``triu(sum lam^T Hess g)`` of the blocks with a :class:`Local` form, (size, size) casadi MX,
     and the rows left to the automatic Hessian: ``(expression, multipliers)`` of the other blocks.
 
@@ -175,7 +171,7 @@ def local_hessian(blocks: list, starts: np.ndarray, lam_g, n: int, size: int, po
     return ca.MX(pattern, ca.mtimes(gather, ca.vertcat(*values))), rest
 
 
-def local_jacobian(blocks: list, starts: np.ndarray, rest_jacobian, n: int, size: int, point_map=_serial):
+def local_jacobian(blocks: list, starts: np.ndarray, rest_jacobian, n: int, size: int, point_map):
     """``d g / d x`` (rows of ``g``, size) casadi MX: the blocks with a :class:`Local` form from their
     per-point Jacobians, the others from ``rest_jacobian(expression)`` (their stacked expressions,
     in row order) placed at their rows. None when no block has a local form. ``point_map`` as
