@@ -306,9 +306,10 @@ def across_variance_functions(robot: Robot, kind: str, linsol: str = "qr",
         CasADi linear-solver plugin for the ``n^2 x n^2`` solves (module docstring).
     compiled : bool
         The posture data's derivatives (SX, 7 joints: 17,000-31,000 instructions, half a knot's
-        Hessian in the virtual machine) evaluate as compiled kernels (:func:`dynshape.cache.kernel`:
-        when the cache has them); the gradient and Hessian can then not be generated as C, nor
-        differentiated (the value keeps the plain posture data: optimizers differentiate it).
+        Hessian in the virtual machine) and the posture data itself evaluate as compiled kernels
+        (:func:`dynshape.cache.kernel`: when the cache has them). None of the three functions can
+        then be generated as C nor differentiated: a program that uses them gives Ipopt every
+        derivative itself (:meth:`dynshape.planners.nlp.program.NLPPlanner`, ``no_nlp_grad``).
     """
     wrap = kernel if compiled else (lambda fn: fn)
     if kind not in ("pd", "computed-torque"):
@@ -327,7 +328,7 @@ def across_variance_functions(robot: Robot, kind: str, linsol: str = "qr",
         nbd = b.numel()
         w = ca.SX.sym("w", nbd)
         opts = {"cse": True}
-        b_fn = ca.Function("posture_data", [q], [b], opts)
+        b_fn = wrap(ca.Function("posture_data", [q], [b], opts))
         b_jac = wrap(ca.Function("posture_data_jac", [q], [b, ca.jacobian(b, q)], opts))
         b_vjp = wrap(ca.Function("posture_data_vjp", [q, w], [ca.gradient(ca.dot(w, b), q)], opts))
         b_whess = wrap(ca.Function("posture_data_whess", [q, w], [ca.hessian(ca.dot(w, b), q)[0]], opts))

@@ -149,6 +149,10 @@ class NLPPlanner:
         self.constraints, self.costs = T.select_terms(objective, alignment, midpoints, torque_margin)
         self.key = program_key(problem, objective, alignment, midpoints, torque_margin, self.K, derivatives)
         self._opts = self._ipopt_options(verbose, max_iter, tol)
+        if tr.kernels:
+            # Compiled kernels have no derivatives, and Ipopt gets every derivative it uses from the
+            # program's own oracles: skip CasADi's AD of the whole Lagrangian for lam_p (unused).
+            self._opts.update({"no_nlp_grad": True, "calc_lam_p": False})
         self._lock, self._warm_solver_fn = threading.Lock(), None
         self._library: Path | None = None
         self._nlp: dict | None = None
