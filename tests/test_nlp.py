@@ -9,6 +9,7 @@ import dynshape
 from dynshape.evaluate import plan, post_check
 from dynshape.planners import Status
 from dynshape.planners.nlp import get_planner, knot_times
+from dynshape.planners.nlp.diagnosis import condition_needles
 
 from conftest import PROBLEMS, ROBOTS
 
@@ -125,6 +126,16 @@ def test_ipopt_failure_never_raises(paper_problem):
     # An iteration limit is "not converged", never "infeasible": it proves nothing about the limits.
     assert res.code == Status.NOT_CONVERGED, res.status
     assert "Maximum_Iterations_Exceeded" in res.status and "infeasible" not in res.status
+    assert "isolated maximum" not in res.status  # G = 0: the paper's N has no needles to blame
+
+
+def test_condition_needles_are_isolated_maxima():
+    # The UR3 seam's paper-objective iterate (tests/test_unseen_arms.py): one point ~1e6x both neighbours.
+    assert condition_needles(np.log([36.8, 49.5, 68.5, 96.4, 146.0, 1.11e8, 228.0, 325.0, 481.0, 1198.0])) == [5]
+    assert condition_needles(np.log([6.1e11, 1.3e4, 1.3e4])) == [0]  # an end point has one neighbour
+    assert condition_needles(np.log(np.geomspace(10.0, 1e6, 10))) == []  # steep but smooth: 3.6x per point
+    assert condition_needles(np.log([1.0, 5e3, 6e3])) == []  # a step, not a needle: the next point is as high
+    assert condition_needles(np.log([5.0])) == []
 
 
 def test_failed_check_is_not_success(paper_problem):

@@ -75,3 +75,17 @@ def test_default_nlp_beats_the_quintic_on_an_unseen_arm(case):
     # Measured 0.48 (ur10), 0.59 (ur3), 0.27 (xarm7); the issue asks for <= 0.6 on the shipped seams.
     assert ratio <= 0.65, f"{case}: across RMS {ratio:.2f}x the quintic's"
     assert np.isfinite(ratio)
+
+
+def test_paper_objective_with_gravity_solves_or_names_its_needle():
+    # With gravity the paper's condition number has needles (sigma_min falls 1e6x within ~1e-7 rad)
+    # and its -log c reward pulls Ipopt into one on this UR3 seam (measured: Maximum_Iterations at
+    # path point 5, condition number 1.1e8 against 146 and 228 beside it); the status must say so.
+    problem = welding_task(*CASES["ur3, diagonal seam, bent-neck torch"])
+    res = dynshape.plan(problem, planner="nlp", objective="paper", check_baseline=False)
+    if res.code is dynshape.Status.SOLVED:
+        assert res.check.passed, res.check.failures
+    else:
+        assert res.code is dynshape.Status.NOT_CONVERGED, res.status
+        assert "isolated maximum of the paper's condition number at path point" in res.status, res.status
+        assert "objective = 'covariance'" in res.status

@@ -2,7 +2,9 @@
 
 :func:`diagnose` names the most violated constraint row at the last iterate (term, joint, knot or
 segment, time) and chooses the status code: a NaN is a numerical failure, never a binding limit;
-an iteration limit proves nothing about feasibility.
+an iteration limit proves nothing about feasibility. A run of the paper's objective on an arm with
+gravity that stops at an isolated maximum of the condition number (:func:`condition_needles`) says
+so: that is the criterion's doing, not the solver's.
 """
 
 from __future__ import annotations
@@ -11,13 +13,51 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from dynshape.measure.symbolic import symbolic_measure
 from dynshape.planners.nlp import terms as T
 from dynshape.planners.result import Status
 
 if TYPE_CHECKING:  # the program calls this module: no import at run time
     from dynshape.planners.nlp.program import NLPPlanner
 
-__all__ = ["diagnose"]
+__all__ = ["diagnose", "condition_needles", "NEEDLE_RATIO"]
+
+#: A path point whose condition number is this many times that of every neighbour is an isolated
+#: maximum. With gravity N's blocks ``J K^j M^-1`` span ~1e10 and sigma_min can drop by 1e6-1e8
+#: within ~1e-7 rad (UR3 seam: 1.1e8 at one point, 150-230 beside it); the paper's ``-log c``
+#: reward pulls the optimizer into such a needle, where Ipopt cannot converge. Smooth plans
+#: change by less than 10x between neighbouring points.
+NEEDLE_RATIO = 1e3
+
+
+def condition_needles(log_c: np.ndarray, ratio: float = NEEDLE_RATIO) -> list[int]:
+    """Indices of the points whose ``log c`` (P,) exceeds every neighbour's by ``log(ratio)``."""
+    log_c = np.asarray(log_c, float)
+    out = []
+    for k in range(log_c.size):
+        beside = log_c[max(k - 1, 0):k + 2]
+        beside = np.delete(beside, min(k, 1))
+        if beside.size and np.all(log_c[k] - beside > np.log(ratio)):
+            out.append(k)
+    return out
+
+
+def _needle_note(program: NLPPlanner, xs: np.ndarray) -> str:
+    """A clause naming the isolated maxima of the condition number at the path points of ``xs``
+    ("" unless the objective is the paper's on an arm with gravity and there is one)."""
+    measure = symbolic_measure(program.robot)
+    if program.objective != "paper" or not measure.gravity_acts or not np.all(np.isfinite(xs)):
+        return ""
+    q = program.unpack(xs)[0][program.point_index]
+    log_c = np.array([float(measure.point_measure(qk, tk)[1]) for qk, tk in zip(q, program.tr.point_tangents)])
+    needles = condition_needles(log_c)
+    if not needles:
+        return ""
+    k = needles[0]
+    beside = " and ".join(f"{np.exp(v):.3g}" for v in np.delete(log_c[max(k - 1, 0):k + 2], min(k, 1)))
+    return (f"; it stopped on an isolated maximum of the paper's condition number at path point {k} "
+            f"({np.exp(log_c[k]):.3g}, against {beside} beside it): with gravity N has such needles, which "
+            "the condition reward pulls into; objective = 'covariance' is the measure for arms with gravity")
 
 
 def _locate(program: NLPPlanner, i: int) -> tuple[T.Block, int, float]:
@@ -46,7 +86,7 @@ def diagnose(program: NLPPlanner, xs: np.ndarray, ipopt_status: str) -> tuple[St
     rel = over / scale
     if not np.any(rel > 1e-8):
         code = Status.NUMERICAL_FAILURE if ipopt_status == "Invalid_Number_Detected" else Status.NOT_CONVERGED
-        return code, f"Ipopt: {ipopt_status} (constraints satisfied at the last iterate)"
+        return code, f"Ipopt: {ipopt_status} (constraints satisfied at the last iterate){_needle_note(program, xs)}"
     i = int(np.argmax(rel))
     block, k, tk = _locate(program, i)
     jnt = int(block.joint[i - program._starts[program.blocks.index(block)]])
