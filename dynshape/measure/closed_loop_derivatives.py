@@ -18,6 +18,8 @@ Descriptor form
         E1 = D X K^T + K X D^T + K Y M - M Y K^T = S          (symmetric part)
         E2 = K X M - D Y M - M X K^T - M Y D^T = 0           (skew part)
 
+    (``E1 = A1 + A1^T``, ``E2 = A2 - A2^T`` with two products each, :data:`_E1`, :data:`_E2`.)
+
     ``r(b, z) = L(b) z + r0 = 0``, polynomial in the posture data ``b = (M, G, J)`` (a handful of
     dense ``n x n`` products, no inverse). It has the same solution ``X`` as the reduced form.
 Adjoint
@@ -114,14 +116,18 @@ class _Coordinates:
     def residual(self, M, K, D, X, Y):
         """``L(b) z`` as ``[lower(E1); strict lower(E2)]`` (n^2,), by matrix products (:data:`_E1`, :data:`_E2`)."""
         table = {"M": M, "K": K, "D": D, "X": X, "Y": Y}
-        E1, E2 = (_signed_sum(terms, table) for terms in (_E1, _E2))
-        return ca.vertcat(ca.vec(E1)[self.rows1], ca.vec(E2)[self.rows2])
+        A1, A2 = (_signed_sum(terms, table) for terms in (_E1, _E2))
+        return ca.vertcat(ca.vec(A1 + A1.T)[self.rows1], ca.vec(A2 - A2.T)[self.rows2])
 
 
-#: ``E1`` and ``E2`` of the module docstring as signed triple products ("K'": K transposed); the
-#: residual and its stacked directional derivatives (:func:`_second_order`) both read them.
-_E1 = ((1.0, "D", "X", "K'"), (1.0, "K", "X", "D'"), (1.0, "K", "Y", "M"), (-1.0, "M", "Y", "K'"))
-_E2 = ((1.0, "K", "X", "M"), (-1.0, "D", "Y", "M"), (-1.0, "M", "X", "K'"), (-1.0, "M", "Y", "D'"))
+#: ``E1 = A1 + A1^T`` and ``E2 = A2 - A2^T`` of the module docstring, ``A1`` and ``A2`` as signed
+#: triple products ("K'": K transposed). Each of E1's and E2's four terms is the transpose of
+#: another, up to sign, for any ``K`` and ``D`` (``M``, ``X`` symmetric, ``Y`` skew), so half of
+#: them and one transpose give E1 and E2; the residual and its stacked directional derivatives
+#: (:func:`_second_order`) both read them, and ``<L1, E1> = <L1 + L1^T, A1>``, ``<L2, E2> =
+#: <L2 - L2^T, A2>`` halve the second-order products too.
+_E1 = ((1.0, "D", "X", "K'"), (1.0, "K", "Y", "M"))
+_E2 = ((1.0, "K", "X", "M"), (-1.0, "D", "Y", "M"))
 
 
 def _signed_sum(terms, table: dict):
@@ -246,8 +252,9 @@ def _second_order(co: _Coordinates, n: int, m: int, kind: str, nbd: int) -> _Sec
     def factors(names, table):
         return [table[a[0]].T if a.endswith("'") else table[a] for a in names]
 
-    def first(table, terms):
-        """``horzcat`` over the directions of the derivative of ``sum sign F1 F2 F3`` (n, n k)."""
+    def first(table, terms, transposed: float):
+        """``horzcat`` over the directions of the derivative of ``A + transposed A^T`` (n^2, k),
+        ``A = sum sign F1 F2 F3``."""
         out = 0
         for sign, *names in terms:
             F = factors(names, table)
@@ -257,9 +264,10 @@ def _second_order(co: _Coordinates, n: int, m: int, kind: str, nbd: int) -> _Sec
                 left, right = _times(*[f.value for f in F[:a]]), _times(*[f.value for f in F[a + 1:]])
                 W = F[a].stack if left is None else left @ F[a].stack
                 out = out + sign * (W if right is None else W @ ca.diagcat(*([right] * k)))
+        out = out + _transposed(out, n, n, k) if transposed > 0 else out - _transposed(out, n, n, k)
         return ca.reshape(out, n * n, k)
 
-    dr = ca.vertcat(first(posture, _E1)[co.rows1, :], first(posture, _E2)[co.rows2, :])
+    dr = ca.vertcat(first(posture, _E1, 1.0)[co.rows1, :], first(posture, _E2, -1.0)[co.rows2, :])
     residual_dir = ca.Function("residual_dir", [b, z, kp, kd, B], [dr])
     # The multipliers as matrices: <lam, r> = <L1, E1> + <L2, E2>.
     n1 = len(co.rows1)
@@ -269,7 +277,7 @@ def _second_order(co: _Coordinates, n: int, m: int, kind: str, nbd: int) -> _Sec
                 Y=_Factor(Y, ca.reshape(ca.mtimes(co.py, Z), n, n * k), k), J=_Factor(J, dJ, k))
     acc: dict = {}
     _chain_second(nb @ nb.T, factors(("J", "X", "J'"), full), k, ("J", "X", "J'"), acc)
-    for L, terms in ((L1, _E1), (L2, _E2)):
+    for L, terms in ((L1 + L1.T, _E1), (L2 - L2.T, _E2)):
         for sign, *names in terms:
             _chain_second(L, factors(names, full), k, names, acc, sign)
     S = _chain_total(acc, k)
@@ -306,7 +314,8 @@ def across_variance_functions(robot: Robot, kind: str, linsol: str = "qr",
         CasADi linear-solver plugin for the ``n^2 x n^2`` solves (module docstring).
     compiled : bool
         The posture data's derivatives (SX, 7 joints: 17,000-31,000 instructions, half a knot's
-        Hessian in the virtual machine) and the posture data itself evaluate as compiled kernels
+        Hessian in the virtual machine), the posture data itself and the operator ``L(b)`` (8,100
+        instructions: 28 us per knot in the virtual machine, 12 compiled) evaluate as compiled kernels
         (:func:`dynshape.cache.kernel`: when the cache has them). None of the three functions can
         then be generated as C nor differentiated: a program that uses them gives Ipopt every
         derivative itself (:meth:`dynshape.planners.nlp.program.NLPPlanner`, ``no_nlp_grad``).
@@ -335,8 +344,8 @@ def across_variance_functions(robot: Robot, kind: str, linsol: str = "qr",
         # --- the operator L(b) as an explicit matrix, for the factorization (SX, never differentiated) ---
         bs, kps, kds, zs = ca.SX.sym("b", nbd), ca.SX.sym("kp", n), ca.SX.sym("kd", n), ca.SX.sym("z", n * n)
         Ms, Ks, Ds, _ = _unpack(bs, kps, kds, n, m, kind)
-        operator = ca.Function("lyapunov_operator", [bs, kps, kds],
-                               [ca.jacobian(co.residual(Ms, Ks, Ds, *co.xy(zs)), zs)], opts)
+        operator = wrap(ca.Function("lyapunov_operator", [bs, kps, kds],
+                                    [ca.jacobian(co.residual(Ms, Ks, Ds, *co.xy(zs)), zs)], opts))
         # --- the Lagrangian Phi(b, z) and its derivatives (MX, dense products) ---
         wz = ca.MX.sym("bz", nbd + n * n)
         lam, nbm = ca.MX.sym("lam", n * n), ca.MX.sym("nb", m, max(m - 1, 1))
