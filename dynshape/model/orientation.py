@@ -55,6 +55,13 @@ class Orientation:
         d = d / np.linalg.norm(d)
         d.flags.writeable = False
         object.__setattr__(self, "direction", d)
+        # Once: IK and the guesses ask for the basis hundreds of times per plan.
+        e = np.eye(3)[int(np.argmin(np.abs(d)))]
+        n1 = e - (e @ d) * d
+        n1 /= np.linalg.norm(n1)
+        basis = np.column_stack([n1, np.cross(d, n1)])
+        basis.flags.writeable = False
+        object.__setattr__(self, "_normals", basis)
         tol = self.tolerance_deg
         if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not (math.isfinite(tol) and 0 <= tol < 90):
             raise ProblemError(f"orientation.tolerance_deg must be a number in [0, 90), got {tol!r}")
@@ -74,12 +81,8 @@ class Orientation:
         return self.tolerance_deg == 0.0
 
     def normals(self) -> np.ndarray:
-        """Orthonormal basis (3, 2) of the plane orthogonal to ``direction``."""
-        d = self.direction
-        e = np.eye(3)[int(np.argmin(np.abs(d)))]
-        n1 = e - (e @ d) * d
-        n1 /= np.linalg.norm(n1)
-        return np.column_stack([n1, np.cross(d, n1)])
+        """Orthonormal basis (3, 2) of the plane orthogonal to ``direction`` (read-only)."""
+        return self._normals
 
     def tool_axis(self, R: np.ndarray) -> np.ndarray:
         """The constrained tool axis in the world for rotations ``R`` (..., 3, 3), (..., 3)."""
