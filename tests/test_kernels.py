@@ -136,6 +136,7 @@ def test_the_kernel_benchmark_compares_both_ways_in_fresh_processes():
     (row,) = out["rows"]
     assert row["knots"] == 12 and row["success"] and row["same_objective"]
     assert row["vm_solve_s"] > 0 and row["kernels_solve_s"] > 0 and out["compile_s"] > 0
+    assert len(row["kernels_solve_samples_s"]) == 1 and row["kernels_solve_min_s"] == row["kernels_solve_s"]
 
 
 @needs_cc

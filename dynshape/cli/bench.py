@@ -106,6 +106,7 @@ def _kernels(args: argparse.Namespace, problem, options: dict, format_table) -> 
                                      ("vm_solve_s", "solve s (VM)", "{:.3f}"),
                                      ("kernels_build_s", "build s (kernels)", "{:.3f}"),
                                      ("kernels_solve_s", "solve s (kernels)", "{:.3f}"),
+                                     ("kernels_solve_min_s", "least (kernels)", "{:.3f}"),
                                      ("solve_ratio", "solve ratio", "{:.2f}"), ("iterations", "iters", "{}"),
                                      ("same_objective", "same optimum", "{}"), ("success", "ok", "{}")]))
     return out

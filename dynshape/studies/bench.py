@@ -212,7 +212,8 @@ print(json.dumps({"build_s": build, "solve_s": res.solve_time_s, "iterations": r
 def bench_kernels(problem_path: str | os.PathLike, knots=(40, 100), repeats: int = 3,
                   structure: dict | None = None) -> dict:
     """Build and solve time with the per-point functions in CasADi's virtual machine and compiled
-    (:mod:`dynshape.cache.kernels`), each in fresh processes, interleaved; medians per knot count.
+    (:mod:`dynshape.cache.kernels`), each in fresh processes, interleaved; medians per knot count,
+    and every solve time with the least of the compiled ones.
     The program is the one ``plan`` builds for the problem (its ``[planner.nlp]`` and ``structure``;
     ``objective``: its cost) at every knot count.
 
@@ -244,7 +245,12 @@ def bench_kernels(problem_path: str | os.PathLike, knots=(40, 100), repeats: int
                          "iterations": [a["iterations"], b["iterations"]],
                          "success": a["success"] and b["success"],
                          "same_objective": all(r["objective_value"] == vm[0]["objective_value"] for r in vm + fast),
-                         "solve_ratio": b["solve_s"] / a["solve_s"]})
+                         "solve_ratio": b["solve_s"] / a["solve_s"],
+                         # A shared machine's load moves single runs by +-30 %: every sample, and
+                         # the least (the run the load disturbed least).
+                         "vm_solve_samples_s": [r["solve_s"] for r in vm],
+                         "kernels_solve_samples_s": [r["solve_s"] for r in fast],
+                         "kernels_solve_min_s": min(r["solve_s"] for r in fast)})
         return {"problem": path, "repeats": repeats, "kernels": first["kernels"], "objective": first["objective"],
                 "compile_s": compile_s, "rows": rows}
     finally:
