@@ -317,8 +317,8 @@ def across_variance_functions(robot: Robot, kind: str, linsol: str = "qr",
         Hessian in the virtual machine), the posture data itself and the operator ``L(b)`` (8,100
         instructions: 28 us per knot in the virtual machine, 12 compiled) evaluate as compiled kernels
         (:func:`dynshape.cache.kernel`: when the cache has them). None of the three functions can
-        then be generated as C nor differentiated: a program that uses them gives Ipopt every
-        derivative itself (:meth:`dynshape.planners.nlp.program.NLPPlanner`, ``no_nlp_grad``).
+        then be generated as C nor differentiated: an optimizer that uses them must take every
+        derivative from them (the NLP's large-arm programs do: Ipopt's option ``no_nlp_grad``).
     """
     wrap = kernel if compiled else (lambda fn: fn)
     if kind not in ("pd", "computed-torque"):

@@ -25,21 +25,21 @@ __all__ = ["diagnose", "condition_needles", "NEEDLE_RATIO"]
 #: A path point whose condition number is this many times that of every neighbour is an isolated
 #: maximum. With gravity N's blocks ``J K^j M^-1`` span ~1e10 and sigma_min can drop by 1e6-1e8
 #: within ~1e-7 rad (UR3 seam: 1.1e8 at one point, 150-230 beside it); the paper's ``-log c``
-#: reward pulls the optimizer into such a needle, where Ipopt cannot converge. Smooth plans
-#: change by less than 10x between neighbouring points.
+#: reward pulls the optimizer into such a needle, where Ipopt cannot converge. The solved plans
+#: measured (UR5, UR10, Panda, xArm7) change by at most ~10x between neighbouring points.
 NEEDLE_RATIO = 1e3
+
+
+def _beside(values: np.ndarray, k: int) -> np.ndarray:
+    """The entries next to ``values[k]`` (one or two)."""
+    return np.delete(values[max(k - 1, 0):k + 2], min(k, 1))
 
 
 def condition_needles(log_c: np.ndarray, ratio: float = NEEDLE_RATIO) -> list[int]:
     """Indices of the points whose ``log c`` (P,) exceeds every neighbour's by ``log(ratio)``."""
     log_c = np.asarray(log_c, float)
-    out = []
-    for k in range(log_c.size):
-        beside = log_c[max(k - 1, 0):k + 2]
-        beside = np.delete(beside, min(k, 1))
-        if beside.size and np.all(log_c[k] - beside > np.log(ratio)):
-            out.append(k)
-    return out
+    return [k for k in range(log_c.size)
+            if _beside(log_c, k).size and np.all(log_c[k] - _beside(log_c, k) > np.log(ratio))]
 
 
 def _needle_note(program: NLPPlanner, xs: np.ndarray) -> str:
@@ -54,7 +54,7 @@ def _needle_note(program: NLPPlanner, xs: np.ndarray) -> str:
     if not needles:
         return ""
     k = needles[0]
-    beside = " and ".join(f"{np.exp(v):.3g}" for v in np.delete(log_c[max(k - 1, 0):k + 2], min(k, 1)))
+    beside = " and ".join(f"{np.exp(v):.3g}" for v in _beside(log_c, k))
     return (f"; it stopped on an isolated maximum of the paper's condition number at path point {k} "
             f"({np.exp(log_c[k]):.3g}, against {beside} beside it): with gravity N has such needles, which "
             "the condition reward pulls into; objective = 'covariance' is the measure for arms with gravity")
