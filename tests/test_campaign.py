@@ -399,9 +399,17 @@ def test_one_campaign_per_output_directory(tmp_path):
 
 # --- kill and resume -------------------------------------------------------------------------------
 
+def _default_sigint() -> None:
+    # A shell without job control starts background commands with SIGINT ignored, and Python keeps
+    # an inherited SIG_IGN: the test suite run with `&` (as a script or CI step may) would hand the
+    # driver an ignored Ctrl-C. A terminal's Ctrl-C meets the default handler: give it that.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start(spec: Path, out: Path) -> subprocess.Popen:
     return subprocess.Popen(cli_command(spec, "--out", out, "--workers", "1", "--no-progress", "--no-figures"),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=_default_sigint)
 
 
 def _wait_for_results(proc: subprocess.Popen, out: Path, k: int) -> None:
