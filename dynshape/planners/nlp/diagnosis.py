@@ -45,8 +45,10 @@ def condition_needles(log_c: np.ndarray, ratio: float = NEEDLE_RATIO) -> list[in
 def _needle_note(program: NLPPlanner, xs: np.ndarray) -> str:
     """A clause naming the isolated maxima of the condition number at the path points of ``xs``
     ("" unless the objective is the paper's on an arm with gravity and there is one)."""
-    measure = symbolic_measure(program.robot)
-    if program.objective != "paper" or not measure.gravity_acts or not np.all(np.isfinite(xs)):
+    if program.objective != "paper" or not np.all(np.isfinite(xs)):
+        return ""
+    measure = symbolic_measure(program.robot)  # built already: the paper objective's cost uses it
+    if not measure.gravity_acts:
         return ""
     q = program.unpack(xs)[0][program.point_index]
     log_c = np.array([float(measure.point_measure(qk, tk)[1]) for qk, tk in zip(q, program.tr.point_tangents)])
@@ -77,7 +79,7 @@ def diagnose(program: NLPPlanner, xs: np.ndarray, ipopt_status: str) -> tuple[St
     """
     gv = np.asarray(program._g_fn(xs)).ravel() if np.all(np.isfinite(xs)) else np.full(program._lbg.size, np.nan)
     bad = ~np.isfinite(gv)
-    if bad.any() or ipopt_status in ("Invalid_Number_Detected", "Restoration_Failed") and bad.any():
+    if bad.any():
         block, k, tk = _locate(program, int(np.flatnonzero(bad)[0]))
         return Status.NUMERICAL_FAILURE, (f"numerical failure ({ipopt_status}): NaN in {block.label} at "
                                           f"knot {k} (t = {tk:.3f} s)")
