@@ -145,9 +145,13 @@ def test_the_least_recently_used_kernels_are_pruned(tmp_cache, monkeypatch):
     kernel(old, policy="sync")
     library = tmp_cache / "kernel" / f"{kernel_key(old)}.so"
     os.utime(library, (1.0, 1.0))  # used long ago
+    crashed = tmp_cache / "kernel" / ".staging-crashed"  # a compile that died half-way
+    crashed.mkdir()
+    os.utime(crashed, (1.0, 1.0))
     monkeypatch.setattr(cache.kernels, "_KEEP", 1)
     kernel(new, policy="sync")
     assert not library.exists() and not library.with_suffix(".json").exists()
+    assert not crashed.exists()
     assert (tmp_cache / "kernel" / f"{kernel_key(new)}.so").is_file()
 
 

@@ -34,7 +34,7 @@ from pathlib import Path
 import dynshape.cache.compiled as _compiled
 from dynshape.cache.compiled import compiled_function, compiler, compiler_slot, is_compiled, load_compiled
 from dynshape.cache.detached import run_detached
-from dynshape.cache.store import (by_age, cache_dir, compile_policy, content_key, remove_entry, seen_before,
+from dynshape.cache.store import (by_age, cache_dir, compile_policy, content_key, prune, remove_entry, seen_before,
                                   write_atomic)
 
 __all__ = ["kernel", "kernel_key", "compile_queue"]
@@ -144,6 +144,4 @@ def compile_queue(settle_s: float = 0.0) -> int:
 
 def _prune() -> None:
     """Keep the :data:`_KEEP` most recently used kernels (a library and its manifest each)."""
-    for _, path in sorted(by_age(cache_dir(KIND).glob("*.so")), reverse=True)[_KEEP:]:
-        remove_entry(path.with_suffix(".json"))  # the manifest first: a reader then sees no entry
-        remove_entry(path)
+    prune(KIND, keep=_KEEP)

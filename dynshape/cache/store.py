@@ -204,20 +204,24 @@ def by_age(paths) -> list[tuple[float, Path]]:
 def prune(kind: str, keep: int, stale_s: float = 3600.0) -> None:
     """Keep the ``keep`` most recently used entries of ``cache_dir(kind)``, remove the others.
 
-    Entries are touched when loaded (their modification time is their last use). Hidden files
-    (staging directories, temporary files) older than ``stale_s`` are a crashed writer's: removed.
+    An entry is a directory, a file, or the files that share a name up to the first dot (a compiled
+    library ``KEY.so`` and its manifest ``KEY.json``: the manifest goes first, so that a reader
+    never finds an entry without its library). Entries are touched when loaded (their newest
+    modification time is their last use). Hidden files (staging directories, temporary files)
+    older than ``stale_s`` are a crashed writer's: removed.
     """
     now = time.time()
-    entries = []
+    entries: dict[str, list[tuple[float, Path]]] = {}
     for mtime, path in by_age(cache_dir(kind).iterdir()):
         if path.name.startswith("."):
             if now - mtime > stale_s:
                 remove_entry(path)
             continue
-        entries.append((mtime, path))
-    entries.sort(reverse=True)
-    for _, path in entries[keep:]:
-        remove_entry(path)
+        entries.setdefault(path.name.split(".", 1)[0], []).append((mtime, path))
+    ranked = sorted(entries.values(), key=lambda files: max(files)[0], reverse=True)
+    for files in ranked[keep:]:
+        for _, path in sorted(files, key=lambda f: f[1].suffix != ".json"):
+            remove_entry(path)
 
 
 class Claim:
