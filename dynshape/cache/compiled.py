@@ -23,7 +23,7 @@ __all__ = ["COMPILE_FLAGS", "compiler", "compiler_slot", "jit_options", "compile
            "load_compiled", "is_compiled"]
 
 #: Flags of compiled functions (``$DYNSHAPE_CFLAGS`` overrides them): -O1 evaluates the NLP's
-#: Hessian ~3x faster than -O0 and compiles in a fraction of -O2's time (the generated functions
+#: Hessian several times faster than -O0 and compiles in a fraction of -O2's time (the generated functions
 #: are long straight-line code).
 COMPILE_FLAGS: tuple[str, ...] = tuple(os.environ.get("DYNSHAPE_CFLAGS", "-O1").split())
 

@@ -33,7 +33,7 @@ __all__ = ["integrate", "stage_times", "tool_positions", "reference_samples", "R
 _PROGRESS_WORK = 200_000
 
 # trials x RK4 steps above which the RK4 step is compiled to C when it is not in the disk cache yet
-# (~0.3-1 s once per robot, controller and machine; then ~4x faster than CasADi's virtual machine,
+# (once per robot, controller and machine; then several times faster than CasADi's virtual machine,
 # and every later run loads it, however short: the 50 default trials of the paper task compile it).
 _JIT_WORK = 50_000
 # The code the compiled step depends on (the robot's CasADi mirror, the controllers, this module).

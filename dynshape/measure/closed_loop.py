@@ -124,7 +124,7 @@ def _numeric_form(robot: Robot, kind: str, linsol: str, fname: str, names: tuple
 
     ``Ka``, ``Da`` and ``W`` come from one pivoted numeric solve with ``M`` instead of a symbolic
     Cholesky factor inside an SX graph: the small SX function left (the operator ``L`` as a
-    function of ``Ka`` and ``Da``) builds in milliseconds where the symbolic form took ~0.3 s for
+    function of ``Ka`` and ``Da``) builds in a small fraction of the symbolic form's time for
     7 joints (the first covariance roadmap of a process paid it), and evaluates no slower.
     """
     n, sym = robot.n, robot.symbolic

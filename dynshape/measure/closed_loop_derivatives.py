@@ -3,7 +3,7 @@
 The planner's covariance objective sums over the knots ``f(q) = tr(Nb^T J(q) X(q) J(q)^T Nb)``,
 ``X`` the position block of the stationary covariance of the arm held at ``q`` by its controller
 (:mod:`.closed_loop`). Differentiating the generic solve twice through CasADi's AD (what
-``ca.hessian`` of :func:`~.closed_loop.stationary_covariance_function` does) costs ~10 ms per knot
+``ca.hessian`` of :func:`~.closed_loop.stationary_covariance_function` does) is expensive per knot
 for 7 joints; the functions here compute the same ``f``, gradient and Hessian in a fraction of it
 from three ingredients:
 
@@ -37,8 +37,8 @@ Stacked directions
     ``J``, ``X``, ``Y``), so ``dr/db B`` and the first term of ``H`` are sums over the factors (pairs
     of factors) of products with the ``n`` directional derivatives stacked side by side
     (:func:`_chain_second`): about a hundred MX nodes, where ``jtimes`` of the Lagrangian's gradient
-    along ``n`` directions ran ``n`` forward sweeps (7 joints: 1.7x faster per knot, 1.2x for
-    the program's Hessian mapped over 40 knots).
+    along ``n`` directions ran ``n`` forward sweeps (7 joints: faster per knot, and for the
+    program's Hessian mapped over the knots).
 Posture data
     ``b(q) = [vec M; vec G; vec J]`` (computed torque: no ``G``), CasADi SX functions of the
     robot's mirror (:mod:`dynshape.model.symbolic`), ``G`` symmetrized from its lower triangle

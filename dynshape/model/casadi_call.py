@@ -25,11 +25,11 @@ def single_threaded_casadi_blas() -> bool:
     thread, once per process; whether it was found.
 
     The matrices are small (49 x 49 solves, an Ipopt KKT system of a few thousand rows): OpenBLAS's
-    threads only spin (Panda seam, 40 knots, 2 cores: 0.69 s of system time in a solve's function
-    evaluations, 0.07 s on one thread; the solve 1.52 -> 1.24 s). The planar plans are the same to
+    threads only spin, adding system time to every function evaluation and slowing the solve (a
+    7-joint seam on 2 cores). The planar plans are the same to
     the last bit either way. numpy's OpenBLAS is another library, untouched. (Mapping the per-point
-    functions over threads, CasADi's ``map(..., "thread")``, was slower still on 2 cores: 1.5 s
-    against 0.89 s with compiled kernels, 2.3 against 2.0 s without.)
+    functions over threads, CasADi's ``map(..., "thread")``, was slower still on 2 cores, with
+    compiled kernels and without.)
     """
     for name in ("libcasadi-tp-openblas.so.0", "libcasadi-tp-openblas.so", "libcasadi-tp-openblas.dylib"):
         path = Path(ca.__file__).resolve().parent / name

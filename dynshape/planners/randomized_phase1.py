@@ -27,7 +27,7 @@ _BRANCH_SCAN_DRAWS = 16
 # Held axis: full-IK starts at point 0 that give the branches and Newton seeds; seeds per draw.
 _AXIS_STARTS, _AXIS_SEEDS = 32, 3
 # scan_aligned: draws per branch (a power of 2: Sobol), alignments from the least deviations and
-# their least distance apart (rad, max over joints). Panda seam: ~1 s a branch.
+# their least distance apart (rad, max over joints).
 _SCAN_SAMPLES, _SCAN_ALIGNS, _SCAN_APART = 512, 40, 0.05
 
 

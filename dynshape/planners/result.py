@@ -82,7 +82,7 @@ class Knot:
 
 @dataclass
 class GlobalStart:
-    """How a planner's initial guesses were found (the NLP's global start, issue 11).
+    """How a planner's initial guesses were found (the NLP's global start).
 
     Attributes
     ----------

@@ -4,7 +4,7 @@ the CasADi mirror's build and evaluation time, and the end-to-end plan in fresh 
 Timing lives here, never in unit tests. Everything in one table is measured in one run, so
 compare ratios (machines are shared and noisy).
 
-:func:`bench_end_to_end` is issue 11's "done when": ``dynshape.plan(problem, "nlp")`` in a fresh
+:func:`bench_end_to_end` is what a user waits for: ``dynshape.plan(problem, "nlp")`` in a fresh
 process (``sys.executable -c ...``) with a cold disk cache (an empty ``DYNSHAPE_CACHE_DIR``: the
 program is built, the randomized baseline computed) and with a warm one (the program compiled
 and the baseline cached by earlier processes), against ``plan(problem, "randomized")`` with

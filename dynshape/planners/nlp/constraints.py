@@ -23,8 +23,8 @@ __all__ = ["Block", "ConstraintTerm", "SymmetricLimit", "PathConstraint", "RestT
 # Interior samples of every segment: torques, joint positions and velocities at the midpoint.
 # Between the samples the dense-grid refinement of the program (NLPPlanner._tighten, the
 # post-check's 1 ms grid) re-establishes every limit; more samples only make each Ipopt
-# iteration dearer (7 per segment: 1973 rows on the paper task, 1: 677, a warm re-solve ~2x
-# faster) for motions that rarely ride a position or velocity limit inside a segment.
+# iteration dearer (7 per segment: 1973 rows on the paper task against 677 with 1, and a slower
+# warm re-solve) for motions that rarely ride a position or velocity limit inside a segment.
 TORQUE_FRACTIONS = (0.5,)
 LIMIT_FRACTIONS = (0.5,)
 

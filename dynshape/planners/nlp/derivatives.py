@@ -4,7 +4,7 @@ By default CasADi derives Ipopt's Hessian of the Lagrangian ``lam_f f + lam_g^T 
 expression graph: it colours the ``3 n K`` variables (the constraints couple ``q``, ``qd`` and
 ``qdd``, so ~``3 n`` directions per knot) and every direction runs the forward-over-reverse
 derivative of every knot's cost term. For an expensive per-knot term (the closed-loop covariance,
-a linear solve per knot) that costs ~1.5 s per Hessian on 7 joints. A term that declares itself
+a linear solve per knot) that makes every Hessian slow on 7 joints. A term that declares itself
 separable (:meth:`.costs.CostTerm.separable`) contributes instead a block-diagonal Hessian of one
 ``n x n`` block per knot, each from the term's own per-knot Hessian function (mapped over the
 knots), and its gradient from per-knot gradients; the constraints and the other cost terms keep

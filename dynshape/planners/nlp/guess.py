@@ -209,7 +209,7 @@ def prepare(tr: Transcription, objective: str, weights: dict) -> None:
     """Build, with the program, what every cold solve's guess uses and that depends on the program
     alone: the mid track (not for the paper objective, whose guesses do not use it) and the
     per-point cost's functions (cached on the robot: the closed-loop covariance's numeric
-    Lyapunov map takes ~0.05 s to build on 7 joints)."""
+    Lyapunov map is slow to build on 7 joints)."""
     if objective != "paper":
         mid_track(tr)
     pointwise_cost(tr.problem, tr.robot.mid_configuration()[None, :], tr.point_tangents[0], objective, weights)
@@ -221,7 +221,7 @@ def mid_track(tr: Transcription):
 
     It depends on the transcription alone (no seed, no weights), so it is computed once per
     program (:meth:`Transcription.memo`; a built program computes it with the build), which spares
-    every cold solve on a 7-joint arm ~0.1 s of IK.
+    every cold solve on a 7-joint arm that IK.
     """
     return tr.memo("mid_track", lambda: _mid_track(tr))
 

@@ -78,7 +78,7 @@ _REFINE_ROUNDS = 6  # dense-grid limit refinements (re-solves) at most
 # start's mu = 0.1 would first walk away from the solution. After a weight change on the paper
 # task this converges in 1-3 iterations instead of 6-7. Per-call overhead: MUMPS's permuting scaling
 # (MC64, redone by every Ipopt call) is off, and the constraint block is always regularized, as Ipopt
-# does anyway after the first factorization finds the (structurally) singular KKT matrix: 2.5 of 7 ms.
+# does anyway after the first factorization finds the (structurally) singular KKT matrix: a sizeable share of a warm call.
 _WARM_OPTIONS = {
     "ipopt.mumps_permuting_scaling": 0,
     "ipopt.perturb_always_cd": "yes",

@@ -2,8 +2,8 @@
 
 A program is defined by the problem's content, its structural options and the knot count
 (:func:`program_key`, with :func:`dynshape.cache.code_version` of the code it is built from).
-Building it in a process (the expression graph, then Ipopt's derivative functions) takes 0.1-0.3 s
-with ``graph="mx"`` and about 1 s with ``"sx"``; compiled to C and stored in
+Building it in a process (the expression graph, then Ipopt's derivative functions) takes a while,
+longer with ``graph="sx"`` than with ``"mx"``; compiled to C and stored in
 ``cache_dir("nlp")/KEY`` it loads in milliseconds and evaluates several times faster.
 
 An entry holds what the planner needs besides the expression graph:

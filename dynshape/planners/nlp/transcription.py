@@ -9,7 +9,7 @@ fraction of every segment (:meth:`Transcription.interior`, a constant sparse map
 Per-knot functions (kinematics residuals, RNEA, the measure) are built and differentiated once as
 SX functions and mapped over the grid; ``graph="sx"`` inlines the maps into one expression graph
 (slower to build, fastest to evaluate), ``graph="mx"`` keeps them as mapped calls (builds in a
-fraction of the time, evaluates its Hessian ~2x slower).
+fraction of the time, evaluates its Hessian slower).
 
 On a 6-7 joint arm (:attr:`Transcription.kernels`) the per-point functions of an ``"mx"`` graph are
 large (10,000-60,000 instructions): :meth:`Transcription.point_map` evaluates them compiled one by

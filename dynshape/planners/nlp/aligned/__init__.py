@@ -1,6 +1,6 @@
 """Exactly aligned postures along a path, and the best velocity-feasible chain through them.
 
-The NLP's global start for the paper objective (issue 11). With the alignment held as an equality
+The NLP's global start for the paper objective. With the alignment held as an equality
 at every path point, the NLP can only move each path-point posture along the set of *aligned*
 postures (``u_max`` of N along the path tangent) while it raises ``sum log cond``, and Ipopt
 converges to the chain of aligned postures nearest its start: so the start should already be the

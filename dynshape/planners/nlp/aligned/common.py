@@ -2,7 +2,7 @@
 
 The scans evaluate the tool kinematics and ``W = N N^T`` of the CasADi mirror (checked against
 Pinocchio to 1e-9) at thousands of postures per call. :class:`Buffered` is such a mapped function
-evaluated through a CasADi ``FunctionBuffer`` on preallocated arrays: about 3x faster than a call
+evaluated through a CasADi ``FunctionBuffer`` on preallocated arrays: several times faster than a call
 that converts to and from ``DM`` (what :mod:`dynshape.measure.batch` does, fine for its sizes), which
 matters here because the batched Newton iterations call it tens of times per scan.
 """
