@@ -147,5 +147,43 @@ def _link_reexported(app, env, node, contnode):
                                              node, contnode)
 
 
+def _nearest(modname: str | None, name: str, matches: list) -> list:
+    """Of several objects a short name (``Run``, ``.refine``) may mean, the one its author meant.
+
+    First the object that name is bound to in the referring module (what the code itself uses),
+    else the one nearest the referring module in the package tree (a sibling before a cousin);
+    all of them when that does not single one out (Sphinx then warns, and the build fails).
+    """
+    if not modname:
+        return matches
+    module = sys.modules.get(modname)
+    bound = getattr(module, name.lstrip(".").split(".")[0], None) if module is not None else None
+    if bound is not None:
+        home = bound.__name__ if isinstance(bound, types.ModuleType) else _canonical(f"{modname}.{name.lstrip('.')}")
+        chosen = [m for m in matches if m[0] == home]
+        if len(chosen) == 1:
+            return chosen
+    here = modname.split(".")
+
+    def nearness(match) -> tuple[int, int]:
+        there = match[0].split(".")
+        shared = next((i for i, (a, b) in enumerate(zip(here, there)) if a != b), min(len(here), len(there)))
+        return shared, -len(there)
+
+    best = max(nearness(m) for m in matches)
+    chosen = [m for m in matches if nearness(m) == best]
+    return chosen if len(chosen) == 1 else matches
+
+
 def setup(app):
+    from sphinx.domains.python import PythonDomain
+
+    class PythonDomainNearestFirst(PythonDomain):
+        """Python domain whose fuzzy look-up prefers the target nearest the reference."""
+
+        def find_obj(self, env, modname, classname, name, type, searchmode=0):
+            matches = super().find_obj(env, modname, classname, name, type, searchmode)
+            return _nearest(modname, name, matches) if len(matches) > 1 else matches
+
+    app.add_domain(PythonDomainNearestFirst, override=True)
     app.connect("missing-reference", _link_reexported)

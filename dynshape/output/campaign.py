@@ -58,7 +58,7 @@ class CampaignResult:
     Attributes
     ----------
     out : Path
-    runs : list of dynshape.studies.campaign.Run
+    runs : list of Run
         Every run of the spec, in order.
     rows : list of dict
         One row per run with a record (all of them unless interrupted), in order.
