@@ -175,8 +175,27 @@ def _nearest(modname: str | None, name: str, matches: list) -> list:
     return chosen if len(chosen) == 1 else matches
 
 
+def _attribute_as_written(self) -> list[str]:
+    """An attribute's, property's or constant's docstring as written.
+
+    Napoleon reads a first line ``X: Y`` as the type ``X``; dynshape's first lines are sentences
+    ("Digest of the problem's content: robot, path, ..."), and types come from the annotations.
+    """
+    return self.__class__(self._dedent(self._consume_to_end()), self._config).lines()
+
+
+def _no_object_base(app, name, obj, options, bases: list) -> None:
+    """No "Bases: object" line under every plain class."""
+    if bases == [object]:
+        bases.clear()
+
+
 def setup(app):
     from sphinx.domains.python import PythonDomain
+    from sphinx.ext.napoleon.docstring import GoogleDocstring
+
+    GoogleDocstring._parse_attribute_docstring = _attribute_as_written
+    app.connect("autodoc-process-bases", _no_object_base)
 
     class PythonDomainNearestFirst(PythonDomain):
         """Python domain whose fuzzy look-up prefers the target nearest the reference."""
