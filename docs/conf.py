@@ -56,6 +56,8 @@ myst_enable_extensions = ["dollarmath"]
 autosummary_generate = True
 autosummary_imported_members = False
 autodoc_default_options = {"members": True, "show-inheritance": True}
+# Optional extras that CI does not install with .[test,docs]: a module importing one still documents.
+autodoc_mock_imports = ["mujoco", "example_robot_data"]
 autodoc_member_order = "bysource"
 autodoc_typehints = "description"
 autodoc_typehints_description_target = "documented_params"
