@@ -7,8 +7,7 @@ simulation) -> ``studies`` (compare, sweeps, benchmarks) -> ``output`` (files, t
 -> ``cli``.
 """
 
-__version__ = "0.1.0"
-
+from dynshape.version import __version__
 from dynshape.errors import DynshapeError, InfeasibleError, ModelError, ProblemError
 from dynshape.model.robot import Robot
 from dynshape.measure.numeric import Sensitivity, sensitivity
@@ -22,7 +21,7 @@ from dynshape.studies.comparison import compare
 
 
 __all__ = [
-    "DynshapeError", "InfeasibleError", "ModelError", "ProblemError",
+    "__version__", "DynshapeError", "InfeasibleError", "ModelError", "ProblemError",
     "Robot", "Sensitivity", "sensitivity", "symbolic_measure",
     "Path", "TimeLaw", "Disturbance", "Problem", "default_problem_path", "load_problem",
     "Trajectory", "Knot", "PlanResult", "Status", "CheckReport", "plan", "post_check",

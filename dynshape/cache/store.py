@@ -72,7 +72,7 @@ def code_version(*parts: str) -> str:
     """
     import casadi
 
-    from dynshape import __version__
+    from dynshape.version import __version__
 
     package = Path(__file__).resolve().parent.parent
     h = hashlib.sha256()

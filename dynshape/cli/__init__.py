@@ -25,7 +25,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from dynshape import __version__
+from dynshape.version import __version__
 from dynshape.cli import bench, campaign, compare, sensitivity, solve
 from dynshape.errors import DynshapeError
 

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dynshape import __version__
+from dynshape.version import __version__
 from dynshape.cache import read_json, write_atomic
 from dynshape.errors import DynshapeError
 from dynshape.output.files import save_figure, to_jsonable, write_json_atomic

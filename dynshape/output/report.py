@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from dynshape import __version__
+from dynshape.version import __version__
 from dynshape.output.files import save_figure, write_json_atomic
 from dynshape.tables import format_table
 

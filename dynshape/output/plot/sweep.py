@@ -23,8 +23,8 @@ from matplotlib.colors import LogNorm, Normalize
 from matplotlib.figure import Figure
 
 from dynshape.errors import DynshapeError
-from dynshape.output.plot import plan as plot
 from dynshape.output.plot.common import new_axes_grid
+from dynshape.output.plot.plan import phase_postures
 from dynshape.planners.result import PlanResult
 from dynshape.studies.pareto import DEFAULT_FRONT_KEYS, SENSE, pareto_front
 from dynshape.studies.sweep import WeightSweep
@@ -218,7 +218,7 @@ def postures(problem: Problem, plans: Mapping[str, PlanResult], axes: Sequence[A
              ncols: int = 3, scale: float | None = None) -> Figure:
     """The postures at the path points with their ``u_max``, one panel per plan (label -> plan).
 
-    Each panel is :func:`dynshape.plot.phase_postures` (knots panel) titled with the plan's label,
+    Each panel is :func:`dynshape.phase_postures` (knots panel) titled with the plan's label,
     its max deviation and min condition number.
     """
     items = _plans(plans)
@@ -227,7 +227,7 @@ def postures(problem: Problem, plans: Mapping[str, PlanResult], axes: Sequence[A
     for ax, (label, res) in zip(axs, items):
         if not res.knots:
             raise DynshapeError(f"plan {label!r} has no postures to draw ({res.status})")
-        plot.phase_postures(res, problem, ax=ax, scale=scale)
+        phase_postures(res, problem, ax=ax, scale=scale)
         ax.set_title(f"{label}\nmax dev {res.max_deviation_deg:.2g} deg, min c {res.min_condition_number:.3g}",
                      fontsize="medium")
     return fig

@@ -24,7 +24,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from dynshape import __version__
+from dynshape.version import __version__
 from dynshape.cache import cache_dir, content_key
 from dynshape.errors import DynshapeError, ProblemError
 from dynshape.model.urdf import EXAMPLE_ROBOT_DATA
