@@ -24,8 +24,7 @@ import dynshape.cache as cache
 from dynshape.cache import Claim, Worker, can_fork, compiled_function, compiler
 from dynshape.evaluate.baseline import baseline_figures, baseline_key, cached_baseline
 from dynshape.planners.nlp import NLPPlanner, get_planner
-from dynshape.planners.nlp.diagnosis import diagnose
-from dynshape.planners.nlp.stored import program_key
+from dynshape.planners.nlp.program_cache import program_key
 
 from conftest import PROBLEMS
 
@@ -76,11 +75,11 @@ def test_a_second_process_loads_the_compiled_program(tmp_cache, paper_problem):
     # In this process too; the loaded program keeps what diagnose and the checks need.
     loaded = NLPPlanner(paper_problem, **SMALL)
     assert loaded.source == "cache"
-    np.testing.assert_array_equal(loaded._lbg, built._lbg)
-    np.testing.assert_array_equal(loaded._ubx, built._ubx)
-    assert [b.label for b in loaded.blocks] == [b.label for b in built.blocks]
+    np.testing.assert_array_equal(loaded.rows.lbg, built.rows.lbg)
+    np.testing.assert_array_equal(loaded.parts.ubx, built.parts.ubx)
+    assert [b.label for b in loaded.rows.blocks] == [b.label for b in built.rows.blocks]
     x = reference.warm_start.x
-    assert diagnose(loaded, x, "Maximum_Iterations_Exceeded") == diagnose(built, x, "Maximum_Iterations_Exceeded")
+    assert loaded.diagnose(x, "Maximum_Iterations_Exceeded") == built.diagnose(x, "Maximum_Iterations_Exceeded")
     assert loaded.term_values(x) == pytest.approx(built.term_values(x), rel=1e-12)
     assert os.listdir(Path.cwd()) == []  # nothing in the working directory, ever
 

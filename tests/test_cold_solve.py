@@ -22,6 +22,7 @@ from dynshape.errors import DynshapeError
 from dynshape.measure.closed_loop import stationary_covariance, stationary_covariance_function
 from dynshape.planners.nlp import guess
 from dynshape.planners.nlp.program import NLPPlanner
+from dynshape.planners.nlp.transcription import Transcription
 from dynshape.task import problem_from_dict
 
 from conftest import PROBLEMS, ROBOTS
@@ -70,9 +71,10 @@ def _small_ur5():
 
 
 def test_mid_track_is_computed_with_the_build_and_reused(monkeypatch):
+    # The mid track starts from the one closest_ik call of the guesses: count those.
     calls = []
-    original = guess._mid_track
-    monkeypatch.setattr(guess, "_mid_track", lambda tr: calls.append(tr) or original(tr))
+    closest = guess.closest_ik
+    monkeypatch.setattr(guess, "closest_ik", lambda *a, **kw: calls.append(a) or closest(*a, **kw))
     program = NLPPlanner(_small_ur5(), knots=10, objective="covariance", graph="mx", cache=False)
     assert len(calls) == 1  # with the build
     first = program.initial_guesses(None, 1, 0)
@@ -81,4 +83,6 @@ def test_mid_track_is_computed_with_the_build_and_reused(monkeypatch):
     assert len(first) == len(second) and all(np.array_equal(a, b) for a, b in zip(first, second))
     track = guess.mid_track(program.tr)
     assert track is not None and track[0].shape == (program.K, program.robot.n)
-    np.testing.assert_array_equal(track[0], original(program.tr)[0])  # the memo is the computation
+    fresh = guess.mid_track(Transcription(program.problem, 10, "mx"))  # another program computes it again
+    assert len(calls) == 2
+    np.testing.assert_array_equal(track[0], fresh[0])  # the memo is the computation

@@ -115,13 +115,13 @@ def test_structured_oracle_equals_automatic_oracle():
     """Ipopt's f, grad_f and the Lagrangian's Hessian agree between the two programs at a random point."""
     progs = _programs()
     st, au = progs["structured"], progs["auto"]
-    assert "hess_lag" in st._oracle_opts and not au._oracle_opts
+    assert "hess_lag" in st.parts.oracle_options and not au.parts.oracle_options
     rng = np.random.default_rng(0)
     x0 = st.initial_guesses(None, 1, 0)[0]
     x = x0 + 1e-3 * rng.normal(size=x0.size)
     p = st.tr.parameter_values(dict(zip(dynshape.task.options.NLP_WEIGHTS, rng.uniform(0.5, 2.0, 8))),
-                               st._scales(x0, None))
-    lam_f, lam_g = 0.7, rng.normal(size=st._lbg.size)
+                               st.scale_values(x0))
+    lam_f, lam_g = 0.7, rng.normal(size=st.rows.size)
     out = {}
     for mode, prog in progs.items():
         f = float(prog.solver.get_function("nlp_f")(x, p)[0])
@@ -140,20 +140,20 @@ def test_per_knot_constraint_hessian_equals_casadi_hessian(arm):
     and midpoints) equals CasADi's over the whole graph, and the rows it covers left CasADi's part."""
     from dynshape.planners.nlp import derivatives
     st, au = _programs(12, arm)["structured"], _programs(12, arm)["auto"]
-    labels = {b.label for b in st.blocks if b.local is not None}
+    labels = {b.label for b in st.rows.blocks if b.local is not None}
     assert {"path position", "path acceleration", "torque limit", "orientation"} <= labels
-    assert any(b.local is not None and b.interior for b in st.blocks)
+    assert any(b.local is not None and b.interior for b in st.rows.blocks)
     rng = np.random.default_rng(1)
     x = st.initial_guesses(None, 1, 0)[0] + 1e-2 * rng.normal(size=st.tr.layout.size)
-    p = st.tr.parameter_values(dynshape.planners.nlp.program.DEFAULT_WEIGHTS, st._scales(x, None))
+    p = st.tr.parameter_values(dynshape.planners.nlp.program.DEFAULT_WEIGHTS, st.scale_values(x))
     for lam_f in (0.0, 1.3):
-        lam_g = rng.normal(size=st._lbg.size)
+        lam_g = rng.normal(size=st.rows.size)
         Hs = ca.triu(st.solver.get_function("nlp_hess_l")(x, p, lam_f, lam_g)).full()
         Ha = ca.triu(au.solver.get_function("nlp_hess_l")(x, p, lam_f, lam_g)).full()
         np.testing.assert_allclose(Hs, Ha, rtol=1e-8, atol=1e-8 * np.abs(Ha).max())
-    hess = derivatives.oracle_functions(st.tr, derivatives.build_cost(st.tr, st.costs), st._nlp["g"], st.blocks)
+    hess = derivatives.oracle_functions(st.tr, derivatives.build_cost(st.tr, st.costs), st.parts.nlp["g"], st.rows)
     rest = [f for f in hess["hess_lag"].find_functions() if f.name() == "nlp_rest_hess"]
-    assert rest and rest[0].size_in(3)[0] < st._lbg.size  # lam:g of the rows left to CasADi
+    assert rest and rest[0].size_in(3)[0] < st.rows.size  # lam:g of the rows left to CasADi
 
 
 @pytest.mark.parametrize("arm", ["ur5", "panda"])
@@ -161,7 +161,7 @@ def test_per_point_constraint_jacobian_equals_casadi_jacobian(arm):
     """``nlp_jac_g`` with per-point Jacobians of the local rows (``jac_g`` option) has CasADi's
     signature, names and sparsity and equals CasADi's Jacobian of the whole ``g`` at random points."""
     st, au = _programs(12, arm)["structured"], _programs(12, arm)["auto"]
-    assert "jac_g" in st._oracle_opts and "jac_g" not in au._oracle_opts
+    assert "jac_g" in st.parts.oracle_options and "jac_g" not in au.parts.oracle_options
     js, ja = st.solver.get_function("nlp_jac_g"), au.solver.get_function("nlp_jac_g")
     assert js.find_functions() and any(f.name() == "local_jac" for f in js.find_functions())
     assert js.name_in() == ja.name_in() == ["x", "p"] and js.name_out() == ja.name_out() == ["g", "jac_g_x"]
@@ -169,7 +169,7 @@ def test_per_point_constraint_jacobian_equals_casadi_jacobian(arm):
     rng = np.random.default_rng(2)
     for scale in (1e-2, 1e-1):
         x = st.initial_guesses(None, 1, 0)[0] + scale * rng.normal(size=st.tr.layout.size)
-        p = st.tr.parameter_values(dynshape.planners.nlp.program.DEFAULT_WEIGHTS, st._scales(x, None))
+        p = st.tr.parameter_values(dynshape.planners.nlp.program.DEFAULT_WEIGHTS, st.scale_values(x))
         (gs, Js), (ga, Ja) = js(x, p), ja(x, p)
         np.testing.assert_array_equal(np.asarray(gs), np.asarray(ga))
         Js, Ja = np.asarray(Js.nonzeros()), np.asarray(Ja.nonzeros())
@@ -181,8 +181,8 @@ def test_sx_programs_keep_casadis_constraint_hessian():
     from dynshape.planners.nlp import derivatives
     prog = NLPPlanner(dynshape.load_problem(PROBLEMS / "paper_3r.toml"), knots=10, graph="sx", cache=False)
     parts = derivatives.build_cost(prog.tr, prog.costs, prog.derivatives)
-    assert derivatives.oracle_functions(prog.tr, parts, prog._nlp["g"], prog.blocks) == {}
-    assert not prog._oracle_opts
+    assert derivatives.oracle_functions(prog.tr, parts, prog.parts.nlp["g"], prog.rows) == {}
+    assert not prog.parts.oracle_options
 
 
 def test_structured_and_automatic_derivatives_reach_the_same_optimum():

@@ -4,7 +4,7 @@ A 6-7 joint arm's per-point functions (the exact Hessian of the inverse dynamics
 point, the posture data of the covariance and its derivatives) are 10,000-60,000 SX instructions
 each. Compiled to C they evaluate 3-6x faster than in CasADi's virtual machine, and compiling one
 takes seconds, where compiling a whole program made of them takes minutes and gigabytes
-(:mod:`dynshape.planners.nlp.stored`). :func:`kernel` returns a function's compiled twin from the
+(:mod:`dynshape.planners.nlp.program_cache`). :func:`kernel` returns a function's compiled twin from the
 cache when it is there and the function itself otherwise, after asking for its compilation as
 :func:`~dynshape.cache.compile_policy` says:
 

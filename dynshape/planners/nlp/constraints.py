@@ -3,12 +3,20 @@
 Every constraint term samples the motion on its own grid and returns :class:`Block` s (an
 expression, its bounds, and for every row the knot and joint it belongs to), and may tighten
 variable bounds; :meth:`ConstraintTerm.explain` words a violated row, so the planner's diagnosis
-names the binding term, joint and time.
+names the binding term, joint and time. :class:`ConstraintRows` is the program's constraint
+vector: the blocks stacked in order, their bounds, and where every row sits (:meth:`~ConstraintRows.locate`,
+:meth:`~ConstraintRows.rows_of`), shared by the diagnosis and the dense-grid limit refinement.
+
+The terms: the tool on the path (:class:`PathConstraint`), rest to rest, torque, velocity and
+position limits, the paper's alignment as an equality (:class:`AlignmentConstraint`) and a held
+tool axis (:class:`OrientationConstraint`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -17,16 +25,19 @@ from dynshape.measure.symbolic import symbolic_measure
 from dynshape.planners.nlp.local import Local, segment_weights
 from dynshape.planners.nlp.transcription import Transcription
 
-__all__ = ["Block", "ConstraintTerm", "SymmetricLimit", "PathConstraint", "RestToRest", "TorqueLimit",
-           "VelocityLimit", "PositionLimit", "AlignmentConstraint", "TORQUE_FRACTIONS", "LIMIT_FRACTIONS"]
+__all__ = ["Block", "Bounds", "ConstraintRows", "RowPlace", "ConstraintTerm", "SymmetricLimit", "PathConstraint",
+           "RestToRest", "TorqueLimit", "VelocityLimit", "PositionLimit", "AlignmentConstraint",
+           "OrientationConstraint", "TORQUE_FRACTIONS", "LIMIT_FRACTIONS", "CONE_FRACTIONS"]
 
 # Interior samples of every segment: torques, joint positions and velocities at the midpoint.
-# Between the samples the dense-grid refinement of the program (NLPPlanner._tighten, the
+# Between the samples the dense-grid refinement of the program (:mod:`.dense_limits`, the
 # post-check's 1 ms grid) re-establishes every limit; more samples only make each Ipopt
 # iteration dearer (7 per segment: 1973 rows on the paper task, 1: 677, a warm re-solve ~2x
 # faster) for motions that rarely ride a position or velocity limit inside a segment.
 TORQUE_FRACTIONS = (0.5,)
 LIMIT_FRACTIONS = (0.5,)
+# Interior samples of the orientation cone (a held tool axis within a tolerance).
+CONE_FRACTIONS = (0.25, 0.5, 0.75)
 
 
 @dataclass
@@ -70,6 +81,95 @@ class Block:
     @property
     def size(self) -> int:
         return int(self.lb.size)
+
+
+class Bounds(NamedTuple):
+    """The bounds of one Ipopt run: variables ``lbx``, ``ubx`` (N,) and rows ``lbg``, ``ubg`` (M,)."""
+
+    lbx: np.ndarray
+    ubx: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+
+
+@dataclass(frozen=True)
+class RowPlace:
+    """Where one row of the constraint vector sits.
+
+    Attributes
+    ----------
+    block : Block
+        The block holding the row.
+    row : int
+        The row's index within the block.
+    knot : int
+        Its knot (or, for interior rows, its segment).
+    joint : int
+        Its joint (-1 when not joint-specific).
+    time_s : float
+        The time it samples, s.
+    """
+
+    block: Block
+    row: int
+    knot: int
+    joint: int
+    time_s: float
+
+
+class ConstraintRows:
+    """The constraint vector of a program: its blocks stacked in order, their bounds, their places.
+
+    Parameters
+    ----------
+    blocks : list of Block
+        In the order of the constraint vector.
+    t : ndarray (K,)
+        Knot times, s (the blocks' ``knot`` indices refer to them).
+
+    Attributes
+    ----------
+    blocks : list of Block
+    starts : ndarray (B,) int
+        The first row of every block.
+    lbg, ubg : ndarray (M,)
+        The rows' bounds, in order.
+    """
+
+    def __init__(self, blocks: list[Block], t: np.ndarray):
+        self.blocks = list(blocks)
+        self.t = t
+        offsets = np.cumsum([0] + [b.size for b in self.blocks])
+        self.starts = offsets[:-1]
+        self.lbg = np.concatenate([b.lb for b in self.blocks]) if self.blocks else np.zeros(0)
+        self.ubg = np.concatenate([b.ub for b in self.blocks]) if self.blocks else np.zeros(0)
+
+    @property
+    def size(self) -> int:
+        """Number of rows M."""
+        return int(self.lbg.size)
+
+    def locate(self, i: int) -> RowPlace:
+        """The block, knot (segment), joint and time of row ``i``."""
+        b = int(np.searchsorted(self.starts, i, side="right") - 1)
+        block, row = self.blocks[b], int(i - self.starts[b])
+        t = self.t
+        k = int(block.knot[row])
+        tk = t[k] + (block.frac * (t[k + 1] - t[k]) if block.interior else 0.0)
+        return RowPlace(block=block, row=row, knot=k, joint=int(block.joint[row]), time_s=tk)
+
+    def rows_of(self, term: ConstraintTerm) -> Iterator[tuple[slice, Block]]:
+        """``(rows, block)`` for every block of ``term``: its rows of the constraint vector."""
+        for start, block in zip(self.starts, self.blocks):
+            if block.term is term:
+                yield slice(start, start + block.size), block
+
+    def violation(self, g: np.ndarray, lbg: np.ndarray | None = None, ubg: np.ndarray | None = None) -> float:
+        """The largest violation of row values ``g`` (M,) beyond ``lbg``, ``ubg`` (default: the rows' own)."""
+        lbg = self.lbg if lbg is None else lbg
+        ubg = self.ubg if ubg is None else ubg
+        return float(max(np.max(np.maximum(lbg - g, 0.0), initial=0.0),
+                         np.max(np.maximum(g - ubg, 0.0), initial=0.0)))
 
 
 def _grid_rows(rows: int, cols: int) -> tuple[np.ndarray, np.ndarray]:
@@ -289,3 +389,55 @@ class AlignmentConstraint(ConstraintTerm):
         return [res, mar]
 
 
+class OrientationConstraint(ConstraintTerm):
+    """The problem's ``[orientation]``: a tool axis held along a world direction at every knot.
+
+    Equality (``tolerance_deg = 0``): at every knot the axis ``a(q)`` satisfies ``Nd^T a = 0``
+    (``Nd`` a basis of the plane orthogonal to the direction) to second order, as the path does:
+    value, rate ``Nd^T (J_a qd)`` and acceleration, so that the axis stays on the direction between
+    knots to ``O(h^6)``; one more row ``d^T a >= 0`` picks the axis along, not against, the direction.
+    Cone (``tolerance_deg > 0``): ``d^T a >= cos(tolerance)`` at the knots and at
+    :data:`CONE_FRACTIONS` of every segment. No rows without a held axis.
+    """
+
+    name = "orientation"
+
+    def blocks(self, tr: Transcription):
+        orient = tr.problem.orientation
+        if orient is None:
+            return []
+        n, K = tr.n, tr.K
+        q, v, a = ca.SX.sym("q", n), ca.SX.sym("qd", n), ca.SX.sym("qdd", n)
+        axis = orient.symbolic_axis(tr.robot.symbolic.rotation(q))
+        d = ca.DM(orient.direction)
+        if orient.equality:
+            Nd = ca.DM(orient.normals())
+            value = Nd.T @ axis
+            rate = ca.jtimes(value, q, v)
+            acc = ca.jtimes(value, q, a) + ca.jtimes(rate, q, v)
+            fn = ca.Function("orientation", [q, v, a], [ca.vertcat(value, rate, acc), ca.dot(d, axis)])
+            res, sign = fn.map(K)(tr.Q, tr.V, tr.A)
+            local = Local(ca.Function("orientation_rows", [q, v, a], [ca.vertcat(*fn(q, v, a))]), (tr.Q, tr.V, tr.A))
+            out = [_block(self, label, res[2 * i:2 * i + 2, :], 0.0, 0.0, 2, K, joint_rows=False,
+                          local=local, local_row=2 * i)
+                   for i, label in enumerate(("orientation", "orientation rate", "orientation acceleration"))]
+            out.append(_block(self, "orientation sign", sign, 0.0, np.inf, 1, K, joint_rows=False,
+                              local=local, local_row=6))
+            return out
+        cos_tol = float(np.cos(np.radians(orient.tolerance_deg)))
+        fn = ca.Function("orientation_cone", [q], [ca.dot(d, axis)])
+        row = ca.Function("orientation_cone_row", [q, v, a], [ca.dot(d, axis)])
+        out = [_block(self, "orientation cone", fn.map(K)(tr.Q), cos_tol, np.inf, 1, K, joint_rows=False,
+                      local=Local(row, (tr.Q, tr.V, tr.A)))]
+        for frac in CONE_FRACTIONS:
+            z = tr.interior(frac)
+            out.append(_block(self, "orientation cone", fn.map(K - 1)(z[0]), cos_tol, np.inf,
+                              1, K - 1, joint_rows=False, interior=True, frac=frac,
+                              local=Local(row, z, weights=segment_weights(tr.t, frac))))
+        return out
+
+    def explain(self, block, value, excess, bound):
+        if block.label == "orientation cone":
+            return (f": the tool axis is {np.degrees(np.arccos(np.clip(value, -1, 1))):.3g} deg from its direction "
+                    f"(cone {np.degrees(np.arccos(np.clip(bound, -1, 1))):.3g} deg)")
+        return f": residual {excess:.3g}"

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from dynshape.planners.nlp.constraints import ConstraintRows
 from dynshape.planners.nlp.costs import CostTerm, SeparableCost
 from dynshape.planners.nlp.local import local_hessian, local_jacobian
 from dynshape.planners.nlp.transcription import Transcription
@@ -119,9 +120,9 @@ def _separable_gradient(tr: Transcription, sep: SeparableCost):
     return ca.dot(w, fk), ca.vec(g)
 
 
-def oracle_functions(tr: Transcription, parts: CostParts, g, blocks: list | None = None) -> dict:
+def oracle_functions(tr: Transcription, parts: CostParts, g, rows: ConstraintRows | None = None) -> dict:
     """``nlpsol`` options ``hess_lag`` and ``grad_f`` for the separable terms and the constraint
-    ``blocks`` (the rows of ``g``, in order) with a per-point form, and ``jac_g`` for those blocks
+    blocks of ``rows`` (the rows of ``g``) with a per-point form, and ``jac_g`` for those blocks
     (``(x, p) -> (g, jac_g_x)``) ({} when there are none).
 
     ``hess_lag``: ``(x, p, lam_f, lam_g) -> triu(Hess_x (lam_f f + lam_g^T g))``; ``grad_f``:
@@ -130,11 +131,11 @@ def oracle_functions(tr: Transcription, parts: CostParts, g, blocks: list | None
     x, p = tr.x, tr.parameters()
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel())
     local, rest_rows, jac = None, None, None
+    blocks = rows.blocks if rows is not None else []
     if (blocks and tr.graph == "mx" and parts.derivatives == "structured"
             and any(b.local is not None for b in blocks)):
-        starts = np.cumsum([0] + [b.size for b in blocks])[:-1]
-        local, rest_rows = local_hessian(blocks, starts, lam_g, tr.n, tr.layout.size, tr.point_map)
-        jac = _jacobian(x, p, g, blocks, starts, tr)
+        local, rest_rows = local_hessian(blocks, rows.starts, lam_g, tr.n, tr.layout.size, tr.point_map)
+        jac = _jacobian(x, p, g, blocks, rows.starts, tr)
     out = {} if jac is None else {"jac_g": jac}
     if not parts.separable and local is None:
         return out

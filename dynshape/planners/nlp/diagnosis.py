@@ -1,4 +1,4 @@
-"""Why an Ipopt run of :class:`~dynshape.planners.nlp.program.NLPPlanner` did not succeed, in one line.
+"""Why an Ipopt run of the NLP (:class:`~dynshape.planners.nlp.program.NLPPlanner`) did not succeed, in one line.
 
 :func:`diagnose` names the most violated constraint row at the last iterate (term, joint, knot or
 segment, time) and chooses the status code: a NaN is a numerical failure, never a binding limit;
@@ -9,16 +9,13 @@ so: that is the criterion's doing, not the solver's.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
+import casadi as ca
 import numpy as np
 
 from dynshape.measure.symbolic import symbolic_measure
-from dynshape.planners.nlp import terms as T
+from dynshape.planners.nlp.constraints import ConstraintRows
+from dynshape.planners.nlp.transcription import Transcription
 from dynshape.planners.result import Status
-
-if TYPE_CHECKING:  # the program calls this module: no import at run time
-    from dynshape.planners.nlp.program import NLPPlanner
 
 __all__ = ["diagnose", "condition_needles", "NEEDLE_RATIO"]
 
@@ -42,16 +39,16 @@ def condition_needles(log_c: np.ndarray, ratio: float = NEEDLE_RATIO) -> list[in
             if _beside(log_c, k).size and np.all(log_c[k] - _beside(log_c, k) > np.log(ratio))]
 
 
-def _needle_note(program: NLPPlanner, xs: np.ndarray) -> str:
+def _needle_note(tr: Transcription, objective: str, xs: np.ndarray) -> str:
     """A clause naming the isolated maxima of the condition number at the path points of ``xs``
     ("" unless the objective is the paper's on an arm with gravity and there is one)."""
-    if program.objective != "paper" or not np.all(np.isfinite(xs)):
+    if objective != "paper" or not np.all(np.isfinite(xs)):
         return ""
-    measure = symbolic_measure(program.robot)  # built already: the paper objective's cost uses it
+    measure = symbolic_measure(tr.robot)  # built already: the paper objective's cost uses it
     if not measure.gravity_acts:
         return ""
-    q = program.unpack(xs)[0][program.point_index]
-    log_c = np.array([float(measure.point_measure(qk, tk)[1]) for qk, tk in zip(q, program.tr.point_tangents)])
+    q = tr.layout.unpack(xs)[0][tr.point_index]
+    log_c = np.array([float(measure.point_measure(qk, tk)[1]) for qk, tk in zip(q, tr.point_tangents)])
     needles = condition_needles(log_c)
     if not needles:
         return ""
@@ -62,41 +59,35 @@ def _needle_note(program: NLPPlanner, xs: np.ndarray) -> str:
             "the condition reward pulls into; objective = 'covariance' is the measure for arms with gravity")
 
 
-def _locate(program: NLPPlanner, i: int) -> tuple[T.Block, int, float]:
-    """The block of constraint row ``i``, the row's knot (segment) and its time, s."""
-    b = int(np.searchsorted(program._starts, i, side="right") - 1)
-    block = program.blocks[b]
-    k = int(block.knot[i - program._starts[b]])
-    tk = program.t[k] + (block.frac * (program.t[k + 1] - program.t[k]) if block.interior else 0.0)
-    return block, k, tk
-
-
-def diagnose(program: NLPPlanner, xs: np.ndarray, ipopt_status: str) -> tuple[Status, str]:
+def diagnose(tr: Transcription, objective: str, rows: ConstraintRows, g: ca.Function, xs: np.ndarray,
+             ipopt_status: str) -> tuple[Status, str]:
     """The code and one line naming the most violated constraint (term, joint, knot) at ``xs``.
 
-    A NaN or infinite number in the iterate or the constraints is a numerical failure, never
-    a binding limit.
+    ``tr``, ``objective``: the program's transcription and objective; ``rows`` its constraint
+    vector and ``g`` its function ``x -> g`` (:class:`~.build.ProgramParts`). A NaN or infinite
+    number in the iterate or the constraints is a numerical failure, never a binding limit.
     """
-    gv = np.asarray(program._g_fn(xs)).ravel() if np.all(np.isfinite(xs)) else np.full(program._lbg.size, np.nan)
+    lbg, ubg = rows.lbg, rows.ubg
+    gv = np.asarray(g(xs)).ravel() if np.all(np.isfinite(xs)) else np.full(lbg.size, np.nan)
     bad = ~np.isfinite(gv)
     if bad.any():
-        block, k, tk = _locate(program, int(np.flatnonzero(bad)[0]))
-        return Status.NUMERICAL_FAILURE, (f"numerical failure ({ipopt_status}): NaN in {block.label} at "
-                                          f"knot {k} (t = {tk:.3f} s)")
-    over = np.maximum(program._lbg - gv, 0.0) + np.maximum(gv - program._ubg, 0.0)
-    scale = np.where(np.isfinite(program._ubg) & (np.abs(program._ubg) > 0), np.abs(program._ubg), 1.0)
+        at = rows.locate(int(np.flatnonzero(bad)[0]))
+        return Status.NUMERICAL_FAILURE, (f"numerical failure ({ipopt_status}): NaN in {at.block.label} at "
+                                          f"knot {at.knot} (t = {at.time_s:.3f} s)")
+    over = np.maximum(lbg - gv, 0.0) + np.maximum(gv - ubg, 0.0)
+    scale = np.where(np.isfinite(ubg) & (np.abs(ubg) > 0), np.abs(ubg), 1.0)
     rel = over / scale
     if not np.any(rel > 1e-8):
         code = Status.NUMERICAL_FAILURE if ipopt_status == "Invalid_Number_Detected" else Status.NOT_CONVERGED
-        return code, f"Ipopt: {ipopt_status} (constraints satisfied at the last iterate){_needle_note(program, xs)}"
+        return code, f"Ipopt: {ipopt_status} (constraints satisfied at the last iterate){_needle_note(tr, objective, xs)}"
     i = int(np.argmax(rel))
-    block, k, tk = _locate(program, i)
-    jnt = int(block.joint[i - program._starts[program.blocks.index(block)]])
+    at = rows.locate(i)
+    block, k = at.block, at.knot
     where = f"segment {k}-{k + 1} interior" if block.interior else f"knot {k}"
-    joint = f" of joint '{program.robot.joint_names[jnt]}'" if jnt >= 0 else ""
-    bound = program._ubg[i] if gv[i] > program._ubg[i] else program._lbg[i]
+    joint = f" of joint '{tr.robot.joint_names[at.joint]}'" if at.joint >= 0 else ""
+    bound = ubg[i] if gv[i] > ubg[i] else lbg[i]
     detail = block.term.explain(block, float(gv[i]), float(over[i]), float(bound))
     # An iteration or time limit proves nothing about feasibility: name the worst row all the same.
     code, word = ((Status.NOT_CONVERGED, "not converged") if ipopt_status.startswith("Maximum_")
                   else (Status.INFEASIBLE, "infeasible"))
-    return code, f"{word} ({ipopt_status}): {block.label}{joint} binds at {where} (t = {tk:.3f} s){detail}"
+    return code, f"{word} ({ipopt_status}): {block.label}{joint} binds at {where} (t = {at.time_s:.3f} s){detail}"

@@ -23,6 +23,8 @@ knots by minimum-norm IK.
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
 
 from dynshape.errors import DynshapeError, InfeasibleError
@@ -35,14 +37,36 @@ from dynshape.model.robot import Robot
 from dynshape.planners.nlp.aligned import can_search, cached_chain
 from dynshape.planners.nlp.aligned.chain import cheapest_chain, step_bounds
 from dynshape.planners.nlp.transcription import Transcription
-from dynshape.planners.result import GlobalStart
-from dynshape.task.options import NLP_WEIGHTS, default_options
+from dynshape.planners.result import GlobalStart, PlanResult
 from dynshape.task.problem import Problem
 
-_DEFAULT_WEIGHTS = {k: v for k, v in default_options("nlp").items() if k in NLP_WEIGHTS}
+__all__ = ["Guesses", "GuessedProgram", "initial_guesses", "aligned_guess", "ranked_ik_tracks", "roadmap_guess",
+           "ik_tracks", "sample_postures", "roadmap_chain", "pointwise_cost", "chain_to_knots", "ik_track",
+           "path_rates", "mid_track", "prepare"]
 
-__all__ = ["Guesses", "initial_guesses", "aligned_guess", "ranked_ik_tracks", "roadmap_guess", "ik_tracks", "sample_postures", "roadmap_chain", "pointwise_cost", "chain_to_knots",
-           "ik_track", "path_rates"]
+
+class GuessedProgram(Protocol):
+    """What the guesses use of a program (:class:`~dynshape.planners.nlp.program.NLPPlanner`).
+
+    Attributes
+    ----------
+    tr : Transcription
+        Its transcription (problem, knots, prescribed motion).
+    objective : str
+        ``"paper"``, ``"across"`` or ``"covariance"``.
+    """
+
+    tr: Transcription
+    objective: str
+
+    def pack(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        """Knot data (K, n) each -> the decision vector, inside the variable bounds."""
+
+    def scale_values(self, x0: np.ndarray, given: float | None = None) -> dict[str, float]:
+        """The normalization parameters' values at the start ``x0`` (or ``given``)."""
+
+    def rank(self, x: np.ndarray, scales: dict[str, float] | None = None) -> float:
+        """The score of a start ``x`` under normalizations ``scales`` (lower is better)."""
 
 
 def _onto(robot: Robot, p: np.ndarray, q: np.ndarray, orientation: Orientation | None = None
@@ -257,7 +281,7 @@ class Guesses(list):
         self.record = record if record is not None else GlobalStart()
 
 
-def aligned_guess(program) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray] | None, GlobalStart]:
+def aligned_guess(program: GuessedProgram) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray] | None, GlobalStart]:
     """The best aligned chain of ``program``'s problem filled in at its knots, and its record.
 
     The search is :func:`dynshape.planners.nlp.aligned.cached_chain` (shared with
@@ -266,7 +290,7 @@ def aligned_guess(program) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray] | 
     Returns ``(None, record)`` with the reason in ``record.note`` when no chain can be formed.
     """
     tr = program.tr
-    outcome = cached_chain(program.problem)
+    outcome = cached_chain(tr.problem)
     record = GlobalStart(method=f"aligned chain ({outcome.method})", time_s=outcome.time_s)
     chain = outcome.chain
     if chain is None:
@@ -274,13 +298,14 @@ def aligned_guess(program) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray] | 
         return None, record
     record.chains, record.postures, record.best_objective = chain.chains, chain.postures, chain.sum_log_condition
     knots = chain_to_knots(tr.robot, chain.q, tr.point_index, tr.t, tr.p_des, tr.v_des, tr.a_des,
-                           program.problem.orientation)
+                           tr.problem.orientation)
     if knots is None:
         record.note = "no aligned chain: its interpolated knots could not be projected onto the path"
     return knots, record
 
 
-def initial_guesses(program, initial, starts: int, seed: int, weights: dict) -> Guesses:
+def initial_guesses(program: GuessedProgram, initial: PlanResult | None, starts: int, seed: int,
+                    weights: dict) -> Guesses:
     """Initial decision vectors of ``program`` (an :class:`~.program.NLPPlanner`).
 
     A previous plan's trajectory (``initial``), or ``starts`` global guesses:
@@ -306,21 +331,21 @@ def initial_guesses(program, initial, starts: int, seed: int, weights: dict) -> 
     if initial is not None:
         if initial.trajectory is None:
             raise DynshapeError(f"initial plan ({initial.planner}) has no trajectory to start from")
-        traj = initial.trajectory
-        return Guesses([program._pack(traj(program.t, 0), traj(program.t, 1), traj(program.t, 2))],
+        traj, t = initial.trajectory, program.tr.t
+        return Guesses([program.pack(traj(t, 0), traj(t, 1), traj(t, 2))],
                        GlobalStart(method="initial plan", starts=1))
     guesses = []
     record = GlobalStart(method="roadmap")
-    if program.objective == "paper" and can_search(program.problem):
+    if program.objective == "paper" and can_search(program.tr.problem):
         knots, record = aligned_guess(program)
         if knots is not None:
-            guesses.append(program._pack(*knots))
+            guesses.append(program.pack(*knots))
         else:
             record.method = "roadmap"
     if not guesses or starts > len(guesses):
         roadmap = roadmap_guess(program.tr, program.objective, weights, seed)
         if roadmap is not None:
-            guesses.append(program._pack(*roadmap))
+            guesses.append(program.pack(*roadmap))
             if record.method != "roadmap":
                 record.method += " + roadmap"
     if program.objective != "paper":
@@ -330,14 +355,14 @@ def initial_guesses(program, initial, starts: int, seed: int, weights: dict) -> 
         # the program's own objective goes first (and alone, with one start).
         track = mid_track(program.tr)
         if track is not None:
-            guesses.append(program._pack(*track))
+            guesses.append(program.pack(*track))
         if guesses:
-            scales = program._scales(guesses[0], None)  # one normalization: the costs compare
-            guesses.sort(key=lambda x: _rank(program, x, scales))
+            scales = program.scale_values(guesses[0])  # one normalization: the costs compare
+            guesses.sort(key=lambda x: program.rank(x, scales))
             guesses = guesses[:max(starts, 1)]
     tracks = ranked_ik_tracks(program, max(starts - len(guesses), 0), seed)
     for q, qd, qdd in tracks:
-        guesses.append(program._pack(q, qd, qdd))
+        guesses.append(program.pack(q, qd, qdd))
     if tracks:
         record.method += " + IK tracks"
     if not guesses:
@@ -346,7 +371,7 @@ def initial_guesses(program, initial, starts: int, seed: int, weights: dict) -> 
     return Guesses(guesses, record)
 
 
-def ranked_ik_tracks(program, starts: int, seed: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+def ranked_ik_tracks(program: GuessedProgram, starts: int, seed: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Multi-start: IK tracks of the path from random start postures, best ``starts`` first.
 
     Start postures are random joint vectors (seeded) pulled onto the path start, so they spread
@@ -361,9 +386,9 @@ def ranked_ik_tracks(program, starts: int, seed: int) -> list[tuple[np.ndarray, 
     tracks = ik_tracks(program.tr, 4 * starts + 4, seed)
     if not tracks:
         return []
-    packed = [program._pack(q, qd, qdd) for q, qd, qdd in tracks]
-    scales = program._scales(packed[0], None)  # one normalization for all: the costs compare
-    scored = sorted(((_rank(program, x, scales), q, qd, qdd) for x, (q, qd, qdd) in zip(packed, tracks)),
+    packed = [program.pack(q, qd, qdd) for q, qd, qdd in tracks]
+    scales = program.scale_values(packed[0])  # one normalization for all: the costs compare
+    scored = sorted(((program.rank(x, scales), q, qd, qdd) for x, (q, qd, qdd) in zip(packed, tracks)),
                     key=lambda item: item[0])
     chosen, rest = [scored[0]], scored[1:]
     while rest and len(chosen) < starts:
@@ -374,9 +399,3 @@ def ranked_ik_tracks(program, starts: int, seed: int) -> list[tuple[np.ndarray, 
         chosen.append(rest.pop(i))
     return [(q, qd, qdd) for _, q, qd, qdd in chosen]
 
-
-def _rank(program, x: np.ndarray, scales: dict) -> float:
-    """Score of a candidate start (lower is better): the program's cost at the default weights
-    under common normalizations ``scales``, plus 1e3 x its largest constraint violation."""
-    pvec = program.tr.parameter_values(_DEFAULT_WEIGHTS, scales)
-    return float(program._cost_fn(x, pvec)) + 1e3 * program._violation(x)

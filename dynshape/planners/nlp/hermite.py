@@ -17,7 +17,8 @@ import scipy.sparse as sp
 
 from dynshape.errors import ProblemError
 
-__all__ = ["DEFAULT_SUBDIVISIONS", "Layout", "knot_times", "interior_maps", "smoothness_gram", "sparse_dm"]
+__all__ = ["DEFAULT_SUBDIVISIONS", "QUINTIC_BASIS", "Layout", "hermite_rows", "knot_times", "interior_maps",
+           "smoothness_gram", "sparse_dm"]
 
 DEFAULT_SUBDIVISIONS = 4  # knots per path interval: K = 4 (P - 1) + 1 (37 for the paper's 10 points)
 
@@ -35,20 +36,21 @@ def _quintic_basis() -> np.ndarray:
     return np.linalg.inv(A)
 
 
-_H = _quintic_basis()
+#: ``H`` (6, 6): monomial coefficients on [0, 1] of the quintic piece from its scaled knot data.
+QUINTIC_BASIS = _quintic_basis()
 _I = np.arange(6)
 # int_0^1 p''(r)^2 dr = c^T Q2 c for the monomial coefficients c.
 _Q2 = np.array([[i * (i - 1) * j * (j - 1) / (i + j - 3) if i >= 2 and j >= 2 else 0.0 for j in range(6)]
                 for i in range(6)])
-_ACC_GRAM = _H.T @ _Q2 @ _H  # in terms of the scaled data vector
+_ACC_GRAM = QUINTIC_BASIS.T @ _Q2 @ QUINTIC_BASIS  # in terms of the scaled data vector
 
 
-def _hermite_rows(r: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def hermite_rows(r: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Weights on the scaled data giving value, d/dr and d^2/dr^2 of a quintic piece at ``r``."""
     val = r ** _I
     d1 = np.where(_I >= 1, _I * r ** np.maximum(_I - 1, 0), 0.0)
     d2 = np.where(_I >= 2, _I * (_I - 1) * r ** np.maximum(_I - 2, 0), 0.0)
-    return val @ _H, d1 @ _H, d2 @ _H
+    return val @ QUINTIC_BASIS, d1 @ QUINTIC_BASIS, d2 @ QUINTIC_BASIS
 
 
 def knot_times(point_times: np.ndarray, knots: int | None) -> tuple[np.ndarray, np.ndarray]:
@@ -128,7 +130,7 @@ def interior_maps(t: np.ndarray, n: int, frac: float) -> tuple[ca.DM, ca.DM, ca.
     K = len(t)
     layout = Layout(n, K)
     mats = []
-    for order, row in enumerate(_hermite_rows(frac)):
+    for order, row in enumerate(hermite_rows(frac)):
         r, c, v = [], [], []
         for k in range(K - 1):
             h = t[k + 1] - t[k]

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from dynshape.planners.nlp.hermite import _hermite_rows, sparse_dm
+from dynshape.planners.nlp.hermite import hermite_rows, sparse_dm
 
 __all__ = ["Local", "segment_weights", "local_hessian", "local_jacobian"]
 
@@ -106,7 +106,7 @@ class Local:
 def segment_weights(t: np.ndarray, frac: float) -> np.ndarray:
     """``W_j`` (K - 1, 3, 6) of the sample at ``frac`` of every segment (as :func:`.hermite.interior_maps`)."""
     h = np.diff(np.asarray(t, float))
-    rows = _hermite_rows(frac)
+    rows = hermite_rows(frac)
     scale = np.stack([np.ones_like(h), h, h ** 2, np.ones_like(h), h, h ** 2], axis=1)  # (K-1, 6)
     return np.stack([rows[o][None, :] * scale / h[:, None] ** o for o in range(3)], axis=1)
 

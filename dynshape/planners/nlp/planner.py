@@ -7,23 +7,23 @@ second call nor a second process builds the same program again.
 
 from __future__ import annotations
 
-import threading
 import time
-from collections import OrderedDict
 
+from dynshape.cache.lru import LRUCache
 from dynshape.model.reach import check_reachable, unreachable_message
 from dynshape.planners.nlp.aligned import resolve_alignment
-from dynshape.planners.nlp.program import DEFAULT_STARTS, NLPPlanner, _DEFAULTS
+from dynshape.planners.nlp.program import DEFAULT_STARTS, NLPPlanner
 from dynshape.planners.result import PlanResult, Status
-from dynshape.task.options import NLP_STRUCTURE, NLP_WEIGHTS, check_options
+from dynshape.task.options import NLP_STRUCTURE, NLP_WEIGHTS, check_options, default_options
 from dynshape.task.problem import Problem
 
 __all__ = ["get_planner", "plan_nlp", "structure_of"]
 
-_CACHE: "OrderedDict[tuple, NLPPlanner]" = OrderedDict()
 _CACHE_SIZE = 16
-_CACHE_LOCK = threading.Lock()
-_REACH: "OrderedDict[tuple, list[int]]" = OrderedDict()  # reachability per problem content and seed
+#: Programs by problem content and structure.
+_PROGRAMS: LRUCache[tuple, NLPPlanner] = LRUCache(_CACHE_SIZE)
+#: The unreachable path points per problem content and seed.
+_REACH: LRUCache[tuple, tuple[int, ...]] = LRUCache(4 * _CACHE_SIZE)
 
 
 def get_planner(problem: Problem, **structure) -> NLPPlanner:
@@ -35,30 +35,14 @@ def get_planner(problem: Problem, **structure) -> NLPPlanner:
     :attr:`NLPPlanner.source` says which.
     """
     key = (problem.fingerprint, tuple(sorted(structure.items())))
-    with _CACHE_LOCK:
-        if key in _CACHE:
-            _CACHE.move_to_end(key)
-            return _CACHE[key]
-    planner = NLPPlanner(problem, **structure)
-    with _CACHE_LOCK:
-        planner = _CACHE.setdefault(key, planner)
-        while len(_CACHE) > _CACHE_SIZE:
-            _CACHE.popitem(last=False)
-    return planner
+    return _PROGRAMS.get_or_build(key, lambda: NLPPlanner(problem, **structure))
 
 
 def _unreachable(problem: Problem, seed: int) -> list[int]:
     """:func:`check_reachable` for the problem's path, once per problem content and seed."""
-    key = (problem.fingerprint, int(seed))
-    with _CACHE_LOCK:
-        if key in _REACH:
-            return list(_REACH[key])
-    bad = check_reachable(problem.robot, problem.path.points, seed=seed, orientation=problem.orientation)
-    with _CACHE_LOCK:
-        _REACH[key] = list(bad)
-        while len(_REACH) > 4 * _CACHE_SIZE:
-            _REACH.popitem(last=False)
-    return bad
+    bad = _REACH.get_or_build((problem.fingerprint, int(seed)), lambda: tuple(
+        check_reachable(problem.robot, problem.path.points, seed=seed, orientation=problem.orientation)))
+    return list(bad)
 
 
 def _resolve(problem: Problem, options: dict) -> tuple[dict, dict, str]:
@@ -67,7 +51,7 @@ def _resolve(problem: Problem, options: dict) -> tuple[dict, dict, str]:
     # The alignment form is decided before the program is built (a note joins the status).
     options, note = resolve_alignment(problem, options)
     structure = {k: options[k] for k in NLP_STRUCTURE if k in options}
-    structure.setdefault("objective", _DEFAULTS["objective"])
+    structure.setdefault("objective", default_options("nlp")["objective"])
     return options, structure, note
 
 

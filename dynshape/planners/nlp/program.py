@@ -21,8 +21,9 @@ re-solves without rebuilding. The program is built once per problem content and 
 
 Built once per machine
 ----------------------
-A program is loaded from the disk cache when it was compiled there (milliseconds), else built
-(:mod:`.stored`); ``get_planner`` schedules the compilation of a built program
+A program is loaded from the disk cache when it was compiled there (milliseconds,
+:mod:`.program_cache`), else built (:mod:`.build`): either way its parts are one
+:class:`~.build.ProgramParts`; ``get_planner`` schedules the compilation of a built program
 (:func:`dynshape.cache.compile_policy`: by default in a detached background process, the second
 time a process builds it), so the first processes solve in CasADi's virtual machine while the
 compiler runs and the next ones load. :attr:`NLPPlanner.source` says which. A 6-7 joint arm's program
@@ -47,25 +48,27 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from dynshape.cache import cache_dir
 from dynshape.errors import InfeasibleError, ProblemError
 from dynshape.measure.numeric import PostureMeasure
 from dynshape.model.casadi_call import call_dense
-from dynshape.planners.nlp import terms as T
-from dynshape.planners.nlp.derivatives import DERIVATIVES, build_cost, oracle_functions
+from dynshape.planners.nlp.build import ProgramParts, build_program
+from dynshape.planners.nlp.constraints import Bounds, ConstraintRows
+from dynshape.planners.nlp.dense_limits import DenseLimits
+from dynshape.planners.nlp.derivatives import DERIVATIVES
 from dynshape.planners.nlp.diagnosis import diagnose
 from dynshape.planners.nlp.guess import initial_guesses, prepare
-from dynshape.planners.nlp.refine import dense_grid, dense_samples, tighten
+from dynshape.planners.nlp.program_cache import (compile_program, load_program, program_entry, program_key,
+                                                 schedule_compile)
 from dynshape.planners.nlp.solution import IpoptRun, NLPResult, QuinticMotion, WarmStart
-from dynshape.planners.nlp.stored import (COST_NAME, G_NAME, TERMS_NAME, compile_program, load_program,
-                                          program_key, schedule_compile)
-from dynshape.planners.nlp.transcription import Transcription
+from dynshape.planners.nlp.terms import select_terms
+from dynshape.planners.nlp.transcription import Transcription, large_arm
 from dynshape.planners.result import GlobalStart, Knot, PlanResult, Status
 from dynshape.task.options import NLP_WEIGHTS, check_options, default_options
 from dynshape.task.problem import Problem
 from dynshape.trajectory import Samples, Trajectory
 
-__all__ = ["NLPPlanner", "NLPResult", "WarmStart", "QuinticMotion", "program_key", "DEFAULT_WEIGHTS", "DEFAULT_STARTS"]
+__all__ = ["NLPPlanner", "NLPResult", "WarmStart", "QuinticMotion", "program_key", "DEFAULT_WEIGHTS",
+           "DEFAULT_STARTS"]
 
 _DEFAULTS = default_options("nlp")
 DEFAULT_WEIGHTS = {k: _DEFAULTS[k] for k in NLP_WEIGHTS}
@@ -125,10 +128,20 @@ class NLPPlanner:
     ----------
     key : str
         :func:`program_key`.
+    tr : Transcription
+        Symbols, knots and grids.
+    constraints, costs : list
+        The program's terms (:func:`.terms.select_terms`).
+    parts : ProgramParts
+        Its functions, bounds and constraint rows, built or loaded.
+    limits : DenseLimits
+        Its limits on the post-check's dense grid (the refinement after a solve).
     source : str
         ``"cache"`` or ``"built"`` (:attr:`NLPResult.program_source`).
     build_time_s : float
         Wall time of building (or loading) the program, s.
+    compile_scheduled : str
+        What was done about compiling a built program (:func:`.program_cache.schedule_compile`).
     """
 
     def __init__(self, problem: Problem, knots: int | None = None, objective: str = "paper",
@@ -146,7 +159,7 @@ class NLPPlanner:
         self.midpoints, self.torque_margin = bool(midpoints), float(torque_margin)
         self.tr = tr = Transcription(problem, knots, graph)
         self.t, self.point_index, self.K = tr.t, tr.point_index, tr.K
-        self.constraints, self.costs = T.select_terms(objective, alignment, midpoints, torque_margin)
+        self.constraints, self.costs = select_terms(objective, alignment, midpoints, torque_margin)
         self.key = program_key(problem, objective, alignment, midpoints, torque_margin, self.K, derivatives)
         self._opts = self._ipopt_options(verbose, max_iter, tol)
         if tr.kernels:
@@ -154,19 +167,17 @@ class NLPPlanner:
             # program's own oracles: skip CasADi's AD of the whole Lagrangian for lam_p (unused).
             self._opts.update({"no_nlp_grad": True, "calc_lam_p": False})
         self._lock, self._warm_solver_fn = threading.Lock(), None
-        self._library: Path | None = None
-        self._nlp: dict | None = None
-        self._dense_memo: tuple[bytes, Samples] | None = None
-        self._dense_t = dense_grid(self.t)  # the post-check's grid
-        self._dense_tau = None  # RNEA mapped over that grid, compiled (set when loaded from the cache)
-        self._dense_basis = QuinticMotion.operator(self.t, self._dense_t)  # Hermite weights on it (.refine)
         self._measure = PostureMeasure(self.robot)
-        self.source = "cache" if cache and load_program(self) else "built"
-        if self.source == "built":
-            self._build()
+        parts = load_program(tr, self.constraints, self.key, self._opts) if cache else None
+        self.source = "built" if parts is None else "cache"
+        if parts is None:
+            parts = build_program(tr, self.constraints, self.costs, derivatives, self._opts)
+            prepare(tr, objective, DEFAULT_WEIGHTS)  # what every cold solve's guess builds (.guess)
+        self.parts: ProgramParts = parts
+        self.limits = DenseLimits(tr, self.constraints, parts.rows, parts.dense_tau)
         self.build_time_s = time.perf_counter() - t0
-        #: What was done about compiling a built program: "compiled", "background", "kernels" or "".
-        self.compile_scheduled = schedule_compile(self) if cache and self.source == "built" else ""
+        self.compile_scheduled = (schedule_compile(self.key, self.robot, self.compile)
+                                  if cache and self.source == "built" else "")
 
     # ..........................................................................................
     @staticmethod
@@ -186,60 +197,49 @@ class NLPPlanner:
             "error_on_fail": False, "iteration_callback_step": 1 << 30,
         }
 
-    def _build(self) -> None:
-        """Build the expression graph, the functions and the solver in this process."""
-        tr = self.tr
-        self.blocks = [b for term in self.constraints for b in term.blocks(tr)]
-        self._set_rows()
-        g = ca.vertcat(*[b.expr for b in self.blocks])
-        lbx, ubx = np.full(tr.layout.size, -np.inf), np.full(tr.layout.size, np.inf)
-        for term in self.constraints:
-            term.bounds(tr, lbx, ubx)
-        self._lbx, self._ubx = lbx, ubx
-        parts = build_cost(tr, self.costs, self.derivatives)
-        cost, values = parts.total, parts.values
-        x, params = tr.x, tr.parameters()
-        self._nlp = {"x": x, "p": params, "f": cost, "g": g}
-        self._oracle_opts = oracle_functions(tr, parts, g, self.blocks)  # separable terms, per-knot rows
-        self.solver = ca.nlpsol("dynshape_nlp", "ipopt", self._nlp, {**self._opts, **self._oracle_opts})
-        self._cost_fn = ca.Function(COST_NAME, [x, params], [cost])
-        self._g_fn = ca.Function(G_NAME, [x], [g])
-        self._term_fn = ca.Function(TERMS_NAME, [x], list(values.values()))
-        self._term_names = list(values)
-        prepare(tr, self.objective, DEFAULT_WEIGHTS)  # what every cold solve's guess builds (.guess)
-
-    def _set_rows(self) -> None:
-        """Row offsets and bounds of the constraint vector from :attr:`blocks`."""
-        offsets = np.cumsum([0] + [b.size for b in self.blocks])
-        self._starts = offsets[:-1]
-        self._lbg = np.concatenate([b.lb for b in self.blocks]) if self.blocks else np.zeros(0)
-        self._ubg = np.concatenate([b.ub for b in self.blocks]) if self.blocks else np.zeros(0)
-
-    # --- the disk cache (.stored) -------------------------------------------------------------
+    # --- the disk cache (.program_cache) -----------------------------------------------------
     @property
     def entry(self) -> Path:
         """This program's directory in the disk cache (it may not exist)."""
-        return cache_dir("nlp") / self.key
+        return program_entry(self.key)
 
-    def compile(self) -> Path:
+    def compile(self, nice: bool = False) -> Path:
         """Compile this program to C into the disk cache now (seconds to a minute); its entry.
 
-        Raises RuntimeError without a C compiler or when it fails.
+        The C is generated from the program's ``"mx"`` graph: a program loaded from the cache or
+        built on ``"sx"`` is built again on ``"mx"`` first. ``nice``: the compiler runs at low priority.
+
+        Raises RuntimeError without a C compiler or when it fails, and for a program of a large arm
+        (never compiled whole: :func:`.transcription.large_arm`).
         """
-        return compile_program(self)
+        if large_arm(self.robot):
+            raise RuntimeError(f"{self.problem.name}: a program with kernels is not compiled whole; its per-point "
+                               "functions are compiled one by one (DYNSHAPE_COMPILE=sync compiles them at once)")
+        source = self
+        if self.graph != "mx" or self.source != "built":
+            source = NLPPlanner(self.problem, knots=self.K, objective=self.objective, alignment=self.alignment,
+                                midpoints=self.midpoints, torque_margin=self.torque_margin, graph="mx",
+                                cache=False, derivatives=self.derivatives)
+        return compile_program(source.parts, source.tr, source.constraints, self.key, nice=nice)
 
     # ..........................................................................................
     @property
-    def groups(self) -> list[T.Block]:
-        """The constraint blocks, in the order of the constraint vector."""
-        return self.blocks
+    def rows(self) -> ConstraintRows:
+        """The constraint vector: blocks, row bounds, where every row sits."""
+        return self.parts.rows
+
+    @property
+    def solver(self) -> ca.Function:
+        """Ipopt through ``nlpsol``, with the cold-start options."""
+        return self.parts.solver
 
     def term_values(self, x: np.ndarray) -> dict[str, float]:
         """Unweighted value of every cost term at the decision vector ``x``."""
-        return {k: float(v[0]) for k, v in zip(self._term_names, call_dense(self._term_fn, x)[0])}
+        return {k: float(v[0]) for k, v in zip(self.parts.term_names, call_dense(self.parts.terms, x)[0])}
 
-    def _pack(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
-        return np.clip(self.tr.layout.pack(q, qd, qdd), self._lbx, self._ubx)
+    def pack(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        """Knot data ``(q, qd, qdd)`` each (K, n) -> the decision vector, clipped into the variable bounds."""
+        return np.clip(self.tr.layout.pack(q, qd, qdd), self.parts.lbx, self.parts.ubx)
 
     def unpack(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Decision vector -> ``(q, qd, qdd)`` each (K, n)."""
@@ -250,24 +250,36 @@ class NLPPlanner:
         """Initial decision vectors (:func:`dynshape.planners.nlp.guess.initial_guesses`)."""
         return initial_guesses(self, initial, starts, seed, weights or DEFAULT_WEIGHTS)
 
-    def rank(self, x: np.ndarray) -> float:
+    def rank(self, x: np.ndarray, scales: dict[str, float] | None = None) -> float:
         """A score of a candidate start ``x``: the cost at the default weights plus 1e3 x the
-        largest constraint violation (lower is better)."""
-        pvec = self.tr.parameter_values(DEFAULT_WEIGHTS, self._scales(x, None))
-        return float(self._cost_fn(x, pvec)) + 1e3 * self._violation(x)
+        largest constraint violation (lower is better). ``scales``: the normalization parameters'
+        values (default: :meth:`scale_values` at ``x``); pass one set to compare several starts."""
+        pvec = self.tr.parameter_values(DEFAULT_WEIGHTS, self.scale_values(x) if scales is None else scales)
+        return float(self.parts.cost(x, pvec)) + 1e3 * self.violation(x)
 
-    def _scales(self, x0: np.ndarray, given: float | None) -> dict[str, float]:
+    def scale_values(self, x0: np.ndarray, given: float | None = None) -> dict[str, float]:
         """Values of the normalization parameters: ``given``, else the terms' values at ``x0``."""
         if not self.tr.scales:
             return {}
         values = self.term_values(x0)
         return {name: max(float(given) if given is not None else values[name], 1e-300) for name in self.tr.scales}
 
+    def violation(self, x: np.ndarray, bounds: Bounds | None = None) -> float:
+        """The largest constraint-row violation at ``x`` beyond ``bounds`` (default: the program's own)."""
+        gv = call_dense(self.parts.g, x)[0][0]
+        if bounds is None:
+            return self.rows.violation(gv)
+        return self.rows.violation(gv, bounds.lbg, bounds.ubg)
+
+    def diagnose(self, x: np.ndarray, ipopt_status: str) -> tuple[Status, str]:
+        """The status and one line on why the run ending at ``x`` failed (:func:`.diagnosis.diagnose`)."""
+        return diagnose(self.tr, self.objective, self.rows, self.parts.g, x, ipopt_status)
+
     def warm_start_of(self, initial: PlanResult | None) -> WarmStart | None:
         """The primal-dual solution of ``initial`` when it is a plan of this very program, else None."""
         warm = getattr(initial, "warm_start", None)
-        if (isinstance(warm, WarmStart) and warm.program == self.key and warm.x.shape == self._lbx.shape
-                and warm.lam_g.shape == self._lbg.shape):
+        if (isinstance(warm, WarmStart) and warm.program == self.key and warm.x.shape == self.parts.lbx.shape
+                and warm.lam_g.shape == self.rows.lbg.shape):
             return warm
         return None
 
@@ -294,7 +306,7 @@ class NLPPlanner:
         t0 = time.perf_counter()
         warm = self.warm_start_of(initial)
         if warm is not None:
-            guesses = [np.clip(warm.x, self._lbx, self._ubx)]
+            guesses = [np.clip(warm.x, self.parts.lbx, self.parts.ubx)]
             record["global_start"] = GlobalStart(method="warm start", starts=1)
         else:
             try:
@@ -304,10 +316,10 @@ class NLPPlanner:
                                  solve_time_s=time.perf_counter() - t0)
             record["global_start"] = getattr(guesses, "record", None)  # how the guesses were found
         # One normalization for every start, so that their costs compare.
-        scales = self._scales(guesses[0], v_ref)
+        scales = self.scale_values(guesses[0], v_ref)
         pvec = self.tr.parameter_values(wv, scales)
         best, runs = None, []
-        bounds = (self._lbx, self._ubx, self._lbg, self._ubg)
+        bounds = self.parts.bounds
         with self._lock:  # one Ipopt run at a time per built program
             for i, x0 in enumerate(guesses):
                 run = self._run_from(x0, pvec, bounds, warm if i == 0 else None, runs)
@@ -319,7 +331,7 @@ class NLPPlanner:
             # another optimum, for a bound moved by 1e-6 rad).
             refinements = 0
             while best is not None and best.ok and refinements < _REFINE_ROUNDS:
-                tightened = self._tighten(best.x, bounds)
+                tightened = self.limits.tighten(best.x, bounds)
                 if tightened is None:
                     break
                 bounds = tightened
@@ -338,7 +350,7 @@ class NLPPlanner:
         if best.ok:
             code, status = Status.SOLVED, "solved"
         else:
-            code, status = diagnose(self, xs, best.status)
+            code, status = self.diagnose(xs, best.status)
         finite = bool(np.all(np.isfinite(xs)))
         iters = sum(r.get("iterations", 0) for r in runs)
         return NLPResult(
@@ -364,13 +376,15 @@ class NLPPlanner:
         """The solver with warm-start options (made on first use: milliseconds from the cache)."""
         if self._warm_solver_fn is None:
             opts = {**self._opts, **_WARM_OPTIONS, "ipopt.mu_init": 0.1 * self._opts["ipopt.tol"]}
-            if self._library is not None:  # the library holds the oracle's derivatives
-                self._warm_solver_fn = ca.nlpsol("dynshape_nlp_warm", "ipopt", str(self._library), opts)
+            parts = self.parts
+            if parts.library is not None:  # the library holds the oracle's derivatives
+                self._warm_solver_fn = ca.nlpsol("dynshape_nlp_warm", "ipopt", str(parts.library), opts)
             else:
-                self._warm_solver_fn = ca.nlpsol("dynshape_nlp_warm", "ipopt", self._nlp, {**opts, **self._oracle_opts})
+                self._warm_solver_fn = ca.nlpsol("dynshape_nlp_warm", "ipopt", parts.nlp,
+                                                 {**opts, **parts.oracle_options})
         return self._warm_solver_fn
 
-    def _run_from(self, x0: np.ndarray, pvec: np.ndarray, bounds: tuple, warm: WarmStart | None,
+    def _run_from(self, x0: np.ndarray, pvec: np.ndarray, bounds: Bounds, warm: WarmStart | None,
                   runs: list) -> IpoptRun:
         """:meth:`_run`, again cold from the same point when the warm run fails; records in ``runs``."""
         run = self._run(x0, pvec, bounds, warm)
@@ -380,17 +394,17 @@ class NLPPlanner:
         runs.append(run.record)
         return run
 
-    def _run(self, x0: np.ndarray, pvec: np.ndarray, bounds: tuple, warm: WarmStart | None = None) -> IpoptRun:
-        """One Ipopt run within ``bounds = (lbx, ubx, lbg, ubg)``, warm-started from ``warm``."""
+    def _run(self, x0: np.ndarray, pvec: np.ndarray, bounds: Bounds, warm: WarmStart | None = None) -> IpoptRun:
+        """One Ipopt run within ``bounds``, warm-started from ``warm``."""
         lbx, ubx, lbg, ubg = bounds
-        solver = self.solver if warm is None else self._warm_solver()
+        solver = self.parts.solver if warm is None else self._warm_solver()
         lam = (np.zeros(lbx.size), np.zeros(lbg.size)) if warm is None else (warm.lam_x, warm.lam_g)
         try:  # inputs x0, p, lbx, ubx, lbg, ubg, lam_x0, lam_g0; outputs x, f, g, lam_x, lam_g, lam_p
             (xs, f, _, lam_x, lam_g, _), buf = call_dense(solver, np.clip(x0, lbx, ubx), pvec, lbx, ubx, lbg, ubg, *lam)
         except RuntimeError as exc:  # casadi wraps evaluation crashes (NaN in a function...)
             return IpoptRun({"status": f"Ipopt error: {str(exc).splitlines()[0]}", "success": False, "warm": warm is not None})
         stats, f = buf.stats(), float(f[0])
-        viol = self._violation(xs, lbg, ubg)
+        viol = self.violation(xs, bounds)
         ok = bool(stats.get("success", False)) and bool(np.all(np.isfinite(xs)))
         status = stats.get("return_status", "?")
         record = {"status": status, "success": ok, "f": f, "iterations": int(stats.get("iter_count", 0)),
@@ -398,12 +412,8 @@ class NLPPlanner:
         return IpoptRun(record, ok=ok, x=xs, f=f, violation=viol, lam_x=lam_x, lam_g=lam_g, status=status)
 
     def dense_samples(self, xs: np.ndarray) -> Samples:
-        """The motion of ``xs`` on the post-check's dense grid (:func:`.refine.dense_samples`)."""
-        return dense_samples(self, xs)
-
-    def _tighten(self, xs: np.ndarray, bounds: tuple):
-        """``bounds`` tightened where ``xs`` exceeds a limit on the dense grid, or None (:mod:`.refine`)."""
-        return tighten(self, xs, bounds)
+        """The motion of ``xs`` on the post-check's dense grid (:meth:`.DenseLimits.samples`)."""
+        return self.limits.samples(xs)
 
     def _knots(self, q: np.ndarray) -> list[Knot]:
         """The plan's postures at the path points with their measure (:class:`PostureMeasure`:
@@ -415,10 +425,3 @@ class NLPPlanner:
             out.append(Knot(index=j, t=float(self.t[k]), point=points[j], q=q[k].copy(),
                             deviation_deg=float(np.rad2deg(dev)), condition_number=float(cond)))
         return out
-
-    def _violation(self, xs: np.ndarray, lbg: np.ndarray | None = None, ubg: np.ndarray | None = None) -> float:
-        gv = call_dense(self._g_fn, xs)[0][0]
-        lbg = self._lbg if lbg is None else lbg
-        ubg = self._ubg if ubg is None else ubg
-        return float(max(np.max(np.maximum(lbg - gv, 0.0), initial=0.0),
-                         np.max(np.maximum(gv - ubg, 0.0), initial=0.0)))

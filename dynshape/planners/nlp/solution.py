@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from dynshape.planners.nlp.hermite import _H
+from dynshape.planners.nlp.hermite import QUINTIC_BASIS
 from dynshape.planners.result import PlanResult
 
 __all__ = ["WarmStart", "NLPResult", "QuinticMotion", "IpoptRun"]
@@ -79,7 +79,7 @@ class QuinticMotion:
         self.t = np.asarray(t, dtype=float)
         h = np.diff(self.t)[:, None]  # (K - 1, 1)
         data = np.stack([q[:-1], qd[:-1] * h, qdd[:-1] * h ** 2, q[1:], qd[1:] * h, qdd[1:] * h ** 2], axis=1)
-        self.coef = np.einsum("ij,kjn->kin", _H, data)  # (K - 1, 6, n): coefficient of r^i per segment
+        self.coef = np.einsum("ij,kjn->kin", QUINTIC_BASIS, data)  # (K - 1, 6, n): coefficient of r^i per segment
 
     def __call__(self, t: np.ndarray, order: int = 0) -> np.ndarray:
         """Positions (order 0), velocities (1) or accelerations (2) at times ``t`` (T,), (T, n)."""

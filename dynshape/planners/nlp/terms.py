@@ -7,10 +7,9 @@ in :func:`select_terms`.
 
 from __future__ import annotations
 
-from dynshape.planners.nlp.constraints import (AlignmentConstraint, Block, ConstraintTerm, PathConstraint,
-                                               PositionLimit, RestToRest, SymmetricLimit, TorqueLimit,
-                                               VelocityLimit)
-from dynshape.planners.nlp.orientation import OrientationConstraint
+from dynshape.planners.nlp.constraints import (AlignmentConstraint, Block, ConstraintTerm, OrientationConstraint,
+                                               PathConstraint, PositionLimit, RestToRest, SymmetricLimit,
+                                               TorqueLimit, VelocityLimit)
 from dynshape.planners.nlp.costs import (AcrossCost, ConditionCost, CostTerm, CovarianceCost, DeviationCost,
                                          Smoothness)
 

@@ -19,9 +19,9 @@ import socket
 import threading
 import time
 import traceback
-from collections import OrderedDict
 from typing import Any
 
+from dynshape.cache.lru import LRUCache
 from dynshape.evaluate import plan, predict, simulate
 from dynshape.studies.campaign.runs import ProblemContent, Run, materialized
 from dynshape.task.problem import Problem
@@ -54,7 +54,7 @@ class _ProblemCache(threading.local):
     (a worker process with one thread, the local pool or ``dask worker --nthreads 1``, has one)."""
 
     def __init__(self):
-        self.problems: OrderedDict[str, Problem] = OrderedDict()
+        self.problems: LRUCache[str, Problem] = LRUCache(_PROBLEM_CACHE_SIZE)
 
 
 _CACHE = _ProblemCache()
@@ -62,16 +62,12 @@ _CACHE = _ProblemCache()
 
 def _problem(content: ProblemContent) -> Problem:
     """The problem of ``content`` from this thread's cache (least recently used dropped)."""
-    problems = _CACHE.problems
-    problem = problems.get(content.digest)
-    if problem is None:
+    def load() -> Problem:
         with materialized(content) as problem:
             pass
-        problems[content.digest] = problem
-        while len(problems) > _PROBLEM_CACHE_SIZE:
-            problems.popitem(last=False)
-    problems.move_to_end(content.digest)
-    return problem
+        return problem
+
+    return _CACHE.problems.get_or_build(content.digest, load)
 
 
 def clear_problem_cache() -> None:

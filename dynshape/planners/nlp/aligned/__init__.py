@@ -1,6 +1,6 @@
 """Exactly aligned postures along a path, and the best velocity-feasible chain through them.
 
-The NLP's global start for the paper objective (issue 11). With the alignment held as an equality
+The NLP's global start for the paper objective. With the alignment held as an equality
 at every path point, the NLP can only move each path-point posture along the set of *aligned*
 postures (``u_max`` of N along the path tangent) while it raises ``sum log cond``, and Ipopt
 converges to the chain of aligned postures nearest its start: so the start should already be the
@@ -22,20 +22,19 @@ best chain. For small redundancy that chain is found exactly:
 
 from __future__ import annotations
 
-import threading
 import time
-from collections import OrderedDict
 from collections.abc import Sequence
 
 import numpy as np
 
+from dynshape.cache.lru import LRUCache
 from dynshape.errors import DynshapeError
 from dynshape.measure.numeric import PostureMeasure, gravity_acts
 from dynshape.planners.nlp.aligned.chain import AlignedChain, best_chain, first_break
 from dynshape.planners.nlp.aligned.common import AlignedSet
 from dynshape.planners.nlp.aligned.enumeration import can_enumerate, enumerate_aligned, scan_free_joints
 from dynshape.planners.nlp.aligned.multistart import aligned_multistart
-from dynshape.planners.nlp.aligned.stored import load_outcome, store_outcome
+from dynshape.planners.nlp.aligned.chain_cache import load_outcome, store_outcome
 from dynshape.task.problem import Problem
 
 __all__ = ["AlignedChain", "AlignedSet", "ChainOutcome", "aligned_chain", "aligned_multistart", "best_chain",
@@ -46,9 +45,7 @@ __all__ = ["AlignedChain", "AlignedSet", "ChainOutcome", "aligned_chain", "align
 #: and wall time for the whole path, s.
 MULTISTART_BUDGET = {"samples": 64, "time_budget_s": 1.0}
 
-_CACHE: OrderedDict[str, ChainOutcome] = OrderedDict()
 _CACHE_SIZE = 16
-_LOCK = threading.Lock()
 
 
 class ChainOutcome:
@@ -153,30 +150,26 @@ def aligned_chain(problem: Problem, method: str = "auto", free: Sequence[int] | 
     return ChainOutcome(chain, sets, label, "", t2 - t0)
 
 
+#: The default search's outcome per problem content, in this process.
+_CACHE: LRUCache[str, ChainOutcome] = LRUCache(_CACHE_SIZE)
+
+
 def cached_chain(problem: Problem) -> ChainOutcome:
     """:func:`aligned_chain` at its defaults, once per problem content (:attr:`Problem.fingerprint`)
-    in a process and once per machine (the disk cache, :mod:`.stored`: read back to the last bit).
+    in a process and once per machine (the disk cache, :mod:`.chain_cache`: read back to the last bit).
 
     Thread-safe; two threads asking at once may both search (the result is the same).
     """
-    key = problem.fingerprint
-    with _LOCK:
-        if key in _CACHE:
-            _CACHE.move_to_end(key)
-            return _CACHE[key]
+    return _CACHE.get_or_build(problem.fingerprint, lambda: _search_once(problem))
+
+
+def _search_once(problem: Problem) -> ChainOutcome:
+    """The stored outcome of ``problem``'s default search, else the search (then stored)."""
     outcome = load_outcome(problem, ChainOutcome)
     if outcome is None:
         outcome = aligned_chain(problem)
         store_outcome(problem, outcome)
-    _remember(key, outcome)
     return outcome
-
-
-def _remember(key: str, outcome: ChainOutcome) -> None:
-    with _LOCK:
-        _CACHE[key] = outcome
-        while len(_CACHE) > _CACHE_SIZE:
-            _CACHE.popitem(last=False)
 
 
 def _points(idx: Sequence[int]) -> str:

@@ -3,7 +3,7 @@
 The self-motion is parametrized by the ``r = n - m`` free joints (:func:`scan_free_joints`), every
 IK branch of the solved joints is carried along a grid of the scanned free joint (:mod:`.scan`),
 and the signed alignment residual ``rho = n^T W t / tr W`` is bracketed between neighbouring
-samples and refined to machine precision (:mod:`.refine`). ``rho`` vanishes exactly where ``t`` is
+samples and refined to machine precision (:mod:`.roots`). ``rho`` vanishes exactly where ``t`` is
 an eigenvector of ``W``: at ``u_max`` along ``t`` and at ``u_min`` along ``t``; only the first kind
 is kept (the measured deviation of ``u_max`` below :data:`.common.ALIGNED_DEG`).
 
@@ -28,7 +28,7 @@ from dynshape.model.redundancy import one_turn_range
 from dynshape.model.robot import Robot
 from dynshape.planners.nlp.aligned.common import AlignedSet, alignment_terms, gram, kinematics, measured_set, revolute
 from dynshape.planners.nlp.aligned.multistart import project_aligned
-from dynshape.planners.nlp.aligned.refine import least_deviation, refine_roots
+from dynshape.planners.nlp.aligned.roots import least_deviation, refine_roots
 from dynshape.planners.nlp.aligned.scan import Slices, edges, grid, solve_slices
 
 __all__ = ["enumerate_aligned", "scan_free_joints", "can_enumerate"]

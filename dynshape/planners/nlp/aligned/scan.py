@@ -7,7 +7,7 @@ grid value (batched square Newton from a seed grid, then seeded from neighbours,
 :func:`edges` joins neighbouring samples along the self-motion, across the grid (same sheet) and
 across *folds* of the parametrization (where the solved Jacobian is singular two sheets meet: the
 two sheets' last samples before the fold are bridged), so that the alignment residual can be
-bracketed between any two neighbours (:mod:`.refine`).
+bracketed between any two neighbours (:mod:`.roots`).
 """
 
 from __future__ import annotations
