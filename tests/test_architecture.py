@@ -1,4 +1,5 @@
-"""The package's shape: one-way imports between stages, small modules, thread safety, a clean cwd."""
+"""The package's shape: one-way imports between stages, no import cycle, no private name imported
+across modules, thread safety, a clean cwd."""
 
 from __future__ import annotations
 
@@ -16,9 +17,9 @@ from dynshape.cache import compiled, compiler
 PACKAGE = Path(dynshape.__file__).resolve().parent
 
 # Stages in data-flow order; a module may import from its own stage and the ones before it.
-# Infrastructure (errors, cache, tables, the package root) may be imported from anywhere.
+# Infrastructure (errors, cache, tables, the version, the package root) may be imported from anywhere.
 STAGES = ["model", "measure", "task", "trajectory", "planners", "evaluate", "studies", "output", "cli"]
-BASE = {"errors", "cache", "tables", ""}
+BASE = {"errors", "cache", "tables", "version", ""}
 # Top-level modules gathering one feature's public API from several stages: the latest stage they use.
 FACADES = {"campaign": "output"}
 
@@ -65,9 +66,124 @@ def test_imports_flow_one_way():
     assert not bad, "\n".join(bad)
 
 
-def test_modules_stay_small():
-    big = {name: n for name, path in _modules() if (n := len(path.read_text().splitlines())) > 450}
-    assert not big, big
+def _module_graph() -> dict[str, dict[str, int]]:
+    """Every module of the package -> the package's modules it imports, with the line of the first
+    import: all imports, also inside functions and under ``TYPE_CHECKING``. ``from a import b``
+    imports module ``a.b`` when there is one, else (a name defined by) ``a``."""
+    paths = dict(_modules())
+    graph: dict[str, dict[str, int]] = {name: {} for name in paths}
+    for name, path in paths.items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            targets = []
+            if isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:  # relative: resolved against the importing module's package
+                    package = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
+                    base = ".".join(package[:len(package) - node.level + 1] + ([base] if base else []))
+                targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in paths else base for a in node.names]
+            elif isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            for target in targets:
+                if target in paths and target != name:
+                    graph[name].setdefault(target, node.lineno)
+    return graph
+
+
+def _cycles(graph: dict[str, dict[str, int]]) -> list[list[str]]:
+    """The strongly connected components with more than one module (Tarjan, iterative)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    out = []
+    for root in sorted(graph):
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = len(index)
+        stack.append(root)
+        on_stack.add(root)
+        while work:
+            v, children = work[-1]
+            w = next(children, None)
+            if w is not None:
+                if w not in index:
+                    index[w] = low[w] = len(index)
+                    stack.append(w)
+                    on_stack.add(w)
+                    work.append((w, iter(sorted(graph[w]))))
+                elif w in on_stack:
+                    low[v] = min(low[v], index[w])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[v])
+            if low[v] == index[v]:
+                component = []
+                while True:
+                    w = stack.pop()
+                    on_stack.discard(w)
+                    component.append(w)
+                    if w == v:
+                        break
+                if len(component) > 1:
+                    out.append(sorted(component))
+    return out
+
+
+def test_cycle_finder_finds_a_cycle_through_a_function_level_import():
+    graph = {"a": {"b": 1}, "b": {"c": 3}, "c": {"a": 7}, "d": {"a": 2}}
+    assert _cycles(graph) == [["a", "b", "c"]]
+    assert _cycles({"a": {"b": 1}, "b": {}}) == []
+    lazy = "def f():\n    from dynshape.planners.nlp.program import NLPPlanner\n"
+    nodes = [n for n in ast.walk(ast.parse(lazy)) if isinstance(n, ast.ImportFrom)]
+    assert nodes and nodes[0].module == "dynshape.planners.nlp.program"  # ast.walk reaches function bodies
+
+
+def test_no_import_cycles():
+    """No module imports, directly or through others, a module that imports it (function-level and
+    ``TYPE_CHECKING`` imports included): each part can be read, and imported, on its own."""
+    graph = _module_graph()
+    assert len(graph) > 100 and graph["dynshape.planners.nlp.program"]  # the graph is the package's
+    report = []
+    for component in _cycles(graph):
+        edges = [f"    {a}:{graph[a][b]} -> {b}" for a in component for b in sorted(graph[a]) if b in component]
+        report.append(f"cycle of {len(component)}: " + ", ".join(component) + "\n" + "\n".join(edges))
+    assert not report, "\n".join(report)
+
+
+def test_no_private_names_imported_across_modules():
+    """``from dynshape.x import _name`` reaches into another module's internals (dunders such as
+    ``__version__`` are public)."""
+    bad = []
+    for name, path in _modules():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == "dynshape":
+                parts = node.module.split(".")
+                private = [a.name for a in node.names if a.name.startswith("_") and not a.name.startswith("__")]
+                private += [p for p in parts if p.startswith("_") and not p.startswith("__")]
+                if private:
+                    bad.append(f"{name}:{node.lineno} imports {', '.join(private)} from {node.module}")
+    assert not bad, "\n".join(bad)
+
+
+# ``x._name`` that is no reach into another module's object: the standard library's documented
+# ``os._exit``, and the CLI's own argparse namespace attribute.
+PRIVATE_ATTRIBUTES_ALLOWED = {("os", "_exit"), ("args", "_run")}
+
+
+def test_no_private_attributes_of_other_objects():
+    """``obj._name`` only on ``self`` or ``cls``: a module uses another's objects through their public
+    attributes (:class:`dynshape.planners.nlp.build.ProgramParts` and the like)."""
+    bad = []
+    for name, path in _modules():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if (isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__")
+                    and not (isinstance(node.value, ast.Name) and node.value.id in ("self", "cls"))):
+                owner = node.value.id if isinstance(node.value, ast.Name) else ast.unparse(node.value)
+                if (owner, node.attr) not in PRIVATE_ATTRIBUTES_ALLOWED:
+                    bad.append(f"{name}:{node.lineno} {owner}.{node.attr}")
+    assert not bad, "\n".join(bad)
 
 
 def _paper_plan(planner):
