@@ -208,7 +208,7 @@ def test_limit_refinement_re_solves_warm(paper_problem, monkeypatch):
         rounds.append(xs)
         return bounds if len(rounds) == 1 else None  # one refinement, same bounds
 
-    monkeypatch.setattr(nlp, "_tighten", once)
+    monkeypatch.setattr(nlp.limits, "tighten", once)
     res = nlp.solve()
     first, again = res.info["runs"]
     assert res.success and res.info["limit_refinements"] == 1
