@@ -20,7 +20,7 @@ from dynshape.model.free_joints import (AxisEquations, PositionEquations, TaskEq
                                         reaching_postures, task_branches)
 from dynshape.model.redundancy import (branch_key, elbow_pair, ik_branches, nearest_on_task, nearest_turn,
                                        one_turn_range, wide_joints)
-from dynshape.planners.randomized_search import SearchContext
+from dynshape.planners.randomized.point_search import SearchContext
 
 from conftest import ROBOTS, random_states
 
@@ -496,7 +496,7 @@ def test_square_solve_is_numpy_solve_bit_for_bit():
 
 def test_status_names_the_limit_holding_a_point_back(arm7):
     """A threshold miss on a spatial task: the points whose posture sits at a (margined) limit are named."""
-    from dynshape.planners.randomized_search import held_back
+    from dynshape.planners.randomized.planner import limits_holding_back
     from dynshape.planners.result import Knot
 
     ctx = SearchContext(robot=arm7, measure=PostureMeasure(arm7), free=[2, 4, 5, 6], solved=[0, 1, 3],
@@ -506,17 +506,17 @@ def test_status_names_the_limit_holding_a_point_back(arm7):
     at_lo[3] = ctx.lo[3] + 1e-6  # the descent stopped POLISH_STEP-close to the bound
     knots = [Knot(index=k, t=0.0, point=np.zeros(3), q=q, deviation_deg=1.0, condition_number=1.0, converged=False)
              for k, q in enumerate((at_lo, inside, at_lo))]
-    assert held_back(ctx, knots) == f"; points 0, 2 held back by the limit of {arm7.joint_names[3]}"
-    assert held_back(ctx, knots[1:2]) == ""
+    assert limits_holding_back(ctx, knots) == f"; points 0, 2 held back by the limit of {arm7.joint_names[3]}"
+    assert limits_holding_back(ctx, knots[1:2]) == ""
 
 
 def test_a_failed_tighter_retry_keeps_the_earlier_plan(paper_problem, monkeypatch):
     """Only a velocity limit broken: phase 2 runs again with tighter step bounds; when that run
     finds no chain, the plan is the earlier attempt's, its status the limit it breaks (not the
     retry's failure)."""
-    import dynshape.planners.randomized as R
+    import dynshape.planners.randomized.planner as R
 
-    real_chain, real_phase3 = R.best_chain, R.phase3
+    real_chain, real_motion = R.best_chain, R.motion_through_knots
     calls = []
 
     def chain(*args, **kwargs):
@@ -525,11 +525,11 @@ def test_a_failed_tighter_retry_keeps_the_earlier_plan(paper_problem, monkeypatc
         return out if len(calls) == 1 else (out[0][:3], "path point 3: no posture (forced)", *out[2:])
 
     def too_fast(*args):
-        traj, violations, on_path = real_phase3(*args)
+        traj, violations, on_path = real_motion(*args)
         return traj, violations + ["velocity limit exceeded: forced"], on_path
 
     monkeypatch.setattr(R, "best_chain", chain)
-    monkeypatch.setattr(R, "phase3", too_fast)
+    monkeypatch.setattr(R, "motion_through_knots", too_fast)
     r = plan_randomized(paper_problem, seed=0)
     assert len(calls) == 2
     assert r.code is dynshape.Status.LIMIT_VIOLATED and "velocity limit exceeded: forced" in r.status

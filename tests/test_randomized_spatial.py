@@ -13,10 +13,11 @@ from dynshape.measure.numeric import PostureMeasure
 from dynshape.model.free_joints import AxisEquations, choose_free_joints
 from dynshape.model.ik import solved_joints
 from dynshape.model.redundancy import elbow_pair, one_turn_range, wide_joints
-from dynshape.planners import randomized as R
-from dynshape.planners.randomized_phase1 import scan_aligned
-from dynshape.planners.randomized_phase2 import backfill, through
-from dynshape.planners.randomized_search import Search, SearchContext
+from dynshape.planners.randomized import branches, planner
+from dynshape.planners.randomized.aligned_scan import scan_aligned
+from dynshape.planners.randomized.options import LIMIT_MARGIN, resolve_options
+from dynshape.planners.randomized.point_search import Search, SearchContext
+from dynshape.planners.randomized.walk import backfill_missed_runs, walk_from
 
 from conftest import PROBLEMS
 
@@ -30,14 +31,14 @@ _NEAR_1 = [18.8, -64.3, -53.4, -172.5, -63.0, 139.5, -21.8]
 def panda():
     problem = dynshape.load_problem(PROBLEMS / "panda_seam.toml")
     robot, points = problem.robot, problem.path.points
-    opts = R._resolve_options(robot, {}, problem.orientation)
+    opts = resolve_options(robot, {}, problem.orientation)
     eqs = AxisEquations(robot, points, problem.orientation)
     free = choose_free_joints(robot, points, seed=0, equations=eqs).free
     solved = solved_joints(robot, free)
     ctx = SearchContext(robot=robot, measure=PostureMeasure(robot), free=free, solved=solved,
                         epsilon=np.deg2rad(opts["epsilon_deg"]), eps_factor=opts["eps_factor"],
                         i_max=opts["i_max"], pair=elbow_pair(robot, solved),
-                        wide=[j for j in wide_joints(robot) if j in solved], limit_margin=R._LIMIT_MARGIN,
+                        wide=[j for j in wide_joints(robot) if j in solved], limit_margin=LIMIT_MARGIN,
                         equations=eqs)
     ctx.fallback, ctx.det_only = True, True
     return problem, opts, ctx
@@ -47,7 +48,7 @@ def _start(ctx, problem, k, q_deg):
     tangent = problem.path.tangent(problem.path.point_s())[k]
     held = ctx.project(np.deg2rad(q_deg), problem.path.points[k], tangent)
     assert held is not None
-    return Search(best=held, branch=ctx.key(held.q, ctx._task(held.q, problem.path.points[k])[1]), trials=1), tangent
+    return Search(best=held, branch=ctx.key(held.q, ctx.task(held.q, problem.path.points[k])[1]), trials=1), tangent
 
 
 def test_align_reaches_epsilon_on_the_task_within_the_limits(panda):
@@ -58,7 +59,7 @@ def test_align_reaches_epsilon_on_the_task_within_the_limits(panda):
     ctx.align(s, problem.path.points[0], tangent)
     assert s.converged and s.best.dev < ctx.epsilon
     assert ctx.evaluations - used < 100  # a handful of Gauss-Newton steps, not a compass budget
-    residual, _ = ctx._task(s.best.q, problem.path.points[0])
+    residual, _ = ctx.task(s.best.q, problem.path.points[0])
     assert np.abs(residual).max() < 1e-9  # tool on the point, axis held
     assert np.all(s.best.q >= ctx.lo) and np.all(s.best.q <= ctx.hi)
     # The reported deviation is the measure's at the posture.
@@ -82,14 +83,14 @@ def test_backfill_replaces_a_missed_prefix(panda):
     first, _ = _start(ctx, problem, 1, _NEAR_1)
     ctx.align(first, points[1], tangents[1])
     assert first.converged and not missed.converged
-    chain = backfill(ctx, problem, [missed, first], opts, 1.0, np.random.default_rng(0))
+    chain = backfill_missed_runs(ctx, problem, [missed, first], opts, 1.0, np.random.default_rng(0))
     assert chain[1] is first
     assert chain[0].converged and chain[0].best.dev < ctx.epsilon
     # The new point-0 posture continues point 1's within the velocity step bound.
     dt = np.diff(problem.point_times())[0]
     assert np.all(np.abs(chain[0].best.q - first.best.q) <= problem.robot.velocity_limits * dt)
     # A chain converged at every point is returned as it is.
-    again = backfill(ctx, problem, chain, opts, 1.0, np.random.default_rng(0))
+    again = backfill_missed_runs(ctx, problem, chain, opts, 1.0, np.random.default_rng(0))
     assert len(again) == 2 and all(x is y for x, y in zip(again, chain))
 
 
@@ -106,7 +107,7 @@ def test_scan_finds_the_aligned_postures_where_the_self_motion_folds(panda, scan
     assert scanned, "no aligned posture found at path point 2"
     for s in scanned:
         assert s.converged and ctx.measure(s.best.q, tangent)[0] < ctx.epsilon
-        residual, J = ctx._task(s.best.q, point)
+        residual, J = ctx.task(s.best.q, point)
         assert np.abs(residual).max() < 1e-9 and ctx.equations.along(s.best.q)
         assert np.all(s.best.q >= ctx.lo) and np.all(s.best.q <= ctx.hi)
         assert s.branch == ctx.key(s.best.q, J)
@@ -121,10 +122,10 @@ def test_scan_finds_the_aligned_postures_where_the_self_motion_folds(panda, scan
     assert np.rad2deg(moved.dev) > 10.0
 
 
-def test_through_follows_a_scanned_posture_both_ways(panda, scanned):
+def test_walk_from_follows_a_scanned_posture_both_ways(panda, scanned):
     problem, opts, ctx = panda
     start = next(s for s in scanned if np.rad2deg(s.best.q[1]) > 60.0)
-    chain, failure, trials, iters, dmax = through(ctx, problem, 2, start, opts, 1.0, np.random.default_rng(0))
+    chain, failure, trials, iters, dmax = walk_from(ctx, problem, 2, start, opts, 1.0, np.random.default_rng(0))
     K = len(problem.path.points)
     assert failure == "" and len(chain) == K and chain[2] is start
     assert len(trials) == len(iters) == len(dmax) == K - 1  # every point but the start
@@ -139,24 +140,22 @@ def test_no_held_axis_posture_at_point_0_is_said(panda, monkeypatch):
     """With a held axis the branches come from full-IK postures at point 0: when none is inside the
     limits with the axis along, the status says so (not '0 draws on 0 branches' and free_joints)."""
     problem, _, _ = panda
-    monkeypatch.setattr(R, "branches_to_search", lambda *a, **k: ([], {"starts": 32, "reached": 14, "found": {}}, {}))
-    r = R.plan_randomized(problem, seed=0)
+    monkeypatch.setattr(planner, "branches_to_search", lambda *a, **k: ([], {"starts": 32, "reached": 14, "found": {}}, {}))
+    r = planner.plan_randomized(problem, seed=0)
     assert r.code is dynshape.Status.NOT_CONVERGED and r.trajectory is None
     assert r.status.startswith("phase 1 cannot start: of 32 full-IK solves at path point 0, 14 reached it")
     assert "tool z axis along its direction" in r.status and "free_joints" not in r.status
 
 
 def test_more_full_ik_starts_while_none_is_usable(panda, monkeypatch):
-    import dynshape.planners.randomized_phase1 as P1
-
     problem, _, ctx = panda
-    real, calls = P1.task_branches, []
+    real, calls = branches.task_branches, []
 
     def first_misses(robot, equations, k, starts, rng, *rest):
         calls.append(starts)
         return ({}, 3) if len(calls) == 1 else real(robot, equations, k, starts, rng, *rest)
 
-    monkeypatch.setattr(P1, "task_branches", first_misses)
-    keys, scan, banks = P1.branches_to_search(ctx, problem.path.points[0], one_turn_range(problem.robot, ctx.free), 0)
+    monkeypatch.setattr(branches, "task_branches", first_misses)
+    keys, scan, banks = branches.branches_to_search(ctx, problem.path.points[0], one_turn_range(problem.robot, ctx.free), 0)
     assert calls == [32, 96] and scan["starts"] == 128 and scan["reached"] > 3
     assert keys and set(keys) == set(banks)

@@ -22,7 +22,7 @@ The baseline never dominates the plan it accompanies:
   ``plan()`` returns once its own plan is post-checked). Where no child process can be forked
   (another Python thread alive, Windows, ``DYNSHAPE_BACKGROUND=0``) the search runs in the
   caller (when the record is read) with that wall-time deadline
-  (:data:`dynshape.planners.randomized_search.SEARCH_DEADLINE`); a search cut short is reported
+  (:data:`dynshape.planners.randomized.SEARCH_DEADLINE`); a search cut short is reported
   as such and not cached.
 
 The record's ``"source"`` says which happened: ``"cache"``, ``"computed"`` (in the child or the
@@ -40,7 +40,7 @@ from dynshape.cache import Worker, cache_dir, can_fork, code_version, content_ke
 from dynshape.evaluate.check import post_check
 from dynshape.planners import PlanResult
 from dynshape.planners import plan as plan_raw
-from dynshape.planners.randomized_search import SEARCH_DEADLINE
+from dynshape.planners.randomized import SEARCH_DEADLINE
 from dynshape.task.options import check_options, default_options
 from dynshape.task.problem import Problem
 

@@ -1,10 +1,12 @@
-"""Phase 2 of the randomized planner (Sec. III-B): the paper's search along the path from phase 1's posture.
+"""Phase 2 of the randomized planner (Sec. III-B): the walk along the path from a point's posture.
 
-:func:`phase2` runs the search of :class:`~dynshape.planners.randomized_search.SearchContext` at
-points 1..K-1, each continuing the posture of the point before (draws of the free joints within
-their velocity limit times the time between the points, IK seeded from it); :func:`backfill`
-(spatial tasks, threshold search) runs it backwards over a chain's missed points from the
-converged point after them.
+:func:`walk_from` runs the search of :class:`~dynshape.planners.randomized.point_search.SearchContext`
+at the points before and after a start point, each continuing the posture of its neighbour
+(draws of the free joints within their velocity limit times the time between the points, IK
+seeded from it); :func:`backfill_missed_runs` (spatial tasks, threshold search) runs it backwards
+over a chain's missed points from the converged point after them; :func:`best_chain` walks from
+each of phase 1's starts (and the aligned postures scanned where a chain missed) and keeps the
+best chain by :func:`chain_score`.
 """
 
 from __future__ import annotations
@@ -13,26 +15,28 @@ from collections.abc import Callable
 
 import numpy as np
 
-from dynshape.planners.randomized_search import Key, Posture, Search, SearchContext, chain_score, missed, pick
+from dynshape.planners.randomized.point_search import Key, Posture, Search, SearchContext, missed_criterion, paper_choice
 from dynshape.task.problem import Problem
 
-__all__ = ["phase2", "through", "backfill", "best_chain"]
+__all__ = ["walk_from", "backfill_missed_runs", "best_chain", "chain_score"]
 
 # Phase-2 range when a free joint has no velocity limit in the URDF, deg.
 _FALLBACK_DTHETA_DEG = 20.0
 
 
-def _phase2_point(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, prev: np.ndarray, key: Key,
-                  dmax: np.ndarray, n_cand: int, rng: np.random.Generator) -> list[Search]:
+def _searches_at(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, prev: np.ndarray, key: Key,
+                 dmax: np.ndarray, n_cand: int, rng: np.random.Generator) -> list[Search]:
+    """``n_cand`` searches at ``p`` whose global step draws the free joints within ``dmax`` of ``prev``'s."""
+
     def sample() -> Posture | None:
         return ctx.evaluate(prev[ctx.free] + rng.uniform(-dmax, dmax), prev, p, u_t, key)
 
     return [ctx.search(p, u_t, key, sample) for _ in range(n_cand)]
 
 
-def _point_step(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, prev: Search, dt: float, opts: dict,
-                fraction: float, rng: np.random.Generator, follow_only: bool = False
-                ) -> tuple[Search | None, int, int, list]:
+def _continue_at(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, prev: Search, dt: float, opts: dict,
+                  fraction: float, rng: np.random.Generator, follow_only: bool = False
+                 ) -> tuple[Search | None, int, int, list]:
     """The search at target ``p`` continuing ``prev`` (the neighbouring point's, ``dt`` s away).
 
     ``follow_only`` (threshold search, spatial task): :meth:`SearchContext.follow` alone, no
@@ -53,8 +57,8 @@ def _point_step(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, prev: Search
         # follow_only: the aligned curve.
         best = ctx.follow(q, p, u_t, key)
         return best, 1, 0 if best is None else len(best.history), np.rad2deg(dmax).tolist()
-    searches = _phase2_point(ctx, p, u_t, q, key, dmax, opts["candidates"], rng)
-    best = pick(searches)
+    searches = _searches_at(ctx, p, u_t, q, key, dmax, opts["candidates"], rng)
+    best = paper_choice(searches)
     trials = sum(s.trials for s in searches) if best is None else best.trials
     iters = sum(s.iterations for s in searches) if best is None else best.iterations
     if ctx.fallback and (best is None or not best.converged):
@@ -71,27 +75,19 @@ def _point_step(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, prev: Search
     return best, trials, iters, np.rad2deg(dmax).tolist()
 
 
-def phase2(ctx: SearchContext, problem: Problem, chosen1: Search, opts: dict, fraction: float,
-           rng: np.random.Generator, max_missed: int | None = None
-           ) -> tuple[list[Search], str, list[int], list[int], list]:
-    """Phase 2 over path points 1..K-1 from phase 1's posture; ``fraction`` scales the step bounds.
-
-    ``max_missed``: give the chain up (a failure) once more points than that missed their criterion
-    (a chain that can no longer beat one already found). Returns the searches per point (point
-    0's first), the failure message (empty when every point has a posture), the trials and
-    iterations per point, and the draw ranges used (deg).
-    """
-    return through(ctx, problem, 0, chosen1, opts, fraction, rng, max_missed)
-
-
-def through(ctx: SearchContext, problem: Problem, k0: int, start: Search, opts: dict, fraction: float,
-            rng: np.random.Generator, max_missed: int | None = None, follow_only: bool = False
-            ) -> tuple[list[Search], str, list[int], list[int], list]:
+def walk_from(ctx: SearchContext, problem: Problem, k0: int, start: Search, opts: dict, fraction: float,
+              rng: np.random.Generator, max_missed: int | None = None, follow_only: bool = False
+              ) -> tuple[list[Search], str, list[int], list[int], list]:
     """Phase 2 from ``start``, point ``k0``'s posture: backwards to point 0, then forwards to K-1.
 
-    As :func:`phase2` (which is ``k0 = 0``); ``follow_only``: see :func:`_point_step`. The
-    trials, iterations and draw ranges are listed by point, point ``k0``'s left out. The chain is
-    returned in point order (on a failure, the points reached).
+    The paper's phase 2 is ``k0 = 0`` with phase 1's posture; ``fraction`` scales the step bounds.
+    ``max_missed``: give the chain up (a failure) once more points than that missed their criterion
+    (a chain that can no longer beat one already found). ``follow_only`` (threshold search,
+    spatial task): :meth:`SearchContext.follow` alone at every point, no draws (an aligned curve
+    followed; where it ends the point misses). Returns the searches per point in point order (on
+    a failure, the points reached), the failure message (empty when every point has a posture),
+    the trials and iterations per point and the draw ranges used (deg), listed by point, point
+    ``k0``'s left out.
     """
     points = problem.path.points
     tangents = problem.path.tangent(problem.path.point_s())
@@ -103,7 +99,7 @@ def through(ctx: SearchContext, problem: Problem, k0: int, start: Search, opts: 
     failure = ""
     for k in [*range(k0 - 1, -1, -1), *range(k0 + 1, K)]:
         prev = k + 1 if k < k0 else k - 1
-        best, n_trials, n_iters, dmax = _point_step(ctx, points[k], tangents[k], got[prev],
+        best, n_trials, n_iters, dmax = _continue_at(ctx, points[k], tangents[k], got[prev],
                                                     abs(t_pts[k] - t_pts[prev]), opts, fraction, rng,
                                                     follow_only)
         figures[k] = (n_trials, n_iters, dmax)
@@ -115,7 +111,7 @@ def through(ctx: SearchContext, problem: Problem, k0: int, start: Search, opts: 
                        f"and velocity limits)")
             break
         got[k] = best
-        if max_missed is not None and sum(missed(s, least) for s in got.values()) > max_missed:
+        if max_missed is not None and sum(missed_criterion(s, least) for s in got.values()) > max_missed:
             failure = f"path point {k}: given up, more points missed than a chain already found"
             break
     ctx.step_bound = None
@@ -124,8 +120,8 @@ def through(ctx: SearchContext, problem: Problem, k0: int, start: Search, opts: 
             [figures[k][2] for k in order])
 
 
-def backfill(ctx: SearchContext, problem: Problem, chain: list[Search], opts: dict, fraction: float,
-             rng: np.random.Generator) -> list[Search]:
+def backfill_missed_runs(ctx: SearchContext, problem: Problem, chain: list[Search], opts: dict, fraction: float,
+                         rng: np.random.Generator) -> list[Search]:
     """Threshold search on a spatial task: every run of points that missed ``epsilon`` followed by
     a converged point, searched again from that point backwards (the same search, continuing the
     later point's posture).
@@ -152,7 +148,7 @@ def backfill(ctx: SearchContext, problem: Problem, chain: list[Search], opts: di
             a -= 1
         back = [chain[b]]
         for k in range(b - 1, a - 1, -1):
-            best, *_ = _point_step(ctx, points[k], tangents[k], back[-1], t_pts[k + 1] - t_pts[k], opts, fraction, rng)
+            best, *_ = _continue_at(ctx, points[k], tangents[k], back[-1], t_pts[k + 1] - t_pts[k], opts, fraction, rng)
             if best is None:
                 break
             back.append(best)
@@ -167,20 +163,25 @@ def backfill(ctx: SearchContext, problem: Problem, chain: list[Search], opts: di
     return chain
 
 
+def chain_score(chain: list[Search], least: bool) -> tuple[int, float, float]:
+    """A chain's rank (smaller wins): points that missed their criterion, largest deviation, -smallest cond."""
+    return sum(missed_criterion(s, least) for s in chain), max(s.best.dev for s in chain), -min(s.best.cond for s in chain)
+
+
 def best_chain(ctx: SearchContext, problem: Problem, starts: list[Search], opts: dict, fraction: float,
                rng: np.random.Generator, scan: Callable[[int], list[Search]] | None = None) -> tuple:
-    """Phase 2 from each of phase 1's ``starts`` in turn; the best chain, as :func:`phase2` returns it.
+    """Phase 2 from each of phase 1's ``starts`` in turn; the best chain, as :func:`walk_from` returns it.
 
     A threshold search stops at the first chain converged at every point (the paper's). On a
-    spatial task (``ctx.fallback``) every chain is backfilled (:func:`backfill`), a later chain is
+    spatial task (``ctx.fallback``) every chain is backfilled (:func:`backfill_missed_runs`), a later chain is
     given up once it misses more points than the best so far, and when the first chain missed, the
     aligned postures ``scan(k)`` finds at each point k it missed are followed both ways
-    (:func:`through`) before the other starts, each given up at its first miss that leaves it no
+    (:func:`walk_from`) before the other starts, each given up at its first miss that leaves it no
     fewer misses than the best: any chain aligned at every point passes through one of them. They
     follow the aligned curve from point to point (``follow_only``): with r = m - 1 an aligned
     posture is isolated on its point's aligned set, the paper's draws would find the same one,
     slowly, and where the curve ends the chain misses at once. Best: no failure, then
-    :func:`chain_score`. Returns :func:`through`'s tuple and the point it started from.
+    :func:`chain_score`. Returns :func:`walk_from`'s tuple and the point it started from.
     """
     least = ctx.stall_window is not None
     chains: list[tuple] = []
@@ -188,10 +189,10 @@ def best_chain(ctx: SearchContext, problem: Problem, starts: list[Search], opts:
 
     def run(k0: int, s1: Search, fewer: bool = False) -> bool:
         nonlocal bound
-        chain, fail, *rest = through(ctx, problem, k0, s1, opts, fraction, rng,
+        chain, fail, *rest = walk_from(ctx, problem, k0, s1, opts, fraction, rng,
                                      max_missed=bound - 1 if fewer and bound else bound, follow_only=fewer)
         if ctx.fallback and not fail:
-            chain = backfill(ctx, problem, chain, opts, fraction, rng)
+            chain = backfill_missed_runs(ctx, problem, chain, opts, fraction, rng)
             score = chain_score(chain, least)[0]
             bound = score if bound is None else min(bound, score)
         chains.append((chain, fail, *rest, k0))
@@ -204,7 +205,7 @@ def best_chain(ctx: SearchContext, problem: Problem, starts: list[Search], opts:
         return best()
     # The scan before phase 1's other starts: it looks where the chain missed, and a chain that
     # misses spends i_max at every point it misses.
-    for k in [] if scan is None else [k for k, s in enumerate(best()[0]) if missed(s, least)]:
+    for k in [] if scan is None else [k for k, s in enumerate(best()[0]) if missed_criterion(s, least)]:
         if any(run(k, s, fewer=True) for s in scan(k)):
             return best()
     any(run(0, s1) for s1 in starts[1:])

@@ -1,8 +1,8 @@
-"""Phase 3 of the randomized planner (Sec. III-C): the knots' figures and the motion through them.
+"""Phase 3 of the randomized planner (Sec. III-C): the knots' figures and the spline through the postures.
 
-:func:`knots_of` turns the chosen searches into knots (with gravity, their figures by
-:func:`~dynshape.measure.numeric.sensitivity`); :func:`phase3` joins them by the paper's clamped
-cubic spline, or with a held tool axis by the task's postures nearest it
+:func:`chain_knots` turns the chosen searches into knots (with gravity, their figures by
+:func:`~dynshape.measure.numeric.sensitivity`); :func:`motion_through_knots` joins them by the
+paper's clamped cubic spline, or with a held tool axis by the task's postures nearest it
 (:func:`~dynshape.model.redundancy.held_motion`), and lists the limits the motion breaks.
 """
 
@@ -13,19 +13,19 @@ import numpy as np
 from dynshape.measure.numeric import sensitivity
 from dynshape.model.limits import motion_violations
 from dynshape.model.redundancy import held_motion
-from dynshape.planners.randomized_search import Search, SearchContext, missed
+from dynshape.planners.randomized.point_search import Search, SearchContext, missed_criterion
 from dynshape.planners.result import Knot
 from dynshape.task.problem import Problem
 from dynshape.trajectory import Trajectory
 
-__all__ = ["knots_of", "phase3"]
+__all__ = ["chain_knots", "motion_through_knots"]
 
 # s: grid of the held-axis motion; the cubic between its samples keeps the axis to 1e-6 deg (a few
 # 1e-6 where the reference is clipped at a limit, a kink in the motion).
 _HELD_AXIS_DT = 0.005
 
 
-def knots_of(ctx: SearchContext, chosen: list[Search], t_pts, points, tangents, least: bool) -> list[Knot]:
+def chain_knots(ctx: SearchContext, chosen: list[Search], t_pts, points, tangents, least: bool) -> list[Knot]:
     """The knots of the chosen searches; with gravity their figures by :func:`sensitivity`.
 
     The search's lean measure agrees with :func:`sensitivity` to rounding, but rounding in the
@@ -39,7 +39,7 @@ def knots_of(ctx: SearchContext, chosen: list[Search], t_pts, points, tangents, 
             dev, cond = sens.deviation_angle(tangents[k]), sens.condition_number
         out.append(Knot(index=k, t=float(t_pts[k]), point=points[k].copy(), q=s.best.q.copy(),
                         deviation_deg=float(np.rad2deg(dev)), condition_number=float(cond),
-                        converged=not missed(s, least)))
+                        converged=not missed_criterion(s, least)))
     return out
 
 
@@ -60,7 +60,7 @@ def _held_axis_motion(problem: Problem, ctx: SearchContext, t_pts: np.ndarray,
     return Trajectory.cubic_spline(ctx.robot, t, Q), ""
 
 
-def phase3(problem: Problem, ctx: SearchContext, t_pts: np.ndarray, knots: list[Knot]
+def motion_through_knots(problem: Problem, ctx: SearchContext, t_pts: np.ndarray, knots: list[Knot]
            ) -> tuple[Trajectory, list[str], bool]:
     """The motion through ``knots`` at the times ``t_pts`` (s), the limits it breaks, and whether it
     keeps the tool on the path (the held-axis motion does; the paper's spline leaves it)."""

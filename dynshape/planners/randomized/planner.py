@@ -1,78 +1,12 @@
-"""The paper's randomized planner (Sec. III): postures at the path points, then a cubic spline.
+"""The randomized planner's entry point: phases 1-3 of the paper in turn, the plan's status and figures.
 
-Phase 1 (Sec. III-A), initial posture at path point 0, for each IK branch of the solved joints:
-
-1. global step: the free joint(s) drawn uniformly in ``global_range_deg`` (default: their
-   position limits, at most one turn); the solved joints by IK on the branch;
-2. local step: the free joints moved by ``{-eps, 0, +eps}`` with ``eps = eps_factor * q``
-   (paper: ``eps_theta = q / 25`` deg), ``q`` the deviation angle of the posture the step is
-   taken around; IK for the solved joints seeded from that posture (same branch, continuous);
-3. deviation angle ``q = angle(u_max, u_t)`` of each posture (``u_max`` of the output
-   controllability matrix N, ``u_t`` the path tangent); if the smallest beats the best so far,
-   it becomes the candidate and the local search continues around it, otherwise back to step 1;
-4. stop when ``q < epsilon_deg`` (paper: 0.001 deg);
-5. give up after ``i_max`` iterations (a global draw whose IK fails also counts as one).
-
-Each branch gets ``phase1_candidates`` searches; among the converged postures the one with the
-largest condition number is kept (paper: "choose the arm posture which has the largest condition
-number"). A branch is a key of signs (:func:`dynshape.model.redundancy.branch_key`): ``det J_s``
-of the solved joints (the paper's elbow up / down of a 2R remainder), and for a 3-joint
-positioning remainder the elbow factor (up to four shoulder x elbow solutions); there the
-branches searched are those :func:`ik_branches` finds at a few draws of the free joints.
-
-Phase 2 (Sec. III-B), points k = 1..K-1: the same search, the global step drawing
-``theta_1,k = theta_1,k-1 + U(-dtheta_max, +dtheta_max)`` and IK seeded from point k-1's posture
-(the same branch, never a 2 pi jump); ``dtheta_max``: each free joint's velocity limit times the
-time between the points (option ``dtheta_max_deg``). ``candidates`` searches per point, the
-converged one with the largest condition number kept. Option ``bound_joint_steps`` (default on,
-an addition to the paper): no joint may move further from point k-1's posture than its velocity
-limit times that time (with r > 1 the search could walk along the aligned set out of reach).
-
-Redundancy r > 1: the r free joints are the search coordinates (2r + 1 local moves), IK solves
-the rest (square Newton). Which are free: ``free_joints``, else
-:func:`dynshape.model.free_joints.choose_free_joints` (the paper's first r where the others'
-Jacobian is well conditioned, else the best-conditioned subset: on a 6-7 joint arm the first r
-would leave the wrist to place the tool). Joints beyond one turn (UR: +-2 pi) are drawn over one
-turn and solved modulo 2 pi nearest the posture they continue.
-
-Phase 3 (Sec. III-C, :mod:`~dynshape.planners.randomized_phase3`): a clamped cubic spline in joint
-space through the knots at the times ``problem.point_times()`` of the time law, zero end velocity;
-RNEA torques, torque, velocity and position limits on the 1 ms grid. It leaves the path between
-the points (``path_error_max_m``).
-
-**Held tool axis** (``problem.orientation``: a torch held down, its roll free): m + 2 equations,
-so m + 2 joints are solved (:class:`dynshape.model.free_joints.AxisEquations`, every solution
-screened against the reversed axis) and r = n - m - 2 are free, chosen and branch-keyed on the
-augmented Jacobian; the measure stays on the position's m rows (the sensitivity output is the
-tool position). A cone (``tolerance_deg > 0``) is held as an equality at its axis (it is then
-met, its freedom unused). Phase 3 keeps the axis between the points too: on a 5 ms grid the
-postures that hold the task (tool on the path under the time law, axis along) nearest the
-paper's spline (:func:`dynshape.model.redundancy.held_motion`), joined by a cubic spline
-(the paper's spline alone tilts the axis between the knots); ``claims_path`` is then true.
-
-**Least deviation.** u_max's direction has m - 1 angles: exact alignment needs r >= m - 1. With
-fewer (UR5 with the torch axis held: r = 1 on a 3-D task) the deviation generically cannot vanish
-and the planner looks for the least deviation on the self-motion instead: phase-1 searches stop
-when the deviation stops improving (0.1 % within ``_STALL_WINDOW`` iterations) and are polished
-to a local minimum along the self-motion, as are the full-IK postures that gave the branches;
-phase 2 follows each such minimum along the path (:mod:`dynshape.planners.randomized_search`)
-and the chain whose largest deviation is least is kept. ``SOLVED`` when every point reached its
-local minimum and the limits hold, the status saying "least deviation on the self-motion" with
-the figures. With r >= m - 1 the paper's search runs unchanged; on spatial tasks a point that
-misses ``epsilon`` is then aligned by Gauss-Newton along the self-motion (else polished) and,
-k >= 1, point k-1's posture followed too, the better kept; points before a chain's first converged
-one are searched again backwards from it (:mod:`~dynshape.planners.randomized_phase2`); if a
-point still misses, the aligned postures a scan finds at each point missed
-(:func:`~dynshape.planners.randomized_phase1.scan_aligned`: also where the self-motion folds over
-the free joints, out of their random draws' reach) are followed along their curves both ways, then
-phase 2 also runs from phase 1's other searches (an aligned curve can end at a joint limit); the
-chain missing fewest points kept. ``NOT_CONVERGED`` names the points missed, their best deviation
-and the joint limits holding them back (planar tasks: the paper's search, bit for bit).
-
-The measure: :class:`dynshape.measure.numeric.PostureMeasure` (one SVD per posture); with gravity
-the knots' figures are recomputed by :func:`dynshape.measure.numeric.sensitivity` (the post-check's
-reference: its rounding grows with the condition number).
+:func:`plan_randomized` resolves the options, chooses the free joints, runs phase 1 at path point
+0 (:mod:`~dynshape.planners.randomized.initial`), phase 2 along the path
+(:mod:`~dynshape.planners.randomized.walk`, again with tighter step bounds while only the
+spline's speed is wrong) and phase 3 (:mod:`~dynshape.planners.randomized.spline`), and words the
+outcome. The method is described in :mod:`dynshape.planners.randomized`.
 """
+
 
 from __future__ import annotations
 
@@ -84,20 +18,20 @@ from dynshape.errors import ProblemError
 from dynshape.measure.numeric import PostureMeasure
 from dynshape.model.free_joints import AxisEquations, FreeJointChoice, choose_free_joints
 from dynshape.model.ik import solved_joints
-from dynshape.model.orientation import Orientation
 from dynshape.model.reach import check_reachable, unreachable_message
 from dynshape.model.redundancy import elbow_pair, one_turn_range, wide_joints
 from dynshape.model.robot import Robot
-from dynshape.model.task_space import task_rows
-from dynshape.planners.randomized_phase1 import branches_to_search, least_starts, other_starts, phase1, scan_aligned
-from dynshape.planners.randomized_phase2 import best_chain
-from dynshape.planners.randomized_phase3 import knots_of, phase3
-from dynshape.planners.randomized_search import Key, Search, SearchContext, held_back, pick
-from dynshape.planners.result import PlanResult, Status
-from dynshape.task.options import check_options, default_options
+from dynshape.planners.randomized.aligned_scan import scan_aligned
+from dynshape.planners.randomized.branches import branches_to_search
+from dynshape.planners.randomized.initial import initial_searches, least_deviation_starts, other_initial_starts
+from dynshape.planners.randomized.options import LIMIT_MARGIN, resolve_options
+from dynshape.planners.randomized.point_search import Key, Search, SearchContext, paper_choice
+from dynshape.planners.randomized.spline import chain_knots, motion_through_knots
+from dynshape.planners.randomized.walk import best_chain
+from dynshape.planners.result import Knot, PlanResult, Status
 from dynshape.task.problem import Problem
 
-__all__ = ["plan_randomized"]
+__all__ = ["plan_randomized", "limits_holding_back"]
 
 # Phase 2's step bounds (bound_joint_steps), as fractions of velocity limit x time between the
 # points: the paper's full bound first; while the spline through converged knots exceeds a velocity
@@ -106,71 +40,8 @@ __all__ = ["plan_randomized"]
 # every joint by its full bound per point (a 7-joint arm wandering along its aligned postures)
 # gives a spline 1.1-1.4 times too fast; 2/3 removes that factor. Plans that pass never retry.
 _STEP_FRACTIONS = (1.0, 2.0 / 3.0, 4.0 / 9.0)
-# rad inside the position limits: the cubic through knots at a limit (Panda's joint 6 at -1 deg)
-# overshoots them by up to a degree. The planar tasks' postures never come near it.
-_LIMIT_MARGIN = float(np.deg2rad(1.0))
 # Least deviation: a search stops after this many iterations without a 0.1 % improvement.
 _STALL_WINDOW = 200
-
-
-# --- options -------------------------------------------------------------------------------------
-
-def _resolve_options(robot: Robot, options: dict, orientation: Orientation | None = None) -> dict:
-    """The options with defaults filled in and the robot-dependent ones resolved (rad, indices)."""
-    opts = {**default_options("randomized"), **check_options("randomized", options)}
-    out = {k: opts[k] for k in ("epsilon_deg", "eps_factor", "i_max", "phase1_candidates", "candidates",
-                                "bound_joint_steps")}
-    free = opts["free_joints"]
-    rows = task_rows(robot, orientation)
-    r = robot.n - rows
-    if r <= 0:
-        held = f" + 2 for the tool {orientation.axis} axis held by [orientation]" if orientation else ""
-        raise ProblemError(f"planner randomized needs a redundant arm: robot '{robot.name}' has {robot.n} joints and "
-                           f"the task {rows} equations ({robot.m} position{held}), so no joint is left free "
-                           f"(planner.randomized.free_joints)")
-    if free is not None:
-        if not isinstance(free, (list, tuple)):
-            raise ProblemError(f"planner.randomized.free_joints must be a list of joint indices or names, got {free!r}")
-        idx = []
-        for j in free:
-            if isinstance(j, str):
-                if j not in robot.joint_names:
-                    raise ProblemError(f"planner.randomized.free_joints: no joint named {j!r} "
-                                       f"(joints: {', '.join(robot.joint_names)})")
-                idx.append(robot.joint_names.index(j))
-            elif isinstance(j, (int, np.integer)) and not isinstance(j, bool) and 0 <= j < robot.n:
-                idx.append(int(j))
-            else:
-                raise ProblemError(f"planner.randomized.free_joints: {j!r} is not a joint index "
-                                   f"0..{robot.n - 1} or name")
-        if len(set(idx)) != len(idx) or len(idx) != r:
-            held = " - 2 (held tool axis)" if orientation else ""
-            raise ProblemError(f"planner.randomized.free_joints must name {r} distinct joints (n - m{held} "
-                               f"for robot '{robot.name}'), got {free!r}")
-        free = sorted(idx)
-    out["free_joints"] = free  # None: chosen by plan_randomized (it needs the path)
-
-    rng_opt = opts["global_range_deg"]
-    if rng_opt is None:
-        ranges = None  # the free joints' limits, at most one turn: once they are known
-    else:
-        if not isinstance(rng_opt, (list, tuple)):
-            raise ProblemError(f"planner.randomized.global_range_deg must be [lo, hi] or one [lo, hi] per free "
-                               f"joint, got {rng_opt!r}")
-        arr = rng_opt
-        if len(arr) == 2 and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in arr):
-            arr = [arr] * r
-        try:
-            ranges = np.deg2rad(np.array(arr, dtype=float))
-        except (TypeError, ValueError):
-            raise ProblemError(f"planner.randomized.global_range_deg must be [lo, hi] or one [lo, hi] per free "
-                               f"joint, got {rng_opt!r}") from None
-        if ranges.shape != (r, 2) or not np.all(np.isfinite(ranges)) or np.any(ranges[:, 1] <= ranges[:, 0]):
-            raise ProblemError(f"planner.randomized.global_range_deg must be [lo, hi] (lo < hi) or {r} such "
-                               f"pairs, got {rng_opt!r}")
-    out["global_range"] = ranges
-    out["dtheta_max_deg"] = opts["dtheta_max_deg"]
-    return out
 
 
 # --- messages ----------------------------------------------------------------------------------------
@@ -190,6 +61,18 @@ def _cannot_start(robot: Robot, choice: FreeJointChoice, why: str) -> str:
         f", e.g. {_names(robot, choice.suggestion)}")
     return (f"phase 1 cannot start: with free joints {_names(robot, choice.free)} {why}; set "
             f"planner.randomized.free_joints (the joints the search sets; the others are solved by IK){hint}")
+
+
+def limits_holding_back(ctx: SearchContext, knots: list[Knot], tol: float = 1e-4) -> str:
+    """Why the descent stopped short, as a status suffix: the points whose posture is within ``tol``
+    (rad) of the search's bounds (position limits less ``limit_margin``; the descent's last steps
+    are ``POLISH_STEP``), by joint; empty when none is."""
+    held: dict[str, list[int]] = {}
+    for k in knots:
+        for j in np.flatnonzero((k.q - ctx.lo < tol) | (ctx.hi - k.q < tol)):
+            held.setdefault(ctx.robot.joint_names[j], []).append(k.index)
+    return "".join(f"; point{'s' if len(v) > 1 else ''} {', '.join(map(str, v))} held back by the "
+                   f"limit of {name}" for name, v in held.items())
 
 
 # --- entry point ---------------------------------------------------------------------------------
@@ -238,7 +121,7 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
     """
     robot = problem.robot
     orient = problem.orientation
-    opts = _resolve_options(robot, options, orient)
+    opts = resolve_options(robot, options, orient)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise ProblemError(f"seed must be an integer, got {seed!r}")
     record = dict(planner="randomized", claims_path=False, starts=2 * opts["phase1_candidates"])
@@ -282,7 +165,7 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
     ctx = SearchContext(robot=robot, measure=PostureMeasure(robot), free=free,
                         solved=solved, epsilon=np.deg2rad(opts["epsilon_deg"]),
                         eps_factor=opts["eps_factor"], i_max=opts["i_max"], pair=elbow_pair(robot, solved),
-                        wide=[j for j in wide_joints(robot) if j in solved], limit_margin=_LIMIT_MARGIN,
+                        wide=[j for j in wide_joints(robot) if j in solved], limit_margin=LIMIT_MARGIN,
                         equations=eqs)
     # u_max's direction has m - 1 angles: with fewer free joints it generically cannot be aligned.
     least = len(free) < robot.m - 1
@@ -296,8 +179,8 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
     # Phase 1.
     t1 = time.perf_counter()
     keys, info["branch_scan"], banks = branches_to_search(ctx, points[0], ranges, int(seed))
-    searches1 = phase1(ctx, points[0], tangents[0], ranges, opts["phase1_candidates"], rng, keys, banks)
-    chosen1 = pick(searches1)
+    searches1 = initial_searches(ctx, points[0], tangents[0], ranges, opts["phase1_candidates"], rng, keys, banks)
+    chosen1 = paper_choice(searches1)
     if chosen1 is not None and ctx.fallback and not chosen1.converged:
         ctx.fall_back(chosen1, points[0], tangents[0])
     phase1_s = time.perf_counter() - t1
@@ -319,15 +202,15 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
             scan = info["branch_scan"]
             return PlanResult(**record, code=Status.NOT_CONVERGED, status=(
                 f"phase 1 cannot start: of {scan['starts']} full-IK solves at path point 0, {scan['reached']} "
-                f"reached it and none inside the joint limits (less {np.rad2deg(_LIMIT_MARGIN):g} deg) with the "
+                f"reached it and none inside the joint limits (less {np.rad2deg(LIMIT_MARGIN):g} deg) with the "
                 f"tool {orient.axis} axis along its direction and a regular Jacobian of the solved joints"),
                 solve_time_s=time.perf_counter() - t_start, iterations=iterations, info=info)
         return PlanResult(**record, code=Status.NOT_CONVERGED, status=_cannot_start(robot, choice, why),
                           solve_time_s=time.perf_counter() - t_start, iterations=iterations, info=info)
     # Least deviation: every branch's start is followed along the path, the best chain kept.
-    starts = least_starts(ctx, points[0], tangents[0], searches1, banks) if least else [chosen1]
+    starts = least_deviation_starts(ctx, points[0], tangents[0], searches1, banks) if least else [chosen1]
     if ctx.fallback:
-        starts += other_starts(ctx, points[0], tangents[0], searches1, chosen1)
+        starts += other_initial_starts(ctx, points[0], tangents[0], searches1, chosen1)
     info.update({"least_starts": len(starts)} if least else {})
 
     # Phases 2 and 3; again with tighter step bounds while only the spline's speed is wrong.
@@ -357,12 +240,12 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
             break
         iterations["phase2_trials"], iterations["phase2_iterations"] = trials2, iters2
         info["chain_start_point"] = start
-        knots = knots_of(ctx, chosen, t_pts, points, tangents, least)
+        knots = chain_knots(ctx, chosen, t_pts, points, tangents, least)
         if failure:
             attempts.append({"step_fraction": fraction, "outcome": failure})
             break
         t3 = time.perf_counter()
-        traj, violations, record["claims_path"] = phase3(problem, ctx, t_pts, knots)
+        traj, violations, record["claims_path"] = motion_through_knots(problem, ctx, t_pts, knots)
         info["phase3_s"] = info.get("phase3_s", 0.0) + time.perf_counter() - t3
         kept = (chosen, trials2, iters2, dmax_used, start, knots, traj, violations, record["claims_path"])
         attempts.append({"step_fraction": fraction, "outcome": "; ".join(violations) or "limits respected"})
@@ -397,7 +280,7 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
         parts.append(f"path {word} {idx} did not reach a local minimum of the deviation (best {best} deg)" if least
                      else f"path {word} {idx} did not reach {opts['epsilon_deg']:g} deg in i_max = "
                      f"{opts['i_max']} iterations (best {best} deg" + (
-                         " after a descent along the self-motion" + held_back(ctx, unconverged) + ")"
+                         " after a descent along the self-motion" + limits_holding_back(ctx, unconverged) + ")"
                          if ctx.fallback else ")"))
     parts.extend(violations)
     if least:

@@ -1,10 +1,12 @@
 """The paper's search at one path point (Sec. III-A steps 1-5) for the randomized planner.
 
 A :class:`SearchContext` holds what the searches of a plan share; :meth:`SearchContext.search`
-runs steps 1-5 at one point from a sampler of global draws (step 1), :func:`pick` keeps the
-converged search with the largest condition number (the paper's choice), :func:`phase2` runs
-them along the path (Sec. III-B, :mod:`dynshape.planners.randomized_phase2`; phase 1 at path point 0:
-:mod:`dynshape.planners.randomized_phase1`).
+runs steps 1-5 at one point from a sampler of global draws (step 1,
+:func:`~dynshape.planners.randomized.branches.branch_sampler` at point 0, a draw around point
+k-1's posture in phase 2), :func:`paper_choice` keeps the converged search with the largest
+condition number (the paper's choice), :func:`missed_criterion` says whether a point's search
+missed. Phase 1 runs the search at path point 0 (:mod:`~dynshape.planners.randomized.initial`),
+phase 2 along the path (:mod:`~dynshape.planners.randomized.walk`).
 
 A search stays on one IK branch, labelled by :func:`dynshape.model.redundancy.branch_key` (signs
 of ``det J_s`` and, for a 3-joint positioning remainder, of the elbow factor): a posture whose key
@@ -45,8 +47,8 @@ from dynshape.model.limits import POSITION_TOL
 from dynshape.model.redundancy import det_sign, elbow_sign, nearest_on_task, nearest_turn, self_motion_descent
 from dynshape.model.robot import Robot
 
-__all__ = ["Posture", "Search", "SearchContext", "pick", "chain_score", "det_sign", "Key",
-           "STALL_RTOL", "POLISH_STEP", "held_back", "missed"]
+__all__ = ["Posture", "Search", "SearchContext", "paper_choice", "missed_criterion", "Key",
+           "SEARCH_DEADLINE", "STALL_RTOL", "POLISH_STEP"]
 
 Key = tuple[int, ...]  # an IK branch: signs of det J_s (and of the elbow factor)
 
@@ -224,9 +226,9 @@ class SearchContext:
 
     def branch_at(self, q: np.ndarray, p: np.ndarray) -> Key:
         """The branch of ``q`` on the task at ``p`` (:meth:`key` with the task Jacobian there)."""
-        return self.key(q, self._task(q, p)[1])
+        return self.key(q, self.task(q, p)[1])
 
-    def _task(self, q: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def task(self, q: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(residual, task Jacobian)`` at ``q`` for the target ``p`` (position rows first)."""
         return self._eqs.at(q, p)
 
@@ -236,7 +238,7 @@ class SearchContext:
         None as :meth:`evaluate`, with no branch key (these steps are small and continuous).
         """
         self.evaluations += 1
-        sol = nearest_on_task(lambda x: self._task(x, p), q)
+        sol = nearest_on_task(lambda x: self.task(x, p), q)
         if sol is None or ((sol[0] < self.lo) | (sol[0] > self.hi)).any():
             self.ik_failures += 1
             return None
@@ -291,7 +293,7 @@ class SearchContext:
 
         b, e = s.best, across(s.best)
         for _ in range(_ALIGN_ITERS):
-            J = self._task(b.q, p)[1]
+            J = self.task(b.q, p)[1]
             V = np.linalg.svd(J)[2][J.shape[0]:].T  # (n, r): the self-motion's tangent
             D = np.empty((m - 1, V.shape[1]))
             for i in range(V.shape[1]):
@@ -326,14 +328,14 @@ class SearchContext:
             return
         h = max(self.eps_factor * s.best.dev, POLISH_STEP)
         s.best, s.local_min, used, moves = self_motion_descent(
-            lambda x: self._task(x, p), lambda x: self.project(x, p, u_t), s.best, h, POLISH_STEP,
+            lambda x: self.task(x, p), lambda x: self.project(x, p, u_t), s.best, h, POLISH_STEP,
             _POLISH_MAX_STEP, _POLISH_MAX, _POLISH_GAIN)
         s.history.extend(moves)
         self.polish_evaluations += used
         s.converged = bool(s.converged or s.best.dev < self.epsilon)
 
 
-def pick(searches: list[Search]) -> Search | None:
+def paper_choice(searches: list[Search]) -> Search | None:
     """The converged search with the largest condition number, else the smallest deviation."""
     done = [s for s in searches if s.converged]
     if done:
@@ -342,22 +344,6 @@ def pick(searches: list[Search]) -> Search | None:
     return min(found, key=lambda s: s.best.dev) if found else None
 
 
-def missed(s: Search, least: bool) -> bool:
+def missed_criterion(s: Search, least: bool) -> bool:
     """Whether a point's search missed its criterion (epsilon; least deviation: a local minimum)."""
     return not (s.converged or (least and s.local_min))
-
-
-def chain_score(chain: list[Search], least: bool) -> tuple[int, float, float]:
-    """A chain's rank (smaller wins): points that missed their criterion, largest deviation, -smallest cond."""
-    return sum(missed(s, least) for s in chain), max(s.best.dev for s in chain), -min(s.best.cond for s in chain)
-
-
-def held_back(ctx: SearchContext, knots: list, tol: float = 1e-4) -> str:
-    """Why the descent stopped short: the points whose posture is within ``tol`` (rad) of the search's
-    bounds (position limits less ``limit_margin``; the descent's last steps are ``POLISH_STEP``)."""
-    held: dict[str, list[int]] = {}
-    for k in knots:
-        for j in np.flatnonzero((k.q - ctx.lo < tol) | (ctx.hi - k.q < tol)):
-            held.setdefault(ctx.robot.joint_names[j], []).append(k.index)
-    return "".join(f"; point{'s' if len(v) > 1 else ''} {', '.join(map(str, v))} held back by the "
-                   f"limit of {name}" for name, v in held.items())
