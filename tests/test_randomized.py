@@ -46,6 +46,24 @@ def test_every_point_converges(result, paper_problem):
     assert {s["branch"] for s in result.info["phase1_searches"]} == {1, -1}
 
 
+def test_plain_reference_finds_the_planners_postures(result, paper_problem):
+    """The plain phases 1-2 of tests/bench_randomized.py (closed-form IK of the 2R remainder, the
+    paper's search written out) draw the same numbers in the same order as the planner: the same
+    searches, the same postures to the planner's IK tolerance (its Newton stops within 1e-10 m)."""
+    from bench_randomized import plain_phases_1_2
+
+    plain = plain_phases_1_2(paper_problem, seed=0)
+    it = result.iterations
+    assert (plain["phase1_trials"], plain["phase1_iterations"]) == (it["phase1_trials"], it["phase1_iterations"])
+    assert plain["phase2_trials"] == it["phase2_trials"] and plain["phase2_iterations"] == it["phase2_iterations"]
+    assert plain["elbow"] == result.info["branch"] and all(plain["converged"])
+    np.testing.assert_allclose(plain["q"], result.knot_q, rtol=0.0, atol=1e-9)
+    np.testing.assert_allclose(plain["deviation_deg"], [k.deviation_deg for k in result.knots], rtol=0.0, atol=1e-7)
+    np.testing.assert_allclose(plain["condition_number"], [k.condition_number for k in result.knots], rtol=1e-8)
+    assert f"{plain['deviation_deg'].max():.2g}" == f"{result.max_deviation_deg:.2g}" == "0.00099"
+    assert f"{plain['condition_number'].min():.3g}" == "3.53"
+
+
 def test_knots_reach_the_path_points(result, paper_problem):
     robot = paper_problem.robot
     np.testing.assert_allclose(result.info["global_range_deg"], np.rad2deg(robot.position_limits[:1]))

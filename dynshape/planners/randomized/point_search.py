@@ -69,6 +69,11 @@ _POLISH_GAIN, _POLISH_MAX, _POLISH_MAX_STEP = 1e-11, 600, 0.05
 _ALIGN_ITERS, _ALIGN_FD, _ALIGN_MAX_STEP, _ALIGN_HALVINGS = 30, 1e-7, 0.2, 12
 
 
+def _as_slice(idx: list[int]) -> slice | list[int]:
+    """``idx`` as a slice when its indices are contiguous (a view, not a copy, when indexing)."""
+    return slice(idx[0], idx[-1] + 1) if idx and idx == list(range(idx[0], idx[-1] + 1)) else idx
+
+
 @dataclass
 class Posture:
     q: np.ndarray
@@ -123,15 +128,15 @@ class SearchContext:
         self.lo, self.hi = self.robot.position_limits.T.copy()
         self.lo += self.limit_margin - POSITION_TOL  # less the rounding slack of model.limits
         self.hi -= self.limit_margin - POSITION_TOL
-        s = self.solved  # as a slice when contiguous: the held-axis Newton's inner loop
-        self._solved = slice(s[0], s[-1] + 1) if s and s == list(range(s[0], s[-1] + 1)) else s
+        # The joint index lists as slices when contiguous: views instead of copies in the inner loop.
+        self._solved, self._free = _as_slice(self.solved), _as_slice(self.free)
         self._eqs = self.equations or PositionEquations(self.robot, np.zeros((1, self.robot.m)))
 
     def key(self, q: np.ndarray, J: np.ndarray) -> Key:
         """The branch of ``q``: ``J`` its task Jacobian (rows = task equations, square on the solved joints)."""
         if self.pair is None:
-            return (det_sign(J[:, self.solved]),)  # the paper's 2R elbow: no second Pinocchio call
-        return (det_sign(J[:, self.solved]), elbow_sign(self.robot, q, self.pair, J[:3]))  # position rows
+            return (det_sign(J[:, self._solved]),)  # the paper's 2R elbow: no second Pinocchio call
+        return (det_sign(J[:, self._solved]), elbow_sign(self.robot, q, self.pair, J[:3]))  # position rows
 
     def evaluate(self, z: np.ndarray, seed_q: np.ndarray, p: np.ndarray, u_t: np.ndarray,
                  key: Key, ref: np.ndarray | None = None, J_seed: np.ndarray | None = None) -> Posture | None:
@@ -144,7 +149,7 @@ class SearchContext:
         """
         self.evaluations += 1
         q0 = seed_q.copy()
-        q0[self.free] = z
+        q0[self._free] = z
         if self.equations is None:
             q, err, _, J, _ = newton_ik(self.robot, p, q0, self.solved)
         else:
@@ -161,18 +166,19 @@ class SearchContext:
             return None
         if self._beyond_step(q):
             return None
-        if (det_sign(J[:, self.solved]) != key[0]) if self.det_only else (self.key(q, J) != key):
+        if (det_sign(J[:, self._solved]) != key[0]) if self.det_only else (self.key(q, J) != key):
             self.ik_failures += 1  # Newton jumped to another branch: not continuous with the seed
             return None
         if self.equations is not None and not self.equations.along(q):
             self.axis_reversals += 1  # the torch pointing away from the workpiece
             return None
-        dev, cond = self.measure(q, u_t, J[:self.robot.m])  # the sensitivity output: the tool position
+        dev, cond, _ = self.measure.with_direction(q, u_t, J[:self.robot.m])  # the output: the tool position
         return Posture(q, dev, cond, None if self.equations is None else J)
 
     def _beyond_step(self, q: np.ndarray) -> bool:
         """Whether ``q`` moves a joint beyond ``step_bound`` (counted as a step rejection)."""
-        if self.step_bound is None or not np.any(np.abs(q - self.step_bound[0]) > self.step_bound[1]):
+        bound = self.step_bound
+        if bound is None or not (np.abs(q - bound[0]) > bound[1]).any():
             return False
         self.step_rejections += 1
         return True
@@ -205,7 +211,7 @@ class SearchContext:
                 out.iterations += 1
                 eps = self.eps_factor * center.dev  # step 2
                 trial = [center]
-                z0 = center.q[self.free]
+                z0 = center.q[self._free]
                 for j in range(r):
                     for sgn in (-1.0, 1.0):
                         z = z0.copy()
