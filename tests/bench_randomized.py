@@ -14,7 +14,8 @@ the planner's Newton stops within 1e-10 m).
 
 The planner (:func:`dynshape.planners.plan`, phases 1-3 with the free-joint choice, the reach
 check and the spline) and ``dynshape.plan`` (the same and the Pinocchio post-check) are timed in
-the same process, interleaved with the plain implementation, same seed.
+the same process, interleaved with the plain implementation, same seed; the planner's own clock
+around its phases 1 and 2 (``info["phase1_s"] + info["phase2_s"]``) is listed too.
 
 Usage::
 
@@ -270,10 +271,14 @@ def bench(problem_path: Path = PAPER, repeats: int = 7, seed: int = 0) -> dict:
     }
     outs = {name: call() for name, call in runs.items()}  # warm-up: imports, Pinocchio data, kernels
     times: dict[str, list[float]] = {name: [] for name in runs}
+    inner = "planner: its phases 1-2"  # the planner's own clock around its phases 1 and 2
+    times[inner] = []
     for _ in range(repeats):
         for name, call in runs.items():
             dt, outs[name] = _time(call)
             times[name].append(dt)
+        info = outs["planner (phases 1-3)"].info
+        times[inner].append(info["phase1_s"] + info["phase2_s"])
     plain, planned = outs["plain phases 1-2"], outs["planner (phases 1-3)"]
     base_med = statistics.median(times["plain phases 1-2"])
     base_min = min(times["plain phases 1-2"])

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from operator import attrgetter
 from contextvars import ContextVar
 from dataclasses import dataclass, field
 
@@ -51,6 +52,7 @@ __all__ = ["Posture", "Search", "SearchContext", "paper_choice", "missed_criteri
            "SEARCH_DEADLINE", "STALL_RTOL", "POLISH_STEP"]
 
 Key = tuple[int, ...]  # an IK branch: signs of det J_s (and of the elbow factor)
+_deviation = attrgetter("dev")
 
 #: Wall-time deadline (``time.monotonic()``, s) of the searches of plans started under it, or None:
 #: a caller that cannot wait (the NLP's baseline) sets it; a search past it stops as at i_max.
@@ -74,7 +76,7 @@ def _as_slice(idx: list[int]) -> slice | list[int]:
     return slice(idx[0], idx[-1] + 1) if idx and idx == list(range(idx[0], idx[-1] + 1)) else idx
 
 
-@dataclass
+@dataclass(slots=True)
 class Posture:
     q: np.ndarray
     dev: float  # rad
@@ -150,30 +152,33 @@ class SearchContext:
         self.evaluations += 1
         q0 = seed_q.copy()
         q0[self._free] = z
-        if self.equations is None:
+        eqs = self.equations
+        if eqs is None:
             q, err, _, J, _ = newton_ik(self.robot, p, q0, self.solved)
         else:
             if J_seed is not None:
                 _, _, dq, info = dgesv(J_seed[:, self._solved], J_seed[:, self.free] @ (z - seed_q[self.free]))
                 if info == 0:
                     q0[self._solved] -= dq
-            sol = newton_on(lambda x: self.equations.at(x, p), q0, self._solved)
+            sol = newton_on(lambda x: eqs.at(x, p), q0, self._solved)
             (q, J), err = (sol, 0.0) if sol is not None else ((q0, None), np.inf)
         if self.wide:
             q = nearest_turn(q, seed_q if ref is None else ref, self.wide)
         if err > 1e-10 or ((q < self.lo) | (q > self.hi)).any():
             self.ik_failures += 1
             return None
-        if self._beyond_step(q):
+        bound = self.step_bound  # _beyond_step, inline: this is the search's inner loop
+        if bound is not None and (np.abs(q - bound[0]) > bound[1]).any():
+            self.step_rejections += 1
             return None
         if (det_sign(J[:, self._solved]) != key[0]) if self.det_only else (self.key(q, J) != key):
             self.ik_failures += 1  # Newton jumped to another branch: not continuous with the seed
             return None
-        if self.equations is not None and not self.equations.along(q):
+        if eqs is not None and not eqs.along(q):
             self.axis_reversals += 1  # the torch pointing away from the workpiece
             return None
         dev, cond, _ = self.measure.with_direction(q, u_t, J[:self.robot.m])  # the output: the tool position
-        return Posture(q, dev, cond, None if self.equations is None else J)
+        return Posture(q, dev, cond, None if eqs is None else J)
 
     def _beyond_step(self, q: np.ndarray) -> bool:
         """Whether ``q`` moves a joint beyond ``step_bound`` (counted as a step rejection)."""
@@ -195,6 +200,7 @@ class SearchContext:
         out = Search(branch=key)
         r = len(self.free)
         stall = self.stall_window is not None
+        evaluate, free = self.evaluate, self._free
         while out.iterations < self.i_max:
             if self.deadline is not None and time.monotonic() > self.deadline:
                 break  # the caller's wall-time budget is spent
@@ -211,15 +217,16 @@ class SearchContext:
                 out.iterations += 1
                 eps = self.eps_factor * center.dev  # step 2
                 trial = [center]
-                z0 = center.q[self._free]
+                qc, Jc = center.q, center.J
+                z0 = qc[free]
                 for j in range(r):
                     for sgn in (-1.0, 1.0):
                         z = z0.copy()
                         z[j] += sgn * eps
-                        cand = self.evaluate(z, center.q, p, u_t, key, J_seed=center.J)
+                        cand = evaluate(z, qc, p, u_t, key, J_seed=Jc)
                         if cand is not None:
                             trial.append(cand)
-                m = min(trial, key=lambda c: c.dev)  # step 3
+                m = min(trial, key=_deviation)  # step 3
                 if out.best is None or m.dev < out.best.dev:
                     out.best = center = m
                     out.history.append(m.q)
