@@ -27,9 +27,10 @@ def scan_aligned(ctx: SearchContext, points: np.ndarray, tangents: np.ndarray, k
                  seed: int) -> list[Search]:
     """Threshold search on a spatial task: the aligned postures a scan finds at path point ``k``.
 
-    Per branch at ``k`` (:func:`branches_to_search`), the free joints at ``_SCAN_SAMPLES`` points of a
-    scrambled Sobol sequence over ``ranges`` (IK as in step 1); from the ``_SCAN_ALIGNS`` of least
-    deviation, at least ``_SCAN_APART`` rad apart, :meth:`SearchContext.align`. The paper's random
+    Per branch at ``k`` (:func:`~dynshape.planners.randomized.branches.branches_to_search`), the
+    free joints at ``_SCAN_SAMPLES`` points of a scrambled Sobol sequence over ``ranges`` (IK as
+    in step 1); from the ``_SCAN_ALIGNS`` of least deviation, at least ``_SCAN_APART`` rad apart,
+    :meth:`~dynshape.planners.randomized.point_search.SearchContext.align`. The paper's random
     search walks the free joints, and an aligned posture where the self-motion folds over them
     (Panda seam: 2 deg of joint 1 turn joint 3 by 15 deg and the deviation from 0 to 24 deg) has
     a basin too small for its draws; the alignment moves along the self-motion instead. Returns
@@ -43,7 +44,8 @@ def scan_aligned(ctx: SearchContext, points: np.ndarray, tangents: np.ndarray, k
     for i, key in enumerate(keys):
         z = iter(lo + span * qmc.Sobol(len(ctx.free), seed=np.random.default_rng([int(seed), 0x5CA4, k, i]))
                  .random(_SCAN_SAMPLES))
-        sample = branch_sampler(ctx, p, u_t, key, banks, lambda: next(z), np.random.default_rng([int(seed), 0x5CA5, k, i]))
+        sample = branch_sampler(ctx, p, u_t, key, banks, lambda: next(z),
+                                np.random.default_rng([int(seed), 0x5CA5, k, i]))
         postures = [c for c in (sample() for _ in range(_SCAN_SAMPLES)) if c is not None]
         starts: list[Posture] = []
         for c in sorted(postures, key=lambda c: c.dev):

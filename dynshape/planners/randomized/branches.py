@@ -44,11 +44,11 @@ def branches_to_search(ctx: SearchContext, p: np.ndarray, ranges: np.ndarray, se
     and Newton seeds per key.
 
     ``det J_s`` alone (a 2R remainder): both signs, as the paper does. With the elbow factor: the
-    keys :func:`ik_branches` finds at no fewer than a quarter of ``_BRANCH_SCAN_DRAWS`` draws of
-    the free joints that reach the point (a rarer branch spans a sliver of their range: its
-    failing draws, 27 Newton solves each, spend ``i_max`` for a start phase 2 could hardly
-    continue). With a held axis: every key among ``_AXIS_STARTS`` full-IK postures (4 and 16
-    times as many while none is usable)
+    keys :func:`~dynshape.model.redundancy.ik_branches` finds at no fewer than a quarter of
+    ``_BRANCH_SCAN_DRAWS`` draws of the free joints that reach the point (a rarer branch spans a
+    sliver of their range: its failing draws, 27 Newton solves each, spend ``i_max`` for a start
+    phase 2 could hardly continue). With a held axis: every key among ``_AXIS_STARTS`` full-IK
+    postures (4 and 16 times as many while none is usable)
     (:func:`~dynshape.model.free_joints.task_branches`), most frequent first, with those postures
     as seeds. Generators of their own (derived from ``seed`` and, k > 0, ``k``): the planner's
     stream is unchanged.

@@ -7,7 +7,6 @@ spline's speed is wrong) and phase 3 (:mod:`~dynshape.planners.randomized.spline
 outcome. The method is described in :mod:`dynshape.planners.randomized`.
 """
 
-
 from __future__ import annotations
 
 import time
@@ -89,7 +88,8 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
         ``epsilon_deg`` (0.001), ``eps_factor`` (1/25), ``i_max`` (2000), ``phase1_candidates``
         (1 per branch), ``candidates`` (2 per phase-2 point), ``dtheta_max_deg`` (default:
         velocity limit x time between path points), ``global_range_deg`` (default: the free
-        joints' limits, at most one turn), ``free_joints`` (default: :func:`choose_free_joints`),
+        joints' limits, at most one turn), ``free_joints`` (default:
+        :func:`~dynshape.model.free_joints.choose_free_joints`),
         ``bound_joint_steps`` (True: in phase 2 no joint moves further than its velocity limit
         times the time between the points).
 
@@ -104,7 +104,8 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
         ``phase2_iterations`` (per point but the chain's start), ``posture_evaluations``, ``ik_failures``,
         ``step_rejections``, ``branch_enumerations`` (held axis or least deviation also
         ``axis_reversals``, ``polish_evaluations``). ``info``: the options, ``free_joint_choice``
-        (:meth:`FreeJointChoice.summary`), ``free_joints_s``, ``branch_scan``, ``branch`` (the
+        (:meth:`~dynshape.model.free_joints.FreeJointChoice.summary`), ``free_joints_s``,
+        ``branch_scan``, ``branch`` (the
         phase-1 key), ``phase1_searches``, ``chain_start_point`` (0, or the point whose aligned
         scan started the chain), ``aligned_scan`` (per point scanned: postures found, s),
         ``dtheta_max_deg`` per point, ``phase1_s`` /

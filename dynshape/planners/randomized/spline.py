@@ -26,7 +26,7 @@ _HELD_AXIS_DT = 0.005
 
 
 def chain_knots(ctx: SearchContext, chosen: list[Search], t_pts, points, tangents, least: bool) -> list[Knot]:
-    """The knots of the chosen searches; with gravity their figures by :func:`sensitivity`.
+    """The knots of the chosen searches; with gravity their figures by :func:`~dynshape.measure.numeric.sensitivity`.
 
     The search's lean measure agrees with :func:`sensitivity` to rounding, but rounding in the
     condition number grows with it (1e-7 relative at 1e8) and the post-check compares the two.

@@ -15,7 +15,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from dynshape.planners.randomized.point_search import Key, Posture, Search, SearchContext, missed_criterion, paper_choice
+from dynshape.planners.randomized.point_search import (Key, Posture, Search, SearchContext, missed_criterion,
+                                                      paper_choice)
 from dynshape.task.problem import Problem
 
 __all__ = ["walk_from", "backfill_missed_runs", "best_chain", "chain_score"]
@@ -35,13 +36,14 @@ def _searches_at(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, prev: np.nd
 
 
 def _continue_at(ctx: SearchContext, p: np.ndarray, u_t: np.ndarray, prev: Search, dt: float, opts: dict,
-                  fraction: float, rng: np.random.Generator, follow_only: bool = False
+                 fraction: float, rng: np.random.Generator, follow_only: bool = False
                  ) -> tuple[Search | None, int, int, list]:
     """The search at target ``p`` continuing ``prev`` (the neighbouring point's, ``dt`` s away).
 
-    ``follow_only`` (threshold search, spatial task): :meth:`SearchContext.follow` alone, no
-    draws (an aligned curve followed; where it ends the point misses). Returns the search (None:
-    no posture), its trials and iterations, and the draw range (deg).
+    ``follow_only`` (threshold search, spatial task):
+    :meth:`~dynshape.planners.randomized.point_search.SearchContext.follow` alone, no draws (an
+    aligned curve followed; where it ends the point misses). Returns the search (None: no
+    posture), its trials and iterations, and the draw range (deg).
     """
     robot, free = ctx.robot, ctx.free
     vlim = robot.velocity_limits[free]
@@ -83,8 +85,8 @@ def walk_from(ctx: SearchContext, problem: Problem, k0: int, start: Search, opts
     The paper's phase 2 is ``k0 = 0`` with phase 1's posture; ``fraction`` scales the step bounds.
     ``max_missed``: give the chain up (a failure) once more points than that missed their criterion
     (a chain that can no longer beat one already found). ``follow_only`` (threshold search,
-    spatial task): :meth:`SearchContext.follow` alone at every point, no draws (an aligned curve
-    followed; where it ends the point misses). Returns the searches per point in point order (on
+    spatial task): :meth:`~dynshape.planners.randomized.point_search.SearchContext.follow` alone
+    at every point, no draws (an aligned curve followed; where it ends the point misses). Returns the searches per point in point order (on
     a failure, the points reached), the failure message (empty when every point has a posture),
     the trials and iterations per point and the draw ranges used (deg), listed by point, point
     ``k0``'s left out.
@@ -165,7 +167,8 @@ def backfill_missed_runs(ctx: SearchContext, problem: Problem, chain: list[Searc
 
 def chain_score(chain: list[Search], least: bool) -> tuple[int, float, float]:
     """A chain's rank (smaller wins): points that missed their criterion, largest deviation, -smallest cond."""
-    return sum(missed_criterion(s, least) for s in chain), max(s.best.dev for s in chain), -min(s.best.cond for s in chain)
+    return (sum(missed_criterion(s, least) for s in chain), max(s.best.dev for s in chain),
+            -min(s.best.cond for s in chain))
 
 
 def best_chain(ctx: SearchContext, problem: Problem, starts: list[Search], opts: dict, fraction: float,
