@@ -319,7 +319,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{a['plain_min_condition_number']:.3g} / {a['planner_min_condition_number']:.3g}; same search counts: "
           f"{a['same_search_counts']}")
     if args.out is not None:
-        args.out.write_text(json.dumps(out, indent=1))
+        tmp = args.out.with_name(args.out.name + ".tmp")
+        tmp.write_text(json.dumps(out, indent=1))
+        tmp.replace(args.out)  # atomically
     return 0
 
 
