@@ -12,7 +12,12 @@ velocity, position), dynamics, safety_controller, mimic, calibration and parent/
 and so every fixed frame (``tool0``, ``ee_link``, ``base``, ``panda_link8``, ``panda_hand``,
 ``panda_hand_tcp``...). What is dropped: ``<visual>``, ``<collision>`` (and with them every
 mesh), ``<gazebo>``, ``<transmission>``, ``<material>``, and upstream comments that are
-commented-out code. The Panda's two prismatic finger joints are kept (nq = 9, as upstream):
+commented-out code. Each link's collision geometry comes back as primitives: the least-volume
+capsule bounding all vertices of its collision meshes and boxes
+(:func:`dynshape.model.geometry.bounding_capsule`), written as a ``<cylinder>`` and the two
+``<sphere>`` caps at its ends (URDF has no capsule element; dynshape reads the three back as one
+capsule, and ``--verify`` checks that it holds every upstream collision vertex). The Panda's two
+prismatic finger joints are kept (nq = 9, as upstream):
 dynshape's chain reduction locks them, and keeping them keeps the files a faithful copy of
 upstream that Pinocchio loads to the same model.
 
@@ -97,6 +102,8 @@ ARMS = (
 # Children kept under <robot> and under <link>; under <joint> everything is kept, since every
 # joint child (origin, axis, limit, dynamics, mimic, ...) is kinematics or dynamics.
 ROBOT_CHILDREN = {"link", "joint"}
+# m added to a fitted capsule's radius before it is written with six significant digits.
+CAPSULE_ROUNDING = 1e-5
 LINK_CHILDREN = {"inertial"}
 
 
@@ -197,6 +204,49 @@ def package_xml_licence(source: Path, arm: Arm) -> str:
     return "not listed"
 
 
+# --- collision capsules -------------------------------------------------------------------------
+def _fmt(values) -> str:
+    return " ".join(f"{float(v):.6g}" for v in values)
+
+
+def link_capsule(link: ET.Element, package_root: Path) -> list:
+    """The bounding capsule of an upstream link's collision meshes and boxes (none without any).
+
+    One capsule bounds all of them (:func:`dynshape.model.geometry.collision_capsules`, the
+    implementation dynshape itself reads URDFs with); ``package://example-robot-data/`` paths
+    resolve under ``package_root``.
+    """
+    from dynshape.model.geometry import collision_capsules
+
+    if not link.findall("collision"):
+        return []
+    return collision_capsules(link, package_root / "robots", package_root)
+
+
+def capsule_collisions(a, b, radius: float) -> list[ET.Element]:
+    """The capsule as URDF primitives: a ``<cylinder>`` from ``a`` to ``b`` and a ``<sphere>`` at each end."""
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    length = float(np.linalg.norm(b - a))
+    out = []
+    if length > 1e-9:
+        z = (b - a) / length
+        # The rotation taking the cylinder's z axis onto the segment (scipy: least rotation).
+        rot, _ = Rotation.align_vectors([z], [[0.0, 0.0, 1.0]])
+        cyl = ET.Element("collision", name="capsule")
+        ET.SubElement(cyl, "origin", xyz=_fmt((a + b) / 2), rpy=_fmt(rot.as_euler("xyz")))
+        ET.SubElement(ET.SubElement(cyl, "geometry"), "cylinder", radius=f"{radius:.6g}", length=f"{length:.6g}")
+        out.append(cyl)
+    for end in ((a, b) if length > 1e-9 else (a,)):
+        sph = ET.Element("collision", name="capsule")
+        ET.SubElement(sph, "origin", xyz=_fmt(end), rpy="0 0 0")
+        ET.SubElement(ET.SubElement(sph, "geometry"), "sphere", radius=f"{radius:.6g}")
+        out.append(sph)
+    return out
+
+
 # --- trimming -----------------------------------------------------------------------------------
 def _is_code(comment: ET.Element) -> bool:
     # Commented-out XML or xacro properties, not prose.
@@ -232,8 +282,12 @@ def _prune(parent: ET.Element, keep: set[str] | None, dropped: dict[str, int]) -
     parent.extend(out)
 
 
-def trim(tree_root: ET.Element) -> dict[str, int]:
-    """Strip a URDF's ``<robot>`` element down to kinematics and dynamics, in place.
+def trim(tree_root: ET.Element, package_root: Path | None = None) -> dict[str, int]:
+    """Strip a URDF's ``<robot>`` element down to kinematics, dynamics and capsules, in place.
+
+    With ``package_root`` (the package's share folder, where ``package://`` mesh paths point) each
+    link's collision meshes and boxes are replaced by their bounding capsule
+    (:func:`link_capsule`, :func:`capsule_collisions`); without it collisions are dropped.
 
     Returns
     -------
@@ -243,7 +297,11 @@ def trim(tree_root: ET.Element) -> dict[str, int]:
     dropped: dict[str, int] = {}
     _prune(tree_root, ROBOT_CHILDREN, dropped)
     for link in tree_root.iter("link"):
+        capsules = [] if package_root is None else link_capsule(link, package_root)
         _prune(link, LINK_CHILDREN, dropped)
+        for cap in capsules:
+            # Rounded up to the 10 um the file's six digits keep: the capsule still holds every vertex.
+            link.extend(capsule_collisions(cap.a, cap.b, cap.radius + CAPSULE_ROUNDING))
         for inertial in link:
             if inertial.tag == "inertial":
                 _prune(inertial, None, dropped)
@@ -278,7 +336,8 @@ def header(source: Path, arm: Arm, version: str, xacro_note: str, date: str) -> 
         f"  {PACKAGE_LICENSE_HEAD[2]}",
         "Changes: <visual>, <collision> (meshes), <gazebo>, <transmission>, <material> and",
         "commented-out code removed; links, joints, inertials, limits, origins, axes, dynamics",
-        "and fixed frames copied unchanged (numbers verbatim).",
+        "and fixed frames copied unchanged (numbers verbatim). Each link's collision meshes are",
+        "replaced by their least-volume bounding capsule, written as a cylinder and two spheres.",
         f"Trimmed on {date}; generated by problems/trim_robots.py; do not edit by hand.",
     ]
     return "<!--\n" + "\n".join("  " + ln for ln in lines) + "\n-->\n"
@@ -301,7 +360,7 @@ def trim_file(source: Path, arm: Arm, out_dir: Path, date: str) -> tuple[Path, d
     # insert_comments so that the few prose comments naming frames (tool0, hand_tcp) survive.
     parser = ET.XMLParser(target=ET.TreeBuilder(insert_comments=True))
     root = ET.fromstring(text, parser=parser)
-    dropped = trim(root)
+    dropped = trim(root, source.parent)
     ET.indent(root, space="  ")
     body = ET.tostring(root, encoding="unicode")
     version = package_version(source)
@@ -374,11 +433,32 @@ def verify(source: Path, out_dir: Path, n_samples: int = 20, seed: int = 0, tol:
             worst = max(worst, abs(mass0 - mass1))
             if worst > tol:
                 problems.append(f"max difference {worst:.3g} > {tol:g}")
+        outside = _capsule_overshoot(source, arm, out_dir, m1)
+        if outside > 0.0:
+            problems.append(f"a collision vertex lies {outside:.3g} m outside its link's capsule")
         status = "OK" if not problems else "FAIL: " + "; ".join(problems)
         print(f"{arm.name}: nq={m1.nq} tip={arm.tip} samples={n_samples} "
               f"max|diff|={worst:.3g} mass={pin.computeTotalMass(m1):.6g} kg  {status}")
         ok = ok and not problems
     return ok
+
+
+def _capsule_overshoot(source: Path, arm: Arm, out_dir: Path, model) -> float:
+    """How far the farthest upstream collision vertex lies outside the trimmed file's capsule, m (<= 0: inside)."""
+    import numpy as np
+    from dynshape.model.geometry import collision_capsules, collision_points, segment_point_distance
+
+    src = source / arm.description / arm.urdf
+    trimmed = {lk.get("name"): lk for lk in ET.parse(out_dir / f"{arm.name}.urdf").getroot().iter("link")}
+    worst = -np.inf
+    for link in ET.parse(src).getroot().iter("link"):
+        if not link.findall("collision"):
+            continue
+        # Every vertex, as the bounding capsule saw them: the upstream link's own collision points.
+        points = collision_points(link, src, source.parent)
+        (cap,) = collision_capsules(trimmed[link.get("name")], out_dir / f"{arm.name}.urdf")
+        worst = max(worst, float(np.max(segment_point_distance(cap.a, cap.b, points) - cap.radius)))
+    return worst
 
 
 def _check_package_licence() -> None:

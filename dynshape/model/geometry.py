@@ -1,0 +1,465 @@
+"""Collision geometry of a cell: the robot's links and tool as capsules, obstacles as primitives.
+
+A link's collision shape is a **capsule** (a segment swept by a sphere): its distance to a point,
+a plane, a sphere or another capsule is a closed form that stays smooth wherever the segments are
+not parallel, and its bounding error around a real link is small (a link is a tube with two
+joint housings). URDF has no capsule element, so a capsule is written as a ``<cylinder>`` with a
+``<sphere>`` of the same radius at each end; :func:`link_capsules` reads such triples back as one
+capsule and bounds every other primitive or mesh by a capsule (conservative: never smaller).
+
+Obstacles (:class:`Box`, :class:`Plane`, :class:`Sphere`, :class:`CapsuleObstacle`) live in the
+world frame. Signed distances (negative inside) between a capsule and an obstacle are computed
+exactly by coal (the collision library Pinocchio ships with), the reference every planner's
+constraint is checked against.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import coal
+import numpy as np
+import pinocchio as pin
+from scipy.optimize import minimize
+from scipy.spatial.transform import Rotation
+
+from dynshape.errors import ModelError, ProblemError
+
+__all__ = ["Capsule", "LinkCapsule", "Box", "Plane", "Sphere", "CapsuleObstacle", "Obstacle",
+           "bounding_capsule", "collision_points", "collision_capsules", "link_capsules", "obstacle_from_dict", "capsule_distance",
+           "segment_point_distance", "self_collision_pairs", "world_capsules"]
+
+# m: ends of a cylinder and its cap spheres closer than this are one capsule (files keep 6 digits).
+_END_TOLERANCE = 1e-5
+
+
+@dataclass(frozen=True)
+class Capsule:
+    """A segment ``a``-``b`` swept by a sphere of ``radius``.
+
+    Attributes
+    ----------
+    a, b : ndarray (3,)
+        The segment's ends, m (in whatever frame the capsule is given).
+    radius : float
+        m, >= 0.
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    radius: float
+
+    @property
+    def length(self) -> float:
+        """Length of the segment, m."""
+        return float(np.linalg.norm(self.b - self.a))
+
+    def moved(self, rotation: np.ndarray, translation: np.ndarray) -> "Capsule":
+        """The capsule after the rigid motion ``x -> rotation x + translation``."""
+        return Capsule(rotation @ self.a + translation, rotation @ self.b + translation, self.radius)
+
+    def contains(self, points: np.ndarray, tol: float = 0.0) -> bool:
+        """Whether every point of ``points`` (k, 3) lies within ``radius + tol`` of the segment."""
+        return bool(np.all(segment_point_distance(self.a, self.b, points) <= self.radius + tol))
+
+
+@dataclass(frozen=True)
+class LinkCapsule:
+    """A capsule riding on a robot link.
+
+    Attributes
+    ----------
+    link : str
+        The URDF link (a frame of the Pinocchio model).
+    joint : int
+        The Pinocchio joint that moves it (0: the base, fixed in the world).
+    capsule : Capsule
+        In the joint's frame, m.
+    """
+
+    link: str
+    joint: int
+    capsule: Capsule
+
+
+def segment_point_distance(a: np.ndarray, b: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Distance from each point of ``points`` (k, 3) to the segment ``a``-``b``, m (k,)."""
+    points = np.atleast_2d(points)
+    d = b - a
+    dd = float(d @ d)
+    t = np.zeros(len(points)) if dd == 0.0 else np.clip((points - a) @ d / dd, 0.0, 1.0)
+    return np.linalg.norm(points - (a + t[:, None] * d), axis=1)
+
+
+def _capsule_on_line(points: np.ndarray, centre: np.ndarray, axis: np.ndarray) -> Capsule:
+    """The least capsule about the line ``centre + t axis`` holding ``points``."""
+    rel = points - centre
+    t = rel @ axis
+    d2 = np.maximum(np.sum(rel * rel, axis=1) - t * t, 0.0)
+    r = float(np.sqrt(d2.max()))
+    reach = np.sqrt(np.maximum(r * r - d2, 0.0))
+    # A point lies in the capsule when its projection is within its cap reach of [ta, tb].
+    ta, tb = float(np.min(t + reach)), float(np.max(t - reach))
+    if ta > tb:  # one sphere on this line holds them all
+        ta = tb = 0.5 * (ta + tb)
+        r = float(np.sqrt(np.max(d2 + (t - ta) ** 2)))
+    return Capsule(centre + ta * axis, centre + tb * axis, r)
+
+
+def _volume(c: Capsule) -> float:
+    return np.pi * c.radius ** 2 * c.length + 4.0 / 3.0 * np.pi * c.radius ** 3
+
+
+def bounding_capsule(points: np.ndarray) -> Capsule:
+    """The least-volume capsule holding every point of ``points``, found locally.
+
+    The axis starts along the points' principal direction and Nelder-Mead moves it (its
+    direction and an offset across it: four numbers); for each candidate line the segment and
+    radius are the tightest that hold every point. Deterministic. The result always holds the
+    points; it is the least-volume capsule among lines near the principal one.
+
+    Parameters
+    ----------
+    points : ndarray (k, 3)
+        m, k >= 1.
+    """
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    mean = points.mean(axis=0)
+    if len(points) == 1:
+        return Capsule(mean, mean.copy(), 0.0)
+    _, _, (e1, e2, e3) = np.linalg.svd(points - mean, full_matrices=True)
+
+    def line(x):
+        axis = e1 + x[0] * e2 + x[1] * e3
+        return mean + x[2] * e2 + x[3] * e3, axis / np.linalg.norm(axis)
+
+    start = np.zeros(4)
+    best = minimize(lambda x: _volume(_capsule_on_line(points, *line(x))), start, method="Nelder-Mead",
+                    options={"xatol": 1e-7, "fatol": 1e-12, "maxiter": 4000})
+    x = best.x if best.fun < _volume(_capsule_on_line(points, *line(start))) else start
+    return _capsule_on_line(points, *line(x))
+
+
+# --- robot links ------------------------------------------------------------------------------------
+def _origin(elem: ET.Element | None) -> pin.SE3:
+    if elem is None:
+        return pin.SE3.Identity()
+    xyz = np.array([float(v) for v in elem.get("xyz", "0 0 0").split()])
+    rpy = [float(v) for v in elem.get("rpy", "0 0 0").split()]
+    # URDF's rpy: fixed axes x, then y, then z (scipy's lower-case extrinsic order).
+    return pin.SE3(Rotation.from_euler("xyz", rpy).as_matrix(), xyz)
+
+
+def _box_corners(size: np.ndarray) -> np.ndarray:
+    half = size / 2.0
+    return half * np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+
+
+def _mesh_vertices(elem: ET.Element, urdf: Path, mesh_root: Path | None) -> np.ndarray:
+    name = elem.get("filename", "")
+    if name.startswith("package://"):
+        if mesh_root is None:
+            raise ModelError(f"{urdf.name}: collision mesh {name!r} needs a mesh root (package:// path)")
+        path = mesh_root / name[len("package://"):].split("/", 1)[1]
+    else:
+        path = (urdf.parent / name.removeprefix("file://")).resolve()
+    if not path.is_file():
+        raise ModelError(f"{urdf.name}: collision mesh {str(path)!r} not found")
+    scale = np.array([float(v) for v in elem.get("scale", "1 1 1").split()])
+    model = coal.MeshLoader().load(str(path), scale)
+    return np.array([model.vertex(i) for i in range(model.num_vertices)])
+
+
+def _shape_of(link: ET.Element, col: ET.Element, urdf: Path) -> ET.Element:
+    geom = col.find("geometry")
+    if geom is None or not len(geom) or geom[0].tag not in ("box", "cylinder", "sphere", "mesh"):
+        raise ModelError(f"{urdf.name}: link {link.get('name')!r} has a collision element without "
+                         "a box, cylinder, sphere or mesh")
+    return geom[0]
+
+
+def collision_points(link: ET.Element, urdf: Path, mesh_root: Path | None = None) -> np.ndarray:
+    """Every vertex of a URDF ``<link>`` element's collision boxes and meshes, link frame, (k, 3) m.
+
+    Mesh paths are relative to ``urdf`` or, ``package://<pkg>/rest``, to ``mesh_root/rest``.
+    """
+    points = [np.zeros((0, 3))]
+    for col in link.findall("collision"):
+        shape = _shape_of(link, col, urdf)
+        M = _origin(col.find("origin"))
+        if shape.tag == "box":
+            local = _box_corners(np.array([float(v) for v in shape.get("size").split()]))
+        elif shape.tag == "mesh":
+            local = _mesh_vertices(shape, urdf, mesh_root)
+        else:
+            continue
+        points.append(local @ M.rotation.T + M.translation)
+    return np.concatenate(points)
+
+
+def collision_capsules(link: ET.Element, urdf: Path, mesh_root: Path | None = None) -> list[Capsule]:
+    """The capsules of one URDF ``<link>`` element's collision geometry, in the link frame, m.
+
+    A ``<cylinder>`` with a ``<sphere>`` of its radius on each end is one capsule; another
+    cylinder or sphere is bounded by the capsule on its axis or centre; all boxes and meshes of
+    the link together are bounded by one capsule (:func:`bounding_capsule` of
+    :func:`collision_points`).
+    """
+    cylinders, spheres = [], []
+    for col in link.findall("collision"):
+        shape = _shape_of(link, col, urdf)
+        M = _origin(col.find("origin"))
+        if shape.tag == "cylinder":
+            r, half = float(shape.get("radius")), float(shape.get("length")) / 2.0
+            cylinders.append(Capsule(M.act(np.array([0, 0, -half])), M.act(np.array([0, 0, half])), r))
+        elif shape.tag == "sphere":
+            spheres.append(Capsule(M.translation.copy(), M.translation.copy(), float(shape.get("radius"))))
+    capsules = []
+    for cyl in cylinders:
+        # A cylinder with a sphere of its radius on each end is a capsule written as primitives.
+        caps = [s for s in spheres if abs(s.radius - cyl.radius) <= _END_TOLERANCE
+                and min(np.linalg.norm(s.a - cyl.a), np.linalg.norm(s.a - cyl.b)) <= _END_TOLERANCE]
+        ends = {int(np.linalg.norm(s.a - cyl.a) > np.linalg.norm(s.a - cyl.b)) for s in caps}
+        if ends == {0, 1}:
+            spheres = [s for s in spheres if not any(s is c for c in caps)]
+        # With its caps this is the capsule; a bare cylinder lies inside the capsule on its axis.
+        capsules.append(cyl)
+    capsules += spheres
+    points = collision_points(link, urdf, mesh_root)
+    if len(points):
+        capsules.append(bounding_capsule(points))
+    return capsules
+
+
+def link_capsules(urdf: str | Path, model: pin.Model, mesh_root: str | Path | None = None) -> tuple[LinkCapsule, ...]:
+    """The collision capsules of every link of ``model`` that the URDF gives collision geometry.
+
+    Parameters
+    ----------
+    urdf : path
+        The URDF the model was built from (its ``<collision>`` elements are read here).
+    model : pin.Model
+        The model in use (possibly reduced to a chain): a link welded by the reduction rides on
+        the joint that now carries its frame.
+    mesh_root : path, optional
+        Where ``package://<pkg>/...`` mesh paths resolve (``<mesh_root>/...``).
+
+    Returns
+    -------
+    tuple of LinkCapsule
+        In URDF link order; links without collision geometry have none.
+    """
+    urdf = Path(urdf)
+    root = ET.parse(urdf).getroot()
+    out = []
+    for link in root.iter("link"):
+        name = link.get("name")
+        if not link.findall("collision") or not model.existFrame(name):
+            continue
+        frame = model.frames[model.getFrameId(name)]
+        placement = frame.placement  # the link frame in its parent joint's frame
+        for cap in collision_capsules(link, urdf, None if mesh_root is None else Path(mesh_root)):
+            out.append(LinkCapsule(name, int(frame.parentJoint),
+                                   cap.moved(placement.rotation, placement.translation)))
+    return tuple(out)
+
+
+def self_collision_pairs(capsules: tuple[LinkCapsule, ...], model: pin.Model) -> tuple[tuple[int, int], ...]:
+    """Index pairs of capsules on links that may collide: neither the same nor adjacent joints.
+
+    Two capsules are exempt when they ride on one joint (rigidly joined) or on a joint and its
+    parent (they touch at the joint by construction).
+    """
+    pairs = []
+    for i, ci in enumerate(capsules):
+        for j in range(i + 1, len(capsules)):
+            ji, jj = ci.joint, capsules[j].joint
+            if ji == jj or int(model.parents[ji]) == jj or int(model.parents[jj]) == ji:
+                continue
+            pairs.append((i, j))
+    return tuple(pairs)
+
+
+# --- obstacles ----------------------------------------------------------------------------------------
+def _coal_transform(rotation: np.ndarray, translation: np.ndarray) -> coal.Transform3s:
+    T = coal.Transform3s()
+    T.setRotation(np.asarray(rotation, dtype=float))
+    T.setTranslation(np.asarray(translation, dtype=float))
+    return T
+
+
+def _capsule_shape(c: Capsule) -> tuple[coal.CollisionGeometry, coal.Transform3s]:
+    """coal's capsule (along its z axis, centred) and its placement for ``c``."""
+    d = c.b - c.a
+    length = float(np.linalg.norm(d))
+    if length <= 0.0:
+        return coal.Sphere(max(c.radius, 1e-12)), _coal_transform(np.eye(3), (c.a + c.b) / 2)
+    rot, _ = Rotation.align_vectors([d / length], [[0.0, 0.0, 1.0]])
+    return coal.Capsule(max(c.radius, 1e-12), length), _coal_transform(rot.as_matrix(), (c.a + c.b) / 2)
+
+
+@dataclass(frozen=True)
+class Box:
+    """A box obstacle: ``center`` (3,) m, edge lengths ``size`` (3,) m, orientation ``rotation`` (3, 3)."""
+
+    name: str
+    center: np.ndarray
+    size: np.ndarray
+    rotation: np.ndarray
+
+    def shape(self):
+        return coal.Box(*map(float, self.size)), _coal_transform(self.rotation, self.center)
+
+    def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance of each point (k, 3) to the box, m (k,): negative inside."""
+        local = (np.atleast_2d(points) - self.center) @ self.rotation
+        q = np.abs(local) - self.size / 2
+        outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
+        return outside + np.minimum(q.max(axis=1), 0.0)
+
+
+@dataclass(frozen=True)
+class Plane:
+    """A half-space obstacle bounded by the plane through ``point`` with unit ``normal``.
+
+    The free side is where the normal points; the obstacle fills the other side.
+    """
+
+    name: str
+    point: np.ndarray
+    normal: np.ndarray
+
+    def shape(self):
+        return coal.Halfspace(self.normal, float(self.normal @ self.point)), _coal_transform(np.eye(3), np.zeros(3))
+
+    def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        return (np.atleast_2d(points) - self.point) @ self.normal
+
+
+@dataclass(frozen=True)
+class Sphere:
+    """A ball obstacle: ``center`` (3,) m, ``radius`` m."""
+
+    name: str
+    center: np.ndarray
+    radius: float
+
+    def shape(self):
+        return coal.Sphere(float(self.radius)), _coal_transform(np.eye(3), self.center)
+
+    def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(np.atleast_2d(points) - self.center, axis=1) - self.radius
+
+
+@dataclass(frozen=True)
+class CapsuleObstacle:
+    """A capsule obstacle (a pipe, a clamp bar): segment ``a``-``b`` m, ``radius`` m."""
+
+    name: str
+    a: np.ndarray
+    b: np.ndarray
+    radius: float
+
+    def shape(self):
+        return _capsule_shape(Capsule(self.a, self.b, self.radius))
+
+    def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        return segment_point_distance(self.a, self.b, points) - self.radius
+
+
+Obstacle = Box | Plane | Sphere | CapsuleObstacle
+
+
+def capsule_distance(capsule: Capsule, other: Obstacle | Capsule) -> float:
+    """Signed distance between a world-frame capsule and an obstacle or another capsule, m.
+
+    Negative when they overlap (coal's penetration depth). Exact for these primitives.
+    """
+    s1, T1 = _capsule_shape(capsule)
+    s2, T2 = _capsule_shape(other) if isinstance(other, Capsule) else other.shape()
+    request, result = coal.DistanceRequest(), coal.DistanceResult()
+    request.enable_signed_distance = True
+    return float(coal.distance(s1, T1, s2, T2, request, result))
+
+
+# --- problem files ---------------------------------------------------------------------------------------
+_KINDS = {"box": ("center", "size"), "plane": ("point", "normal"), "sphere": ("center", "radius"),
+          "capsule": ("a", "b", "radius")}
+_OPTIONAL = {"box": ("rpy_deg",)}
+
+
+def _vec3(where: str, key: str, value) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        arr = np.zeros(0)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise ProblemError(f"{where}.{key} must be a list of 3 finite numbers, got {value!r}")
+    return arr
+
+
+def _positive(where: str, key: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (np.isfinite(value) and value > 0):
+        raise ProblemError(f"{where}.{key} must be a positive number (m), got {value!r}")
+    return float(value)
+
+
+def obstacle_from_dict(spec: dict, index: int) -> Obstacle:
+    """One ``[[obstacle]]`` table of a problem file as an obstacle.
+
+    Keys: ``kind`` ("box": ``center``, ``size``, optional ``rpy_deg``; "plane": ``point``,
+    ``normal``; "sphere": ``center``, ``radius``; "capsule": ``a``, ``b``, ``radius``), optional
+    ``name`` (default ``"<kind> <index>"``). Lengths in m.
+
+    Raises
+    ------
+    ProblemError
+        One line naming ``obstacle[index].key``: a missing or unknown key, a size or radius not
+        positive, a zero normal, a degenerate capsule.
+    """
+    where = f"obstacle[{index}]"
+    if not isinstance(spec, dict):
+        raise ProblemError(f"{where} must be a table, got {spec!r}")
+    kind = spec.get("kind")
+    if kind not in _KINDS:
+        raise ProblemError(f"{where}.kind must be one of {', '.join(_KINDS)}, got {kind!r}")
+    allowed = {"kind", "name", *_KINDS[kind], *_OPTIONAL.get(kind, ())}
+    for key in spec:
+        if key not in allowed:
+            raise ProblemError(f"{where}: unknown key {key!r} for a {kind} (keys: {', '.join(sorted(allowed))})")
+    for key in _KINDS[kind]:
+        if key not in spec:
+            raise ProblemError(f"{where}.{key} is missing (a {kind} needs {', '.join(_KINDS[kind])})")
+    name = spec.get("name", f"{kind} {index}")
+    if not isinstance(name, str) or not name:
+        raise ProblemError(f"{where}.name must be a non-empty string, got {name!r}")
+    if kind == "box":
+        size = _vec3(where, "size", spec["size"])
+        if np.any(size <= 0):
+            raise ProblemError(f"{where}.size must be positive edge lengths (m), got {spec['size']!r}")
+        rpy = _vec3(where, "rpy_deg", spec.get("rpy_deg", [0.0, 0.0, 0.0]))
+        return Box(name, _vec3(where, "center", spec["center"]), size,
+                   Rotation.from_euler("xyz", np.deg2rad(rpy)).as_matrix())
+    if kind == "plane":
+        normal = _vec3(where, "normal", spec["normal"])
+        norm = float(np.linalg.norm(normal))
+        if norm < 1e-12:
+            raise ProblemError(f"{where}.normal must not be zero")
+        return Plane(name, _vec3(where, "point", spec["point"]), normal / norm)
+    if kind == "sphere":
+        return Sphere(name, _vec3(where, "center", spec["center"]), _positive(where, "radius", spec["radius"]))
+    a, b = _vec3(where, "a", spec["a"]), _vec3(where, "b", spec["b"])
+    return CapsuleObstacle(name, a, b, _positive(where, "radius", spec["radius"]))
+
+
+def world_capsules(robot, capsules: tuple[LinkCapsule, ...], q: np.ndarray) -> list[Capsule]:
+    """The link capsules placed at posture ``q`` (rad, (n,)) of ``robot``, world frame."""
+    model, data = robot.model, robot.data
+    pin.forwardKinematics(model, data, np.asarray(q, dtype=float))
+    out = []
+    for lc in capsules:
+        M = data.oMi[lc.joint]
+        out.append(lc.capsule.moved(M.rotation, M.translation))
+    return out
