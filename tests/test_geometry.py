@@ -11,7 +11,8 @@ import pytest
 from dynshape.errors import ProblemError
 from dynshape.model.geometry import (Box, Capsule, CapsuleObstacle, Plane, Sphere, bounding_capsule,
                                      capsule_distance, collision_capsules, link_capsules, obstacle_from_dict,
-                                     segment_point_distance, self_collision_pairs, world_capsules)
+                                     segment_point_distance, self_collision_pairs, sphere_chain,
+                                     world_capsules)
 from dynshape.model.robot import Robot
 
 ROBOTS = Path(__file__).resolve().parent.parent / "problems" / "robots"
@@ -183,3 +184,39 @@ def test_bad_obstacles_are_one_line_errors(spec, message):
     with pytest.raises(ProblemError, match=message) as err:
         obstacle_from_dict(spec, 4)
     assert "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("spacing", [None, 0.02, 1.0])
+def test_sphere_chain_holds_the_capsule(spacing):
+    rng = np.random.default_rng(3)
+    cap = Capsule(np.array([0.0, 0.1, 0.0]), np.array([0.3, 0.2, -0.1]), 0.04)
+    centres, radius = sphere_chain(cap, spacing)
+    pts = _points_in_capsule(rng, cap.a, cap.b, cap.radius, 5000)
+    inside_some = np.min(np.linalg.norm(pts[:, None, :] - centres[None], axis=2), axis=1) <= radius + 1e-12
+    assert inside_some.all()
+    np.testing.assert_allclose(centres[[0, -1]], [cap.a, cap.b])
+    if spacing is None:
+        assert radius <= 1.031 * cap.radius
+    assert len(sphere_chain(Capsule(cap.a, cap.a, 0.1))[0]) == 1
+
+
+def test_casadi_distances_equal_the_numeric_ones():
+    import casadi as ca
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(4)
+    obstacles = [Box("box", np.array([0.1, 0, 0.2]), np.array([0.2, 0.3, 0.1]), Rotation.random(random_state=1).as_matrix()),
+                 Plane("floor", np.zeros(3), np.array([0.0, 0.0, 1.0])),
+                 Sphere("ball", np.array([0.0, 0.2, 0.0]), 0.1),
+                 CapsuleObstacle("bar", np.array([0.0, 0, 0]), np.array([0.3, 0.1, 0.2]), 0.05)]
+    p = ca.SX.sym("p", 3)
+    pts = rng.uniform(-0.5, 0.5, (200, 3))
+    for obs in obstacles:
+        expr = obs.casadi_distance(p)
+        f = ca.Function("d", [p], [expr, ca.gradient(expr, p)])
+        values = np.array([float(f(x)[0]) for x in pts])
+        np.testing.assert_allclose(values, obs.signed_distance(pts), atol=2e-9, err_msg=obs.name)
+        # The gradient outside is the unit direction of steepest ascent of the distance.
+        outside = pts[obs.signed_distance(pts) > 1e-3]
+        grads = np.array([np.asarray(f(x)[1]).ravel() for x in outside])
+        np.testing.assert_allclose(np.linalg.norm(grads, axis=1), 1.0, atol=1e-6, err_msg=obs.name)

@@ -11,6 +11,12 @@ Obstacles (:class:`Box`, :class:`Plane`, :class:`Sphere`, :class:`CapsuleObstacl
 world frame. Signed distances (negative inside) between a capsule and an obstacle are computed
 exactly by coal (the collision library Pinocchio ships with), the reference every planner's
 constraint is checked against.
+
+For an optimizer each obstacle also gives its signed distance field as a CasADi expression of a
+point (:meth:`Box.casadi_distance` ...), differentiable wherever the point is outside, and a
+capsule is covered by a chain of balls (:func:`sphere_chain`: the union holds the capsule, the
+balls a few percent larger), so "capsule clear of obstacle" becomes smooth rows "ball centre's
+distance >= ball radius + margin" with exact derivatives through the arm's kinematics.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
+import casadi as ca
 import coal
 import numpy as np
 import pinocchio as pin
@@ -29,7 +36,7 @@ from dynshape.errors import ModelError, ProblemError
 
 __all__ = ["Capsule", "LinkCapsule", "Box", "Plane", "Sphere", "CapsuleObstacle", "Obstacle",
            "bounding_capsule", "collision_points", "collision_capsules", "link_capsules", "obstacle_from_dict", "capsule_distance",
-           "segment_point_distance", "self_collision_pairs", "world_capsules"]
+           "segment_point_distance", "self_collision_pairs", "sphere_chain", "world_capsules"]
 
 # m: ends of a cylinder and its cap spheres closer than this are one capsule (files keep 6 digits).
 _END_TOLERANCE = 1e-5
@@ -282,6 +289,38 @@ def self_collision_pairs(capsules: tuple[LinkCapsule, ...], model: pin.Model) ->
     return tuple(pairs)
 
 
+def sphere_chain(capsule: Capsule, spacing: float | None = None) -> tuple[np.ndarray, float]:
+    """Balls whose union holds ``capsule``: centres along its segment and one common radius.
+
+    Centres are equally spaced at most ``spacing`` apart (default half the capsule's radius); a
+    point of the capsule is within ``radius`` of its segment and within half a spacing of a
+    centre along it, so ``sqrt(radius^2 + (spacing/2)^2)`` holds it (3 % over the capsule's
+    radius at the default spacing).
+
+    Returns
+    -------
+    centres : ndarray (k, 3)
+        m, in the capsule's frame; ``k >= 1`` (one ball for a zero-length capsule).
+    radius : float
+        m.
+    """
+    length = capsule.length
+    spacing = 0.5 * capsule.radius if spacing is None else float(spacing)
+    if length <= 0.0:
+        return capsule.a[None, :].copy(), capsule.radius
+    if spacing <= 0.0:
+        raise ValueError(f"sphere_chain: spacing must be positive for a capsule of length {length:g} m")
+    k = int(np.ceil(length / spacing - 1e-12)) + 1
+    t = np.linspace(0.0, 1.0, k)[:, None]
+    step = length / (k - 1)
+    return capsule.a + t * (capsule.b - capsule.a), float(np.hypot(capsule.radius, step / 2))
+
+
+def _smooth_norm(v, eps: float = 1e-9):
+    # Differentiable at 0 (sqrt's derivative is infinite there); off by at most eps elsewhere.
+    return ca.sqrt(ca.sumsqr(v) + eps * eps) - eps
+
+
 # --- obstacles ----------------------------------------------------------------------------------------
 def _coal_transform(rotation: np.ndarray, translation: np.ndarray) -> coal.Transform3s:
     T = coal.Transform3s()
@@ -319,6 +358,12 @@ class Box:
         outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
         return outside + np.minimum(q.max(axis=1), 0.0)
 
+    def casadi_distance(self, p):
+        """:meth:`signed_distance` of a CasADi point ``p`` (3,): C1 outside the box."""
+        local = ca.mtimes(self.rotation.T, p - self.center)
+        q = ca.fabs(local) - self.size / 2
+        return _smooth_norm(ca.fmax(q, 0.0)) + ca.fmin(ca.mmax(q), 0.0)
+
 
 @dataclass(frozen=True)
 class Plane:
@@ -335,7 +380,12 @@ class Plane:
         return coal.Halfspace(self.normal, float(self.normal @ self.point)), _coal_transform(np.eye(3), np.zeros(3))
 
     def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance of each point (k, 3) to the plane, m (k,): negative on the obstacle's side."""
         return (np.atleast_2d(points) - self.point) @ self.normal
+
+    def casadi_distance(self, p):
+        """:meth:`signed_distance` of a CasADi point ``p`` (3,)."""
+        return ca.dot(self.normal, p - self.point)
 
 
 @dataclass(frozen=True)
@@ -350,7 +400,12 @@ class Sphere:
         return coal.Sphere(float(self.radius)), _coal_transform(np.eye(3), self.center)
 
     def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance of each point (k, 3) to the ball, m (k,): negative inside."""
         return np.linalg.norm(np.atleast_2d(points) - self.center, axis=1) - self.radius
+
+    def casadi_distance(self, p):
+        """:meth:`signed_distance` of a CasADi point ``p`` (3,)."""
+        return _smooth_norm(p - self.center) - self.radius
 
 
 @dataclass(frozen=True)
@@ -366,7 +421,15 @@ class CapsuleObstacle:
         return _capsule_shape(Capsule(self.a, self.b, self.radius))
 
     def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance of each point (k, 3) to the capsule, m (k,): negative inside."""
         return segment_point_distance(self.a, self.b, points) - self.radius
+
+    def casadi_distance(self, p):
+        """:meth:`signed_distance` of a CasADi point ``p`` (3,): C1 off the segment."""
+        d = self.b - self.a
+        dd = float(d @ d)
+        t = 0.0 if dd == 0.0 else ca.fmin(ca.fmax(ca.dot(p - self.a, d) / dd, 0.0), 1.0)
+        return _smooth_norm(p - self.a - t * d) - self.radius
 
 
 Obstacle = Box | Plane | Sphere | CapsuleObstacle
