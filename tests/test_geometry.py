@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -102,10 +103,22 @@ def test_shipped_arms_carry_one_capsule_per_link(name, frame, count):
     assert all(0.005 < c.capsule.radius < 0.11 for c in caps)
     # Every capsule rides on a joint of the (reduced) chain; the base link on the world.
     assert caps[0].joint == 0 and max(c.joint for c in caps) == robot.n
-    pairs = self_collision_pairs(caps, robot.model)
+    pairs = self_collision_pairs(robot, caps, margin=0.01)
+    assert pairs == self_collision_pairs(robot, caps, margin=0.01)  # seeded: the same pairs
+    assert len(pairs) >= 5
     for i, j in pairs:
         ji, jj = caps[i].joint, caps[j].joint
         assert ji != jj and robot.model.parents[ji] != jj and robot.model.parents[jj] != ji
+    # Every pair left out beyond adjacency overlaps in nearly every posture.
+    adjacent = {(i, j) for i in range(len(caps)) for j in range(i + 1, len(caps))
+                if caps[i].joint == caps[j].joint or robot.model.parents[caps[i].joint] == caps[j].joint
+                or robot.model.parents[caps[j].joint] == caps[i].joint}
+    always = set(itertools.combinations(range(len(caps)), 2)) - adjacent - set(pairs)
+    lo, hi = robot.sampling_range()
+    for q in np.random.default_rng(7).uniform(lo, hi, size=(40, robot.n)):  # other postures than the rule's
+        placed = world_capsules(robot, caps, q)
+        close = [capsule_distance(placed[i], placed[j]) < 0.01 for i, j in sorted(always)]
+        assert sum(close) >= len(always) - 1
     # The UR5's upper arm (shoulder to elbow, 0.425 m) is a long capsule.
     if name == "ur5":
         upper = next(c for c in caps if c.link == "upper_arm_link")
@@ -220,3 +233,42 @@ def test_casadi_distances_equal_the_numeric_ones():
         outside = pts[obs.signed_distance(pts) > 1e-3]
         grads = np.array([np.asarray(f(x)[1]).ravel() for x in outside])
         np.testing.assert_allclose(np.linalg.norm(grads, axis=1), 1.0, atol=1e-6, err_msg=obs.name)
+
+
+def test_segment_segment_distance_matches_dense_sampling():
+    from dynshape.model.geometry import segment_segment_distance
+
+    rng = np.random.default_rng(5)
+    p1, q1, p2, q2 = (rng.uniform(-1, 1, (80, 3)) for _ in range(4))
+    q2[:20] = p2[:20]  # point vs segment
+    q1[20:30], q2[20:30] = p1[20:30], p2[20:30]  # point vs point
+    q2[30:40] = p2[30:40] + (q1[30:40] - p1[30:40])  # parallel
+    d = segment_segment_distance(p1, q1, p2, q2)
+    s = np.linspace(0, 1, 201)
+    for k in range(len(d)):
+        a = p1[k] + s[:, None] * (q1[k] - p1[k])
+        b = p2[k] + s[:, None] * (q2[k] - p2[k])
+        brute = np.min(np.linalg.norm(a[:, None] - b[None], axis=2))
+        assert d[k] <= brute + 1e-12 and d[k] >= brute - 1e-2 * np.linalg.norm(q1[k] - p1[k]) - 1e-12
+        # Against coal, exact for capsules of radius 0.
+        assert d[k] == pytest.approx(capsule_distance(Capsule(p1[k], q1[k], 0.0), Capsule(p2[k], q2[k], 0.0)), abs=1e-7)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_vectorized_segment_distances_match_coal(seed):
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(10 + seed)
+    a, b = rng.uniform(-0.4, 0.4, (50, 3)), rng.uniform(-0.4, 0.4, (50, 3))
+    obstacles = [Box("box", rng.uniform(-0.1, 0.1, 3), rng.uniform(0.05, 0.2, 3), Rotation.random(random_state=seed).as_matrix()),
+                 Plane("floor", np.array([0, 0, -0.1]), np.array([0.6, 0.0, 0.8])),
+                 Sphere("ball", rng.uniform(-0.1, 0.1, 3), 0.05),
+                 CapsuleObstacle("bar", rng.uniform(-0.3, 0.3, 3), rng.uniform(-0.3, 0.3, 3), 0.02)]
+    for obs in obstacles:
+        d = obs.segment_distance(a, b)
+        for k in range(len(a)):
+            exact = capsule_distance(Capsule(a[k], b[k], 0.0), obs)
+            if exact > 0:
+                assert d[k] == pytest.approx(exact, abs=1e-7), obs.name
+            else:
+                assert d[k] <= 1e-7, obs.name

@@ -36,7 +36,7 @@ from dynshape.errors import ModelError, ProblemError
 
 __all__ = ["Capsule", "LinkCapsule", "Box", "Plane", "Sphere", "CapsuleObstacle", "Obstacle",
            "bounding_capsule", "collision_points", "collision_capsules", "link_capsules", "obstacle_from_dict", "capsule_distance",
-           "segment_point_distance", "self_collision_pairs", "sphere_chain", "world_capsules"]
+           "segment_point_distance", "segment_segment_distance", "placed_segments", "self_collision_pairs", "sphere_chain", "tool_capsule", "world_capsules"]
 
 # m: ends of a cylinder and its cap spheres closer than this are one capsule (files keep 6 digits).
 _END_TOLERANCE = 1e-5
@@ -98,6 +98,28 @@ def segment_point_distance(a: np.ndarray, b: np.ndarray, points: np.ndarray) -> 
     dd = float(d @ d)
     t = np.zeros(len(points)) if dd == 0.0 else np.clip((points - a) @ d / dd, 0.0, 1.0)
     return np.linalg.norm(points - (a + t[:, None] * d), axis=1)
+
+
+def segment_segment_distance(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    """Distance between segments ``p1``-``q1`` and ``p2``-``q2``, m; arrays (..., 3) give (...).
+
+    The clamped closest-points construction (Ericson, *Real-Time Collision Detection*, 5.1.9),
+    vectorized over the leading axes.
+    """
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a, e = np.sum(d1 * d1, -1), np.sum(d2 * d2, -1)
+    b, c, f = np.sum(d1 * d2, -1), np.sum(d1 * r, -1), np.sum(d2 * r, -1)
+    tiny = 1e-18
+    safe_a, safe_e = np.where(a > tiny, a, 1.0), np.where(e > tiny, e, 1.0)
+    denom = a * e - b * b
+    s = np.where(denom > tiny, np.clip((b * f - c * e) / np.where(denom > tiny, denom, 1.0), 0.0, 1.0), 0.0)
+    t = (b * s + f) / safe_e
+    s = np.where(t < 0.0, np.clip(-c / safe_a, 0.0, 1.0), np.where(t > 1.0, np.clip((b - c) / safe_a, 0.0, 1.0), s))
+    t = np.clip(t, 0.0, 1.0)
+    # Degenerate segments (points): the other's parameter alone decides.
+    s = np.where(a <= tiny, 0.0, np.where(e <= tiny, np.clip(-c / safe_a, 0.0, 1.0), s))
+    t = np.where(e <= tiny, 0.0, np.where(a <= tiny, np.clip(f / safe_e, 0.0, 1.0), t))
+    return np.linalg.norm((p1 + s[..., None] * d1) - (p2 + t[..., None] * d2), axis=-1)
 
 
 def _capsule_on_line(points: np.ndarray, centre: np.ndarray, axis: np.ndarray) -> Capsule:
@@ -273,20 +295,42 @@ def link_capsules(urdf: str | Path, model: pin.Model, mesh_root: str | Path | No
     return tuple(out)
 
 
-def self_collision_pairs(capsules: tuple[LinkCapsule, ...], model: pin.Model) -> tuple[tuple[int, int], ...]:
-    """Index pairs of capsules on links that may collide: neither the same nor adjacent joints.
+def self_collision_pairs(robot, capsules: tuple[LinkCapsule, ...], margin: float = 0.0,
+                         samples: int = 300, always: float = 0.95, seed: int = 0) -> tuple[tuple[int, int], ...]:
+    """Index pairs of capsules on links that can collide, as a motion planner's setup finds them.
 
-    Two capsules are exempt when they ride on one joint (rigidly joined) or on a joint and its
-    parent (they touch at the joint by construction).
+    Exempt, as MoveIt's setup assistant does: capsules on one joint (rigidly joined) or on a
+    joint and its parent (adjacent links touch at their joint), and pairs closer than ``margin``
+    in at least the fraction ``always`` of ``samples`` postures drawn uniformly in the robot's
+    sampling range (seeded: the same pairs every time). Such a pair's bounding capsules overlap
+    whatever the joints do (two fat capsules at one housing), so they say nothing about a motion.
+
+    Parameters
+    ----------
+    robot : Robot
+        For forward kinematics and its sampling range.
+    capsules : tuple of LinkCapsule
+    margin : float
+        m.
     """
-    pairs = []
+    model = robot.model
+    candidates = []
     for i, ci in enumerate(capsules):
         for j in range(i + 1, len(capsules)):
             ji, jj = ci.joint, capsules[j].joint
             if ji == jj or int(model.parents[ji]) == jj or int(model.parents[jj]) == ji:
                 continue
-            pairs.append((i, j))
-    return tuple(pairs)
+            candidates.append((i, j))
+    if not candidates:
+        return ()
+    lo, hi = robot.sampling_range()
+    qs = np.random.default_rng(seed).uniform(lo, hi, size=(samples, robot.n))
+    a, b = placed_segments(robot, capsules, qs)
+    radii = np.array([c.capsule.radius for c in capsules])
+    i, j = np.array(candidates).T
+    gap = segment_segment_distance(a[:, i], b[:, i], a[:, j], b[:, j]) - radii[i] - radii[j]
+    close = np.sum(gap < margin, axis=0)
+    return tuple(p for p, c in zip(candidates, close) if c < always * samples)
 
 
 def sphere_chain(capsule: Capsule, spacing: float | None = None) -> tuple[np.ndarray, float]:
@@ -316,6 +360,42 @@ def sphere_chain(capsule: Capsule, spacing: float | None = None) -> tuple[np.nda
     return capsule.a + t * (capsule.b - capsule.a), float(np.hypot(capsule.radius, step / 2))
 
 
+def _golden_min(f, a: np.ndarray, b: np.ndarray, iterations: int = 48) -> np.ndarray:
+    """min over s in [0, 1] of the convex ``f(a + s (b - a))``, vectorized over the segments."""
+    ratio = (np.sqrt(5.0) - 1.0) / 2.0
+    lo, hi = np.zeros(a.shape[:-1]), np.ones(a.shape[:-1])
+    d = b - a
+    x1, x2 = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
+    f1, f2 = f(a + x1[..., None] * d), f(a + x2[..., None] * d)
+    for _ in range(iterations):
+        left = f1 <= f2  # the minimum lies in [lo, x2]
+        hi, lo = np.where(left, x2, hi), np.where(left, lo, x1)
+        x2n, x1n = np.where(left, x1, lo + ratio * (hi - lo)), np.where(left, hi - ratio * (hi - lo), x2)
+        moved = np.where(left, x1n, x2n)
+        fm = f(a + moved[..., None] * d)
+        f1, f2 = np.where(left, fm, f2), np.where(left, f1, fm)
+        x1, x2 = x1n, x2n
+    ends = np.minimum(f(a), f(b))
+    return np.minimum(np.minimum(f1, f2), ends)
+
+
+def placed_segments(robot, capsules: tuple[LinkCapsule, ...], q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The capsules' segment ends at every posture of ``q`` (T, n) rad: ``a, b`` (T, C, 3), world, m."""
+    model, data = robot.model, robot.data
+    joints = np.array([c.joint for c in capsules], dtype=int)
+    la = np.array([c.capsule.a for c in capsules]).reshape(-1, 3)
+    lb = np.array([c.capsule.b for c in capsules]).reshape(-1, 3)
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    rot = np.empty((len(q), model.njoints, 3, 3))
+    pos = np.empty((len(q), model.njoints, 3))
+    for k, qk in enumerate(q):
+        pin.forwardKinematics(model, data, qk)
+        for j in range(model.njoints):
+            rot[k, j], pos[k, j] = data.oMi[j].rotation, data.oMi[j].translation
+    R, p = rot[:, joints], pos[:, joints]
+    return np.einsum("tcij,cj->tci", R, la) + p, np.einsum("tcij,cj->tci", R, lb) + p
+
+
 def _smooth_norm(v, eps: float = 1e-9):
     # Differentiable at 0 (sqrt's derivative is infinite there); off by at most eps elsewhere.
     return ca.sqrt(ca.sumsqr(v) + eps * eps) - eps
@@ -329,14 +409,21 @@ def _coal_transform(rotation: np.ndarray, translation: np.ndarray) -> coal.Trans
     return T
 
 
+def _frame_with_z(z: np.ndarray) -> np.ndarray:
+    """A rotation whose third column is the unit vector ``z`` (the capsule is symmetric about it)."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
 def _capsule_shape(c: Capsule) -> tuple[coal.CollisionGeometry, coal.Transform3s]:
     """coal's capsule (along its z axis, centred) and its placement for ``c``."""
     d = c.b - c.a
     length = float(np.linalg.norm(d))
     if length <= 0.0:
         return coal.Sphere(max(c.radius, 1e-12)), _coal_transform(np.eye(3), (c.a + c.b) / 2)
-    rot, _ = Rotation.align_vectors([d / length], [[0.0, 0.0, 1.0]])
-    return coal.Capsule(max(c.radius, 1e-12), length), _coal_transform(rot.as_matrix(), (c.a + c.b) / 2)
+    return coal.Capsule(max(c.radius, 1e-12), length), _coal_transform(_frame_with_z(d / length), (c.a + c.b) / 2)
 
 
 @dataclass(frozen=True)
@@ -357,6 +444,20 @@ class Box:
         q = np.abs(local) - self.size / 2
         outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
         return outside + np.minimum(q.max(axis=1), 0.0)
+
+    def segment_distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Least signed distance of the segments ``a``-``b`` (..., 3) to the box, m (...).
+
+        The box's signed distance is convex, so along a segment it has one minimum: golden-section
+        search on the segment parameter, vectorized (to 1e-9 of the segment's length).
+        """
+        return _golden_min(self.signed_distance_nd, a, b)
+
+    def signed_distance_nd(self, points: np.ndarray) -> np.ndarray:
+        """:meth:`signed_distance` of points (..., 3), m (...)."""
+        local = (points - self.center) @ self.rotation
+        q = np.abs(local) - self.size / 2
+        return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
 
     def casadi_distance(self, p):
         """:meth:`signed_distance` of a CasADi point ``p`` (3,): C1 outside the box."""
@@ -383,6 +484,10 @@ class Plane:
         """Signed distance of each point (k, 3) to the plane, m (k,): negative on the obstacle's side."""
         return (np.atleast_2d(points) - self.point) @ self.normal
 
+    def segment_distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Least signed distance of the segments ``a``-``b`` (..., 3) to the plane, m (...)."""
+        return np.minimum((a - self.point) @ self.normal, (b - self.point) @ self.normal)
+
     def casadi_distance(self, p):
         """:meth:`signed_distance` of a CasADi point ``p`` (3,)."""
         return ca.dot(self.normal, p - self.point)
@@ -402,6 +507,10 @@ class Sphere:
     def signed_distance(self, points: np.ndarray) -> np.ndarray:
         """Signed distance of each point (k, 3) to the ball, m (k,): negative inside."""
         return np.linalg.norm(np.atleast_2d(points) - self.center, axis=1) - self.radius
+
+    def segment_distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Least signed distance of the segments ``a``-``b`` (..., 3) to the ball, m (...)."""
+        return segment_segment_distance(a, b, self.center, self.center) - self.radius
 
     def casadi_distance(self, p):
         """:meth:`signed_distance` of a CasADi point ``p`` (3,)."""
@@ -423,6 +532,10 @@ class CapsuleObstacle:
     def signed_distance(self, points: np.ndarray) -> np.ndarray:
         """Signed distance of each point (k, 3) to the capsule, m (k,): negative inside."""
         return segment_point_distance(self.a, self.b, points) - self.radius
+
+    def segment_distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Least signed distance of the segments ``a``-``b`` (..., 3) to the capsule, m (...)."""
+        return segment_segment_distance(a, b, self.a, self.b) - self.radius
 
     def casadi_distance(self, p):
         """:meth:`signed_distance` of a CasADi point ``p`` (3,): C1 off the segment."""
@@ -526,3 +639,31 @@ def world_capsules(robot, capsules: tuple[LinkCapsule, ...], q: np.ndarray) -> l
         M = data.oMi[lc.joint]
         out.append(lc.capsule.moved(M.rotation, M.translation))
     return out
+
+
+def tool_capsule(model: pin.Model, mount: str, tcp: str, radius: float, contact: float = 0.0) -> LinkCapsule:
+    """The torch as a capsule from its mount frame's origin (the flange) towards the TCP.
+
+    The capsule (segment and cap) stops ``contact`` m short of the TCP: that last stretch of the
+    tool may touch the workpiece (a torch's tip, a nozzle). A tool shorter than that has no
+    capsule: :class:`ValueError`.
+
+    Parameters
+    ----------
+    model : pin.Model
+        Holds both frames, on one joint.
+    mount, tcp : str
+        Frame names: where the tool is mounted, and its centre point.
+    radius, contact : float
+        m.
+    """
+    fm, ft = model.frames[model.getFrameId(mount)], model.frames[model.getFrameId(tcp)]
+    if int(fm.parentJoint) != int(ft.parentJoint):
+        raise ValueError(f"tool frames {mount!r} and {tcp!r} ride on different joints")
+    a, tip = fm.placement.translation.copy(), ft.placement.translation.copy()
+    length = float(np.linalg.norm(tip - a))
+    keep = length - contact - radius
+    if keep < 0.0:
+        raise ValueError(f"the tool is {length:.3g} m long: too short for radius {radius:g} m and contact {contact:g} m")
+    b = a + (tip - a) * (keep / length) if length > 0 else a.copy()
+    return LinkCapsule("tool", int(fm.parentJoint), Capsule(a, b, float(radius)))
