@@ -1,9 +1,9 @@
 """The clearance check: how close a motion brings the robot and its tool to the cell's obstacles.
 
-Every capsule of the cell (:class:`dynshape.task.cell.Cell`) is placed at every sample of the
-motion and its signed distance to every obstacle, and to the capsules of non-adjacent links, is
-taken in closed form, vectorized over samples (segment-segment and segment-plane distances
-exactly, segment-box by golden section on the box's convex distance; each checked against coal in
+Every capsule of the cell is placed at every sample of the motion and its signed distance to every
+obstacle, and to the capsules of non-adjacent links, is taken in closed form
+(:meth:`dynshape.task.cell.Cell.distances`: segment-segment and segment-plane distances exactly,
+segment-box by golden section on the box's convex distance; each checked against coal in
 ``tests/test_geometry.py``). Where a capsule overlaps an obstacle the figure is the depth of the
 segment's deepest point less the radius.
 """
@@ -14,7 +14,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dynshape.model.geometry import placed_segments, segment_segment_distance
 from dynshape.model.robot import Robot
 from dynshape.task.cell import Cell
 
@@ -77,21 +76,8 @@ def clearance(robot: Robot, cell: Cell, t: np.ndarray, q: np.ndarray) -> Clearan
     q : ndarray (T, n)
         Postures, rad.
     """
-    a, b = placed_segments(robot, cell.capsules, q)
-    radii = np.array([c.capsule.radius for c in cell.capsules])
-    best = (np.inf, "", "", 0.0)
-    for m, obstacle in enumerate(cell.obstacles):
-        cols = [i for i in range(len(cell.capsules)) if cell.checked(m, i)]
-        if not cols:
-            continue
-        d = obstacle.segment_distance(a[:, cols], b[:, cols]) - radii[cols]
-        k, c = np.unravel_index(int(np.argmin(d)), d.shape)
-        if d[k, c] < best[0]:
-            best = (float(d[k, c]), cell.capsules[cols[c]].link, obstacle.name, float(t[k]))
-    if cell.self_pairs:
-        i, j = np.array(cell.self_pairs).T
-        d = segment_segment_distance(a[:, i], b[:, i], a[:, j], b[:, j]) - radii[i] - radii[j]
-        k, c = np.unravel_index(int(np.argmin(d)), d.shape)
-        if d[k, c] < best[0]:
-            best = (float(d[k, c]), cell.capsules[i[c]].link, cell.capsules[j[c]].link, float(t[k]))
-    return Clearance(*best, cell.margin)
+    d, names = cell.distances(robot, q)
+    if not names:
+        return Clearance(np.inf, "", "", 0.0, cell.margin)
+    k, c = np.unravel_index(int(np.argmin(d)), d.shape)
+    return Clearance(float(d[k, c]), *names[c], float(t[k]), cell.margin)

@@ -16,8 +16,8 @@ from pathlib import Path as FsPath
 import numpy as np
 
 from dynshape.errors import ProblemError
-from dynshape.model.geometry import (LinkCapsule, Obstacle, link_capsules, obstacle_from_dict, self_collision_pairs,
-                                     tool_capsule)
+from dynshape.model.geometry import (LinkCapsule, Obstacle, link_capsules, obstacle_from_dict, placed_segments,
+                                     segment_segment_distance, self_collision_pairs, tool_capsule)
 from dynshape.model.robot import Robot
 
 __all__ = ["Cell", "read_cell", "check_path_clear", "CELL_KEYS", "TOOL_GEOMETRY_KEYS"]
@@ -52,6 +52,27 @@ class Cell:
     capsules: tuple[LinkCapsule, ...]
     self_pairs: tuple[tuple[int, int], ...]
     exempt: tuple[frozenset[str], ...]
+
+    def distances(self, robot: Robot, q: np.ndarray) -> tuple[np.ndarray, list[tuple[str, str]]]:
+        """Signed distance of every checked pair at every posture: ``(d (T, P) m, pairs)``.
+
+        ``q`` (T, n) rad; ``pairs[k]`` names pair ``k`` (link, obstacle or other link). Closed
+        forms, vectorized over postures (:func:`dynshape.model.geometry.placed_segments` and the
+        obstacles' ``segment_distance``); empty ``(T, 0)`` when nothing is checked.
+        """
+        a, b = placed_segments(robot, self.capsules, q)
+        radii = np.array([c.capsule.radius for c in self.capsules])
+        cols, names = [np.zeros((a.shape[0], 0))], []
+        for m, obstacle in enumerate(self.obstacles):
+            idx = [i for i in range(len(self.capsules)) if self.checked(m, i)]
+            if idx:
+                cols.append(obstacle.segment_distance(a[:, idx], b[:, idx]) - radii[idx])
+                names += [(self.capsules[i].link, obstacle.name) for i in idx]
+        if self.self_pairs:
+            i, j = np.array(self.self_pairs).T
+            cols.append(segment_segment_distance(a[:, i], b[:, i], a[:, j], b[:, j]) - radii[i] - radii[j])
+            names += [(self.capsules[x].link, self.capsules[y].link) for x, y in self.self_pairs]
+        return np.concatenate(cols, axis=1), names
 
     def checked(self, obstacle: int, capsule: int) -> bool:
         """Whether capsule ``capsule`` is kept clear of obstacle ``obstacle`` (indices)."""
@@ -150,10 +171,12 @@ def check_path_clear(cell: Cell, points: np.ndarray) -> None:
 
     Parameters
     ----------
-    points : ndarray (K, 3)
-        The path points, m.
+    points : ndarray (K, 3) or (K, 2)
+        The path points, m; a planar task's (x, y) points lie in the world plane z = 0.
     """
     pts = np.atleast_2d(points)
+    if pts.shape[1] == 2:
+        pts = np.column_stack([pts, np.zeros(len(pts))])
     for o in cell.obstacles:
         d = o.signed_distance(pts)
         inside = np.flatnonzero(d < -1e-6)

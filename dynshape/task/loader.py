@@ -40,6 +40,7 @@ from dynshape.model.robot import Robot
 from dynshape.model.urdf import resolve_urdf
 from dynshape.task.options import PLANNER_NAMES, check_options
 from dynshape.model.orientation import Orientation
+from dynshape.task.cell import CELL_KEYS, TOOL_GEOMETRY_KEYS, check_path_clear, read_cell
 from dynshape.task.path import Path
 from dynshape.task.problem import Disturbance, Problem
 
@@ -51,13 +52,15 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
              "center": (list,), "sweep_deg": (int, float), "normal": (list,), "points": (int,)},
     "timing": {"duration": (int, float)},
     "disturbance": {"variance": (int, float, list), "period": (int, float), "trials": (int,)},
-    "tool": {"frame": (str,), "offset": (list,), "rpy_deg": (list,)},
+    "tool": {"frame": (str,), "offset": (list,), "rpy_deg": (list,), **TOOL_GEOMETRY_KEYS},
+    "cell": CELL_KEYS,
     "orientation": {"axis": (str,), "direction": (list, str), "tolerance_deg": (int, float)},
     "tracking": {"controller": (str,), "bandwidth": (int, float), "damping": (int, float), "gains": (str,),
                  "kp": (list,), "kd": (list,), "saturate": (bool,)},
 }
 _TOP = {"name": (str,), "description": (str,), "robot": (dict,), "tool": (dict,), "path": (dict,),
-        "orientation": (dict,), "timing": (dict,), "disturbance": (dict,), "tracking": (dict,), "planner": (dict,)}
+        "orientation": (dict,), "timing": (dict,), "disturbance": (dict,), "tracking": (dict,), "planner": (dict,),
+        "obstacle": (list,), "cell": (dict,)}
 _PATH_KEYS = {"line": {"start", "end"}, "polyline": {"vertices"}, "arc": {"center", "start", "sweep_deg"}}
 _PATH_OPTIONAL = {"line": {"normal"}, "polyline": {"normal"}, "arc": {"normal"}}
 
@@ -151,6 +154,7 @@ def problem_from_dict(data: dict, base_dir: str | os.PathLike = ".", name: str =
         if np.any(limits <= 0):
             raise ProblemError("robot.torque_limits must be positive")
         robot = robot.with_limits(torque=limits)
+    mount = robot.frame
     if "offset" in tool or "rpy_deg" in tool:
         robot = robot.with_tool(offset=_vector("tool.offset", tool.get("offset", [0.0, 0.0, 0.0]), 3),
                                 rpy_deg=_vector("tool.rpy_deg", tool.get("rpy_deg", [0.0, 0.0, 0.0]), 3))
@@ -211,6 +215,9 @@ def problem_from_dict(data: dict, base_dir: str | os.PathLike = ".", name: str =
 
     tracking = _tracking(data.get("tracking", {}), robot.n)
     orientation = _orientation(data.get("orientation"), robot, geo)
+    cell = read_cell(data, robot, urdf, mount)
+    if cell is not None:
+        check_path_clear(cell, geo.points)
 
     planner = data.get("planner", {})
     for key, value in planner.items():
@@ -227,6 +234,7 @@ def problem_from_dict(data: dict, base_dir: str | os.PathLike = ".", name: str =
         disturbance=Disturbance(variance=variance, period=period, trials=int(trials)),
         tracking=tracking,
         orientation=orientation,
+        cell=cell,
         planner={k: dict(v) for k, v in planner.items()},
         source=source,
     )

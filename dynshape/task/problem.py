@@ -19,6 +19,7 @@ from dynshape.cache import content_key
 from dynshape.model.control import OPEN_LOOP, Tracking
 from dynshape.model.robot import Robot
 from dynshape.model.orientation import Orientation
+from dynshape.task.cell import Cell
 from dynshape.task.path import Path
 from dynshape.task.timelaw import TimeLaw
 
@@ -78,6 +79,9 @@ class Problem:
         The controller that tracks the plan (``[tracking]``; open loop by default).
     orientation : Orientation or None
         A tool axis held along a world direction (``[orientation]``), or none.
+    cell : Cell or None
+        Obstacles and the robot's and tool's capsules (``[[obstacle]]``, ``[cell]``, ``[tool]
+        radius``), or none.
     """
 
     name: str
@@ -89,6 +93,7 @@ class Problem:
     source: FsPath | None = None
     tracking: Tracking = OPEN_LOOP
     orientation: Orientation | None = None
+    cell: Cell | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "planner", _frozen_options(self.planner))
@@ -126,7 +131,9 @@ class Problem:
                 for k, d in self.planner.items()}
         return content_key("problem", self.robot.fingerprint, self.path.to_dict(), self.duration,
                            self.disturbance.to_dict(), self.tracking.to_dict(),
-                           None if self.orientation is None else self.orientation.to_dict(), opts)
+                           None if self.orientation is None else self.orientation.to_dict(), opts,
+                           # Only a problem with a cell digests one: the others keep their keys.
+                           *(() if self.cell is None else (self.cell.to_dict(),)))
 
     def to_dict(self) -> dict:
         return {
@@ -140,4 +147,5 @@ class Problem:
             "disturbance": self.disturbance.to_dict(),
             "tracking": self.tracking.to_dict(),
             "orientation": None if self.orientation is None else self.orientation.to_dict(),
+            **({} if self.cell is None else {"cell": self.cell.to_dict()}),
         }
