@@ -168,13 +168,10 @@ class SymbolicRobot:
         ``(q, v, a) -> tau (n)``.
     forward_dynamics : casadi.Function
         ``(q, v, tau) -> a (n)``.
-    joint_placements : casadi.Function
-        ``q -> X (3, 4 * njoints)``: every joint frame's world placement ``[R_j | p_j]`` side by
-        side, joint 0 (the base) first.
     """
 
     FUNCTIONS = ("position", "rotation", "jacobian", "mass_matrix", "gravity", "gravity_derivative",
-                 "inverse_dynamics", "forward_dynamics", "joint_placements")
+                 "inverse_dynamics", "forward_dynamics")
 
     def __init__(self, n: int, m: int, builders: dict):
         object.__setattr__(self, "n", n)
@@ -373,10 +370,6 @@ def build_symbolic(model: pin.Model, frame_id: int, rows: list[int]) -> Symbolic
         bias = chain.rnea(q, v, ca.SX.zeros(n), with_gravity=True)
         return cholesky_solve(mass(), tau - bias)
 
-    def placements():
-        _, o = chain.forward_kinematics(q)
-        return ca.horzcat(*[ca.horzcat(X.R, X.p) for X in o])
-
     def fn(name, ins, outs, in_names, out_names):
         return lambda: ca.Function(name, ins, outs(), in_names, out_names, {"cse": True})
 
@@ -390,5 +383,4 @@ def build_symbolic(model: pin.Model, frame_id: int, rows: list[int]) -> Symbolic
         "inverse_dynamics": fn("inverse_dynamics", [q, v, a],
                                lambda: [chain.rnea(q, v, a, with_gravity=True)], ["q", "v", "a"], ["tau"]),
         "forward_dynamics": fn("forward_dynamics", [q, v, tau], lambda: [forward()], ["q", "v", "tau"], ["a"]),
-        "joint_placements": fn("joint_placements", [q], lambda: [placements()], ["q"], ["X"]),
     })

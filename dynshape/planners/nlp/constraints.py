@@ -8,8 +8,8 @@ vector: the blocks stacked in order, their bounds, and where every row sits (:me
 :meth:`~ConstraintRows.rows_of`), shared by the diagnosis and the dense-grid limit refinement.
 
 The terms: the tool on the path (:class:`PathConstraint`), rest to rest, torque, velocity and
-position limits, the paper's alignment as an equality (:class:`AlignmentConstraint`), a held
-tool axis (:class:`OrientationConstraint`) and the cell's clearance (:class:`ClearanceConstraint`).
+position limits, the paper's alignment as an equality (:class:`AlignmentConstraint`) and a held
+tool axis (:class:`OrientationConstraint`).
 """
 
 from __future__ import annotations
@@ -22,13 +22,12 @@ import casadi as ca
 import numpy as np
 
 from dynshape.measure.symbolic import symbolic_measure
-from dynshape.model.geometry import Plane, sphere_chain
 from dynshape.planners.nlp.local import Local, segment_weights
 from dynshape.planners.nlp.transcription import Transcription
 
 __all__ = ["Block", "Bounds", "ConstraintRows", "RowPlace", "ConstraintTerm", "SymmetricLimit", "PathConstraint",
            "RestToRest", "TorqueLimit", "VelocityLimit", "PositionLimit", "AlignmentConstraint",
-           "OrientationConstraint", "ClearanceConstraint", "TORQUE_FRACTIONS", "LIMIT_FRACTIONS", "CONE_FRACTIONS"]
+           "OrientationConstraint", "TORQUE_FRACTIONS", "LIMIT_FRACTIONS", "CONE_FRACTIONS"]
 
 # Interior samples of every segment: torques, joint positions and velocities at the midpoint.
 # Between the samples the dense-grid refinement of the program (:mod:`.dense_limits`, the
@@ -39,11 +38,6 @@ TORQUE_FRACTIONS = (0.5,)
 LIMIT_FRACTIONS = (0.5,)
 # Interior samples of the orientation cone (a held tool axis within a tolerance).
 CONE_FRACTIONS = (0.25, 0.5, 0.75)
-# Interior samples of the clearance rows (between them the post-check's 1 ms grid decides).
-CLEARANCE_FRACTIONS = (0.25, 0.5, 0.75)
-# 1/m: sharpness of the soft minimum over a capsule's balls; it lies below the least distance by
-# at most log(balls) / this (2.6 mm for 13 balls), which only adds clearance.
-SOFTMIN_SHARPNESS = 1000.0
 
 
 @dataclass
@@ -447,79 +441,3 @@ class OrientationConstraint(ConstraintTerm):
             return (f": the tool axis is {np.degrees(np.arccos(np.clip(value, -1, 1))):.3g} deg from its direction "
                     f"(cone {np.degrees(np.arccos(np.clip(bound, -1, 1))):.3g} deg)")
         return f": residual {excess:.3g}"
-
-
-def _soft_min(d, sharpness: float):
-    """A smooth lower bound of ``min(d)`` (a CasADi column), within ``log(len(d)) / sharpness``."""
-    if d.numel() == 1:
-        return d
-    low = ca.mmin(d)  # shifts the exponentials; the value's derivative through it is zero
-    return low - ca.log(ca.sum1(ca.exp(-sharpness * (d - low)))) / sharpness
-
-
-class ClearanceConstraint(ConstraintTerm):
-    """The cell's clearance (``[[obstacle]]``, ``[cell] margin``): every capsule stays ``margin`` away.
-
-    Each capsule of the robot and the tool is covered by a chain of balls
-    (:func:`dynshape.model.geometry.sphere_chain`); for each obstacle it is kept clear of, one row
-    is a smooth lower bound of the least ball-to-obstacle signed distance (:func:`_soft_min` of
-    the obstacle's :meth:`casadi_distance` at the balls' centres less their radius; a plane takes
-    the capsule's two ends exactly), and for each self-collision pair one row bounds the least
-    ball-to-ball distance. Rows ``>= margin`` at every knot and at :data:`CLEARANCE_FRACTIONS` of
-    every segment, through the arm's symbolic joint placements: exact derivatives. No rows
-    without a cell.
-    """
-
-    name = "clearance"
-
-    def _rows(self, tr: Transcription, q) -> list:
-        cell = tr.problem.cell
-        X = tr.robot.symbolic.joint_placements(q)
-        chains = []
-        for lc in cell.capsules:
-            R, p = X[:, 4 * lc.joint:4 * lc.joint + 3], X[:, 4 * lc.joint + 3]
-            centres, radius = sphere_chain(lc.capsule)
-            world = [R @ ca.DM(c) + p for c in centres]
-            ends = [R @ ca.DM(lc.capsule.a) + p, R @ ca.DM(lc.capsule.b) + p]
-            chains.append((world, radius, ends))
-        rows = []
-        for m, obstacle in enumerate(cell.obstacles):
-            for i, (world, radius, ends) in enumerate(chains):
-                if not cell.checked(m, i):
-                    continue
-                radius_i = cell.capsules[i].capsule.radius
-                if isinstance(obstacle, Plane):
-                    d = ca.vertcat(*[obstacle.casadi_distance(e) - radius_i for e in ends])
-                else:
-                    d = ca.vertcat(*[obstacle.casadi_distance(c) - radius for c in world])
-                rows.append(_soft_min(d, SOFTMIN_SHARPNESS))
-        for i, j in cell.self_pairs:
-            (wi, ri, _), (wj, rj, _) = chains[i], chains[j]
-            d = ca.vertcat(*[ca.sqrt(ca.sumsqr(a - b) + 1e-18) - ri - rj for a in wi for b in wj])
-            rows.append(_soft_min(d, SOFTMIN_SHARPNESS))
-        return rows
-
-    def blocks(self, tr: Transcription):
-        cell = getattr(tr.problem, "cell", None)
-        if cell is None:
-            return []
-        n, K = tr.n, tr.K
-        q, v, a = ca.SX.sym("q", n), ca.SX.sym("qd", n), ca.SX.sym("qdd", n)
-        rows = self._rows(tr, q)
-        if not rows:
-            return []
-        value = ca.vertcat(*rows)
-        fn = ca.Function("clearance", [q], [value])
-        row = ca.Function("clearance_rows", [q, v, a], [value])
-        size = len(rows)
-        out = [_block(self, "clearance", fn.map(K)(tr.Q), cell.margin, np.inf, size, K, joint_rows=False,
-                      local=Local(row, (tr.Q, tr.V, tr.A)))]
-        for frac in CLEARANCE_FRACTIONS:
-            z = tr.interior(frac)
-            out.append(_block(self, "clearance", fn.map(K - 1)(z[0]), cell.margin, np.inf, size, K - 1,
-                              joint_rows=False, interior=True, frac=frac,
-                              local=Local(row, z, weights=segment_weights(tr.t, frac))))
-        return out
-
-    def explain(self, block, value, excess, bound):
-        return f": {value * 1e3:.1f} mm of clearance, {bound * 1e3:.1f} mm asked"

@@ -108,18 +108,6 @@ def sample_postures(robot: Robot, points: np.ndarray, samples: int, rng: np.rand
     return out
 
 
-def _clear_of(problem: Problem, Q: np.ndarray) -> np.ndarray:
-    """The postures of ``Q`` (S, n) that keep the cell's margin; all of them when none does (the
-    program's clearance rows then have to move the arm clear)."""
-    if not len(Q):
-        return Q
-    d, names = problem.cell.distances(problem.robot, Q)
-    if not names:
-        return Q
-    keep = d.min(axis=1) >= problem.cell.margin
-    return Q[keep] if keep.any() else Q
-
-
 def pointwise_cost(problem: Problem, Q: np.ndarray, tangent: np.ndarray, objective: str,
                    weights: dict) -> np.ndarray:
     """The NLP's per-point objective for postures ``Q`` (S, n) at a path point with ``tangent``."""
@@ -230,8 +218,6 @@ def roadmap_guess(tr: Transcription, objective: str, weights: dict, seed: int, s
     rng = np.random.default_rng([seed, 7])
     # Spatial tasks only freeze converged samples: planar guesses (and plans) stay bit for bit as they were.
     postures = sample_postures(robot, problem.path.points, samples, rng, problem.orientation, freeze=robot.m == 3)
-    if problem.cell is not None:
-        postures = [_clear_of(problem, Q) for Q in postures]
     costs = [pointwise_cost(problem, Q, tr.point_tangents[j], objective, weights)
              if len(Q) else Q[:, 0] for j, Q in enumerate(postures)]
     if objective in ("across", "covariance") and any(len(c) for c in costs):  # dimensionless, as in the program

@@ -7,9 +7,9 @@ in :func:`select_terms`.
 
 from __future__ import annotations
 
-from dynshape.planners.nlp.constraints import (AlignmentConstraint, Block, ClearanceConstraint, ConstraintTerm,
-                                               OrientationConstraint, PathConstraint, PositionLimit, RestToRest,
-                                               SymmetricLimit, TorqueLimit, VelocityLimit)
+from dynshape.planners.nlp.constraints import (AlignmentConstraint, Block, ConstraintTerm, OrientationConstraint,
+                                               PathConstraint, PositionLimit, RestToRest, SymmetricLimit,
+                                               TorqueLimit, VelocityLimit)
 from dynshape.planners.nlp.costs import (AcrossCost, ConditionCost, CostTerm, CovarianceCost, DeviationCost,
                                          Smoothness)
 
@@ -20,12 +20,10 @@ def select_terms(objective: str, alignment: str, midpoints: bool,
                  torque_margin: float) -> tuple[list[ConstraintTerm], list[CostTerm]]:
     """The constraint and cost terms of a program with these structural options.
 
-    The orientation term adds rows only when the problem holds a tool axis (``[orientation]``), the
-    clearance term only when it declares a cell (``[[obstacle]]``, ``[tool] radius``).
+    The orientation term adds rows only when the problem holds a tool axis (``[orientation]``).
     """
     constraints = [PathConstraint(), RestToRest(), TorqueLimit(torque_margin, interior=midpoints),
-                   VelocityLimit(interior=midpoints), PositionLimit(interior=midpoints), OrientationConstraint(),
-                   ClearanceConstraint()]
+                   VelocityLimit(interior=midpoints), PositionLimit(interior=midpoints), OrientationConstraint()]
     if alignment == "constraint" and objective == "paper":
         constraints.append(AlignmentConstraint())
     costs: list[CostTerm] = [Smoothness()]
