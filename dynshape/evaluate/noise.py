@@ -13,7 +13,8 @@ import numpy as np
 
 from dynshape.errors import DynshapeError
 
-__all__ = ["noise_samples", "time_grid", "check_trials", "check_substeps", "check_positive", "variance_vector"]
+__all__ = ["noise_samples", "time_grid", "check_trials", "check_substeps", "check_positive", "variance_vector",
+           "seed_sequence"]
 
 
 def check_trials(trials) -> int:
@@ -50,7 +51,9 @@ def variance_vector(variance, n: int) -> np.ndarray:
     return v
 
 
-def _seed_sequence(seed) -> np.random.SeedSequence:
+def seed_sequence(seed) -> np.random.SeedSequence:
+    """The root ``SeedSequence`` of a seed: an int >= 0, a SeedSequence (copied) or a Generator
+    (one integer drawn from it; call once per run and pass the result on)."""
     if isinstance(seed, np.random.SeedSequence):
         # A fresh copy: spawn() advances the caller's sequence, which would change the draws.
         return np.random.SeedSequence(seed.entropy, spawn_key=seed.spawn_key, pool_size=seed.pool_size)
@@ -71,7 +74,7 @@ def noise_samples(variance, steps: int, trials: int, seed=0) -> np.ndarray:
     """
     variance = np.asarray(variance, dtype=float).reshape(-1)
     std = np.sqrt(variance)
-    children = _seed_sequence(seed).spawn(check_trials(trials))
+    children = seed_sequence(seed).spawn(check_trials(trials))
     out = np.empty((len(children), int(steps), variance.size))
     for i, child in enumerate(children):
         out[i] = np.random.default_rng(child).standard_normal((int(steps), variance.size))

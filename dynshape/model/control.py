@@ -83,6 +83,13 @@ class Tracking:
         Explicit gains, one per joint (``gains = "explicit"``).
     saturate : bool
         Clip commanded torques at the torque limits (default True).
+    rate_hz : float or None
+        Sample rate of a digital controller, Hz: the state is sampled at ``t_k = k / rate_hz``,
+        the torque computed there (feedforward at ``t_k`` + feedback) and held for one period
+        (zero-order hold). None: the controller acts continuously.
+    delay : int
+        Whole controller periods between sampling and applying a torque (computation delay;
+        needs ``rate_hz``).
     """
 
     controller: str = "none"
@@ -92,6 +99,8 @@ class Tracking:
     kp: tuple | None = None
     kd: tuple | None = None
     saturate: bool = True
+    rate_hz: float | None = None
+    delay: int = 0
 
     def __post_init__(self):
         if self.controller not in CONTROLLERS:
@@ -116,10 +125,31 @@ class Tracking:
                 if arr.ndim != 1 or not np.all(np.isfinite(arr)) or np.any(arr < 0):
                     raise DynshapeError(f"tracking.{name} must be a list of numbers >= 0, got {v!r}")
                 object.__setattr__(self, name, tuple(float(x) for x in arr))
+        if self.rate_hz is not None:
+            v = self.rate_hz
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+                raise DynshapeError(f"tracking.rate_hz must be a positive number, got {v!r}")
+            object.__setattr__(self, "rate_hz", float(v))
+        d = self.delay
+        if isinstance(d, bool) or not isinstance(d, (int, np.integer)) or d < 0:
+            raise DynshapeError(f"tracking.delay must be a whole number of controller periods >= 0, got {d!r}")
+        object.__setattr__(self, "delay", int(d))
+        if self.delay and self.rate_hz is None:
+            raise DynshapeError("tracking.delay needs tracking.rate_hz (a delay counts controller periods)")
 
     @property
     def closed_loop(self) -> bool:
         return self.controller != "none"
+
+    @property
+    def digital(self) -> bool:
+        """Whether the controller samples and holds (``rate_hz`` set)."""
+        return self.rate_hz is not None
+
+    @property
+    def control_period(self) -> float | None:
+        """``1 / rate_hz``, s (None when continuous)."""
+        return None if self.rate_hz is None else 1.0 / self.rate_hz
 
     def law(self, robot: Robot) -> ControlLaw:
         """The controller with its gains for ``robot``."""
@@ -144,6 +174,9 @@ class Tracking:
                 d.update(bandwidth=self.bandwidth, damping=self.damping)
             else:
                 d.update(kp=list(self.kp), kd=list(self.kd))
+        # Absent = continuous: left out, so continuous problems keep their fingerprints.
+        if self.rate_hz is not None:
+            d.update(rate_hz=self.rate_hz, delay=self.delay)
         return d
 
 

@@ -41,7 +41,7 @@ from dynshape.model.urdf import resolve_urdf
 from dynshape.task.options import PLANNER_NAMES, check_options
 from dynshape.model.orientation import Orientation
 from dynshape.task.path import Path
-from dynshape.task.problem import Disturbance, Problem
+from dynshape.task.problem import Disturbance, Friction, ModelError, Problem
 
 __all__ = ["load_problem", "problem_from_dict", "default_problem_path", "read_toml"]
 
@@ -50,11 +50,13 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
     "path": {"kind": (str,), "start": (list,), "end": (list,), "vertices": (list,),
              "center": (list,), "sweep_deg": (int, float), "normal": (list,), "points": (int,)},
     "timing": {"duration": (int, float)},
-    "disturbance": {"variance": (int, float, list), "period": (int, float), "trials": (int,)},
+    "disturbance": {"variance": (int, float, list), "period": (int, float), "trials": (int,),
+                    "friction": (dict,), "model": (dict,)},
     "tool": {"frame": (str,), "offset": (list,), "rpy_deg": (list,)},
     "orientation": {"axis": (str,), "direction": (list, str), "tolerance_deg": (int, float)},
     "tracking": {"controller": (str,), "bandwidth": (int, float), "damping": (int, float), "gains": (str,),
-                 "kp": (list,), "kd": (list,), "saturate": (bool,)},
+                 "kp": (list,), "kd": (list,), "saturate": (bool,), "rate_hz": (int, float),
+                 "delay": (int, float)},
 }
 _TOP = {"name": (str,), "description": (str,), "robot": (dict,), "tool": (dict,), "path": (dict,),
         "orientation": (dict,), "timing": (dict,), "disturbance": (dict,), "tracking": (dict,), "planner": (dict,)}
@@ -224,12 +226,65 @@ def problem_from_dict(data: dict, base_dir: str | os.PathLike = ".", name: str =
         robot=robot,
         path=geo,
         duration=duration,
-        disturbance=Disturbance(variance=variance, period=period, trials=int(trials)),
+        disturbance=Disturbance(variance=variance, period=period, trials=int(trials),
+                                friction=_friction(dist.get("friction"), robot.n),
+                                model=_model_error(dist.get("model"))),
         tracking=tracking,
         orientation=orientation,
         planner={k: dict(v) for k, v in planner.items()},
         source=source,
     )
+
+
+_FRICTION_KEYS = ("viscous", "coulomb")
+_MODEL_KEYS = ("mass", "payload")
+
+
+def _range_pairs(key: str, value: Any, n: int) -> np.ndarray:
+    """``[lo, hi]`` for all joints or ``[[lo, hi], ...]`` one per joint, as (n, 2), >= 0, lo <= hi."""
+    _check_type(key, value, (list,))
+    per_joint = len(value) > 0 and all(isinstance(v, list) for v in value)
+    pairs = value if per_joint else [value]
+    if per_joint and len(pairs) != n:
+        raise ProblemError(f"{key} has {len(pairs)} [lo, hi] pairs but the robot has {n} joints")
+    rows = []
+    for i, pair in enumerate(pairs):
+        name = f"{key}[{i}]" if per_joint else key
+        v = _vector(name, pair)
+        if v.size != 2:
+            raise ProblemError(f"{name} must be a pair [lo, hi] (or one pair per joint), got {pair!r}")
+        if np.any(v < 0):
+            raise ProblemError(f"{name} must be >= 0, got {pair!r}")
+        if v[0] > v[1]:
+            raise ProblemError(f"{name} has lo > hi: {pair!r}")
+        rows.append(v)
+    return np.vstack(rows) if per_joint else np.tile(rows[0], (n, 1))
+
+
+def _friction(section: dict | None, n: int) -> Friction | None:
+    """``[disturbance.friction]`` (None when absent); a missing key is no friction of that kind."""
+    if section is None:
+        return None
+    for key in section:
+        if key not in _FRICTION_KEYS:
+            raise ProblemError(f"unknown key 'disturbance.friction.{key}' (allowed: {', '.join(_FRICTION_KEYS)})")
+    return Friction(**{key: _range_pairs(f"disturbance.friction.{key}", section[key], n) if key in section
+                       else np.zeros((n, 2)) for key in _FRICTION_KEYS})
+
+
+def _model_error(section: dict | None) -> ModelError | None:
+    """``[disturbance.model]`` (None when absent)."""
+    if section is None:
+        return None
+    values = {}
+    for key, value in section.items():
+        if key not in _MODEL_KEYS:
+            raise ProblemError(f"unknown key 'disturbance.model.{key}' (allowed: {', '.join(_MODEL_KEYS)})")
+        _check_type(f"disturbance.model.{key}", value, (int, float))
+        if not (np.isfinite(value) and value >= 0):
+            raise ProblemError(f"disturbance.model.{key} must be a finite number >= 0, got {value!r}")
+        values[key] = float(value)
+    return ModelError(**values)
 
 
 def _tracking(section: dict, n: int) -> Tracking:

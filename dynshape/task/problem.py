@@ -22,12 +22,67 @@ from dynshape.model.orientation import Orientation
 from dynshape.task.path import Path
 from dynshape.task.timelaw import TimeLaw
 
-__all__ = ["Problem", "Disturbance"]
+__all__ = ["Problem", "Disturbance", "Friction", "ModelError"]
+
+
+def _ranges(value) -> np.ndarray:
+    """A read-only (n, 2) float array of [lo, hi] ranges."""
+    a = np.array(value, dtype=float, copy=True).reshape(-1, 2)
+    a.flags.writeable = False
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class Friction:
+    """Unmodelled joint friction of the arm (``[disturbance.friction]``).
+
+    Each Monte Carlo trial draws every joint's coefficients uniformly in ``[lo, hi]``.
+
+    Attributes
+    ----------
+    viscous : ndarray (n, 2)
+        ``[lo, hi]`` of the viscous coefficient ``b_j`` per joint, N m s/rad.
+    coulomb : ndarray (n, 2)
+        ``[lo, hi]`` of the dry-friction level ``c_j`` per joint, N m (dry friction with
+        stiction: the joint is held at rest up to ``c_j``).
+    """
+
+    viscous: np.ndarray
+    coulomb: np.ndarray
+
+    def __post_init__(self):
+        object.__setattr__(self, "viscous", _ranges(self.viscous))
+        object.__setattr__(self, "coulomb", _ranges(self.coulomb))
+
+    def to_dict(self) -> dict:
+        return {"viscous": self.viscous.tolist(), "coulomb": self.coulomb.tolist()}
+
+
+@dataclass(frozen=True, eq=False)
+class ModelError:
+    """Errors of the planning model the controller's feedforward uses (``[disturbance.model]``).
+
+    Attributes
+    ----------
+    mass : float
+        Relative standard deviation of every moving link's mass; its first moment and rotational
+        inertia are scaled with it (dimensionless).
+    payload : float
+        Upper end of an unknown extra point mass at the tool centre point, drawn uniformly in
+        ``[0, payload]``, kg.
+    """
+
+    mass: float = 0.0
+    payload: float = 0.0
+
+    def to_dict(self) -> dict:
+        return {"mass": float(self.mass), "payload": float(self.payload)}
 
 
 @dataclass(frozen=True, eq=False)
 class Disturbance:
-    """Zero-mean white-noise joint torques, each sample held for ``period`` seconds.
+    """What disturbs the arm: zero-mean white-noise joint torques, each sample held for
+    ``period`` seconds, and optionally unmodelled friction and model errors.
 
     Attributes
     ----------
@@ -37,11 +92,17 @@ class Disturbance:
         Hold time of one sample, s.
     trials : int
         Default number of Monte Carlo trials.
+    friction : Friction or None
+        Unmodelled joint friction drawn per trial (None: none).
+    model : ModelError or None
+        Errors of the planning model drawn per trial (None: the plant is the planning model).
     """
 
     variance: np.ndarray
     period: float = 1e-3
     trials: int = 50
+    friction: Friction | None = None
+    model: ModelError | None = None
 
     @property
     def std(self) -> np.ndarray:
@@ -49,9 +110,13 @@ class Disturbance:
         return np.sqrt(self.variance)
 
     def to_dict(self) -> dict:
-        return {"variance": self.variance.tolist(), "period": self.period, "trials": self.trials}
-
-
+        # Absent parts are left out, so problems without them keep their fingerprints.
+        d = {"variance": self.variance.tolist(), "period": self.period, "trials": self.trials}
+        if self.friction is not None:
+            d["friction"] = self.friction.to_dict()
+        if self.model is not None:
+            d["model"] = self.model.to_dict()
+        return d
 
 
 def _frozen_options(planner: Mapping[str, Mapping[str, Any]]) -> Mapping[str, Mapping[str, Any]]:
