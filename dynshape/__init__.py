@@ -16,7 +16,7 @@ from dynshape.measure.symbolic import symbolic_measure
 from dynshape.task import Disturbance, Path, Problem, TimeLaw, default_problem_path, load_problem
 from dynshape.trajectory import Trajectory
 from dynshape.planners import Knot, PlanResult, Status
-from dynshape.evaluate import CheckReport, Prediction, plan, post_check, predict, simulate, simulate_at_rest
+from dynshape.evaluate import CheckReport, Prediction, plan, post_check, predict, simulate, simulate_at_rest, validate
 from dynshape.model.control import Tracking
 from dynshape.studies.comparison import compare
 
@@ -26,5 +26,5 @@ __all__ = [
     "Robot", "Sensitivity", "sensitivity", "symbolic_measure",
     "Path", "TimeLaw", "Disturbance", "Problem", "default_problem_path", "load_problem",
     "Trajectory", "Knot", "PlanResult", "Status", "CheckReport", "plan", "post_check",
-    "simulate", "simulate_at_rest", "predict", "Prediction", "Tracking", "compare",
+    "simulate", "simulate_at_rest", "predict", "Prediction", "Tracking", "compare", "validate",
 ]

@@ -24,6 +24,7 @@ from pathlib import Path as FsPath
 import numpy as np
 
 from dynshape.errors import DynshapeError
+from dynshape.evaluate.draws import trial_draws
 from dynshape.evaluate.integrate import reference_samples
 from dynshape.evaluate.monte_carlo import SimulationResult, check_trajectory
 from dynshape.evaluate.mujoco_plant import MujocoPlant, import_mujoco, load_plant
@@ -68,16 +69,14 @@ def plant_for(problem: Problem, plant: str | FsPath | MujocoPlant | None = None)
 def _draws(problem: Problem, trials: int, seed):
     """The per-trial friction and model draws of the problem (None when it has neither)."""
     dist = problem.disturbance
-    if getattr(dist, "friction", None) is None and getattr(dist, "model", None) is None:
+    if dist.friction is None and dist.model is None:
         return None
-    from dynshape.evaluate.draws import trial_draws
-
     return trial_draws(problem, trials, seed)
 
 
 def _steps(duration: float, period: float, tracking: Tracking, substeps: int) -> tuple[float, int, int, str]:
     """Plant step ``h`` (s), plant steps per controller period and per disturbance period, and a note."""
-    rate = getattr(tracking, "rate_hz", None)
+    rate = tracking.rate_hz
     if rate is None:
         h = period / substeps
         return h, 1, substeps, f"continuous law sampled at every plant step, {h * 1e3:g} ms"
@@ -136,7 +135,7 @@ def validate(problem: Problem, trajectory: Trajectory, plant: str | FsPath | Muj
     law = tracking.law(robot)
     dist = problem.disturbance
     if substeps is None:
-        substeps = (_PLANT_SUBSTEPS if getattr(tracking, "rate_hz", None) is not None
+        substeps = (_PLANT_SUBSTEPS if tracking.rate_hz is not None
                     else max(_MIN_CONTINUOUS_SUBSTEPS, stable_substeps(robot, law, trajectory, dist.period)))
     substeps = check_substeps(substeps)
     eng = plant_for(problem, plant)
@@ -147,7 +146,7 @@ def validate(problem: Problem, trajectory: Trajectory, plant: str | FsPath | Muj
     if abs(N * h - problem.duration) > 1e-9 * max(1.0, problem.duration) or N != K * per_noise:
         raise DynshapeError(f"the duration {problem.duration:g} s is not a whole number of disturbance periods "
                             f"({dist.period:g} s): validate needs it")
-    delay = int(getattr(tracking, "delay", 0) or 0)
+    delay = tracking.delay
 
     noise = noise_samples(variance_vector(dist.variance, n), K, trials, seed)
     draws = _draws(problem, trials, seed)
