@@ -4,8 +4,11 @@ The planning URDF (or a user's MJCF / URDF model) is compiled by MuJoCo; the joi
 planning chain are matched by name, every other joint is locked (URDF: made fixed; MJCF: removed
 with the equality constraints naming it), the problem's tool centre point becomes a site on the
 body of the chain's last joint (at the planning frame's placement in that joint's frame), and a
-massless body at the TCP carries the per-trial payload. Contacts and actuators are disabled: the
-controller's torque goes in through ``qfrc_applied``; the integrator is RK4.
+massless body at the TCP carries the per-trial payload. Contacts are disabled and the model's own
+actuators removed; one actuator per chain joint, ``force = ctrl - kp q - kd qd`` clipped at the
+torque limit (:meth:`MujocoPlant.set_law`), carries the controller's torque: with ``kp = kd = 0``
+the torque itself, else the joint PD inside the integrator's stages (a continuous controller).
+The white noise goes in through ``qfrc_applied``; the integrator is RK4.
 
 Per trial, unmodelled joint friction sets ``dof_damping`` (viscous, N m s/rad) and
 ``dof_frictionloss`` (MuJoCo's dry-friction constraint, N m), added to the model's own values; the
@@ -64,6 +67,8 @@ class MujocoPlant:
         Index of the planning link (joint) each body moves with, -1 for the fixed base.
     damping, frictionloss : ndarray (n,)
         The model's own viscous and dry friction at the chain's dofs, N m s/rad and N m.
+    actuators : ndarray (n,)
+        Id of the actuator on each planning joint.
     """
 
     model: Any
@@ -75,6 +80,15 @@ class MujocoPlant:
     link_of_body: np.ndarray
     damping: np.ndarray
     frictionloss: np.ndarray
+    actuators: np.ndarray
+
+    @staticmethod
+    def set_law(model, actuators: np.ndarray, kp, kd, limit) -> None:
+        """Set ``model``'s chain actuators to ``ctrl - kp q - kd qd`` clipped at ``+-limit`` (N m; inf: none)."""
+        model.actuator_biasprm[actuators, :3] = np.column_stack([np.zeros(len(actuators)), -np.asarray(kp, float),
+                                                                 -np.asarray(kd, float)])
+        lim = np.where(np.isfinite(limit), limit, 1e300)
+        model.actuator_forcerange[actuators] = np.column_stack([-lim, lim])
 
     def trial_model(self, viscous=None, coulomb=None, mass_scale=None, payload: float = 0.0):
         """A copy of the model carrying one trial's friction (n,), link mass factors (n,) and payload (kg)."""
@@ -131,6 +145,8 @@ def _mjcf_spec(mujoco, path: FsPath, robot: Robot):
             spec.delete(eq)
     for j in [j for j in spec.joints if j.name in extra]:
         spec.delete(j)
+    for a in list(spec.actuators):
+        spec.delete(a)
     return spec
 
 
@@ -180,7 +196,15 @@ def load_plant(robot: Robot, path: str | FsPath, planning: bool = False) -> Mujo
     body.add_body(name=_PAYLOAD_BODY, pos=placement.translation.tolist(), mass=0.0, inertia=[0.0, 0.0, 0.0])
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_RK4
     spec.option.gravity = np.asarray(robot.model.gravity.linear, dtype=float).tolist()
-    spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT) | int(mujoco.mjtDisableBit.mjDSBL_ACTUATION)
+    spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    for name in robot.joint_names:
+        act = spec.add_actuator(name=f"dynshape_motor_{name}", target=name)
+        act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+        act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+        act.gainprm[0] = 1.0
+        act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+        act.forcelimited = True
+        act.forcerange = [-1e300, 1e300]
     try:
         model = spec.compile()
     except Exception as exc:  # noqa: BLE001
@@ -206,4 +230,5 @@ def load_plant(robot: Robot, path: str | FsPath, planning: bool = False) -> Mujo
     return MujocoPlant(model=model, source=("planning URDF " if planning else "") + str(path),
                        qpos_adr=np.array([model.jnt_qposadr[j] for j in jids], dtype=int), dof_adr=dof_adr,
                        site=int(model.site(site_name).id), payload_body=int(model.body(_PAYLOAD_BODY).id),
-                       link_of_body=link_of_body, damping=damping, frictionloss=friction)
+                       link_of_body=link_of_body, damping=damping, frictionloss=friction,
+                       actuators=np.array([model.actuator(f"dynshape_motor_{name}").id for name in robot.joint_names]))

@@ -34,7 +34,10 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import pinocchio as pin
 
+from dynshape.errors import DynshapeError
+from dynshape.evaluate.draws import MASS_SCALE_MIN, link_parameters
 from dynshape.evaluate.integrate import reference_samples, stage_times
 from dynshape.evaluate.monte_carlo import check_trajectory
 from dynshape.evaluate.stability import stable_substeps
@@ -43,7 +46,10 @@ from dynshape.model.control import Tracking, linearization
 from dynshape.task.problem import Problem
 from dynshape.trajectory import Trajectory
 
-__all__ = ["Prediction", "predict", "lyapunov_recursion"]
+__all__ = ["Prediction", "predict", "lyapunov_recursion", "PART_NAMES"]
+
+#: The parts of the predicted mean-square error, in the order they are reported.
+PART_NAMES = ("noise", "friction_bias", "friction_spread", "model_bias", "model_spread", "cross")
 
 # Joint-angle standard deviation (rad) above which the linearization is not to be trusted: at
 # ~0.1 rad (6 deg) second-order terms reach several percent of the first-order ones.
@@ -69,7 +75,20 @@ class Prediction:
         The noise-free reference's own errors (its across distance and signed along error), m:
         the mean of the linearized error, non-zero when the plan leaves the path (splines).
     normal_var, lateral_var : ndarray (T,) or None
-        3-D paths: the across variance's parts along the workpiece normal and beside the seam.
+        3-D paths: the across variance's parts along the workpiece normal and beside the seam
+        (white noise only).
+    across_parts, along_parts : dict of str to ndarray (T,), or None
+        With ``[disturbance.friction]`` or ``[disturbance.model]``: the mean-square error at each
+        time split into its parts (:data:`PART_NAMES`), m^2: ``noise`` (the reference's own
+        error squared plus the white-noise variance, today's statistic), ``friction_bias`` and
+        ``model_bias`` (the square of the error the mean coefficients cause), ``friction_spread``
+        and ``model_spread`` (the variance their draws cause), ``cross`` (the cross terms of the
+        mean errors: reference x friction x model; it can be negative). They sum to the total.
+        None without friction or model error.
+    coefficients : tuple of str
+        Names of the drawn coefficients the sensitivities are taken to (empty without).
+    tool_sensitivity : ndarray (T, m, p) or None
+        First-order tool error per unit of each coefficient, m per unit.
     tracking : Tracking
     gains : dict
     elapsed_s : float
@@ -88,19 +107,40 @@ class Prediction:
     elapsed_s: float = 0.0
     normal_var: np.ndarray | None = field(default=None, repr=False)
     lateral_var: np.ndarray | None = field(default=None, repr=False)
+    across_parts: dict | None = field(default=None, repr=False)
+    along_parts: dict | None = field(default=None, repr=False)
+    coefficients: tuple = ()
+    tool_sensitivity: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def across_rms_m(self) -> float:
         """Predicted RMS across-path error over time, mean included: ``sqrt(mean_t(mu^2 + var))``, m.
 
-        The same statistic as :attr:`SimulationResult.across_rms_m` (all trials and times).
+        The same statistic as :attr:`SimulationResult.across_rms_m` (all trials and times); with
+        friction or model error the sum of :attr:`across_parts`.
         """
+        if self.across_parts is not None:
+            return float(np.sqrt(max(np.mean(sum(self.across_parts.values())), 0.0)))
         return float(np.sqrt(np.mean(self.across_mean ** 2 + self.across_var)))
 
     @property
     def along_rms_m(self) -> float:
         """Predicted RMS along-path error over time, mean included, m."""
+        if self.along_parts is not None:
+            return float(np.sqrt(max(np.mean(sum(self.along_parts.values())), 0.0)))
         return float(np.sqrt(np.mean(self.along_mean ** 2 + self.along_var)))
+
+    def parts_rms_m(self, which: str = "across") -> dict[str, float] | None:
+        """Each part's time-averaged RMS, m: ``sqrt(mean_t(part))`` (``cross`` signed:
+        ``sign * sqrt(|mean|)``); their squares sum to the total's square. None without parts."""
+        parts = self.across_parts if which == "across" else self.along_parts
+        if parts is None:
+            return None
+        out = {}
+        for name, v in parts.items():
+            ms = float(np.mean(v))
+            out[name] = float(np.copysign(np.sqrt(abs(ms)), ms))
+        return out
 
     @property
     def across_normal_rms_m(self) -> float | None:
@@ -139,6 +179,8 @@ class Prediction:
              "across_normal_rms_m": self.across_normal_rms_m, "across_lateral_rms_m": self.across_lateral_rms_m,
              "joint_std_max_rad": self.joint_std_max_rad, "linear": self.linear,
              "tracking": {**self.tracking.to_dict(), **self.gains}, "elapsed_s": self.elapsed_s}
+        if self.across_parts is not None:
+            d.update(across_parts_rms_m=self.parts_rms_m("across"), along_parts_rms_m=self.parts_rms_m("along"))
         if arrays:
             d.update(t=self.t.tolist(), across_std_m=self.across_std_m.tolist(),
                      along_std_m=self.along_std_m.tolist())
@@ -176,6 +218,100 @@ def lyapunov_recursion(Phi: np.ndarray, Q: np.ndarray) -> np.ndarray:
     for k in range(K):
         P[k + 1] = Phi[k] @ P[k] @ Phi[k].T + Q[k]
     return 0.5 * (P + np.swapaxes(P, 1, 2))
+
+
+def _dry_direction(qd: np.ndarray) -> np.ndarray:
+    """Direction of the dry-friction torque's opposition along the reference, ``sign(qd)``."""
+    return np.sign(qd)
+
+
+def _coefficient_inputs(problem: Problem, ref: np.ndarray):
+    """Torque input per unit of every drawn coefficient along the reference.
+
+    Returns ``(names, G, mean, var, group)``: ``G`` (T, n, p) the joint torque the plant sees
+    per unit of coefficient ``i`` at each reference sample of ``ref`` (T, 4n); ``mean``, ``var``
+    (p,) the draws' mean and variance of each coefficient; ``group`` (p,) ``"friction"`` or
+    ``"model"``. Friction ``-b qd - c sign(qd)`` is linear in ``b, c``; a link's mass factor
+    ``s`` changes its ten dynamic parameters by ``(s - 1) pi_l`` and the payload adds a point
+    mass at the tool frame, so the plant's extra torque is ``-Y(q, qd, qdd) dpi`` (the
+    feedforward keeps the planning model), ``Y`` Pinocchio's joint-torque regressor.
+    """
+    robot = problem.robot
+    n = robot.n
+    T = ref.shape[0]
+    q, qd, qdd = ref[:, :n], ref[:, n:2 * n], ref[:, 2 * n:3 * n]
+    dist = problem.disturbance
+    cols, names, mean, var, group = [], [], [], [], []
+    if dist.friction is not None:
+        for kind, ranges, column in (("viscous", dist.friction.viscous, -qd),
+                                     ("coulomb", dist.friction.coulomb, -_dry_direction(qd))):
+            for j in range(n):
+                lo, hi = ranges[j]
+                g = np.zeros((T, n))
+                g[:, j] = column[:, j]
+                cols.append(g)
+                names.append(f"{kind}:{robot.joint_names[j]}")
+                mean.append(0.5 * (lo + hi))
+                var.append((hi - lo) ** 2 / 12.0)
+                group.append("friction")
+    me = dist.model
+    if me is not None and (me.mass > 0 or me.payload > 0):
+        model = robot.model
+        data = model.createData()
+        Y = np.empty((T, n, 10 * (model.njoints - 1)))
+        for i in range(T):
+            Y[i] = pin.computeJointTorqueRegressor(model, data, q[i], qd[i], qdd[i])
+        if me.mass > 0:
+            pi = link_parameters(robot)
+            for link in range(pi.shape[0]):
+                cols.append(-Y[:, :, 10 * link:10 * link + 10] @ pi[link])
+                names.append(f"mass:{model.names[link + 1]}")
+                # The factor is cut at MASS_SCALE_MIN, many standard deviations out for errors
+                # of tens of percent: its mean and variance are the normal's.
+                mean.append(0.0 if me.mass < (1.0 - MASS_SCALE_MIN) / 3.0 else np.nan)
+                var.append(me.mass ** 2)
+                group.append("model")
+        if me.payload > 0:
+            frame = model.frames[robot.frame_id]
+            link = int(frame.parentJoint) - 1
+            point = pin.Inertia(1.0, np.asarray(frame.placement.translation), np.zeros((3, 3))).toDynamicParameters()
+            cols.append(-Y[:, :, 10 * link:10 * link + 10] @ point)
+            names.append("payload")
+            mean.append(0.5 * me.payload)
+            var.append(me.payload ** 2 / 12.0)
+            group.append("model")
+    if not cols:
+        return (), np.zeros((T, n, 0)), np.zeros(0), np.zeros(0), np.array([], dtype=str)
+    mean = np.array(mean)
+    if not np.all(np.isfinite(mean)):
+        raise DynshapeError(f"disturbance.model.mass = {me.mass:g}: the first-order prediction needs a relative "
+                            f"mass error below {(1.0 - MASS_SCALE_MIN) / 3.0:.2f}")
+    return tuple(names), np.stack(cols, axis=-1), mean, np.array(var), np.array(group)
+
+
+def _forced_response(Phi_s: np.ndarray, A3: np.ndarray, B3: np.ndarray, G3: np.ndarray, h: np.ndarray,
+                     S: int) -> np.ndarray:
+    """Joint-state response to unit coefficients, ``Z`` (K + 1, 2n, p), ``Z_0 = 0``.
+
+    The RK4 step of ``dx' = A dx + B g(t)`` with ``g`` evaluated at the stage times (``G3``
+    (3, N, n, p): start, midpoint, end of each of the N substeps) is ``dx_next = Phi dx + F``;
+    ``F`` is the step from ``dx = 0``. ``Phi_s`` (N, 2n, 2n) the substeps' transitions, the
+    response recorded every ``S`` substeps (the noise-period boundaries).
+    """
+    hh = h[:, None, None]
+    k1 = B3[0] @ G3[0]
+    k2 = B3[1] @ G3[1] + 0.5 * hh * (A3[1] @ k1)
+    k3 = B3[1] @ G3[1] + 0.5 * hh * (A3[1] @ k2)
+    k4 = B3[2] @ G3[2] + hh * (A3[2] @ k3)
+    F = (hh / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    N = F.shape[0]
+    Z = np.zeros((N // S + 1,) + F.shape[1:])
+    z = Z[0].copy()
+    for i in range(N):
+        z = Phi_s[i] @ z + F[i]
+        if (i + 1) % S == 0:
+            Z[(i + 1) // S] = z
+    return Z
 
 
 def _mapped_linearization(problem: Problem, kind: str, count: int):
@@ -228,9 +364,18 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
     B_all = np.asarray(B_all).reshape(2 * n, times.size, n).transpose(1, 0, 2)
     A3 = np.stack([A_all[:N], A_all[N + 1:], A_all[1:N + 1]])
     B3 = np.stack([B_all[:N], B_all[N + 1:], B_all[1:N + 1]])
-    Phi_s, Gam_s = _rk4_transition(A3, B3, stages[:, 2] - stages[:, 0])
+    friction = problem.disturbance.friction
+    if friction is not None:
+        # Linearize about the mean arm: its mean viscous friction damps the loop (a term
+        # -M^-1 diag(b) in the velocity columns), which the noise and every coefficient's response
+        # feel; first order in the draws' deviations from the mean (at coefficients near the
+        # derivative gains a bare first order in b is not accurate).
+        A3 = A3.copy()
+        A3[..., n:] -= B3 * friction.viscous.mean(axis=1)
+    h_sub = stages[:, 2] - stages[:, 0]
+    Phi_sub, Gam_s = _rk4_transition(A3, B3, h_sub)
     # Chain the substeps of each period under the same held sample.
-    Phi_s, Gam_s = Phi_s.reshape(K, S, 2 * n, 2 * n), Gam_s.reshape(K, S, 2 * n, n)
+    Phi_s, Gam_s = Phi_sub.reshape(K, S, 2 * n, 2 * n), Gam_s.reshape(K, S, 2 * n, n)
     Phi, Gam = Phi_s[:, 0], Gam_s[:, 0]
     for s in range(1, S):
         Phi, Gam = Phi_s[:, s] @ Phi, Phi_s[:, s] @ Gam + Gam_s[:, s]
@@ -250,9 +395,60 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
         normal, lateral = problem.path.across_axes(np.clip(s_foot, 0.0, problem.path.length))
         parts = {"normal_var": np.einsum("ti,tij,tj->t", normal, C, normal),
                  "lateral_var": np.einsum("ti,tij,tj->t", lateral, C, lateral)}
+    across_var = np.einsum("tij,tji->t", proj, C)
+    along_var = np.einsum("ti,tij,tj->t", u_des, C, u_des)
+    across_mean = np.linalg.norm(offset, axis=1)
+    along_mean = np.einsum("tm,tm->t", p_ref - time_law.position(t), u_des)
+    names, G, mean, var, group = _coefficient_inputs(problem, ref)
+    if names:
+        G3 = np.stack([G[:N], G[N + 1:], G[1:N + 1]])
+        Z = _forced_response(Phi_sub, A3, B3, G3, h_sub, S)
+        E = J @ Z[:, :n]  # (T, m, p): tool error per unit coefficient
+        # Along-path error of the reference: its tangential offset from the prescribed point.
+        along_ref = p_ref - time_law.position(t)
+        parts.update(tool_sensitivity=E, coefficients=names,
+                     **_error_parts(proj, u_des, offset, along_ref, E, mean, var, group,
+                                    across_mean ** 2 + across_var, along_mean ** 2 + along_var))
     return Prediction(**parts,
-        t=t, P=P, tool_cov=C, across_var=np.einsum("tij,tji->t", proj, C),
-        along_var=np.einsum("ti,tij,tj->t", u_des, C, u_des),
-        across_mean=np.linalg.norm(offset, axis=1),
-        along_mean=np.einsum("tm,tm->t", p_ref - time_law.position(t), u_des),
+        t=t, P=P, tool_cov=C, across_var=across_var, along_var=along_var,
+        across_mean=across_mean, along_mean=along_mean,
         tracking=tracking, gains=law.to_dict(), elapsed_s=time.perf_counter() - t0)
+
+
+def _error_parts(proj, u_des, offset, along_ref, E, mean, var, group, across_noise, along_noise) -> dict:
+    """The across and along mean-square errors split into parts (:data:`PART_NAMES`), (T,) each.
+
+    The error at a time is ``e_ref + e_noise + E theta`` (the reference's own error, the
+    white-noise response, the coefficients' first-order response; noise and coefficients
+    independent), so its mean square is ``|e_ref + E mu|^2 + var_noise + tr(E diag(var) E^T)``
+    projected on the across plane and on the path tangent.
+    """
+    out_across, out_along = {}, {}
+    bias = {}
+    for g in ("friction", "model"):
+        sel = group == g
+        Eg = E[:, :, sel]
+        b = Eg @ mean[sel]  # (T, m)
+        b_across = np.einsum("tij,tj->ti", proj, b)
+        b_along = np.einsum("ti,ti->t", u_des, b)
+        bias[g] = (b_across, b_along)
+        PE = proj @ Eg
+        out_across[f"{g}_bias"] = np.einsum("ti,ti->t", b_across, b_across)
+        out_across[f"{g}_spread"] = np.einsum("tip,tip,p->t", PE, PE, var[sel])
+        uE = np.einsum("ti,tip->tp", u_des, Eg)
+        out_along[f"{g}_bias"] = b_along ** 2
+        out_along[f"{g}_spread"] = np.einsum("tp,tp,p->t", uE, uE, var[sel])
+    mean_across = offset + bias["friction"][0] + bias["model"][0]
+    mean_along = np.einsum("ti,ti->t", u_des, along_ref) + bias["friction"][1] + bias["model"][1]
+    spread_across = out_across["friction_spread"] + out_across["model_spread"]
+    spread_along = out_along["friction_spread"] + out_along["model_spread"]
+    total_across = (np.einsum("ti,ti->t", mean_across, mean_across) + spread_across
+                    + (across_noise - np.einsum("ti,ti->t", offset, offset)))
+    total_along = mean_along ** 2 + spread_along + (along_noise - np.einsum("ti,ti->t", u_des, along_ref) ** 2)
+    result = {}
+    for key, noise, parts, total in (("across_parts", across_noise, out_across, total_across),
+                                     ("along_parts", along_noise, out_along, total_along)):
+        d = {"noise": noise, **{k: parts[k] for k in PART_NAMES[1:5]}}
+        d["cross"] = total - sum(d.values())
+        result[key] = d
+    return result

@@ -125,7 +125,6 @@ def validate(problem: Problem, trajectory: Trajectory, plant: str | FsPath | Muj
         or that lacks a planning joint, bad trials/substeps, or a diverging trial.
     """
     mujoco = import_mujoco()
-    from mujoco import rollout
 
     robot = problem.robot
     n = robot.n
@@ -134,78 +133,47 @@ def validate(problem: Problem, trajectory: Trajectory, plant: str | FsPath | Muj
     tracking = problem.tracking if tracking is None else tracking
     law = tracking.law(robot)
     dist = problem.disturbance
+    in_engine = tracking.rate_hz is None and law.kind in ("none", "pd")
     if substeps is None:
         substeps = (_PLANT_SUBSTEPS if tracking.rate_hz is not None
+                    else stable_substeps(robot, law, trajectory, dist.period) if in_engine
                     else max(_MIN_CONTINUOUS_SUBSTEPS, stable_substeps(robot, law, trajectory, dist.period)))
     substeps = check_substeps(substeps)
     eng = plant_for(problem, plant)
     t = time_grid(problem.duration, dist.period)
     K = t.size - 1
     h, per_control, per_noise, note = _steps(problem.duration, dist.period, tracking, substeps)
+    if in_engine:
+        note = f"continuous {law.kind} law inside the engine's RK4 stages"
     N = int(round(problem.duration / h))
     if abs(N * h - problem.duration) > 1e-9 * max(1.0, problem.duration) or N != K * per_noise:
         raise DynshapeError(f"the duration {problem.duration:g} s is not a whole number of disturbance periods "
                             f"({dist.period:g} s): validate needs it")
-    delay = tracking.delay
 
     noise = noise_samples(variance_vector(dist.variance, n), K, trials, seed)
     draws = _draws(problem, trials, seed)
     B = trials + 1  # the last run is the noise-free, disturbance-free one
-    base = copy.copy(eng.model)  # the cached plant stays as compiled
-    base.opt.timestep = h
-    models = []
-    for i in range(trials):
-        if draws is None:
-            models.append(base)
-        else:
-            m = eng.trial_model(draws.viscous[i], draws.coulomb[i], draws.mass_scale[i], float(draws.payload[i]))
-            m.opt.timestep = h
-            models.append(m)
-    models.append(base)
-    m0 = base
-
-    # The controller samples at the plant step grid's multiples of per_control.
-    tc = np.arange(0, N, per_control) * h
-    ref = reference_samples(robot, trajectory(tc, 0), trajectory(tc, 1), trajectory(tc, 2))
-    ctrl = control_torque(robot, law.kind).map("validate_control", "serial", B, [2, 3, 4, 5, 6, 7], [])
     lim = robot.torque_limits if law.saturate else np.full(n, np.inf)
+    base = copy.copy(eng.model)  # the cached plant stays as compiled
+    models = [base if draws is None else
+              eng.trial_model(draws.viscous[i], draws.coulomb[i], draws.mass_scale[i], float(draws.payload[i]))
+              for i in range(trials)] + [base]
+    kp, kd = (law.kp, law.kd) if in_engine else (np.zeros(n), np.zeros(n))
+    for m in {id(m): m for m in models}.values():
+        m.opt.timestep = h
+        MujocoPlant.set_law(m, eng.actuators, kp, kd, lim)
 
-    state_size = mujoco.mj_stateSize(m0, mujoco.mjtState.mjSTATE_FULLPHYSICS)
-    qa, va = 1 + eng.qpos_adr, 1 + m0.nq + eng.dof_adr
+    state_size = mujoco.mj_stateSize(base, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    qa, va = 1 + eng.qpos_adr, 1 + base.nq + eng.dof_adr
     X = np.zeros((B, state_size))
-    X[:, 1:1 + m0.nq] = m0.qpos0
+    X[:, 1:1 + base.nq] = base.qpos0
     X[:, qa] = trajectory(0.0, 0)
     X[:, va] = trajectory(0.0, 1)
-    qs = np.empty((B, K + 1, n))
-    qs[:, 0] = X[:, qa]
-    data = mujoco.MjData(m0)
-    events = sorted(set(range(0, N, per_control)) | set(range(0, N, per_noise))) + [N]
-    commands: list[np.ndarray] = []
-    saturated = np.zeros((B, n))
-    qfrc = np.zeros((B, 1, m0.nv))
-    held = np.zeros((B, n))
-    d = np.zeros((B, n))
-    for a, b in zip(events[:-1], events[1:]):
-        if a % per_control == 0:
-            c = a // per_control
-            u = np.asarray(ctrl(X[:, qa].T, X[:, va].T, *(ref[c, j * n:(j + 1) * n] for j in range(4)),
-                                law.kp, law.kd)).T
-            saturated += np.abs(u) > lim
-            commands.append(np.clip(u, -lim, lim))
-            held = commands[max(0, c - delay)]
-        if a % per_noise == 0:
-            d[:trials] = noise[:, a // per_noise]
-        qfrc[:, 0, eng.dof_adr] = held + d
-        out, _ = rollout.rollout(models, data, X, qfrc, control_spec=int(mujoco.mjtState.mjSTATE_QFRC_APPLIED),
-                                 nstep=b - a)
-        X = out[:, -1].copy()
-        if not np.all(np.isfinite(X)):
-            bad = int(np.flatnonzero(~np.all(np.isfinite(X), axis=1))[0])
-            raise DynshapeError(f"numerical failure: the MuJoCo run diverged (non-finite state) in trial {bad} "
-                                f"at t = {b * h:.4g} s")
-        if b % per_noise == 0:
-            qs[:, b // per_noise] = X[:, qa]
-    p = _site_positions(mujoco, m0, data, eng, qs, robot.rows)
+    runner = _run_in_engine if in_engine else _run_sampled
+    qs, vs, saturated = runner(mujoco, models, eng, robot, law, trajectory, X, noise, h, N, per_control, per_noise,
+                               tracking.delay, lim, qa, va)
+    data = mujoco.MjData(base)
+    p = _site_positions(mujoco, base, data, eng, qs, robot.rows)
     err = tracking_errors(problem, t, p)
     torque = reference_samples(robot, trajectory(t, 0), trajectory(t, 1), trajectory(t, 2))[:, 3 * n:]
     return SimulationResult(
@@ -215,10 +183,96 @@ def validate(problem: Problem, trajectory: Trajectory, plant: str | FsPath | Muj
         q=qs[:-1], nominal_q=qs[-1], torque=torque, noise=noise,
         across_normal=None if err.across_normal is None else err.across_normal[:-1],
         across_lateral=None if err.across_lateral is None else err.across_lateral[:-1],
-        tracking=tracking, gains=law.to_dict(), saturated_fraction=saturated[:-1].mean(axis=0) / len(commands),
+        tracking=tracking, gains=law.to_dict(), saturated_fraction=saturated,
         period=dist.period, substeps=per_noise,
         backend=f"mujoco {mujoco.__version__} RK4 {h * 1e3:g} ms, {note}; plant {eng.source}",
     )
+
+
+# Trial-steps per rollout call of the in-engine run (bounds the control array's memory).
+_CHUNK_WORK = 400_000
+
+
+def _rollout(mujoco, models, data, X, control, nstep: int) -> np.ndarray:
+    """All trials ``nstep`` plant steps on from states ``X`` (B, nstate) under ``control``
+    (B, nstep or 1, n + nv: actuator controls, then qfrc_applied): the states after each step."""
+    from mujoco import rollout
+
+    spec = int(mujoco.mjtState.mjSTATE_CTRL) | int(mujoco.mjtState.mjSTATE_QFRC_APPLIED)
+    out, _ = rollout.rollout(models, data, X, control, control_spec=spec, nstep=nstep)
+    if not np.all(np.isfinite(out[:, -1])):
+        bad = int(np.flatnonzero(~np.all(np.isfinite(out[:, -1]), axis=1))[0])
+        raise DynshapeError(f"numerical failure: the MuJoCo run diverged (non-finite state) in trial {bad} "
+                            f"at t = {out[bad, -1, 0]:.4g} s")
+    return out
+
+
+def _run_in_engine(mujoco, models, eng, robot, law, trajectory, X, noise, h, N, per_control, per_noise, delay,
+                   lim, qa, va):
+    """The continuous PD (or open loop) inside the engine: ``ctrl = tau_ff + kp q_ref + kd qd_ref``
+    at each step's midpoint, the actuator subtracting ``kp q + kd qd`` at every RK4 stage."""
+    n = robot.n
+    B, trials = X.shape[0], noise.shape[0]
+    K = noise.shape[1]
+    nv = models[0].nv
+    data = mujoco.MjData(models[0])
+    tm = (np.arange(N) + 0.5) * h
+    ref = reference_samples(robot, trajectory(tm, 0), trajectory(tm, 1), trajectory(tm, 2))
+    ctrl = ref[:, 3 * n:] + law.kp * ref[:, :n] + law.kd * ref[:, n:2 * n]
+    qs, vs = np.empty((B, K + 1, n)), np.empty((B, K + 1, n))
+    qs[:, 0], vs[:, 0] = X[:, qa], X[:, va]
+    chunk = max(1, _CHUNK_WORK // (B * per_noise))
+    for k0 in range(0, K, chunk):
+        k1 = min(K, k0 + chunk)
+        steps = (k1 - k0) * per_noise
+        control = np.zeros((B, steps, n + nv))
+        control[:, :, :n] = ctrl[k0 * per_noise:k1 * per_noise]
+        control[:trials, :, n + eng.dof_adr] = np.repeat(noise[:, k0:k1], per_noise, axis=1)
+        out = _rollout(mujoco, models, data, X, control, steps)
+        X = out[:, -1].copy()
+        qs[:, k0 + 1:k1 + 1] = out[:, per_noise - 1::per_noise][:, :, qa]
+        vs[:, k0 + 1:k1 + 1] = out[:, per_noise - 1::per_noise][:, :, va]
+    # Saturation seen at the period boundaries (the stages' commands are the engine's).
+    t = np.arange(K + 1) * per_noise * h
+    rb = reference_samples(robot, trajectory(np.minimum(t, trajectory.duration), 0),
+                           trajectory(np.minimum(t, trajectory.duration), 1),
+                           trajectory(np.minimum(t, trajectory.duration), 2))
+    u = rb[:, 3 * n:] + law.kp * (rb[:, :n] - qs) + law.kd * (rb[:, n:2 * n] - vs)
+    return qs, vs, (np.abs(u[:-1]) > lim).mean(axis=(0, 1))
+
+
+def _run_sampled(mujoco, models, eng, robot, law, trajectory, X, noise, h, N, per_control, per_noise, delay,
+                 lim, qa, va):
+    """The controller sampling the engine's state every ``per_control`` steps, its torque held
+    (applied ``delay`` controller periods later; the first torque until then)."""
+    n = robot.n
+    B, trials = X.shape[0], noise.shape[0]
+    K = noise.shape[1]
+    nv = models[0].nv
+    data = mujoco.MjData(models[0])
+    tc = np.arange(0, N, per_control) * h
+    ref = reference_samples(robot, trajectory(tc, 0), trajectory(tc, 1), trajectory(tc, 2))
+    law_fn = control_torque(robot, law.kind).map("validate_control", "serial", B, [2, 3, 4, 5, 6, 7], [])
+    qs, vs = np.empty((B, K + 1, n)), np.empty((B, K + 1, n))
+    qs[:, 0], vs[:, 0] = X[:, qa], X[:, va]
+    events = sorted(set(range(0, N, per_control)) | set(range(0, N, per_noise))) + [N]
+    commands: list[np.ndarray] = []
+    saturated = np.zeros((B, n))
+    control = np.zeros((B, 1, n + nv))
+    for a, b in zip(events[:-1], events[1:]):
+        if a % per_control == 0:
+            c = a // per_control
+            u = np.asarray(law_fn(X[:, qa].T, X[:, va].T, *(ref[c, j * n:(j + 1) * n] for j in range(4)),
+                                  law.kp, law.kd)).T
+            saturated += np.abs(u) > lim
+            commands.append(np.clip(u, -lim, lim))
+            control[:, 0, :n] = commands[max(0, c - delay)]
+        if a % per_noise == 0:
+            control[:trials, 0, n + eng.dof_adr] = noise[:, a // per_noise]
+        X = _rollout(mujoco, models, data, X, control, b - a)[:, -1].copy()
+        if b % per_noise == 0:
+            qs[:, b // per_noise], vs[:, b // per_noise] = X[:, qa], X[:, va]
+    return qs, vs, saturated[:-1].mean(axis=0) / len(commands)
 
 
 def _site_positions(mujoco, model, data, eng: MujocoPlant, q: np.ndarray, rows) -> np.ndarray:
