@@ -24,10 +24,10 @@ import numpy as np
 
 from dynshape.cache import code_version, compiled_function, compiler, content_key, is_compiled
 from dynshape.errors import DynshapeError
-from dynshape.model.control import ControlLaw, closed_loop_field
+from dynshape.model.control import ControlLaw, Plant, closed_loop_field, saturated_control
 from dynshape.model.robot import Robot
 
-__all__ = ["integrate", "stage_times", "tool_positions", "reference_samples", "Run"]
+__all__ = ["integrate", "stage_times", "tool_positions", "reference_samples", "Run", "PlantInputs", "Digital"]
 
 # trials x RK4 steps above which a progress bar is shown (when stderr is a terminal).
 _PROGRESS_WORK = 200_000
@@ -49,29 +49,34 @@ def stage_times(t: np.ndarray, substeps: int) -> np.ndarray:
 
 
 
-def _rk4_step(robot: Robot, kind: str, jit: bool) -> ca.Function:
-    """One RK4 step of the arm under controller ``kind``, built once per robot, controller, jit.
+def _rk4_step(robot: Robot, kind: str, jit: bool, plant: tuple = (False, False)) -> ca.Function:
+    """One RK4 step of the arm under controller ``kind``, built once per robot, controller, plant, jit.
 
-    ``(x, r0, rm, r1, d, h, kp, kd, lim) -> (x_next, p_next, sat)``: ``r0, rm, r1`` the reference
-    samples ``[q_ref, qd_ref, qdd_ref, tau_ff]`` (4n,) at the step's start, midpoint and end;
-    ``d`` (n,) the held noise; ``sat`` (n,) how many of the four stages clipped each joint's
+    ``(x, r0, rm, r1, d, h, kp, kd, lim, *plant) -> (x_next, p_next, sat)``: ``r0, rm, r1`` the
+    reference samples ``[q_ref, qd_ref, qdd_ref, tau_ff]`` (4n,) at the step's start, midpoint
+    and end; ``d`` (n,) the held noise; ``plant`` the per-trial plant inputs
+    (:class:`dynshape.model.control.Plant`: friction ``b, c``, dynamic parameters ``pi``; none
+    for the planning model); ``sat`` (n,) how many of the four stages clipped each joint's
     command at its torque limit. Outputs are dense: the buffer interface exchanges nonzeros only.
 
     With ``jit`` the step is compiled to C once per machine (robot, controller and code) into the
     disk cache (:func:`dynshape.cache.compiled_function`) and loaded from there by every later
     process, instead of CasADi's JIT compiling it again in every process.
     """
+    plant = tuple(bool(p) for p in plant)
     def build() -> ca.Function:
         if not jit:
-            return _build_rk4_step(robot, kind)
-        return compiled_function("rk4_step", "jit", _step_key(robot, kind), lambda: _build_rk4_step(robot, kind))
+            return _build_rk4_step(robot, kind, plant)
+        return compiled_function("rk4_step", "jit", _step_key(robot, kind, plant),
+                                 lambda: _build_rk4_step(robot, kind, plant))
 
-    return robot.cached(("rk4_step", kind, bool(jit)), build)
+    return robot.cached(("rk4_step", kind, bool(jit)) + (() if plant == (False, False) else plant), build)
 
 
-def _build_rk4_step(robot: Robot, kind: str) -> ca.Function:
+def _build_rk4_step(robot: Robot, kind: str, plant_flags: tuple = (False, False)) -> ca.Function:
     n = robot.n
-    x, r0, d, kp, kd, lim, field = closed_loop_field(robot, kind)
+    plant = Plant(robot, *plant_flags)
+    x, r0, d, kp, kd, lim, field = closed_loop_field(robot, kind, plant)
     rm, r1 = ca.SX.sym("rm", 4 * n), ca.SX.sym("r1", 4 * n)
     h = ca.SX.sym("h")
 
@@ -85,21 +90,70 @@ def _build_rk4_step(robot: Robot, kind: str) -> ca.Function:
     k4, s4 = f(x + h * k3, r1)
     x_next = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     outs = [ca.densify(o) for o in (x_next, robot.symbolic.position(x_next[:n]), s1 + s2 + s3 + s4)]
-    return ca.Function("rk4_step", [x, r0, rm, r1, d, h, kp, kd, lim], outs,
-                       ["x", "r0", "rm", "r1", "d", "h", "kp", "kd", "lim"], ["x_next", "p", "sat"], {"cse": True})
+    return ca.Function("rk4_step", [x, r0, rm, r1, d, h, kp, kd, lim, *plant.inputs], outs,
+                       ["x", "r0", "rm", "r1", "d", "h", "kp", "kd", "lim", *plant.names],
+                       ["x_next", "p", "sat"], {"cse": True})
 
 
-def _step_key(robot: Robot, kind: str) -> str:
-    """The cache key of the compiled step: robot content, controller, code."""
-    return content_key("rk4-step", robot.fingerprint, kind, code_version(*_STEP_CODE))
+def _plant_step(robot: Robot, jit: bool, plant: tuple) -> ca.Function:
+    """One RK4 step of the plant under a held torque (a digital controller's zero-order hold).
+
+    ``(x, u, d, h, *plant) -> (x_next, p_next)``: ``u`` (n,) the held command, ``d`` (n,) the
+    held noise, ``plant`` as for :func:`_rk4_step`.
+    """
+    plant = tuple(bool(p) for p in plant)
+
+    def build_step() -> ca.Function:
+        n = robot.n
+        pl = Plant(robot, *plant)
+        x, u, d, h = ca.SX.sym("x", 2 * n), ca.SX.sym("u", n), ca.SX.sym("d", n), ca.SX.sym("h")
+
+        def f(xs):
+            return ca.vertcat(xs[n:], pl.acceleration(xs[:n], xs[n:], u + d))
+
+        k1 = f(x)
+        k2 = f(x + 0.5 * h * k1)
+        k3 = f(x + 0.5 * h * k2)
+        k4 = f(x + h * k3)
+        x_next = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        outs = [ca.densify(o) for o in (x_next, robot.symbolic.position(x_next[:n]))]
+        return ca.Function("plant_step", [x, u, d, h, *pl.inputs], outs, ["x", "u", "d", "h", *pl.names],
+                           ["x_next", "p"], {"cse": True})
+
+    def build() -> ca.Function:
+        if not jit:
+            return build_step()
+        return compiled_function("plant_step", "jit", _step_key(robot, "plant", plant), build_step)
+
+    return robot.cached(("plant_step", bool(jit)) + plant, build)
 
 
-def _use_jit(jit: bool | None, work: int, robot: Robot, kind: str) -> bool:
+def _controller(robot: Robot, kind: str) -> ca.Function:
+    """A digital controller's sample: ``(x, r, kp, kd, lim) -> (u_sat, sat)``, built once."""
+    def build() -> ca.Function:
+        n = robot.n
+        x, r = ca.SX.sym("x", 2 * n), ca.SX.sym("r", 4 * n)
+        kp, kd, lim = ca.SX.sym("kp", n), ca.SX.sym("kd", n), ca.SX.sym("lim", n)
+        u, sat = saturated_control(robot, kind, x, r, kp, kd, lim)
+        return ca.Function("controller", [x, r, kp, kd, lim], [ca.densify(u), ca.densify(sat)],
+                           ["x", "r", "kp", "kd", "lim"], ["u", "sat"], {"cse": True})
+
+    return robot.cached(("controller", kind), build)
+
+
+def _step_key(robot: Robot, kind: str, plant: tuple = (False, False)) -> str:
+    """The cache key of the compiled step: robot content, controller, plant, code."""
+    extra = () if tuple(plant) == (False, False) else (tuple(plant),)
+    return content_key("rk4-step", robot.fingerprint, kind, *extra, code_version(*_STEP_CODE))
+
+
+def _use_jit(jit: bool | None, work: int, robot: Robot, kind: str, plant: tuple = (False, False)) -> bool:
     """Whether to run the compiled step: asked for, already in the cache (loading it costs
     milliseconds, so even a short run gains), or a run long enough to pay for compiling it."""
+    key = _step_key(robot, kind, plant)
     if jit is None:
-        return is_compiled("jit", _step_key(robot, kind)) or (work >= _JIT_WORK and compiler() is not None)
-    if jit and compiler() is None and not is_compiled("jit", _step_key(robot, kind)):
+        return is_compiled("jit", key) or (work >= _JIT_WORK and compiler() is not None)
+    if jit and compiler() is None and not is_compiled("jit", key):
         raise DynshapeError("jit=True needs a C compiler (gcc, cc or clang) on PATH")
     return bool(jit)
 
@@ -132,9 +186,58 @@ def reference_samples(robot: Robot, q: np.ndarray, qd: np.ndarray, qdd: np.ndarr
     return np.hstack([q, qd, qdd, tau])
 
 
+@dataclass(frozen=True)
+class PlantInputs:
+    """Per-trial inputs of the plant (:class:`dynshape.model.control.Plant`), one row per trial.
+
+    Attributes
+    ----------
+    viscous, coulomb : ndarray (B, n) or None
+        Friction coefficients, N m s/rad and N m (None: a plant without friction).
+    params : ndarray (B, 10 n_links) or None
+        Dynamic parameters of the links (None: the planning model's).
+    """
+
+    viscous: np.ndarray | None = None
+    coulomb: np.ndarray | None = None
+    params: np.ndarray | None = None
+
+    @property
+    def flags(self) -> tuple[bool, bool]:
+        return (self.viscous is not None, self.params is not None)
+
+    def arrays(self) -> list[np.ndarray]:
+        out = [] if self.viscous is None else [self.viscous, self.coulomb]
+        return out + ([] if self.params is None else [self.params])
+
+
+@dataclass(frozen=True)
+class Digital:
+    """A digital controller on the integration grid.
+
+    Attributes
+    ----------
+    every : int
+        RK4 substeps per controller period: the state is sampled at the start of every
+        ``every``-th substep (counted over the whole run) and the torque held until the next.
+    delay : int
+        Controller periods between sampling and applying a torque; before the first delayed
+        torque arrives the command computed at ``t = 0`` is held.
+    """
+
+    every: int
+    delay: int = 0
+
+
+def _buffers(fn: ca.Function, B: int, shared: list[int]):
+    batch = fn.map(fn.name() + "_batch", "serial", B, shared, [])
+    return batch.buffer()
+
+
 def integrate(robot: Robot, law: ControlLaw, x0: np.ndarray, t: np.ndarray, stage_ref: np.ndarray,
-              noise: np.ndarray, progress=None, jit: bool | None = None, desc: str = "simulate") -> Run:
-    """RK4 over all trials at once, the controller inside the step.
+              noise: np.ndarray, progress=None, jit: bool | None = None, desc: str = "simulate",
+              plant: PlantInputs | None = None, digital: Digital | None = None) -> Run:
+    """RK4 over all trials at once, the controller inside the step (or sampled and held).
 
     Parameters
     ----------
@@ -149,41 +252,66 @@ def integrate(robot: Robot, law: ControlLaw, x0: np.ndarray, t: np.ndarray, stag
         (start, midpoint, end).
     noise : (B, K, n)
         Held disturbance of every trial and period, N m.
+    plant : PlantInputs, optional
+        Every trial's plant (default: the planning model for all).
+    digital : Digital, optional
+        Sample and hold the controller (default: continuous, inside every RK4 stage).
     """
     B, K, n = noise.shape
     S = stage_ref.shape[1]
     work = B * K * S
-    use_jit = _use_jit(jit, work, robot, law.kind)
+    plant = PlantInputs() if plant is None else plant
+    flags = plant.flags
+    kind = "plant" if digital is not None else law.kind
+    use_jit = _use_jit(jit, work, robot, kind, flags)
+
+    def make(jit_: bool) -> ca.Function:
+        return _plant_step(robot, jit_, flags) if digital is not None else _rk4_step(robot, law.kind, jit_, flags)
+
     try:
-        step = _rk4_step(robot, law.kind, use_jit)
+        step = make(use_jit)
     except Exception:  # noqa: BLE001 - a broken compiler set-up only costs speed
         if jit:
             raise
-        use_jit, step = False, _rk4_step(robot, law.kind, False)
-    # Reference, step length, gains and limits are shared by the whole batch (not mapped).
-    batch = step.map("rk4_batch", "serial", B, [1, 2, 3, 5, 6, 7, 8], [])
-    buf, evaluate = batch.buffer()
+        use_jit, step = False, make(False)
+    extra = [np.ascontiguousarray(a, dtype=float) for a in plant.arrays()]
+    lim = robot.torque_limits if law.saturate else np.full(n, np.inf)
+    fixed = [np.array(law.kp, dtype=float), np.array(law.kd, dtype=float),
+             np.where(np.isfinite(lim), lim, 1e300).astype(float)]
     # CasADi matrices are column-major: a C-ordered (B, k) array is the (k, B) matrix it expects.
     # The buffers pass raw bytes: every array must be float64 and C-contiguous.
     X = np.empty((B, 2 * n))
     X[:] = x0
     X_next = np.empty_like(X)
     P = np.empty((B, robot.m))
-    SAT = np.empty((B, n))
-    ref = [np.empty(4 * n) for _ in range(3)]
     D = np.empty((B, n))
     h = np.empty(1)
-    lim = robot.torque_limits if law.saturate else np.full(n, np.inf)
-    fixed = [np.array(law.kp, dtype=float), np.array(law.kd, dtype=float),
-             np.where(np.isfinite(lim), lim, 1e300).astype(float)]
-    for i, arg in enumerate([X, *ref, D, h, *fixed]):
+    ref = [np.empty(4 * n) for _ in range(3)]
+    if digital is None:
+        # Reference, step length, gains and limits are shared by the whole batch (not mapped).
+        buf, evaluate = _buffers(step, B, [1, 2, 3, 5, 6, 7, 8])
+        SAT = np.empty((B, n))
+        args, results = [X, *ref, D, h, *fixed, *extra], (X_next, P, SAT)
+    else:
+        buf, evaluate = _buffers(step, B, [3])
+        U = np.empty((B, n))
+        args, results = [X, U, D, h, *extra], (X_next, P)
+        cbuf, control = _buffers(_controller(robot, law.kind), B, [1, 2, 3, 4])
+        U_new, SAT = np.empty((B, n)), np.empty((B, n))
+        for i, arg in enumerate([X, ref[0], *fixed]):
+            cbuf.set_arg(i, memoryview(arg))
+        for i, res in enumerate((U_new, SAT)):
+            cbuf.set_res(i, memoryview(res))
+        pending: list[np.ndarray] = []
+    for i, arg in enumerate(args):
         buf.set_arg(i, memoryview(arg))
-    for i, res in enumerate((X_next, P, SAT)):
+    for i, res in enumerate(results):
         buf.set_res(i, memoryview(res))
 
     states = np.empty((B, K + 1, 2 * n))
     positions = np.empty((B, K + 1, robot.m))
     saturated = np.zeros((B, n))
+    samples = 0
     states[:, 0] = X
     positions[:, 0] = tool_positions(robot, x0[None, :n])[0]
     h_all = np.diff(t) / S
@@ -196,18 +324,29 @@ def integrate(robot: Robot, law: ControlLaw, x0: np.ndarray, t: np.ndarray, stag
         D[:] = noise[:, k]
         h[0] = h_all[k]
         for s in range(S):
-            for j in range(3):
-                ref[j][:] = stage_ref[k, s, j]
+            if digital is None:
+                for j in range(3):
+                    ref[j][:] = stage_ref[k, s, j]
+            elif (k * S + s) % digital.every == 0:
+                ref[0][:] = stage_ref[k, s, 0]
+                control()
+                saturated += SAT
+                samples += 1
+                pending.append(U_new.copy())
+                # The torque sampled `delay` periods ago is applied now; until then the first one.
+                U[:] = pending.pop(0) if len(pending) > digital.delay else pending[0]
             evaluate()
             X[:] = X_next
-            saturated += SAT
+            if digital is None:
+                saturated += SAT
         states[:, k + 1] = X
         positions[:, k + 1] = P
     finite = np.all(np.isfinite(states[:, -1]), axis=1)
     if not np.all(finite):
         raise DynshapeError(f"numerical failure: the simulation diverged (non-finite state) in trial "
                             f"{int(np.flatnonzero(~finite)[0])}")
-    return Run(q=states[..., :n], v=states[..., n:], p=positions, saturated=saturated / (4.0 * K * S),
+    fraction = saturated / (4.0 * K * S) if digital is None else saturated / max(samples, 1)
+    return Run(q=states[..., :n], v=states[..., n:], p=positions, saturated=fraction,
                backend="casadi-jit" if use_jit else "casadi")
 
 

@@ -10,21 +10,25 @@ along-path errors (:mod:`.tracking_error`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from dynshape.errors import DynshapeError
-from dynshape.evaluate.integrate import integrate, reference_samples, stage_times
+from dynshape.evaluate.draws import TrialDraws, plant_parameters, trial_draws
+from dynshape.evaluate.integrate import Digital, PlantInputs, integrate, reference_samples, stage_times
 from dynshape.evaluate.stability import stable_substeps
-from dynshape.evaluate.noise import check_substeps, check_trials, noise_samples, time_grid, variance_vector
+from dynshape.evaluate.noise import (check_substeps, check_trials, noise_samples, seed_sequence, time_grid,
+                                     variance_vector)
 from dynshape.evaluate.tracking_error import tracking_errors
 from dynshape.model.control import Tracking
 from dynshape.model.robot import Robot
 from dynshape.task.problem import Problem
 from dynshape.trajectory import Trajectory
 
-__all__ = ["SimulationResult", "simulate", "check_trajectory", "noise_free_run"]
+__all__ = ["SimulationResult", "simulate", "check_trajectory", "noise_free_run", "digital_schedule",
+           "plant_inputs"]
 
 
 def _same_robot(a: Robot, b: Robot) -> bool:
@@ -89,8 +93,12 @@ class SimulationResult:
     gains : dict
         Its gains for this robot (``controller``, ``kp``, ``kd``, ``saturate``).
     saturated_fraction : ndarray (n,)
-        Fraction of the RK4 stage evaluations (all trials and steps) at which each joint's
-        command was clipped at its torque limit.
+        Fraction of the RK4 stage evaluations (all trials and steps; a digital controller: of
+        its samples) at which each joint's command was clipped at its torque limit.
+    saturated_trials : ndarray (n,)
+        Fraction of the trials in which each joint's command was clipped at least once.
+    draws : TrialDraws or None
+        Every trial's friction coefficients and model errors (None when the problem has neither).
     period : float
         Noise period, s.
     substeps : int
@@ -117,6 +125,8 @@ class SimulationResult:
     tracking: Tracking = field(default_factory=Tracking)
     gains: dict = field(default_factory=dict)
     saturated_fraction: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    saturated_trials: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    draws: TrialDraws | None = field(default=None, repr=False)
     period: float = 1e-3
     substeps: int = 1
     backend: str = "casadi"
@@ -186,10 +196,13 @@ class SimulationResult:
             "period_s": self.period,
             "steps": int(self.t.size - 1),
             "substeps": self.substeps,
-            "integrator": f"fixed-step RK4, {loop}, noise held per period",
+            "integrator": (f"fixed-step RK4, {loop}, noise held per period" if self.tracking.rate_hz is None else
+                           f"fixed-step RK4, {loop} sampled at {self.tracking.rate_hz:g} Hz and held "
+                           f"(delay {self.tracking.delay}), noise held per period"),
             "backend": self.backend,
             "tracking": {**self.tracking.to_dict(), **self.gains},
             "saturated_fraction": self.saturated_fraction.tolist(),
+            "saturated_trials": self.saturated_trials.tolist(),
             "across_rms_m": self.across_rms_m,
             "across_max_m": self.across_max_m,
             "along_rms_m": self.along_rms_m,
@@ -254,18 +267,26 @@ def simulate(problem: Problem, trajectory: Trajectory, trials: int | None = None
     tracking = problem.tracking if tracking is None else tracking
     law = tracking.law(robot)
     dist = problem.disturbance
-    substeps = check_substeps(stable_substeps(robot, law, trajectory, dist.period) if substeps is None else substeps)
+    if substeps is None:
+        substeps = 1 if tracking.digital else stable_substeps(robot, law, trajectory, dist.period)
+    substeps = check_substeps(substeps)
+    substeps, digital = digital_schedule(tracking, dist.period, substeps)
     variance = variance_vector(dist.variance, robot.n)
     t = time_grid(problem.duration, dist.period)
     K = t.size - 1
 
     st = stage_times(t, substeps).reshape(-1)  # (K S 3,)
     ref = reference_samples(robot, trajectory(st, 0), trajectory(st, 1), trajectory(st, 2))
-    noise = noise_samples(variance, K, trials, seed)
+    # One root for the noise and the draws: a Generator seed is drawn from once.
+    root = seed_sequence(seed)
+    noise = noise_samples(variance, K, trials, root)
+    draws = None if dist.friction is None and dist.model is None else trial_draws(problem, trials, root)
     x0 = np.concatenate([trajectory(0.0, 0), trajectory(0.0, 1)])
-    # The noise-free run is one more column of the same batch.
+    # The noise-free run is one more column of the same batch, on the planning model's arm.
     batch = np.concatenate([noise, np.zeros((1, K, robot.n))], axis=0)
-    run = integrate(robot, law, x0, t, ref.reshape(K, substeps, 3, 4 * robot.n), batch, progress, jit)
+    plant = None if draws is None else plant_inputs(problem, draws.stacked(draws.nominal()))
+    run = integrate(robot, law, x0, t, ref.reshape(K, substeps, 3, 4 * robot.n), batch, progress, jit,
+                    plant=plant, digital=digital)
     err = tracking_errors(problem, t, run.p)
     torque = ref.reshape(K, substeps, 3, 4 * robot.n)[..., 3 * robot.n:]
     torque = np.concatenate([torque[:, 0, 0], torque[-1:, -1, 2]], axis=0)
@@ -277,8 +298,44 @@ def simulate(problem: Problem, trajectory: Trajectory, trials: int | None = None
         across_normal=None if err.across_normal is None else err.across_normal[:-1],
         across_lateral=None if err.across_lateral is None else err.across_lateral[:-1],
         tracking=tracking, gains=law.to_dict(), saturated_fraction=run.saturated[:-1].mean(axis=0),
+        saturated_trials=(run.saturated[:-1] > 0).mean(axis=0), draws=draws,
         period=dist.period, substeps=substeps, backend=run.backend,
     )
+
+
+def plant_inputs(problem: Problem, draws: TrialDraws) -> PlantInputs:
+    """The plant of every drawn trial: friction when the problem has ``[disturbance.friction]``,
+    dynamic parameters when it has ``[disturbance.model]``."""
+    dist = problem.disturbance
+    return PlantInputs(viscous=None if dist.friction is None else draws.viscous,
+                       coulomb=None if dist.friction is None else draws.coulomb,
+                       params=None if dist.model is None else plant_parameters(problem.robot, draws))
+
+
+def digital_schedule(tracking: Tracking, period: float, substeps: int) -> tuple[int, Digital | None]:
+    """RK4 substeps per period ``period`` and the controller's place on that grid.
+
+    Continuous: ``(substeps, None)``. With ``tracking.rate_hz`` the controller period must be a
+    whole multiple or a whole fraction of ``period`` (within 1e-9); the substeps are raised to a
+    multiple of the samples per period, so every sample falls on a substep boundary.
+
+    Raises
+    ------
+    DynshapeError
+        A rate whose period neither divides nor is a multiple of ``period``.
+    """
+    if not tracking.digital:
+        return substeps, None
+    ratio = period * tracking.rate_hz  # controller samples per period
+    per = round(ratio)
+    if per >= 1 and abs(ratio - per) <= 1e-9 * ratio:
+        substeps = -(-substeps // per) * per
+        return substeps, Digital(every=substeps // per, delay=tracking.delay)
+    periods = round(1.0 / ratio)
+    if periods >= 1 and abs(1.0 / ratio - periods) <= 1e-9 / ratio:
+        return substeps, Digital(every=substeps * periods, delay=tracking.delay)
+    raise DynshapeError(f"tracking.rate_hz = {tracking.rate_hz:g}: the controller period {1e3 / tracking.rate_hz:g} ms "
+                        f"must be a whole multiple or fraction of the simulation period {period * 1e3:g} ms")
 
 
 def noise_free_run(problem: Problem, trajectory: Trajectory, step: float = 5e-3,
@@ -296,13 +353,19 @@ def noise_free_run(problem: Problem, trajectory: Trajectory, step: float = 5e-3,
     """
     check_trajectory(problem, trajectory)
     robot = problem.robot
-    law = (problem.tracking if tracking is None else tracking).law(robot)
+    tracking = problem.tracking if tracking is None else tracking
+    law = tracking.law(robot)
+    if tracking.digital:
+        # A step of whole controller periods, so every sample falls on a step boundary.
+        step = tracking.control_period * max(1, math.floor(step * tracking.rate_hz + 1e-9))
+        S, digital = digital_schedule(tracking, step, 1)
+    else:
+        S, digital = stable_substeps(robot, law, trajectory, step), None
     t = time_grid(problem.duration, step)
     K = t.size - 1
-    S = stable_substeps(robot, law, trajectory, step)
     st = stage_times(t, S).reshape(-1)
     ref = reference_samples(robot, trajectory(st, 0), trajectory(st, 1), trajectory(st, 2))
     x0 = np.concatenate([trajectory(0.0, 0), trajectory(0.0, 1)])
     run = integrate(robot, law, x0, t, ref.reshape(K, S, 3, 4 * robot.n), np.zeros((1, K, robot.n)),
-                    progress=False, jit=False, desc="noise-free run")
+                    progress=False, jit=False, desc="noise-free run", digital=digital)
     return t, run.p[0]

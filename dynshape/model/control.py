@@ -32,7 +32,7 @@ from dynshape.model.robot import Robot
 from dynshape.model.symbolic import cholesky_solve
 
 __all__ = ["CONTROLLERS", "Tracking", "ControlLaw", "OPEN_LOOP", "max_inertia_diagonal", "control_torque",
-           "closed_loop_field", "linearization"]
+           "closed_loop_field", "linearization", "Plant", "saturated_control"]
 
 CONTROLLERS = ("none", "pd", "computed-torque")
 GAIN_MODES = ("inertia", "explicit")
@@ -267,24 +267,116 @@ def control_torque(robot: Robot, kind: str) -> ca.Function:
     return robot.cached(("control_torque", kind), build)
 
 
-def closed_loop_field(robot: Robot, kind: str):
+# MuJoCo's default soft-constraint parameters of a joint's friction loss (dof_solref = (0.02, 1),
+# dof_solimp = (0.9, 0.95, ...)): impedance d at zero violation, its maximum and the time constant.
+FRICTION_IMPEDANCE = 0.9
+FRICTION_IMPEDANCE_MAX = 0.95
+FRICTION_TIMECONST = 0.02  # s
+# Projected Gauss-Seidel sweeps after the exact in-band solve (module docstring of Plant).
+FRICTION_SWEEPS = 4
+
+
+class Plant:
+    """The arm a simulation drives: the planning model, or one with friction and other inertias.
+
+    ``friction`` adds per-trial inputs ``b`` (n, N m s/rad) and ``c`` (n, N m): viscous friction
+    ``-b qd`` and dry friction with stiction modelled as MuJoCo models ``dof_frictionloss``: a
+    soft constraint whose torque ``f`` (one per joint, ``|f_j| <= c_j``) minimizes
+    ``1/2 f^T (A + R) f + f^T (a_u + beta qd)`` with ``A = M^-1``, ``a_u`` the acceleration
+    without dry friction, ``R = (1 - d)/d diag(A)`` and ``beta = 2 / (d_max T)`` (MuJoCo's
+    defaults ``d = 0.9``, ``d_max = 0.95``, ``T = 0.02 s``). Inside the band the joint is held
+    (its acceleration cut to ``1 - d`` and its velocity damped at ``beta``); beyond it the joint
+    slides against ``c``. Unlike a regularized ``sign(qd)``, this has no stiff slope for the
+    integrator to resolve (its fastest mode is ``beta``, 105/s), and it agrees with MuJoCo by
+    construction. The box QP is solved by the exact unconstrained solution, clipped, then
+    ``FRICTION_SWEEPS`` projected Gauss-Seidel sweeps (exact when no joint or every joint
+    slides; a few 1e-3 of ``c`` otherwise). MuJoCo takes ``R`` from the diagonal at the model's
+    reference posture; here it is the current one.
+
+    ``parametric`` adds a per-trial input ``pi`` (10 per moving link): the plant's dynamic
+    parameters (:meth:`dynshape.model.symbolic.SymbolicRobot.parametric_dynamics`).
+
+    Attributes
+    ----------
+    inputs : list of casadi.SX
+        The per-trial symbols, in order ``b, c`` (friction), ``pi`` (parametric).
+    names : list of str
+    """
+
+    def __init__(self, robot: Robot, friction: bool = False, parametric: bool = False):
+        n = robot.n
+        self.robot, self.friction, self.parametric = robot, bool(friction), bool(parametric)
+        self.inputs, self.names = [], []
+        if self.friction:
+            self.b, self.c = ca.SX.sym("b", n), ca.SX.sym("c", n)
+            self.inputs += [self.b, self.c]
+            self.names += ["b", "c"]
+        if self.parametric:
+            self.pi = ca.SX.sym("pi", 10 * (robot.model.njoints - 1))
+            self.inputs.append(self.pi)
+            self.names.append("pi")
+
+    @property
+    def key(self) -> tuple:
+        return ("plant", self.friction, self.parametric)
+
+    @property
+    def nominal(self) -> bool:
+        """Whether this is the planning model itself (no per-trial inputs)."""
+        return not (self.friction or self.parametric)
+
+    def acceleration(self, q, qd, tau):
+        """Joint accelerations of the plant under the applied torque ``tau`` (n,)."""
+        sym = self.robot.symbolic
+        if self.nominal:
+            return sym.forward_dynamics(q, qd, tau)
+        if self.parametric:
+            M, bias = sym.parametric_dynamics(q, qd, self.pi)
+        else:
+            M, bias = sym.mass_matrix(q), sym.inverse_dynamics(q, qd, ca.SX.zeros(self.robot.n))
+        if not self.friction:
+            return cholesky_solve(M, tau - bias)
+        n = self.robot.n
+        Minv = cholesky_solve(M, ca.SX.eye(n))
+        a_u = Minv @ (tau - bias - self.b * qd)
+        d = FRICTION_IMPEDANCE
+        G = Minv + ca.diag((1.0 - d) / d * ca.diag(Minv))
+        rhs = a_u + 2.0 / (FRICTION_IMPEDANCE_MAX * FRICTION_TIMECONST) * qd
+        f = ca.fmin(ca.fmax(cholesky_solve(G, -rhs), -self.c), self.c)
+        f = [f[j] for j in range(n)]
+        for _ in range(FRICTION_SWEEPS):
+            for j in range(n):
+                res = rhs[j] + sum(G[j, k] * f[k] for k in range(n))
+                f[j] = ca.fmin(ca.fmax(f[j] - res / G[j, j], -self.c[j]), self.c[j])
+        return a_u + Minv @ ca.vertcat(*f)
+
+
+def saturated_control(robot: Robot, kind: str, x, r, kp, kd, lim):
+    """The commanded torque at state ``x`` (2n) and reference sample ``r`` (4n), clipped at
+    ``lim``: ``(u_sat, saturated)`` (saturated: 1 where the command was clipped)."""
+    n = robot.n
+    u = control_torque(robot, kind)(x[:n], x[n:], r[:n], r[n:2 * n], r[2 * n:3 * n], r[3 * n:], kp, kd)
+    u_sat = ca.fmin(ca.fmax(u, -lim), lim)  # an infinite limit leaves the torque as it is
+    return u_sat, ca.fabs(u) > lim
+
+
+def closed_loop_field(robot: Robot, kind: str, plant: Plant | None = None):
     """Symbols and the closed-loop vector field with saturation, for building step functions.
 
     Returns ``(x, r, d, kp, kd, lim, field)``: ``x`` (2n) the state ``[q; qd]``, ``r`` (4n) the
     reference sample ``[q_ref, qd_ref, qdd_ref, tau_ff]``, ``d`` (n) the disturbance torque,
     ``kp, kd, lim`` (n) gains and torque limits; ``field(x, r) -> (xdot, tau_applied,
-    saturated)`` (saturated: 1 where the command was clipped).
+    saturated)`` (saturated: 1 where the command was clipped). ``plant`` (default: the planning
+    model) is the arm driven; its per-trial inputs are ``plant.inputs``.
     """
     n = robot.n
     x, r, d = ca.SX.sym("x", 2 * n), ca.SX.sym("r", 4 * n), ca.SX.sym("d", n)
     kp, kd, lim = ca.SX.sym("kp", n), ca.SX.sym("kd", n), ca.SX.sym("lim", n)
-    law = control_torque(robot, kind)
+    plant = Plant(robot) if plant is None else plant
 
     def field(xs, rs):
-        q, qd = xs[:n], xs[n:]
-        u = law(q, qd, rs[:n], rs[n:2 * n], rs[2 * n:3 * n], rs[3 * n:], kp, kd)
-        u_sat = ca.fmin(ca.fmax(u, -lim), lim)  # an infinite limit leaves the torque as it is
-        return ca.vertcat(qd, robot.symbolic.forward_dynamics(q, qd, u_sat + d)), u_sat, ca.fabs(u) > lim
+        u_sat, sat = saturated_control(robot, kind, xs, rs, kp, kd, lim)
+        return ca.vertcat(xs[n:], plant.acceleration(xs[:n], xs[n:], u_sat + d)), u_sat, sat
 
     return x, r, d, kp, kd, lim, field
 

@@ -49,6 +49,14 @@ def _rot_axis(axis: np.ndarray, angle):
     return ca.DM.eye(3) + ca.sin(angle) * k + (1 - ca.cos(angle)) * (k @ k)
 
 
+def _sym_inertia(pi):
+    """The symmetric 3x3 rotational inertia from dynamic parameters ``pi[4:10]``
+    (``I_xx, I_xy, I_yy, I_xz, I_yz, I_zz``)."""
+    return ca.vertcat(ca.horzcat(pi[4], pi[5], pi[7]),
+                      ca.horzcat(pi[5], pi[6], pi[8]),
+                      ca.horzcat(pi[7], pi[8], pi[9]))
+
+
 class _SE3:
     """Rigid transform ``x_parent = R x_child + p`` with casadi entries."""
 
@@ -168,6 +176,11 @@ class SymbolicRobot:
         ``(q, v, a) -> tau (n)``.
     forward_dynamics : casadi.Function
         ``(q, v, tau) -> a (n)``.
+    parametric_dynamics : casadi.Function
+        ``(q, v, pi) -> (M (n, n), bias (n))``: mass matrix and ``rnea(q, v, 0)`` (gravity
+        included) of the same chain with the links' dynamic parameters ``pi`` (10 per moving
+        link, Pinocchio's order, inertia about the body origin) as inputs: the plant of a
+        simulation whose arm differs from the planning model. Not part of :meth:`build_all`.
     """
 
     FUNCTIONS = ("position", "rotation", "jacobian", "mass_matrix", "gravity", "gravity_derivative",
@@ -246,7 +259,18 @@ class _Chain:
         n = ca.DM(Ic) @ w + ca.cross(c, f)
         return f, n
 
-    def rnea(self, q, v, a, with_gravity: bool = True):
+    @staticmethod
+    def _parametric_inertia_apply(pi, v, w):
+        """``I [v; w]`` for a body of dynamic parameters ``pi`` (10,) in Pinocchio's order
+        ``[m, m c, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz]`` (inertia about the frame origin)."""
+        m, h = pi[0], pi[1:4]
+        f = m * v - ca.cross(h, w)
+        n = _sym_inertia(pi) @ w + ca.cross(h, v)
+        return f, n
+
+    def rnea(self, q, v, a, with_gravity: bool = True, params=None):
+        """Inverse dynamics; ``params`` (10 (njoints - 1),) replaces the links' inertias by
+        symbolic dynamic parameters (the planning model's constants when None)."""
         nj = self.model.njoints
         li, _ = self.forward_kinematics(q)
         vel = [None] * nj
@@ -267,8 +291,13 @@ class _Chain:
             cross_w = ca.cross(vj[1], mw)
             aj = (pa + Sv * a[idx] + cross_v, paw + Sw * a[idx] + cross_w)
             vel[j], acc[j] = vj, aj
-            fI, nI = self._spatial_inertia_apply(j, *aj)
-            hv, hw = self._spatial_inertia_apply(j, *vj)
+            if params is None:
+                fI, nI = self._spatial_inertia_apply(j, *aj)
+                hv, hw = self._spatial_inertia_apply(j, *vj)
+            else:
+                pj = params[10 * (j - 1):10 * j]
+                fI, nI = self._parametric_inertia_apply(pj, *aj)
+                hv, hw = self._parametric_inertia_apply(pj, *vj)
             # f_j = I a + v x* (I v)
             forces[j] = [fI + ca.cross(vj[1], hv), nI + ca.cross(vj[1], hw) + ca.cross(vj[0], hv)]
         tau = [None] * self.model.nv
@@ -283,14 +312,20 @@ class _Chain:
                 forces[p][1] = forces[p][1] + pn
         return ca.vertcat(*tau)
 
-    def crba(self, q):
-        """Composite-rigid-body algorithm: joint-space inertia matrix (n, n)."""
+    def crba(self, q, params=None):
+        """Composite-rigid-body algorithm: joint-space inertia matrix (n, n); ``params`` as
+        for :meth:`rnea`."""
         nj = self.model.njoints
         nv = self.model.nv
         li, _ = self.forward_kinematics(q)
         # Composite inertias as 6x6 matrices in each joint frame.
         Ic = [None] * nj
         for j in range(1, nj):
+            if params is not None:
+                pj = params[10 * (j - 1):10 * j]
+                hx = _skew(pj[1:4])
+                Ic[j] = ca.vertcat(ca.horzcat(pj[0] * ca.SX.eye(3), -hx), ca.horzcat(hx, _sym_inertia(pj)))
+                continue
             mass, c, Iw = self.inertias[j]
             cx = _skew(ca.DM(c))
             Ic[j] = ca.vertcat(
@@ -345,6 +380,7 @@ def build_symbolic(model: pin.Model, frame_id: int, rows: list[int]) -> Symbolic
     v = ca.SX.sym("v", n)
     a = ca.SX.sym("a", n)
     tau = ca.SX.sym("tau", n)
+    pi = ca.SX.sym("pi", 10 * (model.njoints - 1))
     memo: dict = {}
 
     def once(key, build):
@@ -383,4 +419,7 @@ def build_symbolic(model: pin.Model, frame_id: int, rows: list[int]) -> Symbolic
         "inverse_dynamics": fn("inverse_dynamics", [q, v, a],
                                lambda: [chain.rnea(q, v, a, with_gravity=True)], ["q", "v", "a"], ["tau"]),
         "forward_dynamics": fn("forward_dynamics", [q, v, tau], lambda: [forward()], ["q", "v", "tau"], ["a"]),
+        "parametric_dynamics": fn("parametric_dynamics", [q, v, pi],
+                                  lambda: [chain.crba(q, pi), chain.rnea(q, v, ca.SX.zeros(n), True, pi)],
+                                  ["q", "v", "pi"], ["M", "bias"]),
     })
