@@ -42,7 +42,8 @@ from dynshape.evaluate.integrate import reference_samples, stage_times
 from dynshape.evaluate.monte_carlo import check_trajectory
 from dynshape.evaluate.stability import stable_substeps
 from dynshape.evaluate.noise import check_substeps, time_grid, variance_vector
-from dynshape.model.control import Tracking, linearization
+from dynshape.model.control import (FRICTION_IMPEDANCE, FRICTION_IMPEDANCE_MAX, FRICTION_TIMECONST, Tracking,
+                                    linearization)
 from dynshape.task.problem import Problem
 from dynshape.trajectory import Trajectory
 
@@ -54,6 +55,8 @@ PART_NAMES = ("noise", "friction_bias", "friction_spread", "model_bias", "model_
 # Joint-angle standard deviation (rad) above which the linearization is not to be trusted: at
 # ~0.1 rad (6 deg) second-order terms reach several percent of the first-order ones.
 _LINEAR_STD_RAD = 0.1
+# Passes of the dry friction's statistical linearization (its slope depends on the covariance).
+_DRY_ITERATIONS = 2
 
 
 @dataclass(eq=False)
@@ -220,12 +223,42 @@ def lyapunov_recursion(Phi: np.ndarray, Q: np.ndarray) -> np.ndarray:
     return 0.5 * (P + np.swapaxes(P, 1, 2))
 
 
-def _dry_direction(qd: np.ndarray) -> np.ndarray:
-    """Direction of the dry-friction torque's opposition along the reference, ``sign(qd)``."""
-    return np.sign(qd)
+def _dry_friction(qd: np.ndarray, qdd: np.ndarray, sigma: np.ndarray, minv: np.ndarray,
+                  level: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The plant's dry friction along the reference, per unit level, and its mean slope.
+
+    The plant's dry friction (:class:`dynshape.model.control.Plant`, MuJoCo's friction loss) is
+    the torque ``-(a + beta qd) / G_jj`` that would hold the joint (``a`` its acceleration
+    without it, ``G_jj = (M^-1)_jj / d``), clipped at ``+-c``: a joint slides against ``c``
+    above the velocity ``c G_jj / beta`` and is held, heavily damped, below it. With the noise
+    the joint velocity is ``qd_ref + v``, ``v ~ N(0, sigma^2)`` (the linearized covariance),
+    so the torque's mean is ``-c E[clip(k w / c, -1, 1)]`` with ``w = qd_ref + qdd_ref / beta +
+    v`` and ``k = beta / G_jj`` (``sigma`` includes the held noise sample's acceleration over
+    ``beta``) (statistical linearization; evaluated at the mean level
+    ``level``), and its mean slope ``k P(|w| < c / k)`` an extra damping. Returns ``(shape,
+    slope)`` (T, n) each: ``shape`` = the expectation (the torque per unit level, sign
+    included), ``slope`` in N m s/rad.
+    """
+    from scipy.special import ndtr
+
+    beta = 2.0 / (FRICTION_IMPEDANCE_MAX * FRICTION_TIMECONST)
+    k = beta * FRICTION_IMPEDANCE / minv
+    mu = qd + qdd / beta
+    level = np.broadcast_to(level, mu.shape)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        edge = np.where(level > 0, level / k, 0.0)  # |w| below which the joint is held
+        sig = np.maximum(sigma, 1e-12 * np.maximum(edge, 1e-12))
+        lo, hi = (-edge - mu) / sig, (edge - mu) / sig
+        inside = ndtr(hi) - ndtr(lo)
+        # E[w; |w| < edge] for a normal w.
+        pdf = lambda z: np.exp(-0.5 * z * z) / np.sqrt(2.0 * np.pi)  # noqa: E731
+        w_in = mu * inside - sig * (pdf(hi) - pdf(lo))
+        shape = np.where(level > 0, (k / np.where(level > 0, level, 1.0)) * w_in + (1.0 - ndtr(hi)) - ndtr(lo),
+                         np.sign(mu))
+    return shape, np.where(level > 0, k * inside, 0.0)
 
 
-def _coefficient_inputs(problem: Problem, ref: np.ndarray):
+def _coefficient_inputs(problem: Problem, ref: np.ndarray, dry_shape: np.ndarray | None = None):
     """Torque input per unit of every drawn coefficient along the reference.
 
     Returns ``(names, G, mean, var, group)``: ``G`` (T, n, p) the joint torque the plant sees
@@ -235,6 +268,8 @@ def _coefficient_inputs(problem: Problem, ref: np.ndarray):
     ``s`` changes its ten dynamic parameters by ``(s - 1) pi_l`` and the payload adds a point
     mass at the tool frame, so the plant's extra torque is ``-Y(q, qd, qdd) dpi`` (the
     feedforward keeps the planning model), ``Y`` Pinocchio's joint-torque regressor.
+    ``dry_shape`` (T, n): the dry friction's torque per unit level along the reference
+    (:func:`_dry_friction`; default ``sign(qd)``).
     """
     robot = problem.robot
     n = robot.n
@@ -244,7 +279,8 @@ def _coefficient_inputs(problem: Problem, ref: np.ndarray):
     cols, names, mean, var, group = [], [], [], [], []
     if dist.friction is not None:
         for kind, ranges, column in (("viscous", dist.friction.viscous, -qd),
-                                     ("coulomb", dist.friction.coulomb, -_dry_direction(qd))):
+                                     ("coulomb", dist.friction.coulomb,
+                                      -(np.sign(qd) if dry_shape is None else dry_shape))):
             for j in range(n):
                 lo, hi = ranges[j]
                 g = np.zeros((T, n))
@@ -364,22 +400,41 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
     B_all = np.asarray(B_all).reshape(2 * n, times.size, n).transpose(1, 0, 2)
     A3 = np.stack([A_all[:N], A_all[N + 1:], A_all[1:N + 1]])
     B3 = np.stack([B_all[:N], B_all[N + 1:], B_all[1:N + 1]])
-    friction = problem.disturbance.friction
-    if friction is not None:
-        # Linearize about the mean arm: its mean viscous friction damps the loop (a term
-        # -M^-1 diag(b) in the velocity columns), which the noise and every coefficient's response
-        # feel; first order in the draws' deviations from the mean (at coefficients near the
-        # derivative gains a bare first order in b is not accurate).
-        A3 = A3.copy()
-        A3[..., n:] -= B3 * friction.viscous.mean(axis=1)
     h_sub = stages[:, 2] - stages[:, 0]
-    Phi_sub, Gam_s = _rk4_transition(A3, B3, h_sub)
-    # Chain the substeps of each period under the same held sample.
-    Phi_s, Gam_s = Phi_sub.reshape(K, S, 2 * n, 2 * n), Gam_s.reshape(K, S, 2 * n, n)
-    Phi, Gam = Phi_s[:, 0], Gam_s[:, 0]
-    for s in range(1, S):
-        Phi, Gam = Phi_s[:, s] @ Phi, Phi_s[:, s] @ Gam + Gam_s[:, s]
-    P = lyapunov_recursion(Phi, (Gam * variance) @ np.swapaxes(Gam, 1, 2))
+
+    def covariance(A3):
+        Phi_sub, Gam_s = _rk4_transition(A3, B3, h_sub)
+        # Chain the substeps of each period under the same held sample.
+        Phi_s, Gam_s = Phi_sub.reshape(K, S, 2 * n, 2 * n), Gam_s.reshape(K, S, 2 * n, n)
+        Phi, Gam = Phi_s[:, 0], Gam_s[:, 0]
+        for s in range(1, S):
+            Phi, Gam = Phi_s[:, s] @ Phi, Phi_s[:, s] @ Gam + Gam_s[:, s]
+        return Phi_sub, lyapunov_recursion(Phi, (Gam * variance) @ np.swapaxes(Gam, 1, 2))
+
+    friction = problem.disturbance.friction
+    dry = None
+    if friction is None:
+        Phi_sub, P = covariance(A3)
+    else:
+        # Linearize about the mean arm: its mean viscous friction damps the loop (-M^-1 diag(b)
+        # in the velocity columns) and so, statistically linearized, does its dry friction
+        # (:func:`_dry_friction`): the noise and every coefficient's response feel both.
+        base = A3.copy()
+        base[..., n:] -= B3 * friction.viscous.mean(axis=1)
+        Phi_sub, P = covariance(base)
+        minv = np.diagonal(B_all[:, n:, :], axis1=1, axis2=2)  # (M^-1)_jj at the samples
+        noise_acc = np.einsum("tij,j,tij->ti", B_all[:, n:, :], variance, B_all[:, n:, :])
+        beta = 2.0 / (FRICTION_IMPEDANCE_MAX * FRICTION_TIMECONST)
+        for _ in range(_DRY_ITERATIONS):
+            sigma = np.sqrt(np.maximum(np.diagonal(P[:, n:, n:], axis1=1, axis2=2), 0.0))
+            sigma = np.stack([np.interp(times, t, sigma[:, j]) for j in range(n)], axis=1)
+            # The held noise sample's own acceleration enters the holding torque directly.
+            sigma = np.sqrt(sigma ** 2 + noise_acc / beta ** 2)
+            dry = _dry_friction(ref[:, n:2 * n], ref[:, 2 * n:3 * n], sigma, minv, friction.coulomb.mean(axis=1))
+            slope = dry[1]
+            A3 = base.copy()
+            A3[..., n:] -= B3 * np.stack([slope[:N], slope[N + 1:], slope[1:N + 1]])[:, :, None, :]
+            Phi_sub, P = covariance(A3)
 
     q_ref = trajectory(t, 0)
     J = np.asarray(robot.mapped("jacobian", t.size)(q_ref.T)).reshape(m, t.size, n).transpose(1, 0, 2)
@@ -399,7 +454,7 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
     along_var = np.einsum("ti,tij,tj->t", u_des, C, u_des)
     across_mean = np.linalg.norm(offset, axis=1)
     along_mean = np.einsum("tm,tm->t", p_ref - time_law.position(t), u_des)
-    names, G, mean, var, group = _coefficient_inputs(problem, ref)
+    names, G, mean, var, group = _coefficient_inputs(problem, ref, None if dry is None else dry[0])
     if names:
         G3 = np.stack([G[:N], G[N + 1:], G[1:N + 1]])
         Z = _forced_response(Phi_sub, A3, B3, G3, h_sub, S)
