@@ -242,20 +242,32 @@ def _dry_friction(qd: np.ndarray, qdd: np.ndarray, sigma: np.ndarray, minv: np.n
     from scipy.special import ndtr
 
     beta = 2.0 / (FRICTION_IMPEDANCE_MAX * FRICTION_TIMECONST)
-    k = beta * FRICTION_IMPEDANCE / minv
+    d = FRICTION_IMPEDANCE
+    # A held joint keeps the fraction 1 - d of its other acceleration a_u: to follow the
+    # reference (qdd_ref = (1 - d) a_u - d beta qd_ref) the controller raises a_u, and the holding
+    # torque with it, by 1 / (1 - d); its fluctuations (the slope) see k.
+    k = beta * d / minv
+    k_ref = k / (1.0 - d)
     mu = qd + qdd / beta
     level = np.broadcast_to(level, mu.shape)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        edge = np.where(level > 0, level / k, 0.0)  # |w| below which the joint is held
-        sig = np.maximum(sigma, 1e-12 * np.maximum(edge, 1e-12))
-        lo, hi = (-edge - mu) / sig, (edge - mu) / sig
-        inside = ndtr(hi) - ndtr(lo)
-        # E[w; |w| < edge] for a normal w.
-        pdf = lambda z: np.exp(-0.5 * z * z) / np.sqrt(2.0 * np.pi)  # noqa: E731
-        w_in = mu * inside - sig * (pdf(hi) - pdf(lo))
-        shape = np.where(level > 0, (k / np.where(level > 0, level, 1.0)) * w_in + (1.0 - ndtr(hi)) - ndtr(lo),
-                         np.sign(mu))
-    return shape, np.where(level > 0, k * inside, 0.0)
+    def pdf(z):
+        return np.exp(-0.5 * z * z) / np.sqrt(2.0 * np.pi)
+
+    def held(k):
+        """E[clip(k w / c)] and P(|w| < c / k) for w ~ N(mu, sigma^2)."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            edge = np.where(level > 0, level / k, 0.0)  # |w| below which the joint is held
+            sig = np.maximum(sigma, 1e-12 * np.maximum(edge, 1e-12))
+            lo, hi = (-edge - mu) / sig, (edge - mu) / sig
+            inside = ndtr(hi) - ndtr(lo)
+            w_in = mu * inside - sig * (pdf(hi) - pdf(lo))  # E[w; |w| < edge]
+            shape = np.where(level > 0, (k / np.where(level > 0, level, 1.0)) * w_in + (1.0 - ndtr(hi)) - ndtr(lo),
+                             np.sign(mu))
+        return shape, np.where(level > 0, inside, 0.0)
+
+    shape, _ = held(k_ref)
+    _, inside = held(k)
+    return shape, k * inside
 
 
 def _coefficient_inputs(problem: Problem, ref: np.ndarray, dry_shape: np.ndarray | None = None):
