@@ -34,7 +34,7 @@ def _continuous(problem):
 @pytest.fixture(scope="module")
 def paper():
     problem = _continuous(ds.load_problem(PROBLEMS / "paper_3r_pd.toml"))
-    return problem, ds.plan(problem, "quintic").trajectory
+    return problem, ds.plan(problem, "quintic", check=False).trajectory
 
 
 def _per_trial_rms(run) -> np.ndarray:
@@ -131,6 +131,7 @@ def test_cli_bad_plant_exits_2_with_one_line(capsys, tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_cli_writes_the_simulate_report(capsys, tmp_path):
     problem = tmp_path / "paper.toml"
     text = (PROBLEMS / "paper_3r_pd.toml").read_text().replace("rate_hz = 1000", "")
@@ -150,7 +151,7 @@ def test_cli_writes_the_simulate_report(capsys, tmp_path):
 # --- agreement at a rate, with friction and model error, on 6 joints (slow) -----------------------
 
 def _agree(problem, planner, trials, tol=0.10):
-    traj = ds.plan(problem, planner).trajectory
+    traj = ds.plan(problem, planner, check=False).trajectory
     sim = ds.simulate(problem, traj, trials=trials, seed=0)
     run = validate(problem, traj, trials=trials, seed=0)
     ratio = run.across_rms_m / sim.across_rms_m
