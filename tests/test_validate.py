@@ -12,11 +12,13 @@ import sys
 from dataclasses import replace
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 import dynshape as ds
 from dynshape.cli import main
 from dynshape.errors import DynshapeError
+from dynshape.evaluate.draws import TrialDraws, plant_parameters
 from dynshape.task.problem import ModelError
 
 from conftest import PROBLEMS, ROBOTS, one_error_line
@@ -61,6 +63,18 @@ def test_planning_urdf_in_mujoco_is_the_planning_model(cell, urdf):
         np.testing.assert_allclose(d.qfrc_inverse[plant.dof_adr], robot.inverse_dynamics(q, v, a), atol=1e-11)
         np.testing.assert_allclose(d.site_xpos[plant.site][robot.rows], robot.position(q), atol=1e-12)
     assert np.all(m.dof_damping == 0) and np.all(m.dof_frictionloss == 0)
+    # A trial's model error: link masses scaled, a payload at the TCP, as the project's plant has them.
+    scale = 1.0 + 0.2 * rng.standard_normal(robot.n)
+    draws = TrialDraws(np.zeros((1, robot.n)), np.zeros((1, robot.n)), scale[None], np.array([0.5]))
+    pi = plant_parameters(robot, draws)[0]
+    model = pin.Model(robot.model)
+    for j in range(1, model.njoints):
+        model.inertias[j] = pin.Inertia.FromDynamicParameters(pi[10 * (j - 1):10 * j])
+    trial = plant.trial_model(None, None, scale, 0.5)
+    d = mujoco.MjData(trial)
+    d.qpos[plant.qpos_adr], d.qvel[plant.dof_adr], d.qacc[plant.dof_adr] = q, v, a
+    mujoco.mj_inverse(trial, d)
+    np.testing.assert_allclose(d.qfrc_inverse[plant.dof_adr], pin.rnea(model, model.createData(), q, v, a), atol=1e-11)
 
 
 def test_white_noise_agrees_with_the_monte_carlo_trial_by_trial(paper):

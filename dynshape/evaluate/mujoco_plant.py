@@ -193,7 +193,10 @@ def load_plant(robot: Robot, path: str | FsPath, planning: bool = False) -> Mujo
     quat = pin.Quaternion(placement.rotation).coeffs()[[3, 0, 1, 2]]  # (w, x, y, z)
     if not any(s.name == robot.frame for s in spec.sites):
         body.add_site(name=_TCP_SITE, pos=placement.translation.tolist(), quat=quat.tolist())
-    body.add_body(name=_PAYLOAD_BODY, pos=placement.translation.tolist(), mass=0.0, inertia=[0.0, 0.0, 0.0])
+    # Its inertial frame given explicitly at its origin (else the compiler places it by itself).
+    payload = body.add_body(name=_PAYLOAD_BODY, pos=placement.translation.tolist())
+    payload.explicitinertial = True
+    payload.mass, payload.ipos, payload.inertia = 0.0, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_RK4
     spec.option.gravity = np.asarray(robot.model.gravity.linear, dtype=float).tolist()
     spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
