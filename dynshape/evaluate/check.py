@@ -19,6 +19,7 @@ import numpy as np
 
 from dynshape.errors import DynshapeError
 from dynshape.evaluate.monte_carlo import noise_free_run
+from dynshape.evaluate.stability import sampled_spectral_radius
 from dynshape.evaluate.tracking_error import tracking_errors
 from dynshape.measure.numeric import sensitivity
 from dynshape.model.limits import motion_violations
@@ -34,6 +35,7 @@ ORIENTATION_TOL_DEG = 1e-3  # a held tool axis (equality); a cone is held to its
 LIMIT_RTOL = 1e-6  # relative slack on torque and velocity limits
 LIMIT_TOL = 1e-6  # rad, rad/s
 DEVIATION_TOL_DEG = 1e-3  # for alignment="constraint"
+SAMPLED_DT = 5e-3  # s, spacing of the sampled-loop stability check
 
 
 @dataclass
@@ -169,6 +171,7 @@ def post_check(problem: Problem, result: PlanResult, dt: float = DEFAULT_DT,
         if not fig["orientation_error_max_deg"] <= limit:
             failures.append(f"the tool axis leaves its direction by {fig['orientation_error_max_deg']:.3g} deg "
                             f"(> {limit:.3g} deg)")
+    failures.extend(_sampled_failures(problem, result, fig))
     failures.extend(_tracking_failures(problem, result, fig))
     if result.alignment == "constraint" and fig["deviation_deg"]:
         bad = [i for i, d in enumerate(fig["deviation_deg"]) if d > DEVIATION_TOL_DEG]
@@ -176,6 +179,35 @@ def post_check(problem: Problem, result: PlanResult, dt: float = DEFAULT_DT,
             failures.append(f"u_max misaligned by more than {DEVIATION_TOL_DEG} deg at path points "
                             f"{', '.join(map(str, bad))}")
     return CheckReport(passed=not failures, failures=failures, figures=fig)
+
+
+def _sampled_failures(problem: Problem, result: PlanResult, fig: dict) -> list[str]:
+    """With a digital controller, the sampled closed loop must be stable all along the plan.
+
+    Sets ``fig["sampled_spectral_radius_max"]`` and ``fig["sampled_spectral_radius_t_s"]``
+    (where it is largest). Checked every ``SAMPLED_DT`` and at the path points.
+    """
+    tracking = problem.tracking
+    if not (tracking.digital and tracking.closed_loop):
+        return []
+    traj = result.trajectory
+    points = problem.point_times()
+    times = np.union1d(np.linspace(0.0, traj.duration, max(2, int(np.ceil(traj.duration / SAMPLED_DT)) + 1)),
+                       points)
+    rho = sampled_spectral_radius(problem.robot, tracking.law(problem.robot), traj, tracking.rate_hz,
+                                  tracking.delay, times)
+    worst = int(np.argmax(rho))
+    fig["sampled_spectral_radius_max"] = float(rho[worst])
+    fig["sampled_spectral_radius_t_s"] = float(times[worst])
+    if not np.all(np.isfinite(rho)):
+        return ["numerical failure: the sampled closed loop's spectral radius is NaN"]
+    if rho[worst] < 1.0:
+        return []
+    first = int(np.flatnonzero(rho >= 1.0)[0])
+    point = int(np.argmin(np.abs(points - times[first])))
+    return [f"closed loop unstable at rate_hz = {tracking.rate_hz:g} (delay {tracking.delay}) from t = "
+            f"{times[first]:.3g} s, nearest path point {point}: spectral radius of the sampled loop "
+            f"{rho[first]:.4g} (largest {rho[worst]:.4g} at t = {times[worst]:.3g} s)"]
 
 
 def _tracking_failures(problem: Problem, result: PlanResult, fig: dict) -> list[str]:

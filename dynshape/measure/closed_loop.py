@@ -24,7 +24,8 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-from scipy.linalg import solve_continuous_lyapunov
+import pinocchio as pin
+from scipy.linalg import expm, solve_continuous_lyapunov, solve_discrete_lyapunov
 
 from dynshape.errors import DynshapeError
 from dynshape.measure.numeric import normal_basis
@@ -33,7 +34,8 @@ from dynshape.model.robot import Robot
 from dynshape.model.symbolic import cholesky_solve
 
 __all__ = ["ClosedLoopMeasure", "rest_matrices", "stationary_covariance", "closed_loop_measure",
-           "stationary_covariance_function"]
+           "stationary_covariance_function", "feedback_gain", "sampled_transition", "sampled_rest_matrices",
+           "sampled_stationary_covariance"]
 
 
 def rest_matrices(robot: Robot, q, law: ControlLaw) -> tuple[np.ndarray, np.ndarray]:
@@ -105,10 +107,112 @@ class ClosedLoopMeasure:
         return float(np.sqrt(max(t @ self.tool_cov @ t, 0.0)))
 
 
-def closed_loop_measure(robot: Robot, q, law: ControlLaw, intensity) -> ClosedLoopMeasure:
-    """The stationary closed-loop measure of ``robot`` held at ``q`` by ``law`` (numeric)."""
+# --- the sampled loop: a digital controller holding its torque for one period ---------------------
+#
+# With the controller sampling every T seconds and the plant holding the torque (zero-order hold),
+# the linearized error ``dx`` obeys, period to period, ``dx_{k+1} = Phi dx_k + Gamma du_k`` with
+# ``[[Phi, Gamma], [0, I]] = expm([[A_p, B_p], [0, 0]] T)`` (``A_p`` the plant with the torque held,
+# ``B_p = [0; M^-1]``) and ``du_k = K dx_{k-delay}``. With a delay the state is augmented by the
+# commands still in the pipeline. The loop is stable where the spectral radius of that transition
+# matrix is below 1: a continuous loop stable at every posture can be unstable sampled, where a
+# light inertia direction makes ``M^-1 Kd T`` large.
+
+def feedback_gain(robot: Robot, q, qd, qdd, law: ControlLaw) -> np.ndarray:
+    """``K = d tau / d [q; qd]`` of the controller's command at the reference, (n, 2n).
+
+    PD: ``[-Kp, -Kd]``; computed torque: the state dependence of
+    ``M(q) (qdd_ref + Kp e + Kd e') + h(q, qd)`` at ``e = 0`` (Pinocchio's RNEA derivatives);
+    open loop: zero.
+    """
+    n = robot.n
+    if law.kind == "pd":
+        return np.hstack([-np.diag(law.kp), -np.diag(law.kd)])
+    if law.kind == "none":
+        return np.zeros((n, 2 * n))
+    model, data = robot.model, robot.model.createData()
+    dq, dv, _ = pin.computeRNEADerivatives(model, data, np.asarray(q, float), np.asarray(qd, float),
+                                           np.asarray(qdd, float))
+    M = np.array(data.M)
+    M = np.triu(M) + np.triu(M, 1).T
+    return np.hstack([np.array(dq) - M @ np.diag(law.kp), np.array(dv) - M @ np.diag(law.kd)])
+
+
+def sampled_transition(A_p: np.ndarray, B_p: np.ndarray, K: np.ndarray, period: float,
+                       delay: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """One controller period of the linearized sampled loop: ``(F, E)``.
+
+    ``F`` ((2n + delay n) square) maps the augmented state ``[dx_k; du_{k-1}; ...; du_{k-delay}]``
+    (commands computed but not yet applied) to the next one; ``E`` (same rows, n) the held input
+    of one period, ``Gamma`` in the ``dx`` rows (a torque disturbance held over the period).
+    ``A_p`` (2n, 2n), ``B_p`` (2n, n): the plant's linearization with the torque held;
+    ``K`` (n, 2n): :func:`feedback_gain`; ``period``: ``1 / rate_hz``, s.
+    """
+    N, n = B_p.shape
+    aug = np.zeros((N + n, N + n))
+    aug[:N, :N], aug[:N, N:] = A_p, B_p
+    e = expm(aug * float(period))
+    Phi, Gamma = e[:N, :N], e[:N, N:]
+    size = N + delay * n
+    F = np.zeros((size, size))
+    if delay == 0:
+        F[:N, :N] = Phi + Gamma @ K
+    else:
+        F[:N, :N] = Phi
+        F[:N, size - n:] = Gamma          # the oldest command is applied now
+        F[N:N + n, :N] = K                # the command computed now enters the pipeline
+        for i in range(1, delay):
+            F[N + i * n:N + (i + 1) * n, N + (i - 1) * n:N + i * n] = np.eye(n)
+    E = np.zeros((size, n))
+    E[:N] = Gamma
+    return F, E
+
+
+def sampled_rest_matrices(robot: Robot, q, law: ControlLaw, period: float, delay: int = 0):
+    """:func:`sampled_transition` of the arm held still at ``q`` by ``law`` sampled every ``period``."""
     q = np.asarray(q, dtype=float).reshape(-1)
-    P = stationary_covariance(robot, q, law, intensity)
+    n = robot.n
+    Minv = np.linalg.solve(robot.mass_matrix(q), np.eye(n))
+    # Held torque at rest: only gravity's stiffness acts on the plant (velocity terms vanish at qd = 0).
+    A_p = np.block([[np.zeros((n, n)), np.eye(n)], [-Minv @ robot.gravity_derivative(q), np.zeros((n, n))]])
+    B_p = np.vstack([np.zeros((n, n)), Minv])
+    zero = np.zeros(n)
+    return sampled_transition(A_p, B_p, feedback_gain(robot, q, zero, zero, law), period, delay)
+
+
+def sampled_stationary_covariance(robot: Robot, q, law: ControlLaw, intensity, period: float,
+                                  delay: int = 0) -> np.ndarray:
+    """Stationary ``P`` (2n, 2n) of the sampled loop at ``q``, white-noise intensity ``S`` (N^2 m^2 s).
+
+    The noise is taken as held over each controller period with variance ``S / period`` (the
+    same intensity as the continuous measure): ``P = F P F^T + E (S / T) E^T`` (discrete
+    Lyapunov), its ``dx`` block returned. As ``period -> 0`` it tends to
+    :func:`stationary_covariance`.
+
+    Raises
+    ------
+    DynshapeError
+        Open loop, or a sampled loop that is not stable at ``q`` (spectral radius >= 1).
+    """
+    if not law.closed_loop:
+        raise DynshapeError("an open-loop arm has no stationary covariance: use a tracking controller")
+    F, E = sampled_rest_matrices(robot, q, law, period, delay)
+    rho = float(np.max(np.abs(np.linalg.eigvals(F))))
+    if rho >= 1.0:
+        raise DynshapeError(f"the sampled closed loop is unstable at this posture (spectral radius {rho:.4g} "
+                            f"at rate_hz = {1.0 / period:g}): no stationary covariance")
+    s = np.broadcast_to(np.asarray(intensity, float), (robot.n,)) / float(period)
+    P = solve_discrete_lyapunov(F, (E * s) @ E.T)
+    N = 2 * robot.n
+    return 0.5 * (P[:N, :N] + P[:N, :N].T)
+
+
+def closed_loop_measure(robot: Robot, q, law: ControlLaw, intensity, period: float | None = None,
+                        delay: int = 0) -> ClosedLoopMeasure:
+    """The stationary closed-loop measure of ``robot`` held at ``q`` by ``law`` (numeric);
+    with a controller ``period`` (``1 / rate_hz``, s) the sampled loop's (and its ``delay``)."""
+    q = np.asarray(q, dtype=float).reshape(-1)
+    P = (stationary_covariance(robot, q, law, intensity) if period is None
+         else sampled_stationary_covariance(robot, q, law, intensity, period, delay))
     J = robot.jacobian(q)
     return ClosedLoopMeasure(q=q, P=P, tool_cov=J @ P[:robot.n, :robot.n] @ J.T)
 
