@@ -20,7 +20,10 @@ PROBLEMS = ROOT / "problems"
 
 
 def _data(name: str = "paper_3r_pd.toml") -> dict:
-    return tomllib.loads((PROBLEMS / name).read_text())
+    """The cell's data with a continuous controller (the shipped one samples at 1 kHz)."""
+    data = tomllib.loads((PROBLEMS / name).read_text())
+    data.get("tracking", {}).pop("rate_hz", None)
+    return data
 
 
 def _load(data: dict):
