@@ -189,3 +189,10 @@ def test_mujoco_and_monte_carlo_agree_with_model_error():
     problem = problem.with_changes(disturbance=replace(problem.disturbance, variance=np.full(3, 1e-2),
                                                        model=ModelError(mass=0.2, payload=0.5)))
     _agree(problem, "quintic", trials=8)
+
+
+@pytest.mark.slow
+def test_mujoco_and_monte_carlo_agree_with_a_computation_delay():
+    problem = ds.load_problem(PROBLEMS / "paper_3r_pd.toml")
+    problem = problem.with_changes(tracking=replace(problem.tracking, delay=2))
+    _agree(problem, "quintic", trials=4, tol=0.02)

@@ -3,16 +3,21 @@
 :func:`validate` runs the same experiment as :func:`dynshape.simulate` with MuJoCo as the plant
 (:mod:`.mujoco_plant`): the planning URDF compiled by MuJoCo by default, or a user's MJCF/URDF
 model whose armature, damping and friction are "the real arm". The controller is the problem's
-(:mod:`dynshape.model.control`: feedforward from the PLANNING model, its PD gains, saturation)
-run as a sampled controller: at every controller instant it reads the engine's joint state,
-computes the torque and holds it until the next instant (``delay`` periods later with
-``[tracking] delay``). With ``[tracking] rate_hz`` the controller runs at that rate; a continuous
-problem runs it at every plant step, ``disturbance.period / substeps`` (a zero-order hold that
-fine approximates the continuous law: its lag error is linear in the step). The white-noise
-sample of each disturbance period, the friction and the model error of each trial are the
-project's own draws for the seed, so trial ``i`` meets the same disturbance in both engines.
-The engine integrates with RK4 at a fixed step, contacts and actuators off, the torque entering
-through ``qfrc_applied``; all trials step together (``mujoco.rollout``, one call per held torque).
+(:mod:`dynshape.model.control`: feedforward from the PLANNING model, its gains, saturation):
+
+* continuous PD (or open loop): inside the engine, an actuator per joint giving
+  ``clip(ctrl - kp q - kd qd)`` at every RK4 stage, ``ctrl = tau_ff + kp q_ref + kd qd_ref`` at
+  each step's midpoint; the plant step is the simulation's (``disturbance.period / substeps``);
+* ``[tracking] rate_hz`` (and the continuous computed-torque law, at every plant step, at least
+  10 per disturbance period): a sampled controller reading the engine's joint state at each
+  instant, its torque held until the next (applied ``delay`` periods late; the first torque until
+  then), 10 plant steps per controller period.
+
+The white-noise sample of each disturbance period (``qfrc_applied``), the friction and the
+model error of each trial are the project's own draws for the seed, so trial ``i`` meets the same
+disturbance in both engines. RK4 at a fixed step, contacts off; all trials step together
+(``mujoco.rollout``). The last run of the batch is noise-free on the base plant (for the
+planning URDF: the planning arm), as in :func:`dynshape.simulate`.
 """
 
 from __future__ import annotations
@@ -28,7 +33,8 @@ from dynshape.evaluate.draws import trial_draws
 from dynshape.evaluate.integrate import reference_samples
 from dynshape.evaluate.monte_carlo import SimulationResult, check_trajectory
 from dynshape.evaluate.mujoco_plant import MujocoPlant, import_mujoco, load_plant
-from dynshape.evaluate.noise import check_substeps, check_trials, noise_samples, time_grid, variance_vector
+from dynshape.evaluate.noise import (check_substeps, check_trials, noise_samples, seed_sequence, time_grid,
+                                     variance_vector)
 from dynshape.evaluate.stability import stable_substeps
 from dynshape.evaluate.tracking_error import tracking_errors
 from dynshape.model.control import Tracking, control_torque
@@ -109,7 +115,7 @@ def validate(problem: Problem, trajectory: Trajectory, plant: str | FsPath | Muj
         Root of the disturbance draws (the same as :func:`dynshape.simulate`'s for the same seed).
     substeps : int, optional
         Plant steps per controller period with a controller rate (default 10); per disturbance
-        period for a continuous controller (default: the simulation's, at least 10).
+        period for a continuous controller (default: the simulation's; computed torque at least 10).
     tracking : Tracking, optional
         Overrides the problem's controller.
 
@@ -150,8 +156,9 @@ def validate(problem: Problem, trajectory: Trajectory, plant: str | FsPath | Muj
         raise DynshapeError(f"the duration {problem.duration:g} s is not a whole number of disturbance periods "
                             f"({dist.period:g} s): validate needs it")
 
-    noise = noise_samples(variance_vector(dist.variance, n), K, trials, seed)
-    draws = _draws(problem, trials, seed)
+    root = seed_sequence(seed)  # one root for the noise and the draws, as the simulation has it
+    noise = noise_samples(variance_vector(dist.variance, n), K, trials, root)
+    draws = _draws(problem, trials, root)
     B = trials + 1  # the last run is the noise-free, disturbance-free one
     lim = robot.torque_limits if law.saturate else np.full(n, np.inf)
     base = copy.copy(eng.model)  # the cached plant stays as compiled
