@@ -129,6 +129,6 @@ def test_jit_files_go_to_the_cache_not_the_cwd(tmp_path, monkeypatch):
     problem = dynshape.load_problem(Path(__file__).parent.parent / "problems" / "paper_3r_small_noise.toml")
     traj = dynshape.plan(problem, planner="quintic", check=False).trajectory
     sim = dynshape.simulate(problem, traj, trials=2, seed=0, jit=True)  # a fresh robot: compiles now
-    assert sim.backend == "casadi-jit"
+    assert sim.backend in ("simd", "casadi-jit")
     assert os.listdir(cwd) == []
     assert any(p.suffix in (".c", ".so") for p in (cache / "jit").iterdir())

@@ -249,7 +249,7 @@ def test_local_pool_writes_every_output(pool_campaign):
         assert float(r["min_condition_number"]) > 1 and r["nominal_path_error_m"] != ""
         assert r["controller"] == {"open": "none", "pd": "pd"}[r["variant"]] and r["trials"] == "45"
         record = json.loads((out / "runs" / r["id"] / "result.json").read_text())
-        assert record["monte_carlo"]["backend"] == "casadi-jit"
+        assert record["monte_carlo"]["backend"] in ("simd", "casadi-jit")
         assert record["prediction"]["tracking"]["controller"] == r["controller"]
     worker = json.loads((out / "runs" / rows[0]["id"] / "result.json").read_text())["worker"]
     assert worker["pid"] != os.getpid()

@@ -220,3 +220,18 @@ def test_post_check_names_the_unstable_rate(paper):
     fast = p.with_changes(tracking=replace(p.tracking, rate_hz=1000.0))
     ok = dynshape.plan(fast, planner="quintic", check_baseline=False)
     assert ok.check.passed and ok.check.figures["sampled_spectral_radius_max"] < 1.0
+
+
+def test_simd_kernel_is_bit_identical_to_casadi_on_every_plant(paper):
+    p, traj = paper
+    n = p.robot.n
+    fr = replace(p.disturbance, friction=Friction(np.tile([0, .5], (n, 1)), np.tile([0, 1.], (n, 1))),
+                 model=ModelError(0.1, 0.5))
+    for prob in (p.with_changes(disturbance=fr), p.with_changes(disturbance=fr, tracking=replace(p.tracking, rate_hz=1000.0)),
+                 p.with_changes(tracking=replace(p.tracking, rate_hz=500.0, delay=1))):
+        a = dynshape.simulate(prob, traj, trials=5, seed=2, jit=False, progress=False)
+        b = dynshape.simulate(prob, traj, trials=5, seed=2, jit=True, progress=False)
+        assert a.backend == "casadi" and b.backend in ("simd", "casadi-jit")
+        np.testing.assert_array_equal(a.q, b.q)
+        np.testing.assert_array_equal(a.positions, b.positions)
+        np.testing.assert_array_equal(a.saturated_fraction, b.saturated_fraction)

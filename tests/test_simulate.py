@@ -114,7 +114,7 @@ def test_matches_pinocchio_aba_rk4(paper_problem, paper_trajectory):
 def test_jit_equals_virtual_machine(paper_problem, paper_trajectory):
     a = simulate(paper_problem, paper_trajectory, trials=3, seed=1, jit=False)
     b = simulate(paper_problem, paper_trajectory, trials=3, seed=1, jit=True)
-    assert a.backend == "casadi" and b.backend == "casadi-jit"
+    assert a.backend == "casadi" and b.backend in ("simd", "casadi-jit")
     assert np.abs(a.q - b.q).max() < 1e-12
 
 

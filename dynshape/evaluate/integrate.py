@@ -24,6 +24,7 @@ import numpy as np
 
 from dynshape.cache import code_version, compiled_function, compiler, content_key, is_compiled
 from dynshape.errors import DynshapeError
+from dynshape.evaluate.vector_kernel import vector_kernel
 from dynshape.model.control import ControlLaw, Plant, closed_loop_field, saturated_control
 from dynshape.model.robot import Robot
 
@@ -37,7 +38,7 @@ _PROGRESS_WORK = 200_000
 # and every later run loads it, however short: the 50 default trials of the paper task compile it).
 _JIT_WORK = 50_000
 # The code the compiled step depends on (the robot's CasADi mirror, the controllers, this module).
-_STEP_CODE = ("__init__.py", "cache", "errors.py", "model", "evaluate/integrate.py")
+_STEP_CODE = ("__init__.py", "cache", "errors.py", "model", "evaluate/integrate.py", "evaluate/vector_kernel.py")
 
 
 def stage_times(t: np.ndarray, substeps: int) -> np.ndarray:
@@ -128,6 +129,33 @@ def _plant_step(robot: Robot, jit: bool, plant: tuple) -> ca.Function:
     return robot.cached(("plant_step", bool(jit)) + plant, build)
 
 
+def _kernel_mapped(digital: bool, plant: tuple) -> list[bool]:
+    """Which arguments of the step differ between trials (the rest is shared by the batch)."""
+    n_plant = (2 if plant[0] else 0) + (1 if plant[1] else 0)
+    head = [True, True, True, False] if digital else [True, False, False, False, True, False, False, False, False]
+    return head + [True] * n_plant
+
+
+def _kernel_key(robot: Robot, kind: str, digital: bool, plant: tuple) -> str:
+    return content_key("step-kernel", robot.fingerprint, "plant" if digital else kind, tuple(plant),
+                       _kernel_mapped(digital, plant), code_version(*_STEP_CODE))
+
+
+def _step_kernel(robot: Robot, kind: str, digital: bool, plant: tuple):
+    """The SIMD batch kernel of the RK4 step (continuous) or the plant step (digital), or None."""
+    def build() -> ca.Function:
+        return _plant_step(robot, False, plant) if digital else _rk4_step(robot, kind, False, plant)
+
+    return vector_kernel(build, _kernel_mapped(digital, plant), _kernel_key(robot, kind, digital, plant))
+
+
+def _controller_kernel(robot: Robot, kind: str):
+    """The SIMD batch kernel of :func:`_controller` (state mapped, the rest shared), or None."""
+    mapped = [True, False, False, False, False]
+    key = content_key("controller-kernel", robot.fingerprint, kind, mapped, code_version(*_STEP_CODE))
+    return vector_kernel(lambda: _controller(robot, kind), mapped, key)
+
+
 def _controller(robot: Robot, kind: str) -> ca.Function:
     """A digital controller's sample: ``(x, r, kp, kd, lim) -> (u_sat, sat)``, built once."""
     def build() -> ca.Function:
@@ -147,13 +175,15 @@ def _step_key(robot: Robot, kind: str, plant: tuple = (False, False)) -> str:
     return content_key("rk4-step", robot.fingerprint, kind, *extra, code_version(*_STEP_CODE))
 
 
-def _use_jit(jit: bool | None, work: int, robot: Robot, kind: str, plant: tuple = (False, False)) -> bool:
-    """Whether to run the compiled step: asked for, already in the cache (loading it costs
+def _use_jit(jit: bool | None, work: int, robot: Robot, kind: str, plant: tuple = (False, False),
+             digital: bool = False) -> bool:
+    """Whether to run a compiled step: asked for, already in the cache (loading it costs
     milliseconds, so even a short run gains), or a run long enough to pay for compiling it."""
-    key = _step_key(robot, kind, plant)
+    cached = (is_compiled("jit", _kernel_key(robot, kind, digital, plant))
+              or is_compiled("jit", _step_key(robot, "plant" if digital else kind, plant)))
     if jit is None:
-        return is_compiled("jit", key) or (work >= _JIT_WORK and compiler() is not None)
-    if jit and compiler() is None and not is_compiled("jit", key):
+        return cached or (work >= _JIT_WORK and compiler() is not None)
+    if jit and compiler() is None and not cached:
         raise DynshapeError("jit=True needs a C compiler (gcc, cc or clang) on PATH")
     return bool(jit)
 
@@ -262,18 +292,27 @@ def integrate(robot: Robot, law: ControlLaw, x0: np.ndarray, t: np.ndarray, stag
     work = B * K * S
     plant = PlantInputs() if plant is None else plant
     flags = plant.flags
-    kind = "plant" if digital is not None else law.kind
-    use_jit = _use_jit(jit, work, robot, kind, flags)
+    use_jit = _use_jit(jit, work, robot, law.kind, flags, digital is not None)
+    # Compiled runs evaluate the batch in SIMD lanes (bit-identical to the CasADi step); CasADi's
+    # compiled step serves where no kernel can be built, its virtual machine when not compiling.
+    kernel = None
+    if use_jit:
+        try:
+            kernel = _step_kernel(robot, law.kind, digital is not None, flags)
+        except Exception:  # noqa: BLE001 - a broken compiler set-up only costs speed
+            if jit:
+                raise
+    step = None
+    if kernel is None:
+        def make(jit_: bool) -> ca.Function:
+            return _plant_step(robot, jit_, flags) if digital is not None else _rk4_step(robot, law.kind, jit_, flags)
 
-    def make(jit_: bool) -> ca.Function:
-        return _plant_step(robot, jit_, flags) if digital is not None else _rk4_step(robot, law.kind, jit_, flags)
-
-    try:
-        step = make(use_jit)
-    except Exception:  # noqa: BLE001 - a broken compiler set-up only costs speed
-        if jit:
-            raise
-        use_jit, step = False, make(False)
+        try:
+            step = make(use_jit)
+        except Exception:  # noqa: BLE001 - a broken compiler set-up only costs speed
+            if jit:
+                raise
+            use_jit, step = False, make(False)
     extra = [np.ascontiguousarray(a, dtype=float) for a in plant.arrays()]
     lim = robot.torque_limits if law.saturate else np.full(n, np.inf)
     fixed = [np.array(law.kp, dtype=float), np.array(law.kd, dtype=float),
@@ -288,32 +327,41 @@ def integrate(robot: Robot, law: ControlLaw, x0: np.ndarray, t: np.ndarray, stag
     h = np.empty(1)
     ref = [np.empty(4 * n) for _ in range(3)]
     if digital is None:
-        # Reference, step length, gains and limits are shared by the whole batch (not mapped).
-        buf, evaluate = _buffers(step, B, [1, 2, 3, 5, 6, 7, 8])
         SAT = np.empty((B, n))
         args, results = [X, *ref, D, h, *fixed, *extra], (X_next, P, SAT)
     else:
-        buf, evaluate = _buffers(step, B, [3])
         U = np.empty((B, n))
         args, results = [X, U, D, h, *extra], (X_next, P)
-        cbuf, control = _buffers(_controller(robot, law.kind), B, [1, 2, 3, 4])
         U_new, SAT = np.empty((B, n)), np.empty((B, n))
-        for i, arg in enumerate([X, ref[0], *fixed]):
-            cbuf.set_arg(i, memoryview(arg))
-        for i, res in enumerate((U_new, SAT)):
-            cbuf.set_res(i, memoryview(res))
+        ckernel = _controller_kernel(robot, law.kind) if kernel is not None else None
+        if ckernel is not None:
+            # Without delay the sampled torque is the applied one: written in place.
+            control = ckernel.bind(B, [X, ref[0], *fixed], [U if digital.delay == 0 else U_new, SAT])
+        else:
+            cbuf, control = _buffers(_controller(robot, law.kind), B, [1, 2, 3, 4])
+            for i, arg in enumerate([X, ref[0], *fixed]):
+                cbuf.set_arg(i, memoryview(arg))
+            for i, res in enumerate((U_new, SAT)):
+                cbuf.set_res(i, memoryview(res))
         pending: list[np.ndarray] = []
-    for i, arg in enumerate(args):
-        buf.set_arg(i, memoryview(arg))
-    for i, res in enumerate(results):
-        buf.set_res(i, memoryview(res))
+    if kernel is not None:
+        evaluate = kernel.bind(B, args, list(results))
+    else:
+        # Reference, step length, gains and limits are shared by the whole batch (not mapped).
+        buf, evaluate = _buffers(step, B, [1, 2, 3, 5, 6, 7, 8] if digital is None else [3])
+        for i, arg in enumerate(args):
+            buf.set_arg(i, memoryview(arg))
+        for i, res in enumerate(results):
+            buf.set_res(i, memoryview(res))
 
-    states = np.empty((B, K + 1, 2 * n))
-    positions = np.empty((B, K + 1, robot.m))
+    # Time-major buffers: each period writes one contiguous block (trial-major strides would
+    # touch one cache line per trial per period); returned as transposed views.
+    states = np.empty((K + 1, B, 2 * n))
+    positions = np.empty((K + 1, B, robot.m))
     saturated = np.zeros((B, n))
     samples = 0
-    states[:, 0] = X
-    positions[:, 0] = tool_positions(robot, x0[None, :n])[0]
+    states[0] = X
+    positions[0] = tool_positions(robot, x0[None, :n])[0]
     h_all = np.diff(t) / S
     steps = range(K)
     if _show_progress(progress, work):
@@ -332,22 +380,24 @@ def integrate(robot: Robot, law: ControlLaw, x0: np.ndarray, t: np.ndarray, stag
                 control()
                 saturated += SAT
                 samples += 1
-                pending.append(U_new.copy())
-                # The torque sampled `delay` periods ago is applied now; until then the first one.
-                U[:] = pending.pop(0) if len(pending) > digital.delay else pending[0]
+                if ckernel is None or digital.delay:
+                    pending.append(U_new.copy())
+                    # The torque sampled `delay` periods ago is applied now; until then the first one.
+                    U[:] = pending.pop(0) if len(pending) > digital.delay else pending[0]
             evaluate()
             X[:] = X_next
             if digital is None:
                 saturated += SAT
-        states[:, k + 1] = X
-        positions[:, k + 1] = P
+        states[k + 1] = X
+        positions[k + 1] = P
+    states, positions = states.transpose(1, 0, 2), np.ascontiguousarray(positions.transpose(1, 0, 2))
     finite = np.all(np.isfinite(states[:, -1]), axis=1)
     if not np.all(finite):
         raise DynshapeError(f"numerical failure: the simulation diverged (non-finite state) in trial "
                             f"{int(np.flatnonzero(~finite)[0])}")
     fraction = saturated / (4.0 * K * S) if digital is None else saturated / max(samples, 1)
     return Run(q=states[..., :n], v=states[..., n:], p=positions, saturated=fraction,
-               backend="casadi-jit" if use_jit else "casadi")
+               backend="simd" if kernel is not None else "casadi-jit" if use_jit else "casadi")
 
 
 def tool_positions(robot: Robot, q: np.ndarray) -> np.ndarray:

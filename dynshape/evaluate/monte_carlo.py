@@ -104,7 +104,9 @@ class SimulationResult:
     substeps : int
         RK4 steps per noise period.
     backend : str
-        ``"casadi"`` (CasADi virtual machine) or ``"casadi-jit"`` (compiled).
+        ``"casadi"`` (CasADi virtual machine), ``"simd"`` (the batch in SIMD lanes, compiled:
+        :mod:`.vector_kernel`) or ``"casadi-jit"`` (CasADi's compiled step, where no SIMD
+        kernel can be built).
     """
 
     t: np.ndarray
