@@ -6,6 +6,11 @@ controller (compiled and virtual-machine RK4), the time of the linearized predic
 largest difference of one open-loop noisy trial from an RK4 loop written with Pinocchio's ABA;
 with ``--out`` it writes the table to ``bench_simulate.json``. Everything in one run: compare
 ratios, the machines are shared.
+
+``python tests/bench_simulate.py --throughput [--out DIR]``: 1,000 compiled trials of the quintic
+plan on the paper task and the UR5 seam as shipped (digital controller), without the rate, and
+with friction drawn per trial (``*_friction.toml``), against the targets (0.5 s and 3 s of one
+core); writes ``bench_throughput.json``.
 """
 
 from __future__ import annotations
@@ -45,11 +50,46 @@ def _aba_error(problem: dynshape.Problem, traj) -> float:
     return err
 
 
+PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
+TARGETS_S = {"paper_3r": 0.5, "ur5_seam": 3.0}
+
+
+def throughput(out: str | None) -> None:
+    """1,000 trials per cell and variant, CPU and wall time against the targets."""
+    from dataclasses import replace
+
+    rows = []
+    for base, cells in (("paper_3r", ("paper_3r_pd", "paper_3r_friction")), ("ur5_seam", ("ur5_seam", "ur5_seam_friction"))):
+        for cell in cells:
+            problem = dynshape.load_problem(PROBLEMS / f"{cell}.toml")
+            traj = dynshape.plan(problem, planner="quintic", check=False).trajectory
+            variants = {f"{cell}, {problem.tracking.rate_hz:g} Hz": problem}
+            if cell == cells[0]:
+                variants[f"{cell}, continuous"] = problem.with_changes(tracking=replace(problem.tracking, rate_hz=None))
+            for label, prob in variants.items():
+                dynshape.simulate(prob, traj, trials=2, seed=0, progress=False)  # build / compile / load
+                w0, c0 = time.perf_counter(), time.process_time()
+                res = dynshape.simulate(prob, traj, trials=1000, seed=0, progress=False)
+                rows.append({"what": label, "backend": res.backend, "substeps": res.substeps,
+                             "wall_s": time.perf_counter() - w0, "cpu_s": time.process_time() - c0,
+                             "target_s": TARGETS_S[base], "across_mm": res.across_rms_m * 1e3})
+    print(format_table(rows, [("what", "what", "{}"), ("backend", "backend", "{}"), ("substeps", "substeps", "{}"),
+                              ("wall_s", "wall s", "{:.2f}"), ("cpu_s", "CPU s", "{:.2f}"),
+                              ("target_s", "target s", "{:.1f}"), ("across_mm", "across rms mm", "{:.3f}")]))
+    if out:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        print(f"wrote {write_json_atomic(Path(out) / 'bench_throughput.json', {'trials': 1000, 'rows': rows})}")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("problem", nargs="?", default=None)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--throughput", action="store_true", help="1,000 trials of the shipped cells against the targets")
     args = ap.parse_args(argv)
+    if args.throughput:
+        throughput(args.out)
+        return
     problem = dynshape.load_problem(args.problem or dynshape.default_problem_path())
     traj = dynshape.plan(problem, planner="nlp", check=False).trajectory
     steps = int(round(problem.duration / problem.disturbance.period))

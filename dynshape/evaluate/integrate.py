@@ -24,7 +24,7 @@ import numpy as np
 
 from dynshape.cache import code_version, compiled_function, compiler, content_key, is_compiled
 from dynshape.errors import DynshapeError
-from dynshape.evaluate.vector_kernel import vector_kernel
+from dynshape.evaluate.vector_kernel import is_kernel_compiled, vector_kernel
 from dynshape.model.control import ControlLaw, Plant, closed_loop_field, saturated_control
 from dynshape.model.robot import Robot
 
@@ -179,7 +179,7 @@ def _use_jit(jit: bool | None, work: int, robot: Robot, kind: str, plant: tuple 
              digital: bool = False) -> bool:
     """Whether to run a compiled step: asked for, already in the cache (loading it costs
     milliseconds, so even a short run gains), or a run long enough to pay for compiling it."""
-    cached = (is_compiled("jit", _kernel_key(robot, kind, digital, plant))
+    cached = (is_kernel_compiled(_kernel_key(robot, kind, digital, plant))
               or is_compiled("jit", _step_key(robot, "plant" if digital else kind, plant)))
     if jit is None:
         return cached or (work >= _JIT_WORK and compiler() is not None)

@@ -78,7 +78,8 @@ def noise_samples(variance, steps: int, trials: int, seed=0) -> np.ndarray:
     out = np.empty((len(children), int(steps), variance.size))
     for i, child in enumerate(children):
         out[i] = np.random.default_rng(child).standard_normal((int(steps), variance.size))
-    return out * std
+    out *= std  # in place: the batch can be hundreds of megabytes
+    return out
 
 
 def time_grid(duration: float, period: float) -> np.ndarray:

@@ -22,6 +22,7 @@ import ctypes
 import json
 import math
 import os
+import platform
 import shutil
 import threading
 from pathlib import Path
@@ -32,14 +33,17 @@ import numpy as np
 
 from dynshape.cache import compiler
 from dynshape.cache.compiled import compile_library
-from dynshape.cache.store import cache_dir, file_digest, read_json, remove_entry, staging_dir, write_atomic
+from dynshape.cache.store import cache_dir, content_key, file_digest, read_json, remove_entry, staging_dir, write_atomic
 
-__all__ = ["VectorKernel", "vector_kernel", "LANES"]
-# (the cache module's manifests name the function; a kernel's manifest names the one it evaluates)
+__all__ = ["VectorKernel", "vector_kernel", "is_kernel_compiled", "LANES"]
 
-#: Trials per vector (4 doubles: one AVX register; two SSE2 registers without AVX).
+#: Trials per vector (4 doubles: one AVX register).
 LANES = 4
-_FLAGS = ("-O1", "-ffp-contract=off")
+# -march=native gives the vector types their registers (AVX); without contraction the compiler
+# emits no fused multiply-adds, so results stay those of CasADi's scalar code. The library is
+# keyed by the processor's feature flags: a cache shared between machines never loads one built
+# for another instruction set.
+_FLAGS = ("-O1", "-march=native", "-ffp-contract=off")
 
 _BINARY = {ca.OP_ADD: "{a}+{b}", ca.OP_SUB: "{a}-{b}", ca.OP_MUL: "{a}*{b}", ca.OP_DIV: "{a}/{b}",
            ca.OP_FMIN: "vmin({a},{b})", ca.OP_FMAX: "vmax({a},{b})", ca.OP_LT: "vcmp({a}<{b})",
@@ -66,6 +70,28 @@ static inline v vifz(v c, v x) {{ v r; for (int l = 0; l < W; l++) r[l] = c[l] ?
 
 _LOADED: dict[str, "VectorKernel"] = {}
 _LOCK = threading.Lock()
+
+
+def _cpu_tag() -> str:
+    """The processor's identity for the cache key: its feature flags where the OS lists them."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return f"{platform.machine()} {platform.processor()}"
+
+
+def _library_key(key: str) -> str:
+    return content_key("vector-kernel", key, _cpu_tag(), _FLAGS, LANES)
+
+
+def is_kernel_compiled(key: str) -> bool:
+    """Whether :func:`vector_kernel` has ``key`` in the cache already (loading it is cheap)."""
+    full = _library_key(key)
+    root = cache_dir("jit")
+    return (root / f"{full}.json").is_file() and (root / f"{full}.so").is_file()
 
 
 def _literal(c: float) -> str:
@@ -148,6 +174,7 @@ def vector_kernel(build: Callable[[], ca.Function], mapped: list[bool], key: str
     ``key`` must digest everything ``fn`` depends on (as for
     :func:`dynshape.cache.compiled_function`) and ``mapped``.
     """
+    key = _library_key(key)
     with _LOCK:
         if key in _LOADED:
             return _LOADED[key]
