@@ -11,7 +11,13 @@ Pinocchio's ABA to 1e-12) driven by the controller's torque (:mod:`dynshape.mode
 saturated at the torque limits; open loop is the controller ``"none"``): one RK4 step is a
 ``casadi.Function`` mapped over all trials, so each time step costs one call for the whole
 batch. Long runs compile the step to C, once per machine, into the per-user cache directory
-(:mod:`dynshape.cache`), from where every later process loads it in milliseconds.
+(:mod:`dynshape.cache`), from where every later process loads it in milliseconds; compiled, the
+batch runs in SIMD lanes (:mod:`.vector_kernel`, bit-identical to the CasADi step).
+
+The plant (:class:`dynshape.model.control.Plant`) may differ per trial: friction coefficients
+and link dynamic parameters are mapped inputs of the step (:class:`PlantInputs`). A digital
+controller (:class:`Digital`) is evaluated on its own at its samples, and the plant step then
+integrates the held torque.
 """
 
 from __future__ import annotations

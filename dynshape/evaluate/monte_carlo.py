@@ -1,4 +1,6 @@
-"""Monte Carlo simulation of a planned trajectory under white-noise joint torques.
+"""Monte Carlo simulation of a planned trajectory under white-noise joint torques, on the
+planning arm or on arms with drawn friction and model errors, with a continuous or digital
+controller.
 
 The arm follows the plan with the problem's tracking controller (``[tracking]``;
 :mod:`dynshape.model.control`): open loop (the nominal RNEA torque only, the paper's Sec. IV-A),
@@ -225,15 +227,21 @@ class SimulationResult:
 def simulate(problem: Problem, trajectory: Trajectory, trials: int | None = None, seed=0,
              progress: bool | None = None, substeps: int | None = None, jit: bool | None = None,
              tracking: Tracking | None = None) -> SimulationResult:
-    """Run ``trajectory`` under the problem's white-noise torque disturbance and controller.
+    """Run ``trajectory`` under the problem's disturbances and controller.
 
     The arm follows the trajectory with ``tracking`` (default: the problem's ``[tracking]``
-    section; open loop when it has none): the nominal torque ``rnea(q_ref, qd_ref, qdd_ref)``
-    plus, in closed loop, the controller's feedback, saturated at the torque limits; plus held
-    Gaussian samples of variance ``problem.disturbance.variance`` (N^2 m^2), one per period
-    ``problem.disturbance.period``. Every trial starts at the trajectory's initial state and is
-    integrated with fixed-step RK4, ``substeps`` steps per noise period (the noise is constant
-    over each step).
+    section; open loop when it has none): the nominal torque ``rnea(q_ref, qd_ref, qdd_ref)`` of
+    the planning model plus, in closed loop, the controller's feedback, saturated at the torque
+    limits; plus held Gaussian samples of variance ``problem.disturbance.variance`` (N^2 m^2),
+    one per period ``problem.disturbance.period``. With ``tracking.rate_hz`` the controller
+    samples the state every ``1 / rate_hz`` and the plant holds the torque (``delay`` periods
+    late); without, the law acts inside every RK4 stage. The plant is the planning model, or,
+    with ``[disturbance.friction]`` / ``[disturbance.model]``, every trial's own arm: its
+    friction coefficients and link inertias drawn per trial
+    (:func:`dynshape.evaluate.draws.trial_draws`, :class:`dynshape.model.control.Plant`).
+    Every trial starts at the trajectory's initial state and is integrated with fixed-step
+    RK4, ``substeps`` steps per noise period (the noise is constant over each step). The
+    noise-free run (``nominal``) is the planning arm under the same controller.
 
     Parameters
     ----------
@@ -244,13 +252,16 @@ def simulate(problem: Problem, trajectory: Trajectory, trials: int | None = None
     trials : int, optional
         Defaults to ``problem.disturbance.trials``.
     seed : int, numpy.random.Generator or numpy.random.SeedSequence
-        Root of the per-trial noise streams (see :func:`noise_samples`): every trajectory and
-        controller meets the same draws for the same seed.
+        Root of the per-trial noise streams (see :func:`noise_samples`) and of the per-trial
+        arms (:func:`dynshape.evaluate.draws.trial_draws`): every trajectory and controller
+        meets the same draws for the same seed.
     progress : bool, optional
         Progress bar on stderr; ``None`` shows it only for long runs on a terminal.
     substeps : int, optional
         RK4 steps per noise period; default: as many as the controller's fastest mode needs
-        (:func:`dynshape.evaluate.stability.stable_substeps`; 1 open loop).
+        (:func:`dynshape.evaluate.stability.stable_substeps`; 1 open loop); with a digital
+        controller one per controller period or noise period, whichever is shorter (the plant
+        alone is not stiff), raised to a multiple of the samples per period.
     jit : bool, optional
         Compile the RK4 step to C with CasADi's JIT (needs a C compiler); ``None`` does so for
         long runs when a compiler is found. Both evaluate the same expression graph.
