@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from functools import lru_cache
 
 import numpy as np
@@ -71,7 +72,8 @@ def test_tracking_section_errors_name_the_key(section, message):
 def test_noise_free_tracking_reproduces_the_plan():
     problem, res = _pd_problem(), _plan("quintic")
     traj = res.trajectory
-    for tracking in (problem.tracking, Tracking("computed-torque", 10.0), Tracking()):
+    # continuous controllers (the shipped cell samples at 1 kHz: its hold lags the plan by ~1e-4 rad)
+    for tracking in (replace(problem.tracking, rate_hz=None), Tracking("computed-torque", 10.0), Tracking()):
         sim = dynshape.simulate(problem, traj, trials=1, seed=0, tracking=tracking)
         assert np.abs(sim.nominal_q - traj(sim.t)).max() < 1e-6, tracking.controller
         assert sim.nominal_across_max_m < 1e-6 and np.all(sim.saturated_fraction == 0)
