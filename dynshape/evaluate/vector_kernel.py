@@ -175,11 +175,11 @@ def vector_kernel(build: Callable[[], ca.Function], mapped: list[bool], key: str
     :func:`dynshape.cache.compiled_function`) and ``mapped``.
     """
     key = _library_key(key)
-    with _LOCK:
-        if key in _LOADED:
-            return _LOADED[key]
     root = cache_dir("jit")  # beside CasADi's compiled functions: one pruning for both
     library, manifest = root / f"{key}.so", root / f"{key}.json"
+    with _LOCK:  # loaded once per library file (another cache directory is another entry)
+        if str(library) in _LOADED:
+            return _LOADED[str(library)]
     meta = read_json(manifest)
     if meta is not None and library.is_file() and file_digest(library) == meta.get("sha256"):
         kernel = VectorKernel(library)
@@ -206,4 +206,4 @@ def vector_kernel(build: Callable[[], ca.Function], mapped: list[bool], key: str
     except OSError:
         pass
     with _LOCK:
-        return _LOADED.setdefault(key, kernel)
+        return _LOADED.setdefault(str(library), kernel)
