@@ -99,3 +99,42 @@ def test_tool_capsule_stops_contact_short_of_the_tcp(ur5):
     tip = frame.placement.translation
     # The capsule's far cap ends 3 cm before the TCP.
     assert np.linalg.norm(tip - tool.capsule.b) - tool.capsule.radius == pytest.approx(0.03)
+
+
+def test_problem_file_cell_and_post_check(tmp_path):
+    # The UR5 seam with its workpiece and table declared: the quintic plan fails the post-check,
+    # naming the link, the obstacle and the time; the loader rejects a seam inside the part.
+    text = (ROOT / "ur5_seam.toml").read_text().replace('urdf = "robots/ur5.urdf"',
+                                                        f'urdf = "{(ROOT / "robots" / "ur5.urdf").as_posix()}"')
+    text = text.replace("[tool]\n", "[tool]\nradius = 0.015\ncontact = 0.03\n")
+    cell = """
+[[obstacle]]
+name = "workpiece"
+kind = "box"
+center = [0.45, 0.0, 0.05]
+size = [0.30, 0.50, 0.10]
+
+[[obstacle]]
+name = "table"
+kind = "plane"
+point = [0.0, 0.0, 0.0]
+normal = [0.0, 0.0, 1.0]
+ignore_links = ["shoulder_link", "upper_arm_link"]
+
+[cell]
+margin = 0.02
+"""
+    path = tmp_path / "cell.toml"
+    path.write_text(text + cell)
+    problem = ds.load_problem(path)
+    assert [o.name for o in problem.cell.obstacles] == ["workpiece", "table"]
+    assert problem.fingerprint != ds.load_problem(ROOT / "ur5_seam.toml").fingerprint
+    res = ds.plan(problem, planner="quintic")
+    assert not res.check.passed
+    failure = next(f for f in res.check.failures if "margin" in f)
+    assert "workpiece" in failure and "link" in failure and "t = " in failure
+    assert res.check.figures["clearance"]["distance_m"] < 0
+    sunk = text.replace("start = [0.45, -0.15, 0.10]", "start = [0.45, -0.15, 0.05]")
+    path.write_text(sunk + cell)
+    with pytest.raises(ProblemError, match=r"path point 0 .* inside obstacle 'workpiece'"):
+        ds.load_problem(path)

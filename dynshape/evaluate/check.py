@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dynshape.errors import DynshapeError
+from dynshape.evaluate.clearance import clearance
 from dynshape.evaluate.monte_carlo import noise_free_run
 from dynshape.evaluate.stability import sampled_spectral_radius
 from dynshape.evaluate.tracking_error import tracking_errors
@@ -171,6 +172,11 @@ def post_check(problem: Problem, result: PlanResult, dt: float = DEFAULT_DT,
         if not fig["orientation_error_max_deg"] <= limit:
             failures.append(f"the tool axis leaves its direction by {fig['orientation_error_max_deg']:.3g} deg "
                             f"(> {limit:.3g} deg)")
+    if problem.cell is not None:
+        near = clearance(problem.robot, problem.cell, s.t, s.q)
+        fig["clearance"] = near.to_dict()
+        if not near.ok:
+            failures.append(f"the motion {near.message}")
     failures.extend(_sampled_failures(problem, result, fig))
     failures.extend(_tracking_failures(problem, result, fig))
     if result.alignment == "constraint" and fig["deviation_deg"]:

@@ -99,8 +99,12 @@ class ComparisonResult:
                          "orientation_deg": rec.get("orientation_error_max_deg"),
                          "pred_across_mm": mm(pred.get("across_rms_m")), "pred_along_mm": mm(pred.get("along_rms_m")),
                          "across_rms_mm": mm(mc.get("across_rms_m")), "across_max_mm": mm(mc.get("across_max_m")),
-                         "along_rms_mm": mm(mc.get("along_rms_m"))})
-        return format_table(rows, _COLUMNS)
+                         "along_rms_mm": mm(mc.get("along_rms_m")),
+                         "clearance_mm": mm((rec.get("clearance") or {}).get("distance_m"))})
+        # A cell's least distance to its obstacles: only where the problem declares one.
+        columns = _COLUMNS + ([("clearance_mm", "clearance mm", "{:.3g}")]
+                              if any(r["clearance_mm"] is not None for r in rows) else [])
+        return format_table(rows, columns)
 
 
 def _record(problem: Problem, result: PlanResult, prediction: Prediction | None, sim) -> dict:
@@ -125,7 +129,7 @@ def _record(problem: Problem, result: PlanResult, prediction: Prediction | None,
         figs = result.check.figures if result.check is not None else trajectory_figures(problem, result)
         rec["nominal_path_error_m"] = figs["nominal_path_error_m"]
         rec["max_torque_ratio"] = figs["max_torque_ratio"]
-        for key in ("orientation_error_max_deg", "tracked_path_error_m"):  # held tool axis; closed loop
+        for key in ("orientation_error_max_deg", "tracked_path_error_m", "clearance"):  # axis; closed loop; cell
             if key in figs:
                 rec[key] = figs[key]
     if result.check is not None:
