@@ -48,3 +48,25 @@ def test_obstacles_in_xy_footprints_and_vertical_planes():
     verts = box.get_xy()
     assert np.isclose(verts[:, 0].min(), 0.30) and np.isclose(verts[:, 1].max(), 0.25)
     plt.close(fig)
+
+
+def test_loci_figures_draw_the_cell():
+    from pathlib import Path
+
+    import dynshape as ds
+    from dynshape.output.plot.plan import loci
+    from dynshape.output.plot.space import loci_3d
+    from dynshape.task.cell import read_cell
+
+    root = Path(__file__).resolve().parent.parent / "problems"
+    problem = ds.load_problem(root / "ur5_seam.toml")
+    cell = read_cell({"obstacle": [{"kind": "box", "center": [0.45, 0, 0.05], "size": [0.3, 0.5, 0.1],
+                                    "name": "workpiece"}]}, problem.robot, root / "robots" / "ur5.urdf", "tool0")
+    problem = problem.with_changes(cell=cell)
+    traj = ds.plan(problem, planner="quintic", check=False).trajectory
+    sim = ds.simulate(problem, traj, trials=2, seed=0)
+    fig = loci_3d(problem, sim)
+    assert "obstacle:workpiece" in _gids(fig.axes[0])
+    fig2 = loci(problem, sim)
+    assert "obstacle:workpiece" in _gids(fig2.axes[0])
+    plt.close(fig), plt.close(fig2)

@@ -18,6 +18,7 @@ from matplotlib.figure import Figure
 
 from dynshape.errors import DynshapeError
 from dynshape.measure.numeric import sensitivity
+from dynshape.output.plot.cell import draw_obstacles
 from dynshape.output.plot.common import (DESIRED_COLOR, U_MAX_COLOR, U_MIN_COLOR, arm_points, colormap,
                                          direction_line, draw_arm, draw_path, finish_xy, new_axes,
                                          new_axes_row, projection_note, reach, root, xy)
@@ -250,6 +251,8 @@ def loci(problem: Problem, simulation: SimulationResult, ax: Axes | None = None,
         line.set_gid("locus")
     nominal = np.asarray(simulation.nominal)
     ax.plot(nominal[:, 0], nominal[:, 1], "-", color="tab:green", lw=1.2, label="no disturbance")
+    if problem.cell is not None:
+        draw_obstacles(ax, problem.cell.obstacles)
     draw_path(ax, problem.path, lw=2)
     pts = xy(problem.path.points)
     ax.plot(pts[:, 0], pts[:, 1], "o", color=DESIRED_COLOR, ms=3.5, label="path points")

@@ -18,6 +18,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from dynshape.errors import DynshapeError
+from dynshape.output.plot.cell import draw_obstacles
 from dynshape.output.plot.common import ARM_COLOR, DESIRED_COLOR, arm_points, new_axes, new_axes_grid, root
 
 if TYPE_CHECKING:  # annotations only: plotting must not import the planners
@@ -214,6 +215,11 @@ def loci_3d(problem: Problem, simulation: SimulationResult, ax: Axes | None = No
             ax.plot(*pts[:-1].T, "o", ms=3.5, mfc="white", mec=ARM_COLOR, zorder=1.1)
             everything.append(pts)
     _equal_box(ax, np.vstack(everything))
+    if problem.cell is not None:
+        # After the box: obstacles (a table's plane) must not stretch the view of the loci.
+        limits = (ax.get_xlim3d(), ax.get_ylim3d(), ax.get_zlim3d())
+        draw_obstacles(ax, problem.cell.obstacles)
+        ax.set_xlim3d(*limits[0]), ax.set_ylim3d(*limits[1]), ax.set_zlim3d(*limits[2])
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
