@@ -17,23 +17,32 @@ more task rows, :mod:`dynshape.model.task_space`), whose resolved rates are ther
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
-import pinocchio as pin
-from scipy.linalg.lapack import dgesv as _gesv
 
 from dynshape.errors import DynshapeError
 from dynshape.model.limits import limit_violation
+from dynshape.model.newton import (CONVERGED, CRAWLING, MAX_ITER, NO_DESCENT, SINGULAR, STATIONARY, BatchMinNormStep,
+                                   LevenbergMarquardt, MinNormStep, NewtonResult, Safeguards, SquareStep, as_index,
+                                   newton, newton_batch)
 from dynshape.model.orientation import Orientation
 from dynshape.model.robot import Robot
-from dynshape.model.task_space import batch_task, task_and_jacobian, task_error, task_jacobian, task_rows
+from dynshape.model.task_space import batch_task, task_at, task_jacobian, task_rows
 
-__all__ = ["IKResult", "axis_along", "solve_ik", "newton_ik", "solve_ik_batch", "closest_ik", "solved_joints"]
+__all__ = ["IKResult", "axis_along", "solve_ik", "newton_ik", "solve_ik_batch", "closest_ik", "solved_joints",
+           "ik_message"]
 
-_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+# The safeguards of each step rule (dynshape.model.newton.Safeguards): square Newton halves a
+# failing step up to 12 times and, on the position task, gives up on a crawl; the projected
+# Levenberg-Marquardt halves up to 11 times and also stops at a stationary point; the
+# minimum-norm rule takes every step as it comes (it is started near a solution).
+_SQUARE_STEP = SquareStep()
+_SQUARE = Safeguards()
+_SQUARE_AXIS = Safeguards(stalls=None)
+_LIMITED = Safeguards(halvings=11, stationary=True)
+_EVERY_STEP = Safeguards(max_step=None, halvings=None, stalls=None)
 
 
 @dataclass(frozen=True)
@@ -81,31 +90,6 @@ def solved_joints(robot: Robot, free: Sequence[int] | None) -> list[int]:
         raise DynshapeError(f"{len(set(key))} free joints leave {len(solved)} joints to solve for a "
                             f"{robot.m}-D tool position; at most {robot.n - robot.m} joints can be free")
     return solved
-
-
-def _solve_square(A: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``A^-1 b`` for a small square ``A``; least squares when ``A`` is singular."""
-    if A.shape == (2, 2):
-        # Cramer's rule: LAPACK call overhead dominates for 2 x 2 in the planners' inner loop.
-        det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
-        if abs(det) > 1e-14 * max(float(np.abs(A).max()) ** 2, 1e-300):
-            return np.array([A[1, 1] * b[0] - A[0, 1] * b[1], A[0, 0] * b[1] - A[1, 0] * b[0]]) / det
-    else:
-        # LAPACK's gesv called directly: the routine behind np.linalg.solve (the same bits up to
-        # 5 x 5, tests/test_randomized.py), without the NumPy wrapper's overhead, which is five
-        # times the work at these sizes (3 x 3 and 5 x 5 Newton steps of the planners' inner
-        # loop). A closed-form 3 x 3 in Python is slower still (element access dominates).
-        _, _, x, info = _gesv(A, b)
-        if info == 0 and math.isfinite(float(x.sum())):  # sum: NaN or inf if any entry is
-            return x
-    return np.linalg.lstsq(A, b, rcond=None)[0]
-
-
-def _as_slice(idx: list[int]) -> slice | list[int]:
-    """A slice for contiguous indices (cheaper than fancy indexing in the inner loops)."""
-    if idx and idx == list(range(idx[0], idx[-1] + 1)):
-        return slice(idx[0], idx[-1] + 1)
-    return idx
 
 
 def solve_ik(robot: Robot, p: np.ndarray, q_seed: np.ndarray, free: Sequence[int] | None = None,
@@ -160,10 +144,14 @@ def solve_ik(robot: Robot, p: np.ndarray, q_seed: np.ndarray, free: Sequence[int
     if len(solved) == rows:
         q, err, it, _, message = newton_ik(robot, p, q, solved, tol=tol, max_iter=max_iter, max_step=max_step,
                                            orientation=orientation)
-    elif limits:
-        q, err, it, message = _dls_ik(robot, p, q, solved, tol, max_iter, max_step, orientation)
     else:
-        q, err, it, message = _min_norm_ik(robot, p, q, solved, tol, max_iter, damping, orientation)
+        if limits:  # damped least squares projected onto the limits
+            step, guard, box = LevenbergMarquardt(), replace(_LIMITED, max_step=max_step), robot.position_limits[solved].T
+        else:
+            step, guard, box = MinNormStep(damping), _EVERY_STEP, None
+        r = newton(task_at(robot, p, orientation), q, step, solved, tol=tol, max_iter=max_iter, guard=guard,
+                   limits=box)
+        q, err, it, message = r.q, r.error, r.iterations, ik_message(r, max_iter, orientation)
     success = err <= tol
     if success and not axis_along(robot, q[None], orientation)[0]:
         success, message = False, f"the tool {orientation.axis} axis points against its direction"
@@ -187,15 +175,32 @@ def axis_along(robot: Robot, Q: np.ndarray, orientation: Orientation | None) -> 
     return np.array([orientation.tool_axis(robot.tool_rotation(q)) @ d > 0.0 for q in Q], dtype=bool)
 
 
+def ik_message(result: NewtonResult, max_iter: int, orientation: Orientation | None = None) -> str:
+    """Why an IK solve failed, one line (empty when it converged).
+
+    The distance carries its unit (m) only for a position task; with a held tool axis the error
+    mixes metres and radians.
+    """
+    err, unit = result.error, (" m" if orientation is None else "")
+    return {CONVERGED: "",
+            MAX_ITER: f"IK did not converge in {max_iter} steps ({err:.3g}{unit} from the target)",
+            NO_DESCENT: f"IK stalled {err:.3g}{unit} from the target (out of reach or at a singularity)",
+            CRAWLING: f"IK stopped {err:.3g}{unit} from the target making no progress (out of reach)",
+            STATIONARY: f"IK stopped {err:.3g}{unit} from the target at a closest posture (out of reach)",
+            SINGULAR: f"IK stopped {err:.3g}{unit} from the target at a singular task Jacobian"}[result.status]
+
+
 def newton_ik(robot: Robot, p: np.ndarray, q: np.ndarray, solved: Sequence[int], tol: float = 1e-10,
               max_iter: int = 50, max_step: float = 0.5, orientation: Orientation | None = None
               ) -> tuple[np.ndarray, float, int, np.ndarray, str]:
     """Square Newton solve for the ``solved`` joints (exactly m, or m + 2 with ``orientation``).
 
-    The lean loop behind :func:`solve_ik` for the planners' inner loop: one Pinocchio call per
-    iteration gives both the tool position and the Jacobian. A step that increases the error is
-    halved (up to 12 times); steps are scaled so that no joint moves more than ``max_step``.
-    Joint limits are not checked here.
+    The lean solve behind :func:`solve_ik` for the planners' inner loop
+    (:func:`dynshape.model.newton.newton` with :class:`~dynshape.model.newton.SquareStep`): one
+    Pinocchio call per iteration gives both the tool position and the Jacobian. A step that does
+    not reduce the error is halved (up to 12 times); steps are scaled so that no joint moves more
+    than ``max_step``; without an orientation the solve gives up on a crawl (less than 0.1 % per
+    step five times running, above 1e-6 m). Joint limits are not checked here.
 
     Returns
     -------
@@ -208,150 +213,21 @@ def newton_ik(robot: Robot, p: np.ndarray, q: np.ndarray, solved: Sequence[int],
     message : str
         Empty when ``error_m <= tol``.
     """
-    if orientation is not None:
-        return _newtontask_and_jacobian(robot, p, q, solved, tol, max_iter, max_step, orientation)
-    model, data, fid = robot.model, robot.data, robot.frame_id
-    rows = _as_slice(robot.rows)
-    solved = _as_slice(list(solved))
-    q = np.array(q, dtype=float)
-    it = 0
-    err_prev = math.inf
-    q_prev = dq_prev = None
-    alpha = 1.0
-    stalls = 0
-    while True:
-        J = pin.computeFrameJacobian(model, data, q, fid, _LWA)[rows]
-        e = p - data.oMf[fid].translation[rows]
-        err = math.sqrt(float(e @ e))
-        if err <= tol:
-            return q, err, it, J, ""
-        if err >= err_prev:
-            # The last step made things worse: halve it.
-            alpha *= 0.5
-            if alpha < 2.0 ** -12:
-                q = q_prev
-                return q, err_prev, it, robot.jacobian(q), (
-                    f"IK stalled {err_prev:.3g} m from the target (out of reach or at a singularity)")
-            q = q_prev.copy()
-            q[solved] += alpha * dq_prev
-            continue
-        if q_prev is not None:
-            # Linear crawl towards a non-zero residual: the target is out of reach.
-            stalls = stalls + 1 if err > 0.999 * err_prev else 0
-            if stalls >= 5 and err > 1e-6:
-                return q, err, it, J, f"IK stopped {err:.3g} m from the target making no progress (out of reach)"
-        if it >= max_iter:
-            return q, err, it, J, f"IK did not converge in {max_iter} steps ({err:.3g} m from the target)"
-        it += 1
-        dq = _solve_square(J[:, solved], e)
-        biggest = max(abs(float(x)) for x in dq)
-        if biggest > max_step:
-            dq *= max_step / biggest
-        q_prev, err_prev, dq_prev, alpha = q, err, dq, 1.0
-        q = q_prev.copy()
-        q[solved] += dq
-
-
-def _newtontask_and_jacobian(robot: Robot, p: np.ndarray, q: np.ndarray, solved: Sequence[int], tol: float,
-                 max_iter: int, max_step: float, orientation: Orientation):
-    """:func:`newton_ik` on the augmented task (position and held tool axis), same safeguards."""
-    solved = list(solved)
-    q = np.array(q, dtype=float)
-    e, J = task_and_jacobian(robot, q, p, orientation)
-    err = math.sqrt(float(e @ e))
-    it = 0
-    while err > tol:
-        if it >= max_iter:
-            return q, err, it, J, f"IK did not converge in {max_iter} steps ({err:.3g} from the target)"
-        it += 1
-        dq = _solve_square(J[:, solved], e)
-        biggest = float(np.abs(dq).max())
-        if biggest > max_step:
-            dq *= max_step / biggest
-        alpha = 1.0
-        while True:
-            q_try = q.copy()
-            q_try[solved] += alpha * dq
-            e_try, J_try = task_and_jacobian(robot, q_try, p, orientation)
-            err_try = math.sqrt(float(e_try @ e_try))
-            if err_try < err:
-                break
-            alpha *= 0.5
-            if alpha < 2.0 ** -12:
-                return q, err, it, J, f"IK stalled {err:.3g} from the target (out of reach or at a singularity)"
-        q, e, J, err = q_try, e_try, J_try, err_try
-    return q, err, it, J, ""
-
-
-def _dls_ik(robot: Robot, p: np.ndarray, q: np.ndarray, solved: list[int], tol: float, max_iter: int,
-            max_step: float, orientation: Orientation | None = None) -> tuple[np.ndarray, float, int, str]:
-    """Levenberg-Marquardt for more solved joints than task rows, projected onto the joint limits."""
-    lo, hi = robot.position_limits[solved].T
-    q[solved] = np.clip(q[solved], lo, hi)
-    e = task_error(robot, q, p, orientation)
-    rows = e.size
-    err = math.sqrt(float(e @ e))
-    lam = 1e-6  # damping relative to |J|^2
-    it = 0
-    stalls = 0
-    while err > tol and it < max_iter:
-        it += 1
-        Js = task_jacobian(robot, q, orientation)[:, solved]
-        JJ = Js @ Js.T
-        scale = max(float(np.trace(JJ)), 1e-300)
-        dq = Js.T @ np.linalg.solve(JJ + lam * scale * np.eye(rows), e)
-        biggest = float(np.abs(dq).max())
-        if biggest > max_step:
-            dq *= max_step / biggest
-        alpha, accepted = 1.0, False
-        for _ in range(12):
-            q_try = q.copy()
-            q_try[solved] = np.clip(q_try[solved] + alpha * dq, lo, hi)
-            e_try = task_error(robot, q_try, p, orientation)
-            err_try = math.sqrt(float(e_try @ e_try))
-            if err_try < err:
-                accepted = True
-                break
-            alpha *= 0.5
-        if not accepted:
-            if lam < 1e3:
-                lam *= 100.0
-                continue
-            return q, err, it, f"IK stalled {err:.3g} m from the target (out of reach or at a singularity)"
-        slow = err_try > 0.999 * err
-        q, e, err = q_try, e_try, err_try
-        lam = max(lam / 10.0, 1e-12)
-        stalls = stalls + 1 if slow else 0
-        if stalls >= 5 and err > 1e-6:
-            return q, err, it, f"IK stopped {err:.3g} m from the target making no progress (out of reach)"
-        # A stationary point with a residual: the closest the arm gets (target out of reach).
-        if err > tol and np.linalg.norm(Js.T @ e) < 1e-12 * max(np.linalg.norm(Js), 1e-12) * err:
-            return q, err, it, f"IK stopped {err:.3g} m from the target at a closest posture (out of reach)"
-    if err > tol:
-        return q, err, it, f"IK did not converge in {max_iter} steps ({err:.3g} m from the target)"
-    return q, err, it, ""
-
-
-def _min_norm_ik(robot: Robot, p: np.ndarray, q: np.ndarray, solved: list[int], tol: float,
-                 max_iter: int, damping: float, orientation: Orientation | None = None
-                 ) -> tuple[np.ndarray, float, int, str]:
-    """Damped minimum-norm Newton steps, no limits: the least self-motion that reaches ``p``."""
-    eye = np.eye(task_rows(robot, orientation))
-    for it in range(max_iter + 1):
-        e, J = task_and_jacobian(robot, q, p, orientation)
-        err = math.sqrt(float(e @ e))
-        if err <= tol or it == max_iter:
-            break
-        Js = J[:, solved]
-        q[solved] += Js.T @ np.linalg.solve(Js @ Js.T + damping * eye, e)
-    message = "" if err <= tol else f"IK did not converge in {max_iter} steps ({err:.3g} m from the target)"
-    return q, err, it, message
+    guard = _SQUARE if orientation is None else _SQUARE_AXIS
+    if max_step != guard.max_step:
+        guard = replace(guard, max_step=max_step)
+    cols = as_index(solved) if orientation is None else list(solved)
+    r = newton(task_at(robot, p, orientation), q, _SQUARE_STEP, cols, tol=tol, max_iter=max_iter, guard=guard)
+    return r.q, r.error, r.iterations, r.J, ik_message(r, max_iter, orientation)
 
 
 def solve_ik_batch(robot: Robot, p: np.ndarray, Q: np.ndarray, iters: int = 30, damping: float = 1e-8,
                    tol: float = 1e-9, orientation: Orientation | None = None, freeze: bool = False
                    ) -> tuple[np.ndarray, np.ndarray]:
     """The minimum-norm rule of :func:`solve_ik` for many postures at once.
+
+    :func:`dynshape.model.newton.newton_batch` on the CasADi mirror mapped over the batch
+    (:func:`~dynshape.model.task_space.batch_task`), every step taken as it is.
 
     Parameters
     ----------
@@ -374,26 +250,15 @@ def solve_ik_batch(robot: Robot, p: np.ndarray, Q: np.ndarray, iters: int = 30, 
         Task error below ``tol`` (m; rad for the axis) and the held axis along, not against, its
         direction (:func:`axis_along`).
     """
-    Q = np.array(Q, dtype=float)
-    S = Q.shape[0]
-    if S == 0:
-        return Q, np.zeros(0, dtype=bool)
     rows = task_rows(robot, orientation)
     target = np.concatenate([np.asarray(p, float), np.zeros(rows - robot.m)])
-    err, active = np.empty((S, rows)), np.arange(S)  # the postures still stepped
-    for _ in range(iters):
-        value, J = batch_task(robot, Q[active], orientation)
-        err[active] = target - value
-        done = np.linalg.norm(err[active], axis=1) < 1e-11
-        keep = ~done if freeze else np.full(active.size, not done.all())
-        active, J = active[keep], J[keep]
-        if not active.size:
-            break
-        JJt = J @ J.transpose(0, 2, 1) + damping * np.eye(rows)
-        Q[active] += (J.transpose(0, 2, 1) @ np.linalg.solve(JJt, err[active][:, :, None]))[:, :, 0]
-    if active.size:  # the postures stepped last
-        err[active] = target - batch_task(robot, Q[active], orientation)[0]
-    ok = np.linalg.norm(err, axis=1) < tol
+
+    def task(Qs: np.ndarray, _: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        value, J = batch_task(robot, Qs, orientation)
+        return target - value, J
+
+    Q, error, _ = newton_batch(task, Q, BatchMinNormStep(damping), stop_tol=1e-11, max_iter=iters, freeze=freeze)
+    ok = error < tol
     ok[ok] = axis_along(robot, Q[ok], orientation)
     return Q, ok
 

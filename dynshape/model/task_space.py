@@ -17,7 +17,7 @@ from dynshape.model.casadi_call import call_dense
 from dynshape.model.orientation import Orientation
 from dynshape.model.robot import Robot
 
-__all__ = ["task_rows", "task_error", "task_jacobian", "task_jacobian_derivative", "task_acceleration_rhs",
+__all__ = ["task_rows", "task_at", "task_error", "task_jacobian", "task_jacobian_derivative", "task_acceleration_rhs",
            "pseudo_inverse_rates", "task_function", "task_and_jacobian", "batch_task"]
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -39,6 +39,28 @@ def task_and_jacobian(robot: Robot, q: np.ndarray, p: np.ndarray, orientation: O
     R = oMf.rotation
     return (np.concatenate([e, -orientation.residual(R)]),
             np.vstack([J, orientation.jacobian(R, J6[3:])]))
+
+
+def task_at(robot: Robot, p: np.ndarray, orientation: Orientation | None = None):
+    """The task at target ``p`` (m,) as a callable ``q (n,) -> (error (rows,), Jacobian (rows, n))``.
+
+    :func:`task_and_jacobian` with the target bound (what :func:`dynshape.model.newton.newton`
+    iterates); without an orientation a leaner closure for the planners' inner loop (the row
+    selection a slice where it can be, the same numbers).
+    """
+    p = np.asarray(p, dtype=float)
+    if orientation is not None:
+        return lambda q: task_and_jacobian(robot, q, p, orientation)
+    model, data, fid = robot.model, robot.data, robot.frame_id
+    rows = list(robot.rows)
+    if rows == list(range(rows[0], rows[-1] + 1)):
+        rows = slice(rows[0], rows[-1] + 1)
+
+    def position(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        J = pin.computeFrameJacobian(model, data, q, fid, _LWA)[rows]
+        return p - data.oMf[fid].translation[rows], J
+
+    return position
 
 
 def task_error(robot: Robot, q: np.ndarray, p: np.ndarray, orientation: Orientation | None = None) -> np.ndarray:
