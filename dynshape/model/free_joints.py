@@ -18,16 +18,15 @@ roll free); :func:`square_newton` solves the remainder of any such task.
 from __future__ import annotations
 
 import itertools
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
-from scipy.linalg.lapack import dgesv
 
 from dynshape.errors import DynshapeError
 from dynshape.model.limits import POSITION_TOL
+from dynshape.model.newton import LevenbergMarquardt, Safeguards, SquareStep, newton
 from dynshape.model.orientation import Orientation
 from dynshape.model.redundancy import elbow_is_exact, nearest_turn, one_turn_range, wide_joints
 from dynshape.model.robot import Robot
@@ -36,6 +35,11 @@ __all__ = ["TaskEquations", "PositionEquations", "AxisEquations", "square_newton
            "task_branches", "FreeJointChoice", "choose_free_joints"]
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+# Safeguards (dynshape.model.newton): full IK takes one trial per step (a failed one raises the
+# damping instead of halving); the square solve halves up to 11 times and gives up on a crawl.
+_REACH = Safeguards(halvings=0, stalls=None)
+_SQUARE = Safeguards(halvings=11)
+_STRICT_SQUARE = SquareStep(strict=True)
 
 
 class TaskEquations:
@@ -140,29 +144,8 @@ class AxisEquations(TaskEquations):
 def _reach(eqs: TaskEquations, k: int, q: np.ndarray, lo: np.ndarray, hi: np.ndarray, tol: float = 1e-10,
            max_iter: int = 100) -> np.ndarray | None:
     """Full IK of all joints (Levenberg-Marquardt projected onto the limits), None on failure."""
-    q = np.clip(q, lo, hi)
-    e, J = eqs(q, k)
-    err = float(np.linalg.norm(e))
-    lam = 1e-6
-    for _ in range(max_iter):
-        if err <= tol:
-            return q
-        JJ = J @ J.T
-        dq = J.T @ np.linalg.solve(JJ + lam * max(float(np.trace(JJ)), 1e-300) * np.eye(len(e)), e)
-        big = float(np.abs(dq).max())
-        if big > 0.5:
-            dq *= 0.5 / big
-        q_try = np.clip(q + dq, lo, hi)
-        e_try, J_try = eqs(q_try, k)
-        err_try = float(np.linalg.norm(e_try))
-        if err_try < err:
-            q, e, J, err = q_try, e_try, J_try, err_try
-            lam = max(lam / 10.0, 1e-12)
-        elif lam < 1e3:
-            lam *= 100.0
-        else:
-            return None
-    return q if err <= tol else None
+    r = newton(lambda x: eqs(x, k), q, LevenbergMarquardt(), tol=tol, max_iter=max_iter, guard=_REACH, limits=(lo, hi))
+    return r.q if r.converged else None
 
 
 def square_newton(eqs: TaskEquations, k: int, q: np.ndarray, solved: list[int], tol: float = 1e-10,
@@ -179,40 +162,16 @@ def newton_on(task, q: np.ndarray, solved: list[int] | slice, tol: float = 1e-10
               ) -> tuple[np.ndarray, np.ndarray] | None:
     """Square Newton on the ``solved`` joints for ``task(q) -> (residual, J)``; ``(q, J)`` or None.
 
-    Steps of at most 0.5 rad, halved while they do not reduce the residual (up to 12 times). It
+    :func:`dynshape.model.newton.newton` with a strict :class:`~dynshape.model.newton.SquareStep`:
+    steps of at most 0.5 rad, halved while they do not reduce the residual (up to 11 times). It
     gives up (None) when the residual norm stays above ``tol`` after ``max_iter`` steps, when
-    no halving reduces it, or when it crawls (less than 0.1 % per step five times running, while
-    above 1e-6): a target the solved joints cannot reach for these free joints, which would
-    otherwise cost all ``max_iter`` steps. ``J`` is the task Jacobian at the returned ``q``.
+    no halving reduces it, when the solved joints' Jacobian is singular, or when it crawls (less
+    than 0.1 % per step five times running, while above 1e-6): a target the solved joints cannot
+    reach for these free joints, which would otherwise cost all ``max_iter`` steps. ``J`` is the
+    task Jacobian at the returned ``q``.
     """
-    e, J = task(q)
-    err = math.sqrt(float(e @ e))
-    stalls = 0
-    for _ in range(max_iter):
-        if err <= tol:
-            return q, J
-        # gesv directly (np.linalg.solve's routine, a fifth of its cost at these sizes).
-        _, _, dq, info = dgesv(J[:, solved], e)
-        big = float(np.abs(dq).max())
-        if info != 0 or not math.isfinite(big):
-            return None
-        if big > 0.5:
-            dq *= 0.5 / big
-        for _ in range(12):
-            q_try = q.copy()
-            q_try[solved] += dq
-            e_try, J_try = task(q_try)
-            err_try = math.sqrt(float(e_try @ e_try))
-            if err_try < err:
-                break
-            dq *= 0.5
-        else:
-            return None
-        stalls = stalls + 1 if err_try > 0.999 * err else 0
-        if stalls >= 5 and err_try > 1e-6:
-            return None
-        q, e, J, err = q_try, e_try, J_try, err_try
-    return (q, J) if err <= tol else None
+    r = newton(task, q, _STRICT_SQUARE, solved, tol=tol, max_iter=max_iter, guard=_SQUARE)
+    return (r.q, r.J) if r.converged else None
 
 
 def reaching_postures(robot: Robot, equations: TaskEquations, indices: Sequence[int], per_point: int,

@@ -47,6 +47,7 @@ from scipy.linalg.lapack import dgesv
 from dynshape.errors import DynshapeError
 from dynshape.model.ik import newton_ik, solved_joints
 from dynshape.model.limits import POSITION_TOL, limit_violation
+from dynshape.model.newton import MinNormStep, Safeguards, newton
 from dynshape.model.robot import Robot
 
 # A task at one target: posture (n,) -> (residual (rows,), task Jacobian (rows, n)).
@@ -61,6 +62,8 @@ _TWO_PI = 2.0 * np.pi
 # digits (3.141592654 > pi), and such a +-pi joint must keep its exact paper behaviour.
 _TURN_SLACK = 1e-6
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+_PSEUDO_INVERSE = MinNormStep(0.0)
+_EVERY_STEP = Safeguards(max_step=None, halvings=None, stalls=None)
 
 
 # --- free joints: the paper's default -----------------------------------------------------------
@@ -341,18 +344,14 @@ def nearest_on_task(task: Task, q: np.ndarray, tol: float = 1e-10, max_iter: int
     """The posture meeting ``task(q) -> (residual, J)`` nearest ``q`` (n,): ``(q, J)``, or None.
 
     Minimum-norm Newton steps ``J^T (J J^T)^-1 e`` (to first order the nearest point of the
-    task's solutions), until the residual norm is at most ``tol``; None when it is not within
-    ``max_iter`` steps (or ``J J^T`` is singular). Joint limits are not checked.
+    task's solutions, :class:`~dynshape.model.newton.MinNormStep`), until the residual norm is at
+    most ``tol``; None when it is not within ``max_iter`` evaluations of the task (or ``J J^T`` is
+    singular). Joint limits are not checked.
     """
-    for _ in range(max_iter):
-        e, J = task(q)
-        if float(e @ e) <= tol * tol:
-            return q, J
-        _, _, y, info = dgesv(J @ J.T, e)
-        if info != 0:
-            return None
-        q = q + J.T @ y
-    return None
+    if max_iter < 1:
+        return None
+    r = newton(task, q, _PSEUDO_INVERSE, tol=tol, max_iter=max_iter - 1, guard=_EVERY_STEP)
+    return (r.q, r.J) if r.converged else None
 
 
 def self_motion_descent(task: Task, step: Callable[[np.ndarray], Any], start: Any, h: float,
