@@ -15,7 +15,9 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from dynshape.errors import DynshapeError, InfeasibleError
-from dynshape.model.planar import PlanarGeometry, planar_geometry, planar_ik, shift_into_limits, wrap_angle
+from dynshape.model.angles import shift_into_limits, wrap_angle
+from dynshape.model.limits import within_position_limits
+from dynshape.model.planar import PlanarGeometry, planar_geometry, planar_ik
 from dynshape.model.robot import Robot
 from dynshape.measure.numeric import deviation_angle, normal_basis, sensitivity
 
@@ -167,7 +169,8 @@ def self_motion(robot: Robot, point, samples: int = 360, direction=None,
     for b in (1, -1):
         q = planar_ik(geom, point, psi, b)
         ok = ~np.isnan(q[:, 0])
-        q, inside = shift_into_limits(q, robot.position_limits)
+        q = shift_into_limits(robot, q)
+        inside = within_position_limits(robot, q)
         keep = ok & inside if within_limits else ok
         Qs.append(q[keep])
         params.append(psi[keep])
@@ -221,7 +224,8 @@ def _refined_minima(robot: Robot, geom: PlanarGeometry, sm: SelfMotion, samples:
                                   method="bounded", options={"xatol": 1e-12})
             p_best = float(res.x) if res.fun <= dev[k] else float(psi[k])
             q = planar_ik(geom, sm.point, np.array([p_best]), b)
-            q, inside = shift_into_limits(q, robot.position_limits)
+            q = shift_into_limits(robot, q)
+            inside = within_position_limits(robot, q)
             if within_limits and not inside[0]:
                 continue
             found_q.append(q[0])

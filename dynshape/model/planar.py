@@ -19,11 +19,10 @@ import numpy as np
 import pinocchio as pin
 
 from dynshape.errors import DynshapeError
-from dynshape.model.limits import POSITION_TOL
+from dynshape.model.angles import wrap_angle
 from dynshape.model.robot import Robot
 
-__all__ = ["PlanarGeometry", "planar_geometry", "planar_ik", "supports_self_motion", "wrap_angle",
-           "shift_into_limits"]
+__all__ = ["PlanarGeometry", "planar_geometry", "planar_ik", "supports_self_motion"]
 
 
 @dataclass(frozen=True)
@@ -139,29 +138,3 @@ def planar_ik(geometry: PlanarGeometry, point: np.ndarray, psi: np.ndarray, bran
     q = wrap_angle(rel * geometry.signs)
     q[~ok] = np.nan
     return q
-
-
-
-def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Angles wrapped into (-pi, pi], rad."""
-    return np.pi - np.mod(np.pi - a, 2 * np.pi)
-
-
-def shift_into_limits(q: np.ndarray, limits: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Shift angles of ``q`` (S, n) by 2 pi into the joint ``limits`` (n, 2) where that helps.
-
-    Returns the shifted postures and a mask (S,) of the rows now inside all limits.
-    """
-    q = q.copy()
-    inside = np.ones(q.shape[0], dtype=bool)
-    for j, (lo, hi) in enumerate(limits):
-        for shift in (0.0, 2 * np.pi, -2 * np.pi):
-            cand = q[:, j] + shift
-            fits = (cand >= lo - POSITION_TOL) & (cand <= hi + POSITION_TOL) & ~_fits(q[:, j], lo, hi)
-            q[fits, j] = cand[fits]
-        inside &= _fits(q[:, j], lo, hi)
-    return q, inside
-
-
-def _fits(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    return (x >= lo - POSITION_TOL) & (x <= hi + POSITION_TOL)

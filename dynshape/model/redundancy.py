@@ -45,6 +45,8 @@ from scipy.interpolate import CubicSpline
 from scipy.linalg.lapack import dgesv
 
 from dynshape.errors import DynshapeError
+from dynshape.model.angles import TWO_PI as _TWO_PI
+from dynshape.model.angles import shift_into_limits, wrap_angle
 from dynshape.model.ik import newton_ik, solved_joints
 from dynshape.model.limits import POSITION_TOL, limit_violation
 from dynshape.model.newton import MinNormStep, Safeguards, newton
@@ -54,10 +56,9 @@ from dynshape.model.robot import Robot
 Task = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 __all__ = ["default_free_joints", "branch_sign", "branch_key", "det_sign", "elbow_pair", "elbow_sign", "elbow_is_exact",
-           "ik_branches", "branch_solutions", "same_posture", "wrap_into_limits", "wide_joints", "nearest_turn",
+           "ik_branches", "branch_solutions", "same_posture", "wide_joints", "nearest_turn",
            "one_turn_range", "nearest_on_task", "self_motion_descent", "held_motion"]
 
-_TWO_PI = 2.0 * np.pi
 # A joint range counts as more than one turn only beyond this slack: URDFs spell pi with ten
 # digits (3.141592654 > pi), and such a +-pi joint must keep its exact paper behaviour.
 _TURN_SLACK = 1e-6
@@ -226,24 +227,6 @@ def elbow_is_exact(robot: Robot, q: np.ndarray, solved: Sequence[int], tol: floa
     return bool(np.linalg.norm(np.cross(ob_oa, za)) <= tol or np.linalg.norm(np.cross(zb, zc)) <= tol)
 
 
-def wrap_into_limits(robot: Robot, q: np.ndarray, joints: Sequence[int]) -> np.ndarray:
-    """Shift revolute angles outside their limits by multiples of 2 pi into them, when possible.
-
-    Only for seed-independent solves (branch enumeration, reachability): the shifted posture is
-    physically the same, but it is not continuous with a seed.
-    """
-    q = q.copy()
-    lo, hi = robot.position_limits.T
-    for j in joints:
-        if robot.kinds[j] != "R" or lo[j] - POSITION_TOL <= q[j] <= hi[j] + POSITION_TOL:
-            continue
-        k = np.ceil((lo[j] - q[j]) / _TWO_PI - 1e-12)
-        shifted = q[j] + k * _TWO_PI
-        if shifted <= hi[j] + POSITION_TOL:
-            q[j] = shifted
-    return q
-
-
 def _seed_values(robot: Robot, j: int, count: int) -> np.ndarray:
     lo, hi = robot.sampling_range()
     lo, hi = lo[j], hi[j]
@@ -256,7 +239,7 @@ def same_posture(robot: Robot, a: np.ndarray, b: np.ndarray, tol: float) -> bool
     """Whether two postures agree within ``tol`` (max-abs, revolute angles modulo 2 pi)."""
     d = a - b
     rev = np.array(robot.kinds) == "R"
-    d[rev] = (d[rev] + np.pi) % _TWO_PI - np.pi
+    d[rev] = wrap_angle(d[rev])
     return bool(np.abs(d).max() <= tol)
 
 
@@ -281,7 +264,7 @@ def branch_solutions(robot: Robot, p: np.ndarray, base: np.ndarray, solved: list
         # more than a turn about the mid): fresh postures start there.
         q = nearest_turn(q, base, wide)
         if limit_violation(robot, q, solved):
-            q = wrap_into_limits(robot, q, solved)
+            q = shift_into_limits(robot, q, solved)
             if limit_violation(robot, q, solved):
                 continue
         yield q

@@ -20,7 +20,8 @@ import numpy as np
 
 from dynshape.model.redundancy import wide_joints
 from dynshape.model.robot import Robot
-from dynshape.planners.nlp.aligned.common import TWO_PI, AlignedSet
+from dynshape.model.angles import TWO_PI
+from dynshape.planners.nlp.aligned.common import AlignedSet
 
 __all__ = ["AlignedChain", "best_chain", "cheapest_chain", "first_break", "step_bounds"]
 

@@ -18,14 +18,14 @@ import numpy as np
 
 from dynshape.measure.numeric import PostureMeasure, normal_basis
 from dynshape.measure.symbolic import symbolic_measure
+from dynshape.model.angles import TWO_PI, shift_into_limits, wrap_angle
 from dynshape.model.limits import within_position_limits
-from dynshape.model.redundancy import one_turn_range, wrap_into_limits
+from dynshape.model.redundancy import one_turn_range
 from dynshape.model.robot import Robot
 
-__all__ = ["AlignedSet", "Buffered", "kinematics", "gram", "wrap", "joint_diff", "joint_dist", "revolute",
+__all__ = ["AlignedSet", "Buffered", "kinematics", "gram", "joint_diff", "joint_dist", "revolute",
            "scan_range", "alignment_terms", "measured_set", "ALIGNED_DEG", "DUP_TOL"]
 
-TWO_PI = 2.0 * np.pi
 DUP_TOL = 1e-6       # rad: two solutions closer than this (max-abs) are the same posture
 ALIGNED_DEG = 1e-6   # deg: a refined root must be this aligned (the refinement gives ~1e-12 deg)
 
@@ -135,20 +135,15 @@ def gram(robot: Robot, Q: np.ndarray) -> np.ndarray:
 
 # --- joint angles ----------------------------------------------------------------------------
 
-def wrap(a: np.ndarray) -> np.ndarray:
-    """Angles into [-pi, pi] (``np.round`` is several times faster than ``np.mod`` here)."""
-    return a - TWO_PI * np.round(a / TWO_PI)
-
-
 def revolute(robot: Robot) -> np.ndarray:
     """Mask (n,) of the revolute joints."""
     return np.array([k == "R" for k in robot.kinds])
 
 
 def joint_diff(a: np.ndarray, b: np.ndarray, rev: np.ndarray) -> np.ndarray:
-    """``a - b`` with revolute components wrapped into [-pi, pi] (the shortest way round)."""
+    """``a - b`` with revolute components wrapped into (-pi, pi] (the shortest way round)."""
     d = a - b
-    d[..., rev] = wrap(d[..., rev])
+    d[..., rev] = wrap_angle(d[..., rev])
     return d
 
 
@@ -217,7 +212,7 @@ def measured_set(robot: Robot, point: np.ndarray, tangent: np.ndarray, postures:
     """
     tangent = np.asarray(tangent, float) / np.linalg.norm(tangent)
     rev = revolute(robot)
-    Q = np.array([wrap_into_limits(robot, q, range(robot.n)) for q in postures]).reshape(-1, robot.n)
+    Q = shift_into_limits(robot, np.array(list(postures), dtype=float).reshape(-1, robot.n))
     inside = within_position_limits(robot, Q)
     outside = int((~inside).sum())
     Q = Q[inside]

@@ -17,12 +17,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dynshape.model.angles import wrap_angle
+from dynshape.model.newton import BatchMinNormStep, newton_batch
 from dynshape.model.robot import Robot
-from dynshape.planners.nlp.aligned.common import DUP_TOL, joint_dist, kinematics, revolute, scan_range, wrap
+from dynshape.planners.nlp.aligned.common import DUP_TOL, joint_dist, kinematics, revolute, scan_range
 
 __all__ = ["Slices", "square_newton_batch", "solve_slices", "edges", "grid"]
 
 _IK_TOL = 1e-12  # m: Newton convergence of the tool position (machine precision is ~1e-16 m)
+# Damping 1e-14 tr(J J^T): exact Newton where J_s is regular, a bounded step at a fold.
+_FOLD_SAFE = BatchMinNormStep(damping=1e-300, relative=1e-14)
 
 
 @dataclass
@@ -55,9 +59,9 @@ def square_newton_batch(robot: Robot, Q: np.ndarray, targets: np.ndarray, solved
                         max_iter: int = 30, max_step: float = 0.5) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Batched square Newton on the ``solved`` joints (exactly m) towards per-row ``targets``.
 
-    The square rule of :func:`dynshape.model.ik.newton_ik` for many postures with different
-    targets at once (:func:`dynshape.model.ik.solve_ik_batch` is the minimum-norm rule for one
-    target), on the CasADi mirror mapped over the batch.
+    :func:`dynshape.model.newton.newton_batch` for many postures with different targets at once
+    (:func:`dynshape.model.ik.solve_ik_batch` is the minimum-norm rule for one target), on the
+    CasADi mirror mapped over the batch; steps of at most ``max_step`` (rad), each taken as it is.
 
     Parameters
     ----------
@@ -69,45 +73,28 @@ def square_newton_batch(robot: Robot, Q: np.ndarray, targets: np.ndarray, solved
     Returns
     -------
     Q : ndarray (S, n)
-        Final postures (revolute angles in [-pi, pi]).
+        Final postures (revolute angles in (-pi, pi]).
     ok : ndarray (S,) bool
         Converged to 1e-12 m.
     sign : ndarray (S,)
         ``sign det J_s`` at the converged posture: the branch label, which changes only where
         ``J_s`` is singular (a fold of the free-joint parametrization).
     """
-    Q = np.array(Q, dtype=float)
-    S = Q.shape[0]
-    ok = np.zeros(S, bool)
-    sign = np.zeros(S)
-    live = np.arange(S)
-    solved = np.asarray(solved)
-    eye = np.eye(len(solved))
-    for it in range(max_iter + 1):
-        if live.size == 0:
-            break
-        P, J = kinematics(robot, Q[live])
-        e = targets[live] - P
-        err = np.sqrt(np.einsum("si,si->s", e, e))
-        Js = J[:, :, solved]
-        done = err < _IK_TOL
-        if done.any():
-            ok[live[done]] = True
-            sign[live[done]] = np.sign(np.linalg.det(Js[done]))
-        # Far from a solution after many steps: unreachable for this free-joint value.
-        keep = ~done & np.isfinite(err) & ~((it >= 12) & (err > 1e-4))
-        if it == max_iter or not keep.any():
-            break
-        live, e, Js = live[keep], e[keep], Js[keep]
-        JJt = Js @ Js.transpose(0, 2, 1)
-        # Damping 1e-14 tr(J J^T): exact Newton where J_s is regular, a bounded step at a fold.
-        lam = 1e-14 * np.trace(JJt, axis1=1, axis2=2)[:, None, None] + 1e-300
-        dq = (Js.transpose(0, 2, 1) @ np.linalg.solve(JJt + lam * eye, e[:, :, None]))[:, :, 0]
-        biggest = np.abs(dq).max(axis=1)
-        dq *= np.minimum(1.0, max_step / np.maximum(biggest, 1e-300))[:, None]
-        Q[np.ix_(live, solved)] += dq
+    solved = list(solved)
+
+    def task(Qs: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        P, J = kinematics(robot, Qs)
+        return targets[rows] - P, J
+
+    # Far from a solution after 12 steps: unreachable for this free-joint value.
+    Q, error, J = newton_batch(task, Q, _FOLD_SAFE, solved, stop_tol=_IK_TOL, max_iter=max_iter, max_step=max_step,
+                               give_up=(12, 1e-4))
+    ok = error < _IK_TOL
+    sign = np.zeros(len(Q))
+    if ok.any():
+        sign[ok] = np.sign(np.linalg.det(J[ok][:, :, solved]))
     rev = revolute(robot)
-    Q[:, rev] = wrap(Q[:, rev])
+    Q[:, rev] = wrap_angle(Q[:, rev])
     return Q, ok, sign
 
 
