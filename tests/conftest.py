@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import os
 from pathlib import Path
 
@@ -101,3 +103,24 @@ def one_error_line(err: str) -> str:
     assert len(lines) == 1, err
     assert lines[0].startswith("dynshape: error: ")
     return lines[0]
+
+
+def inner_postures(robot, count, seed):
+    """Random postures strictly inside the joint limits (at most [-pi, pi] per revolute joint)."""
+    lo, hi = robot.position_limits.T
+    lo = np.maximum(np.where(np.isfinite(lo), lo, -np.pi), -np.pi) + 0.05
+    hi = np.minimum(np.where(np.isfinite(hi), hi, np.pi), np.pi) - 0.05
+    return np.random.default_rng(seed).uniform(lo, hi, size=(count, robot.n))
+
+
+def well_posed_free(robot) -> list[int]:
+    """Free joints whose complement (the solved joints) has the best-conditioned square Jacobian.
+
+    For the planar arms that is the default (first n - m); a wrist's last joint may not move the
+    tool point at all, so the arm7 may need other solved joints.
+    """
+    postures = inner_postures(robot, 5, seed=12)
+    best = max(itertools.combinations(range(robot.n), robot.m),
+               key=lambda s: min(np.linalg.svd(robot.jacobian(q)[:, list(s)], compute_uv=False)[-1]
+                                 for q in postures))
+    return [j for j in range(robot.n) if j not in best]

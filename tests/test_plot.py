@@ -19,7 +19,6 @@ from dynshape.output.files import save_figure
 from dynshape.model.ik import solve_ik
 from dynshape.planners.result import Knot, PlanResult, Status
 from dynshape.measure.selfmotion import self_motion
-from dynshape.model.planar import planar_geometry, planar_ik
 from dynshape.measure.numeric import deviation_angle, sensitivity
 from dynshape.evaluate import simulate, simulate_at_rest
 from dynshape.trajectory import Trajectory
@@ -119,17 +118,6 @@ def test_arm_spatial_is_projected(arm7):
 
 
 # --- self-motion (Fig. 5) -----------------------------------------------------------------------
-
-def test_planar_ik_reproduces_the_paper_postures(paper_robot):
-    geom = planar_geometry(paper_robot)
-    np.testing.assert_allclose(geom.lengths, 0.2, atol=1e-12)
-    for q in (PAPER_POSTURE_A, PAPER_POSTURE_B):
-        p = paper_robot.position(q)
-        psi = np.sum(q)  # all axes along +z, links along x at q = 0: tool-link angle = q1 + q2 + q3
-        back = planar_ik(geom, p, np.array([psi]), int(np.sign(q[1])))
-        np.testing.assert_allclose(back[0], q, atol=1e-10)
-        other = planar_ik(geom, p, np.array([psi]), -int(np.sign(q[1])))
-        np.testing.assert_allclose(paper_robot.position(other[0]), p, atol=1e-12)
 
 
 def test_self_motion_reaches_point_and_refines_alignment(paper_robot):

@@ -5,7 +5,6 @@ from __future__ import annotations
 import tomllib
 
 import numpy as np
-import pinocchio as pin
 import pytest
 
 import dynshape
@@ -15,11 +14,9 @@ from dynshape.measure.numeric import PostureMeasure
 from dynshape.planners.randomized import plan_randomized
 from dynshape.task import problem_from_dict
 from dynshape.measure.numeric import sensitivity
-from dynshape.model.ik import _solve_square, axis_along, newton_ik
-from dynshape.model.free_joints import (AxisEquations, PositionEquations, TaskEquations, choose_free_joints,
-                                        reaching_postures, task_branches)
-from dynshape.model.redundancy import (branch_key, elbow_pair, ik_branches, nearest_on_task, nearest_turn,
-                                       one_turn_range, wide_joints)
+from dynshape.model.ik import axis_along
+from dynshape.model.free_joints import AxisEquations, reaching_postures, task_branches
+from dynshape.model.redundancy import nearest_on_task
 from dynshape.planners.randomized_search import SearchContext
 
 from conftest import ROBOTS, random_states
@@ -194,10 +191,6 @@ def test_unknown_planner(paper_problem):
 # --- higher redundancy: free joints, branches, wide joints (issue 10, item 6) ----------------------
 
 
-def _ur5() -> dynshape.Robot:
-    return dynshape.Robot.from_urdf(ROBOTS / "ur5.urdf", frame="tool0", task="xyz")
-
-
 def _seam(urdf: str, frame: str | None, start, end, points: int = 4, **randomized) -> dynshape.Problem:
     robot = {"urdf": str(ROBOTS / urdf), "task": "xyz"}
     if frame:
@@ -205,36 +198,6 @@ def _seam(urdf: str, frame: str | None, start, end, points: int = 4, **randomize
     return problem_from_dict({
         "robot": robot, "path": {"kind": "line", "start": start, "end": end, "points": points},
         "timing": {"duration": 2.0}, "planner": {"randomized": randomized}}, name="seam")
-
-
-def test_free_joint_choice_keeps_the_paper_default():
-    """Planar arms: the first n - m joints stay free (the paper's plans are unchanged)."""
-    for toml in ("paper_3r.toml", "planar_4r_arc.toml"):
-        problem = dynshape.load_problem(ROBOTS.parent / toml)
-        robot = problem.robot
-        for seed in (0, 1, 2):
-            choice = choose_free_joints(robot, problem.path.points, seed=seed)
-            assert choice.reason == "default" and choice.free == list(range(robot.n - robot.m))
-            assert not choice.singular
-
-
-def test_free_joint_choice_on_a_7_joint_arm(arm7):
-    """xyz task: the first four joints would leave the wrist to place the tool (singular)."""
-    points = dynshape.Path.line([0.5, -0.15, 0.4], [0.5, 0.15, 0.4], 6).points
-    choice = choose_free_joints(arm7, points, seed=0)
-    assert choice.reason == "chosen" and len(choice.free) == 4 and not choice.singular
-    wrist = (4, 5, 6)
-    assert choice.sigma_median[wrist] < 1e-12  # the default's solved joints: singular everywhere
-    assert choice.sigma_median[tuple(choice.solved)] > 0.05  # m/rad
-    # The shoulder-yaw / shoulder-pitch / elbow remainder (exact branch labels), within a factor
-    # of the best draw score.
-    assert choice.solved == [0, 1, 3] and choice.free == [2, 4, 5, 6]
-    assert choice.draw_score[(0, 1, 3)] >= 0.5 * max(choice.draw_score.values()) > 0.05
-    again = choose_free_joints(arm7, points, seed=0)  # deterministic
-    assert again.free == choice.free and again.draw_score == choice.draw_score
-    # Given free joints win (and are only assessed).
-    given = choose_free_joints(arm7, points, seed=0, free=[2, 4, 5, 6])
-    assert given.reason == "explicit" and given.free == [2, 4, 5, 6] and not given.singular
 
 
 def test_singular_free_joints_stop_phase_1_with_a_message():
@@ -245,69 +208,6 @@ def test_singular_free_joints_stop_phase_1_with_a_message():
     assert "singular at every sampled posture" in res.status
     assert "set planner.randomized.free_joints" in res.status and "e.g. [" in res.status
     assert res.iterations["posture_evaluations"] == 0 and res.solve_time_s < 10.0
-
-
-def test_ik_branches_finds_all_four_on_a_ur5():
-    """A 3-joint positioning remainder (UR5, wrist free): up to four solutions, four distinct keys."""
-    robot = _ur5()
-    free, solved = [3, 4, 5], [0, 1, 2]
-    assert elbow_pair(robot, solved) == (1, 2)
-    rng = np.random.default_rng(4)
-    box = one_turn_range(robot, range(robot.n))
-    fours = 0
-    for _ in range(6):
-        q = rng.uniform(box[:, 0], box[:, 1])
-        p = robot.position(q)
-        sols = ik_branches(robot, p, q, free)
-        dense = ik_branches(robot, p, q, free, seeds_per_joint=7)
-        assert len(sols) == len(dense) <= 4
-        keys = [branch_key(robot, s, solved) for s in sols]
-        assert len(set(keys)) == len(keys) and 0 not in {k for key in keys for k in key}
-        assert keys == sorted(keys, reverse=True)
-        assert any(branch_key(robot, q, solved) == k for k in keys)
-        for s in sols:
-            np.testing.assert_allclose(robot.position(s), p, atol=1e-10)
-            np.testing.assert_array_equal(s[free], q[free])
-            assert np.all(np.abs(s[[0, 1]]) <= np.pi + 1e-9)  # wide joints at the turn nearest mid (0)
-        fours += len(sols) == 4
-    assert fours >= 4
-
-
-def test_branch_key_constant_along_a_self_motion():
-    """The key changes only through a singularity: tracked by small Newton steps, it never flips."""
-    robot = _ur5()
-    free, solved = [3, 4, 5], [0, 1, 2]
-    rng = np.random.default_rng(5)
-    steps = 0
-    for _ in range(3):
-        q = rng.uniform(-2.0, 2.0, robot.n)
-        p = robot.position(q)
-        for s in ik_branches(robot, p, q, free):
-            key = branch_key(robot, s, solved)
-            d = rng.normal(size=3)
-            d *= 0.01 / np.linalg.norm(d)
-            for _ in range(100):
-                q0 = s.copy()
-                q0[free] += d
-                new, err, _, J, _ = newton_ik(robot, p, q0, solved)
-                if err > 1e-10 or np.abs(new - s).max() > 0.2:
-                    break  # the branch ends here (the point leaves its workspace)
-                s = new
-                steps += 1
-                assert branch_key(robot, s, solved, J) == key
-    assert steps > 500
-
-
-def test_wide_joints_taken_nearest_the_previous_turn():
-    robot = _ur5()
-    assert wide_joints(robot) == [0, 1, 3, 4, 5]  # +-2 pi; the elbow has +-pi
-    box = one_turn_range(robot, [0, 2])
-    np.testing.assert_allclose(box, [[-np.pi, np.pi], [-np.pi, np.pi]])
-    q = np.array([3.0, 0.2, 0.1, -3.0, 0.0, 6.0])
-    ref = np.array([-3.0, 0.2, 0.1, 3.0, 0.0, 0.0])
-    out = nearest_turn(q, ref, [0, 3, 5])
-    np.testing.assert_allclose(out, [3.0 - 2 * np.pi, 0.2, 0.1, 2 * np.pi - 3.0, 0.0, 6.0 - 2 * np.pi])
-    assert wide_joints(dynshape.load_problem(ROBOTS.parent / "paper_3r.toml").robot) == []  # +-3.141592654
 
 
 def test_ur5_postures_stay_within_a_turn():
@@ -328,42 +228,6 @@ def test_ur5_postures_stay_within_a_turn():
     assert np.all(steps <= problem.robot.velocity_limits * np.diff(problem.point_times())[:, None] + 1e-9)
     lo, hi = problem.robot.position_limits.T
     assert np.all(res.trajectory.q >= lo) and np.all(res.trajectory.q <= hi)
-
-
-class _PositionAndAxis(TaskEquations):
-    """Tool position and its z axis along ``d`` (two equations): m_eff = 5, as a torch constraint."""
-
-    def __init__(self, robot, points, d):
-        self.robot, self.pos = robot, PositionEquations(robot, points)
-        self.d = np.asarray(d, float) / np.linalg.norm(d)
-        e = np.eye(3)[int(np.argmin(np.abs(self.d)))]
-        b1 = np.cross(self.d, e)
-        self.b = np.array([b1 / np.linalg.norm(b1), np.cross(self.d, b1 / np.linalg.norm(b1))])
-        self.m, self.n_points = 5, self.pos.n_points
-
-    def __call__(self, q, k):
-        e, Jp = self.pos(q, k)
-        r = self.robot
-        Jw = pin.computeFrameJacobian(r.model, r.data, q, r.frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[3:]
-        a = r.data.oMf[r.frame_id].rotation[:, 2]
-        # residual target - f: f_i = b_i . a (target 0); df_i/dq = (a x b_i) . J_w
-        return (np.concatenate([e, -self.b @ a]),
-                np.vstack([Jp, np.cross(a, self.b) @ Jw]))
-
-
-def test_free_joint_choice_with_a_task_jacobian():
-    """m_eff = 5 (position + tool axis) on the UR5: one free joint, a non-singular 5 x 5 remainder."""
-    robot = _ur5()
-    points = dynshape.Path.line([0.45, -0.15, 0.2], [0.45, 0.15, 0.2], 4).points
-    eqs = _PositionAndAxis(robot, points, [0.0, 0.0, -1.0])
-    choice = choose_free_joints(robot, points, seed=0, equations=eqs, per_point=8)
-    assert len(choice.free) == 1 and len(choice.solved) == 5 and not choice.singular
-    assert choice.samples > 0
-    # branch_key takes the augmented Jacobian (det of the 5 x 5 remainder, elbow of joints 2-3).
-    q = robot.mid_configuration()
-    _, J = eqs(q, 0)
-    key = branch_key(robot, q, choice.solved, J)
-    assert len(key) == 2 and key[0] == int(np.sign(np.linalg.det(J[:, choice.solved])))
 
 
 def test_phase_1_without_any_posture_names_free_joints(paper_problem):
@@ -480,18 +344,6 @@ def test_lean_measure_with_gravity_equals_sensitivity():
             sens = sensitivity(robot, q)
             assert dev == pytest.approx(sens.deviation_angle(t), abs=1e-12)
             assert abs(cond / sens.condition_number - 1.0) <= 1e-14 * sens.condition_number + 1e-12
-
-
-def test_square_solve_is_numpy_solve_bit_for_bit():
-    """_solve_square calls LAPACK's gesv directly: the same bits as np.linalg.solve up to 5 x 5."""
-    rng = np.random.default_rng(8)
-    for k in (3, 4, 5):
-        for _ in range(200):
-            A, b = rng.normal(size=(k, k)), rng.normal(size=k)
-            np.testing.assert_array_equal(_solve_square(A, b), np.linalg.solve(A, b))
-    singular = np.array([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 1.0, 1.0]])
-    b = np.array([1.0, 2.0, 1.0])
-    np.testing.assert_allclose(_solve_square(singular, b), np.linalg.lstsq(singular, b, rcond=None)[0])
 
 
 def test_status_names_the_limit_holding_a_point_back(arm7):

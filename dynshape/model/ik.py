@@ -1,6 +1,7 @@
 """Position inverse kinematics and resolved rates, on Pinocchio numerics.
 
-One solver, :func:`solve_ik`, with the three step rules its callers need:
+One solver, :func:`solve_ik`, with the three step rules its callers need, all run by the Newton
+core (:func:`dynshape.model.newton.newton`, which holds the safeguards):
 
 * **square Newton** when exactly m joints are solved (the others, the *free* joints, held at the
   seed): the seed decides the IK branch, no clipping or wrapping, so the result stays continuous
@@ -10,9 +11,10 @@ One solver, :func:`solve_ik`, with the three step rules its callers need:
 * **minimum-norm Newton** (``limits=False``): damped pseudo-inverse steps that move a redundant
   arm as little as possible along its self-motion (path tracking, initial guesses).
 
-:func:`solve_ik_batch` is the minimum-norm rule for many postures at once (CasADi mirror mapped
-over the batch). Every solver takes an ``orientation`` (a tool axis held along a direction: two
-more task rows, :mod:`dynshape.model.task_space`), whose resolved rates are there too.
+:func:`solve_ik_batch` is the minimum-norm rule for many postures at once
+(:func:`dynshape.model.newton.newton_batch` on the CasADi mirror mapped over the batch). Every
+solver takes an ``orientation`` (a tool axis held along a direction: two more task rows,
+:mod:`dynshape.model.task_space`).
 """
 
 from __future__ import annotations
@@ -181,13 +183,16 @@ def ik_message(result: NewtonResult, max_iter: int, orientation: Orientation | N
     The distance carries its unit (m) only for a position task; with a held tool axis the error
     mixes metres and radians.
     """
-    err, unit = result.error, (" m" if orientation is None else "")
-    return {CONVERGED: "",
-            MAX_ITER: f"IK did not converge in {max_iter} steps ({err:.3g}{unit} from the target)",
-            NO_DESCENT: f"IK stalled {err:.3g}{unit} from the target (out of reach or at a singularity)",
-            CRAWLING: f"IK stopped {err:.3g}{unit} from the target making no progress (out of reach)",
-            STATIONARY: f"IK stopped {err:.3g}{unit} from the target at a closest posture (out of reach)",
-            SINGULAR: f"IK stopped {err:.3g}{unit} from the target at a singular task Jacobian"}[result.status]
+    status = result.status
+    if status == CONVERGED:
+        return ""
+    where = f"{result.error:.3g}{' m' if orientation is None else ''} from the target"
+    if status == MAX_ITER:
+        return f"IK did not converge in {max_iter} steps ({where})"
+    return {NO_DESCENT: f"IK stalled {where} (out of reach or at a singularity)",
+            CRAWLING: f"IK stopped {where} making no progress (out of reach)",
+            STATIONARY: f"IK stopped {where} at a closest posture (out of reach)",
+            SINGULAR: f"IK stopped {where} at a singular task Jacobian"}[status]
 
 
 def newton_ik(robot: Robot, p: np.ndarray, q: np.ndarray, solved: Sequence[int], tol: float = 1e-10,

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy.linalg.lapack import dgesv
@@ -78,9 +79,8 @@ class Safeguards:
     stationary: bool = False
 
 
-@dataclass(frozen=True)
-class NewtonResult:
-    """Outcome of :func:`newton`.
+class NewtonResult(NamedTuple):
+    """Outcome of :func:`newton` (a named tuple: cheap to make in the planners' inner loops).
 
     Attributes
     ----------
@@ -245,7 +245,7 @@ def newton(task: Task, q: np.ndarray, step: SquareStep, solved: Sequence[int] | 
         q[sel] = np.clip(q[sel], lo, hi)
     e, J = task(q)
     err = math.sqrt(float(e @ e))
-    max_step, halvings, stalls_max = guard.max_step, guard.halvings, guard.stalls
+    max_step, halvings, stalls_max, crawl = guard.max_step, guard.halvings, guard.stalls, guard.crawl
     trials = 1 if halvings is None else halvings + 1
     it = stalls = 0
     while True:
@@ -259,7 +259,7 @@ def newton(task: Task, q: np.ndarray, step: SquareStep, solved: Sequence[int] | 
         if dq is None:
             return NewtonResult(q, e, J, err, it, SINGULAR)
         if max_step is not None:
-            biggest = float(np.abs(dq).max())
+            biggest = max(map(abs, dq.tolist()))  # Python's max: a fraction of NumPy's cost at these sizes
             if biggest > max_step:
                 dq *= max_step / biggest
         for _ in range(trials):
@@ -278,7 +278,7 @@ def newton(task: Task, q: np.ndarray, step: SquareStep, solved: Sequence[int] | 
                 continue
             return NewtonResult(q, e, J, err, it, NO_DESCENT)
         step.accepted()
-        slow = err_try > guard.crawl * err
+        slow = err_try > crawl * err
         q, e, J, err = q_try, e_try, J_try, err_try
         if err <= tol:
             continue

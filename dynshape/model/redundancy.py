@@ -42,18 +42,14 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 from scipy.interpolate import CubicSpline
-from scipy.linalg.lapack import dgesv
 
 from dynshape.errors import DynshapeError
-from dynshape.model.angles import TWO_PI as _TWO_PI
-from dynshape.model.angles import shift_into_limits, wrap_angle
+from dynshape.model.angles import TWO_PI, shift_into_limits, wrap_angle
 from dynshape.model.ik import newton_ik, solved_joints
-from dynshape.model.limits import POSITION_TOL, limit_violation
-from dynshape.model.newton import MinNormStep, Safeguards, newton
+from dynshape.model.limits import limit_violation
+from dynshape.model.newton import MinNormStep, Safeguards, Task, newton, solve_square
 from dynshape.model.robot import Robot
 
-# A task at one target: posture (n,) -> (residual (rows,), task Jacobian (rows, n)).
-Task = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 __all__ = ["default_free_joints", "branch_sign", "branch_key", "det_sign", "elbow_pair", "elbow_sign", "elbow_is_exact",
            "ik_branches", "branch_solutions", "same_posture", "wide_joints", "nearest_turn",
@@ -79,7 +75,7 @@ def default_free_joints(robot: Robot) -> list[int]:
 def wide_joints(robot: Robot) -> list[int]:
     """Revolute joints whose limits span more than one turn (every angle is reached twice)."""
     lo, hi = robot.position_limits.T
-    return [j for j in range(robot.n) if robot.kinds[j] == "R" and hi[j] - lo[j] > _TWO_PI + _TURN_SLACK]
+    return [j for j in range(robot.n) if robot.kinds[j] == "R" and hi[j] - lo[j] > TWO_PI + _TURN_SLACK]
 
 
 def nearest_turn(q: np.ndarray, ref: np.ndarray, joints: Sequence[int]) -> np.ndarray:
@@ -93,7 +89,7 @@ def nearest_turn(q: np.ndarray, ref: np.ndarray, joints: Sequence[int]) -> np.nd
         return q
     q = q.copy()
     j = list(joints)
-    q[j] += _TWO_PI * np.round((ref[j] - q[j]) / _TWO_PI)
+    q[j] += TWO_PI * np.round((ref[j] - q[j]) / TWO_PI)
     return q
 
 
@@ -106,7 +102,7 @@ def one_turn_range(robot: Robot, joints: Sequence[int]) -> np.ndarray:
     lo, hi = robot.sampling_range()
     out = np.column_stack([lo, hi])[list(joints)].copy()
     for i, j in enumerate(joints):
-        if robot.kinds[j] == "R" and out[i, 1] - out[i, 0] > _TWO_PI + _TURN_SLACK:
+        if robot.kinds[j] == "R" and out[i, 1] - out[i, 0] > TWO_PI + _TURN_SLACK:
             mid = 0.5 * (out[i, 0] + out[i, 1])
             out[i] = [mid - np.pi, mid + np.pi]
     return out
@@ -418,8 +414,8 @@ def held_motion(task: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.nd
         for _ in range(30):
             e, J = task(q, P[i])
             d = Q_ref[i] - q
-            _, _, y, info = dgesv(J @ J.T, e - J @ d)
-            if info != 0:
+            y = solve_square(J @ J.T, e - J @ d, strict=True)
+            if y is None:
                 return float(t[i]), int(np.searchsorted(t_knots, t[i]))
             dq = d + J.T @ y
             q = q + dq

@@ -52,15 +52,18 @@ def task_at(robot: Robot, p: np.ndarray, orientation: Orientation | None = None)
     if orientation is not None:
         return lambda q: task_and_jacobian(robot, q, p, orientation)
     model, data, fid = robot.model, robot.data, robot.frame_id
-    rows = list(robot.rows)
-    if rows == list(range(rows[0], rows[-1] + 1)):
-        rows = slice(rows[0], rows[-1] + 1)
+    rows = robot.cached(("task_rows_index",), lambda: _rows_index(robot.rows))
 
     def position(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         J = pin.computeFrameJacobian(model, data, q, fid, _LWA)[rows]
         return p - data.oMf[fid].translation[rows], J
 
     return position
+
+
+def _rows_index(rows) -> slice | list[int]:
+    rows = list(rows)
+    return slice(rows[0], rows[-1] + 1) if rows == list(range(rows[0], rows[-1] + 1)) else rows
 
 
 def task_error(robot: Robot, q: np.ndarray, p: np.ndarray, orientation: Orientation | None = None) -> np.ndarray:
