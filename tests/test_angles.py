@@ -26,6 +26,7 @@ def test_wrap_angle_is_the_principal_value():
     inside = a[np.abs(a) < np.pi]
     np.testing.assert_array_equal(wrap_angle(inside), inside)  # exact where nothing is to wrap
     np.testing.assert_array_equal(wrap_angle(np.array([-np.pi, np.pi, 3 * np.pi])), [np.pi, np.pi, np.pi])
+    assert isinstance(wrap_angle(7.0), np.floating) and wrap_angle(7.0) == 7.0 - TWO_PI
 
 
 def test_shift_into_limits_moves_whole_turns_only_where_that_fits(ur5):

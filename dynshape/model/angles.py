@@ -21,14 +21,14 @@ __all__ = ["TWO_PI", "wrap_angle", "shift_into_limits"]
 TWO_PI = 2.0 * np.pi
 
 
-def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Angles ``a`` (any shape), rad, wrapped into (-pi, pi].
+def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
+    """Angles ``a`` (any shape, or a scalar), rad, wrapped into (-pi, pi].
 
     Subtracts the nearest whole number of turns, which leaves an angle already in range exactly
     as it is (``np.round`` is also several times faster than ``np.mod`` on large arrays).
     """
     w = a - TWO_PI * np.round(a / TWO_PI)
-    return np.where(w <= -np.pi, w + TWO_PI, w)
+    return np.where(w <= -np.pi, w + TWO_PI, w)[()]  # [()]: a scalar for a scalar
 
 
 def shift_into_limits(robot: Robot, Q: np.ndarray, joints: Sequence[int] | None = None) -> np.ndarray:

@@ -148,7 +148,8 @@ def solve_ik(robot: Robot, p: np.ndarray, q_seed: np.ndarray, free: Sequence[int
                                            orientation=orientation)
     else:
         if limits:  # damped least squares projected onto the limits
-            step, guard, box = LevenbergMarquardt(), replace(_LIMITED, max_step=max_step), robot.position_limits[solved].T
+            step, guard = LevenbergMarquardt(), replace(_LIMITED, max_step=max_step)
+            box = robot.position_limits[solved].T
         else:
             step, guard, box = MinNormStep(damping), _EVERY_STEP, None
         r = newton(task_at(robot, p, orientation), q, step, solved, tol=tol, max_iter=max_iter, guard=guard,

@@ -28,8 +28,8 @@ from typing import NamedTuple
 import numpy as np
 from scipy.linalg.lapack import dgesv
 
-__all__ = ["Task", "BatchTask", "Safeguards", "NewtonResult", "SquareStep", "MinNormStep", "LevenbergMarquardt",
-           "BatchMinNormStep", "newton", "newton_batch", "solve_square", "as_index",
+__all__ = ["Task", "BatchTask", "Safeguards", "NewtonResult", "StepRule", "SquareStep", "MinNormStep",
+           "LevenbergMarquardt", "BatchMinNormStep", "newton", "newton_batch", "solve_square", "as_index",
            "CONVERGED", "MAX_ITER", "NO_DESCENT", "CRAWLING", "STATIONARY", "SINGULAR"]
 
 # A task at one target: posture (n,) -> (residual (rows,), Jacobian (rows, n)).
@@ -146,7 +146,25 @@ def as_index(joints: Sequence[int] | slice | None) -> slice | list[int]:
     return idx
 
 
-class SquareStep:
+class StepRule:
+    """How :func:`newton` steps: ``rule(J_s, e) -> dq`` (None: the step's system is singular).
+
+    ``retry`` and ``accepted`` let a rule adapt (:class:`LevenbergMarquardt`); a plain rule
+    never retries a step that no halving made descend.
+    """
+
+    def __call__(self, Js: np.ndarray, e: np.ndarray) -> np.ndarray | None:  # pragma: no cover
+        raise NotImplementedError
+
+    def retry(self) -> bool:
+        """Whether to recompute a step that no halving made descend (then it counts as a step)."""
+        return False
+
+    def accepted(self) -> None:
+        """Called after every accepted step."""
+
+
+class SquareStep(StepRule):
     """``J_s dq = e`` with ``J_s`` square (:func:`solve_square`; ``strict``: a singular ``J_s`` ends the solve)."""
 
     def __init__(self, strict: bool = False):
@@ -155,15 +173,8 @@ class SquareStep:
     def __call__(self, Js: np.ndarray, e: np.ndarray) -> np.ndarray | None:
         return solve_square(Js, e, self.strict)
 
-    def retry(self) -> bool:
-        """Whether to recompute a step that no halving made descend (never: the step is exact)."""
-        return False
 
-    def accepted(self) -> None:
-        """Called after every accepted step (nothing to adapt)."""
-
-
-class MinNormStep(SquareStep):
+class MinNormStep(StepRule):
     """``dq = J_s^T (J_s J_s^T + damping I)^-1 e``: the least-norm step meeting the linearized task.
 
     ``damping`` is absolute (the task's units squared); 0 gives the pseudo-inverse step of a full
@@ -178,7 +189,7 @@ class MinNormStep(SquareStep):
         return None if y is None else Js.T @ y
 
 
-class LevenbergMarquardt(SquareStep):
+class LevenbergMarquardt(StepRule):
     """Damped least squares with an adaptive damping ``lambda |J_s|_F^2`` (a fresh object per solve).
 
     ``lambda`` starts at ``damping``, is divided by ``shrink`` (down to ``floor``) after every
@@ -198,16 +209,18 @@ class LevenbergMarquardt(SquareStep):
         return None if y is None else Js.T @ y
 
     def retry(self) -> bool:
+        """Raise the damping and recompute the step, unless it is at the ceiling."""
         if self.lam < self.ceiling:
             self.lam *= self.grow
             return True
         return False
 
     def accepted(self) -> None:
+        """Lower the damping towards Gauss-Newton."""
         self.lam = max(self.lam / self.shrink, self.floor)
 
 
-def newton(task: Task, q: np.ndarray, step: SquareStep, solved: Sequence[int] | slice | None = None, *,
+def newton(task: Task, q: np.ndarray, step: StepRule, solved: Sequence[int] | slice | None = None, *,
            tol: float = 1e-10, max_iter: int = 50, guard: Safeguards = Safeguards(),
            limits: tuple[np.ndarray, np.ndarray] | None = None) -> NewtonResult:
     """Iterate ``step`` on the ``solved`` joints of ``q`` (n,) until ``|task(q)[0]| <= tol``.
@@ -218,8 +231,9 @@ def newton(task: Task, q: np.ndarray, step: SquareStep, solved: Sequence[int] | 
         ``task(q) -> (residual (rows,), J (rows, n))``, residual ``target - f(q)``, ``J = df/dq``.
     q : ndarray (n,)
         Start posture (not modified).
-    step : SquareStep, MinNormStep or LevenbergMarquardt
-        The step rule, ``step(J_s, e) -> dq`` (None: singular).
+    step : StepRule
+        :class:`SquareStep`, :class:`MinNormStep` or :class:`LevenbergMarquardt` (a fresh one per
+        solve: it adapts its damping).
     solved : sequence of int or slice, optional
         The joints stepped (default all); the others keep their start values. A slice is
         cheaper in the inner loops (:func:`as_index`).

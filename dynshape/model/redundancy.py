@@ -282,7 +282,7 @@ def ik_branches(robot: Robot, p: np.ndarray, q_free: np.ndarray, free: Sequence[
         Newton is started from ``seeds_per_joint ** m`` deterministic seeds (a grid over the
         solved joints' ranges, at most [-pi, pi]). The 3^3 grid finds all four solutions of the
         UR5's and the 7-joint arms' 3-joint remainders as often as a 7^3 grid does
-        (``tests/test_randomized.py``).
+        (``tests/test_redundancy.py``).
 
     Returns
     -------
