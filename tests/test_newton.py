@@ -37,7 +37,8 @@ def test_square_solve_is_numpy_solve_bit_for_bit():
     singular = np.array([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 1.0, 1.0]])
     b = np.array([1.0, 2.0, 1.0])
     np.testing.assert_allclose(solve_square(singular, b), np.linalg.lstsq(singular, b, rcond=None)[0])
-    assert solve_square(singular, b, strict=True) is None
+    with pytest.raises(np.linalg.LinAlgError, match="singular 3 x 3 system"):
+        solve_square(singular, b, strict=True)
     A2 = np.array([[2.0, 1.0], [1.0, 3.0]])
     np.testing.assert_allclose(solve_square(A2, np.array([1.0, 2.0])), [0.2, 0.6], rtol=1e-15)
 

@@ -111,18 +111,25 @@ class NewtonResult(NamedTuple):
         return self.status == CONVERGED
 
 
-def solve_square(A: np.ndarray, b: np.ndarray, strict: bool = False) -> np.ndarray | None:
+def solve_square(A: np.ndarray, b: np.ndarray, strict: bool = False) -> np.ndarray:
     """``A^-1 b`` for a small square ``A`` (r, r), ``b`` (r,).
 
     LAPACK's ``gesv`` called directly: the routine behind ``np.linalg.solve`` (the same bits at
     these sizes) without the NumPy wrapper's overhead, which is several times the work for the
     3 x 3 to 5 x 5 systems of the planners' inner loops. Not ``strict``: Cramer's rule for 2 x 2
     (the call overhead dominates there), and the least-squares solution when ``A`` is singular.
-    ``strict``: ``gesv`` at every size and None when ``A`` is singular or the solution not finite.
+    ``strict``: ``gesv`` at every size.
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        ``strict`` and ``A`` singular, or the solution not finite (a numerical failure).
     """
     if strict:
         _, _, x, info = dgesv(A, b)
-        return x if info == 0 and math.isfinite(float(x.sum())) else None  # sum: NaN or inf if any entry is
+        if info == 0 and math.isfinite(float(x.sum())):  # sum: NaN or inf if any entry is
+            return x
+        raise np.linalg.LinAlgError(f"singular {A.shape[0]} x {A.shape[0]} system (LAPACK gesv info {info})")
     if A.shape == (2, 2):
         det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
         if abs(det) > 1e-14 * max(float(np.abs(A).max()) ** 2, 1e-300):
@@ -147,13 +154,13 @@ def as_index(joints: Sequence[int] | slice | None) -> slice | list[int]:
 
 
 class StepRule:
-    """How :func:`newton` steps: ``rule(J_s, e) -> dq`` (None: the step's system is singular).
+    """How :func:`newton` steps: ``rule(J_s, e) -> dq``; ``numpy.linalg.LinAlgError`` when its system is singular.
 
     ``retry`` and ``accepted`` let a rule adapt (:class:`LevenbergMarquardt`); a plain rule
     never retries a step that no halving made descend.
     """
 
-    def __call__(self, Js: np.ndarray, e: np.ndarray) -> np.ndarray | None:  # pragma: no cover
+    def __call__(self, Js: np.ndarray, e: np.ndarray) -> np.ndarray:  # pragma: no cover
         raise NotImplementedError
 
     def retry(self) -> bool:
@@ -170,7 +177,7 @@ class SquareStep(StepRule):
     def __init__(self, strict: bool = False):
         self.strict = strict
 
-    def __call__(self, Js: np.ndarray, e: np.ndarray) -> np.ndarray | None:
+    def __call__(self, Js: np.ndarray, e: np.ndarray) -> np.ndarray:
         return solve_square(Js, e, self.strict)
 
 
@@ -184,9 +191,8 @@ class MinNormStep(StepRule):
     def __init__(self, damping: float = 0.0):
         self.damping = damping
 
-    def __call__(self, Js: np.ndarray, e: np.ndarray) -> np.ndarray | None:
-        y = solve_square(Js @ Js.T + self.damping * np.eye(len(e)), e, strict=True)
-        return None if y is None else Js.T @ y
+    def __call__(self, Js: np.ndarray, e: np.ndarray) -> np.ndarray:
+        return Js.T @ solve_square(Js @ Js.T + self.damping * np.eye(len(e)), e, strict=True)
 
 
 class LevenbergMarquardt(StepRule):
@@ -202,11 +208,10 @@ class LevenbergMarquardt(StepRule):
                  ceiling: float = 1e3):
         self.lam, self.grow, self.shrink, self.floor, self.ceiling = damping, grow, shrink, floor, ceiling
 
-    def __call__(self, Js: np.ndarray, e: np.ndarray) -> np.ndarray | None:
+    def __call__(self, Js: np.ndarray, e: np.ndarray) -> np.ndarray:
         JJ = Js @ Js.T
         scale = max(float(np.trace(JJ)), 1e-300)
-        y = solve_square(JJ + self.lam * scale * np.eye(len(e)), e, strict=True)
-        return None if y is None else Js.T @ y
+        return Js.T @ solve_square(JJ + self.lam * scale * np.eye(len(e)), e, strict=True)
 
     def retry(self) -> bool:
         """Raise the damping and recompute the step, unless it is at the ceiling."""
@@ -269,8 +274,9 @@ def newton(task: Task, q: np.ndarray, step: StepRule, solved: Sequence[int] | sl
             return NewtonResult(q, e, J, err, it, MAX_ITER)
         it += 1
         Js = J[:, sel]
-        dq = step(Js, e)
-        if dq is None:
+        try:
+            dq = step(Js, e)
+        except np.linalg.LinAlgError:
             return NewtonResult(q, e, J, err, it, SINGULAR)
         if max_step is not None:
             biggest = max(map(abs, dq.tolist()))  # Python's max: a fraction of NumPy's cost at these sizes

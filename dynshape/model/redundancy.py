@@ -414,8 +414,9 @@ def held_motion(task: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.nd
         for _ in range(30):
             e, J = task(q, P[i])
             d = Q_ref[i] - q
-            y = solve_square(J @ J.T, e - J @ d, strict=True)
-            if y is None:
+            try:
+                y = solve_square(J @ J.T, e - J @ d, strict=True)
+            except np.linalg.LinAlgError:
                 return float(t[i]), int(np.searchsorted(t_knots, t[i]))
             dq = d + J.T @ y
             q = q + dq
