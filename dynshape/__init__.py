@@ -12,7 +12,7 @@ __version__ = "0.1.0"
 from dynshape.errors import DynshapeError, InfeasibleError, ModelError, ProblemError
 from dynshape.model.robot import Robot
 from dynshape.measure.numeric import Sensitivity, sensitivity
-from dynshape.measure.symbolic import symbolic_measure
+from dynshape.measure.casadi_measure import symbolic_measure
 from dynshape.task import Disturbance, Path, Problem, TimeLaw, default_problem_path, load_problem
 from dynshape.trajectory import Trajectory
 from dynshape.planners import Knot, PlanResult, Status

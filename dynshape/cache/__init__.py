@@ -17,7 +17,7 @@ Compiled functions (:mod:`.compiled`): generated C compiled into a shared librar
 compiler, once per machine, then loaded in milliseconds by every later process; small functions
 keyed by their own content (:mod:`.kernels`), shared by every program that uses them. Work that should
 not block the caller (compiling a large program, the randomized baseline) runs in a detached child
-process (:mod:`.detached`).
+process (:mod:`.child_process`).
 
 Environment
 -----------
@@ -36,7 +36,7 @@ Environment
 
 from dynshape.cache.compiled import (COMPILE_FLAGS, compile_library, compiled_function, compiler, compiler_slot,
                                      is_compiled, jit_options)
-from dynshape.cache.detached import Worker, can_fork, run_detached
+from dynshape.cache.child_process import Worker, can_fork, run_detached
 from dynshape.cache.kernels import compile_queue, kernel, kernel_key
 from dynshape.cache.store import (Claim, cache_dir, code_version, compile_policy, content_key, file_digest,
                                   prune, publish_dir, read_json, remove_entry, seen_before, staging_dir, write_atomic)

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import dynshape.cache.compiled as _compiled
 from dynshape.cache.compiled import compiled_function, compiler, compiler_slot, is_compiled, load_compiled
-from dynshape.cache.detached import run_detached
+from dynshape.cache.child_process import run_detached
 from dynshape.cache.store import (by_age, cache_dir, compile_policy, content_key, prune, remove_entry, seen_before,
                                   write_atomic)
 

@@ -13,7 +13,7 @@ import numpy as np
 from dynshape.measure.closed_loop import stationary_covariance_function
 from dynshape.measure.numeric import normal_basis
 from dynshape.model.control import ControlLaw
-from dynshape.measure.symbolic import symbolic_measure
+from dynshape.measure.casadi_measure import symbolic_measure
 from dynshape.model.robot import Robot
 
 __all__ = ["batch_gram", "batch_jminv", "deviation_and_condition", "across_variance",

@@ -30,7 +30,7 @@ from dynshape.errors import DynshapeError
 from dynshape.measure.numeric import normal_basis
 from dynshape.model.control import ControlLaw
 from dynshape.model.robot import Robot
-from dynshape.model.symbolic import cholesky_solve
+from dynshape.model.casadi_robot import cholesky_solve
 
 __all__ = ["ClosedLoopMeasure", "rest_matrices", "stationary_covariance", "closed_loop_measure",
            "stationary_covariance_function"]

@@ -41,7 +41,7 @@ Stacked directions
     the program's Hessian mapped over 40 knots).
 Posture data
     ``b(q) = [vec M; vec G; vec J]`` (computed torque: no ``G``), CasADi SX functions of the
-    robot's mirror (:mod:`dynshape.model.symbolic`), ``G`` symmetrized from its lower triangle
+    robot's mirror (:mod:`dynshape.model.casadi_robot`), ``G`` symmetrized from its lower triangle
     (:func:`_symmetric_from_lower`).
 
 The value agrees with the reduced form's to rounding (1e-14 relative), the derivatives with

@@ -16,7 +16,7 @@ structurally zero blocks with rounding error of the size of the largest block (`
 grows fast for 7 joints); the block form keeps those zeros exact and each block accurate to
 working precision relative to its own size.
 
-The symbolic counterparts are in :mod:`dynshape.measure.symbolic`, the Gramians in
+The symbolic counterparts are in :mod:`dynshape.measure.casadi_measure`, the Gramians in
 :mod:`dynshape.measure.gramian`.
 """
 

@@ -29,7 +29,7 @@ from scipy.optimize import minimize
 from dynshape.cache import jit_options
 from dynshape.errors import DynshapeError
 from dynshape.model.robot import Robot
-from dynshape.model.symbolic import cholesky_solve
+from dynshape.model.casadi_robot import cholesky_solve
 
 __all__ = ["CONTROLLERS", "Tracking", "ControlLaw", "OPEN_LOOP", "max_inertia_diagonal", "control_torque",
            "closed_loop_field", "linearization"]

@@ -1,7 +1,7 @@
 """Robot model: a serial arm loaded with Pinocchio, with Pinocchio-backed numerics.
 
 :class:`Robot` owns the numeric model (``pin.Model`` reduced to the chain that moves the tool
-frame) and lazily builds its CasADi mirror (:mod:`dynshape.model.symbolic`).
+frame) and lazily builds its CasADi mirror (:mod:`dynshape.model.casadi_robot`).
 
 Model/Data split (as in Pinocchio and crocoddyl): a ``Robot`` is immutable after construction
 (limits are read-only arrays; :meth:`Robot.with_limits` makes a new robot), and the scratch space
@@ -22,7 +22,7 @@ import pinocchio as pin
 
 from dynshape.cache import content_key
 from dynshape.errors import DynshapeError, ModelError
-from dynshape.model.symbolic import SymbolicRobot, build_symbolic, joint_kinds
+from dynshape.model.casadi_robot import SymbolicRobot, build_symbolic, joint_kinds
 from dynshape.model.urdf import all_axes_parallel_to_z, default_tip, load_urdf_model, reduce_to_chain
 
 __all__ = ["Robot", "TASK_ROWS"]

@@ -20,7 +20,7 @@ import numpy as np
 import pinocchio as pin
 
 from dynshape.errors import ModelError
-from dynshape.model.symbolic import joint_kinds
+from dynshape.model.casadi_robot import joint_kinds
 
 __all__ = ["load_urdf_model", "default_tip", "reduce_to_chain", "all_axes_parallel_to_z",
            "CONTINUOUS_RANGE", "resolve_urdf", "example_robot_data_dir", "EXAMPLE_ROBOT_DATA"]

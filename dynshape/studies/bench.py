@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dynshape.measure.symbolic import symbolic_measure
+from dynshape.measure.casadi_measure import symbolic_measure
 from dynshape.model.robot import Robot
 from dynshape.planners import plan as plan_raw
 from dynshape.planners.nlp import DEFAULT_STARTS, NLPPlanner

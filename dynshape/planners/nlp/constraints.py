@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from dynshape.measure.symbolic import symbolic_measure
+from dynshape.measure.casadi_measure import symbolic_measure
 from dynshape.planners.nlp.local import Local, segment_weights
 from dynshape.planners.nlp.transcription import Transcription
 

@@ -23,7 +23,7 @@ from dynshape.errors import ProblemError
 from dynshape.measure.closed_loop import stationary_covariance_function
 from dynshape.measure.closed_loop_derivatives import across_variance_functions
 from dynshape.measure.numeric import normal_basis
-from dynshape.measure.symbolic import symbolic_measure
+from dynshape.measure.casadi_measure import symbolic_measure
 from dynshape.planners.nlp.hermite import smoothness_gram
 from dynshape.planners.nlp.transcription import Transcription
 

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from dynshape.measure.symbolic import symbolic_measure
+from dynshape.measure.casadi_measure import symbolic_measure
 from dynshape.planners.nlp import terms as T
 from dynshape.planners.result import Status
 

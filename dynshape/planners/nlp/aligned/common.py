@@ -17,7 +17,7 @@ import casadi as ca
 import numpy as np
 
 from dynshape.measure.numeric import PostureMeasure, normal_basis
-from dynshape.measure.symbolic import symbolic_measure
+from dynshape.measure.casadi_measure import symbolic_measure
 from dynshape.model.limits import within_position_limits
 from dynshape.model.redundancy import one_turn_range, wrap_into_limits
 from dynshape.model.robot import Robot

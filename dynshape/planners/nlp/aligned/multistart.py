@@ -14,7 +14,7 @@ import casadi as ca
 import numpy as np
 
 from dynshape.measure.numeric import normal_basis
-from dynshape.measure.symbolic import symbolic_measure
+from dynshape.measure.casadi_measure import symbolic_measure
 from dynshape.model.redundancy import one_turn_range
 from dynshape.model.robot import Robot
 from dynshape.planners.nlp.aligned.common import AlignedSet, Buffered, measured_set

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import casadi as ca
 
 from dynshape.model.robot import Robot
-from dynshape.model.symbolic import cholesky_solve
+from dynshape.model.casadi_robot import cholesky_solve
 from dynshape.measure.closed_form import (alignment_margin, alignment_residual, gram_spectrum, log_condition,
                                           row_factor, sin2_deviation)
 from dynshape.measure.numeric import gravity_acts
