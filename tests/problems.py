@@ -1,7 +1,7 @@
 """Problem factories with known answers, reused for every planner (as rockit's tests/problems.py).
 
 Each factory returns a :class:`Case`: the problem, the options each planner is run with, and what
-is known about the answer of each planner (its return code and the figures it must reach). The
+is known about the answer of each planner (its status and the figures it must reach). The
 harness in ``test_planners.py`` runs every planner on every case and checks both the known answers
 and the properties every plan must have.
 """
@@ -26,7 +26,7 @@ class Expect:
 
     Attributes
     ----------
-    code : Status
+    status : Status
     max_deviation_deg : float or None
         Upper bound of the largest deviation angle at the path points, deg.
     min_condition : tuple (low, high) or None
@@ -35,16 +35,16 @@ class Expect:
         Range of the sum of log condition numbers over the path points (the paper objective).
     path_error_m : float or None
         Upper bound of the noise-free distance from the path on the check's 1 ms grid, m.
-    status_contains : str
-        Words the status line must contain (for failures: what it names).
+    message_contains : str
+        Words the message must contain (for failures: what it names).
     """
 
-    code: Status = Status.SOLVED
+    status: Status = Status.SOLVED
     max_deviation_deg: float | None = None
     min_condition: tuple[float, float] | None = None
     sum_log_condition: tuple[float, float] | None = None
     path_error_m: float | None = None
-    status_contains: str = ""
+    message_contains: str = ""
 
 
 @dataclass(frozen=True)

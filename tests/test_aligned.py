@@ -61,7 +61,7 @@ def test_default_nlp_reaches_best_chain_on_issue_line(issue_line):
     assert options["alignment"] == "constraint" and options["objective"] == "paper" and note == ""
     assert options["graph"] == "mx"  # the cheaper build, the graph the cache compiles
     res = plan(issue_line, planner="nlp", check_baseline=False)
-    assert res.success, res.status
+    assert res.success, res.message
     assert res.alignment == "constraint" and res.starts == 1
     assert abs(_slc(res) - ISSUE_LINE_BEST) <= 0.1
     assert res.max_deviation_deg <= 1e-3
@@ -82,7 +82,7 @@ def test_default_nlp_reaches_starts8_optimum(base, path, best):
     chain = cached_chain(problem).chain
     assert chain is not None
     res = plan(problem, planner="nlp", check_baseline=False)
-    assert res.success, res.status
+    assert res.success, res.message
     assert res.alignment == "constraint"
     assert res.max_deviation_deg <= 1e-3
     # The NLP from the chain only climbs (the r = 2 chain is a sample of the aligned curves).
@@ -98,7 +98,7 @@ def test_point_without_aligned_posture_falls_back_to_penalty():
     assert "path points 0, 9" in note
     res = plan(problem, planner="nlp", check_baseline=False)
     assert res.alignment == "penalty"
-    assert "no exactly aligned posture at path points 0, 9" in res.status
+    assert "no exactly aligned posture at path points 0, 9" in res.message
     # An explicit option wins, without a note.
     options, note = resolve_alignment(problem, {"alignment": "constraint"})
     assert options["alignment"] == "constraint" and note == ""
@@ -118,7 +118,7 @@ def test_paper_task_default_alignment_keeps_known_answers(paper_problem):
     options, note = resolve_alignment(bare, {})
     assert options["alignment"] == "constraint" and note == ""
     res = plan(bare, planner="nlp", check_baseline=False)
-    assert res.success, res.status
+    assert res.success, res.message
     assert res.max_deviation_deg <= 1e-13
     assert 3.5341 <= res.min_condition_number <= 3.5343
     assert 13.5550 <= _slc(res) <= 13.5552

@@ -94,7 +94,7 @@ def test_plans_in_two_threads_equal_plans_in_sequence():
     assert not errors, errors
     for planner, seq in sequential.items():
         par = results[planner]
-        assert par.code is seq.code
+        assert par.status is seq.status
         np.testing.assert_array_equal(par.knot_q, seq.knot_q)
 
 

@@ -50,7 +50,7 @@ def _solve_in_fresh_process(problem_file: Path, cache_root: Path, cwd: Path) -> 
         "r = nlp.solve()\n"
         "print(json.dumps({'source': nlp.source, 'result_source': r.program_source, 'objective': r.objective,"
         " 'key': nlp.key,"
-        " 'code': r.code.value, 'q': r.knot_q.tolist()}))\n"
+        " 'code': r.status.value, 'q': r.knot_q.tolist()}))\n"
     )
     env = {**os.environ, "DYNSHAPE_CACHE_DIR": str(cache_root), "DYNSHAPE_COMPILE": "never", "MPLBACKEND": "Agg"}
     out = subprocess.run([sys.executable, "-c", code, str(problem_file)], cwd=cwd, env=env, capture_output=True,
@@ -70,7 +70,7 @@ def test_a_second_process_loads_the_compiled_program(tmp_cache, paper_problem):
         pytest.skip("dynshape's sources changed while the test ran (another program key)")
     assert fresh["source"] == fresh["result_source"] == "cache"
     # The compiled program is the same graph: the same plan, to rounding.
-    assert fresh["code"] == reference.code.value == "solved"
+    assert fresh["code"] == reference.status.value == "solved"
     assert fresh["objective"] == pytest.approx(reference.objective, rel=1e-9)
     np.testing.assert_allclose(fresh["q"], reference.knot_q, atol=1e-9)
     # In this process too; the loaded program keeps what diagnose and the checks need.

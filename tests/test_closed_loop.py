@@ -194,7 +194,7 @@ def test_covariance_objective_beats_the_paper_criterion_with_equal_gains():
     problem = _pd_problem().with_changes(tracking=EQUAL)
     paper, cov, quintic = (_plan("nlp", tracking=EQUAL), _plan("nlp", "covariance", EQUAL),
                            _plan("quintic", tracking=EQUAL))
-    assert cov.success and cov.check.passed, cov.status
+    assert cov.success and cov.check.passed, cov.message
     across = {k: dynshape.predict(problem, r.trajectory).across_rms_m
               for k, r in (("paper", paper), ("cov", cov), ("quintic", quintic))}
     assert across["cov"] <= 0.9 * across["paper"] and across["cov"] <= 0.8 * across["quintic"]

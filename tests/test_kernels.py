@@ -109,7 +109,7 @@ def test_a_plan_with_compiled_kernels_is_the_plan_without(tmp_cache, monkeypatch
         fast.compile()
     assert any((tmp_cache / "kernel").glob("*.so"))
     a, b = plain.solve(), fast.solve()
-    assert a.code == b.code == Status.SOLVED and a.solver_iterations == b.solver_iterations
+    assert a.status == b.status == Status.SOLVED and a.solver_iterations == b.solver_iterations
     assert np.array_equal(a.knot_q, b.knot_q) and a.objective == b.objective
 
 

@@ -38,7 +38,7 @@ def test_knot_times_include_path_points():
 
 def test_constraint_alignment_on_paper_task(nlp_constraint, randomized):
     r = nlp_constraint
-    assert r.success, r.status
+    assert r.success, r.message
     assert r.check.passed, r.check.failures
     # Aligned to the randomized planner's standard at every path point, and exactly on the path.
     assert r.max_deviation_deg <= 1e-3
@@ -66,7 +66,7 @@ def test_penalty_default_and_weights_resolve_without_rebuild(paper_problem):
 def test_across_objective_lowers_across_sensitivity(paper_problem):
     paper = plan(paper_problem, planner="nlp", check_baseline=False)
     across = plan(paper_problem, planner="nlp", objective="across", check_baseline=False)
-    assert across.success, across.status
+    assert across.success, across.message
 
     def across_gain(res):
         robot = paper_problem.robot
@@ -83,7 +83,7 @@ def test_across_objective_lowers_across_sensitivity(paper_problem):
 def test_warm_start_from_randomized(paper_problem, randomized):
     warm = plan(paper_problem, planner="nlp", alignment="constraint", initial=randomized,
                 check_baseline=False)
-    assert warm.success, warm.status
+    assert warm.success, warm.message
     assert warm.iterations["starts"] == 1
     assert warm.max_deviation_deg <= 1e-3
 
@@ -100,8 +100,8 @@ def test_tight_torque_limits_name_joint_and_knot(paper_problem):
     robot = paper_problem.robot.with_limits(torque=[0.05, 0.01, 0.002])
     problem = paper_problem.with_changes(robot=robot, duration=0.3)
     res = plan(problem, planner="nlp", starts=1, max_iter=300, check_baseline=False)
-    assert res.code is dynshape.Status.INFEASIBLE
-    assert "torque limit" in res.status and "joint" in res.status and ("knot" in res.status or "segment" in res.status)
+    assert res.status is dynshape.Status.INFEASIBLE
+    assert "torque limit" in res.message and "joint" in res.message and ("knot" in res.message or "segment" in res.message)
     # Overriding limits makes a new robot: the original and everything built for it are untouched.
     np.testing.assert_array_equal(paper_problem.robot.torque_limits, [70.0, 15.0, 15.0])
     assert robot.fingerprint != paper_problem.robot.fingerprint
@@ -115,7 +115,7 @@ def test_unreachable_point_caught_before_ipopt(paper_problem):
     far = paper_problem.with_changes(path=dynshape.Path.line([0.15, 0.45], [0.9, 0.45], 10))
     res = plan(far, planner="nlp")
     assert not res.success
-    assert "path point" in res.status and "reach" in res.status
+    assert "path point" in res.message and "reach" in res.message
     assert res.trajectory is None and res.build_time_s == 0.0
 
 
@@ -124,9 +124,9 @@ def test_ipopt_failure_never_raises(paper_problem):
     assert not res.success
     assert res.trajectory is not None
     # An iteration limit is "not converged", never "infeasible": it proves nothing about the limits.
-    assert res.code == Status.NOT_CONVERGED, res.status
-    assert "Maximum_Iterations_Exceeded" in res.status and "infeasible" not in res.status
-    assert "isolated maximum" not in res.status  # G = 0: the paper's N has no needles to blame
+    assert res.status == Status.NOT_CONVERGED, res.message
+    assert "Maximum_Iterations_Exceeded" in res.message and "infeasible" not in res.message
+    assert "isolated maximum" not in res.message  # G = 0: the paper's N has no needles to blame
 
 
 def test_condition_needles_are_isolated_maxima():
@@ -167,7 +167,7 @@ duration = 1.0
 """)
     problem = dynshape.load_problem(f)
     res = plan(problem, planner="nlp", alignment="constraint", check_baseline=False)
-    assert res.success, res.status
+    assert res.success, res.message
     assert res.max_deviation_deg <= 1e-3
     assert res.check.figures["nominal_path_error_m"] <= 1e-4
 
@@ -190,7 +190,7 @@ duration = 1.0
     # sizes span many orders of magnitude once gravity acts, which makes its log condition
     # number a poorly scaled objective for a 7-joint arm.
     res = plan(problem, planner="nlp", objective="across", check_baseline=False)
-    assert res.success, res.status
+    assert res.success, res.message
     assert res.check.figures["nominal_path_error_m"] <= 1e-4
     assert len(res.knots) == 4
 

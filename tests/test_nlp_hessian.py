@@ -189,7 +189,7 @@ def test_structured_and_automatic_derivatives_reach_the_same_optimum():
     progs = _programs()
     res = {mode: prog.solve(starts=1) for mode, prog in progs.items()}
     for mode, r in res.items():
-        assert r.success, (mode, r.status)
+        assert r.success, (mode, r.message)
     cs, ca_ = res["structured"].info["cost"], res["auto"].info["cost"]
     assert cs == pytest.approx(ca_, rel=1e-6)
     qs, qa = res["structured"].knot_q, res["auto"].knot_q

@@ -29,9 +29,9 @@ def _plan(factory, planner):
 def test_known_answer(factory, planner):
     case, res = _plan(factory, planner)
     exp = case.expect[planner]
-    assert res.code is exp.code, res.status
+    assert res.status is exp.status, res.message
     assert res.planner == planner
-    assert exp.status_contains in res.status
+    assert exp.message_contains in res.message
     if exp.max_deviation_deg is not None:
         assert res.max_deviation_deg <= exp.max_deviation_deg
     if exp.min_condition is not None:
@@ -50,9 +50,9 @@ def test_every_plan_is_consistent(factory, planner):
     problem, robot = case.problem, case.problem.robot
     # JSON-ready, and the code in the file is the enum's value.
     data = json.loads(json.dumps(to_jsonable(res.to_dict()), allow_nan=False))
-    assert data["code"] == res.code.value and data["success"] == (res.code is Status.SOLVED)
-    if res.code is not Status.SOLVED:
-        assert res.status and res.status != "solved"
+    assert data["code"] == res.status.value and data["success"] == (res.status is Status.SOLVED)
+    if res.status is not Status.SOLVED:
+        assert res.message and res.message != "solved"
         return
     assert res.check is not None and res.check.passed, res.check.failures
     # One posture per path point, each putting the tool on its point.

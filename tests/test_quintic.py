@@ -18,7 +18,7 @@ def result(paper_problem) -> PlanResult:
 
 
 def test_tool_stays_on_the_path(result, paper_problem):
-    assert result.success, result.status
+    assert result.success, result.message
     traj = result.trajectory
     t = traj.grid(1e-3)
     tool = traj.tool_positions(t)
@@ -95,7 +95,7 @@ def test_jacobian_derivative_matches_finite_differences(paper_robot, arm7):
 def test_reference_option(paper_problem):
     q_ref_deg = [127.3, -73.9, -12.6]
     res = plan(paper_problem, "quintic", q0_deg=q_ref_deg)
-    assert res.success, res.status
+    assert res.success, res.message
     # The start posture of the paper's Fig. 3 reaches (0.15, 0.45) m to 5e-4 m: the closest IK
     # posture is within a degree of it.
     assert np.abs(np.rad2deg(res.trajectory(0.0)) - q_ref_deg).max() < 1.0

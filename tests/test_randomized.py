@@ -31,7 +31,7 @@ def result(paper_problem) -> PlanResult:
 
 
 def test_every_point_converges(result, paper_problem):
-    assert result.success, result.status
+    assert result.success, result.message
     assert result.planner == "randomized"
     assert len(result.knots) == paper_problem.path.n_points
     for k in result.knots:
@@ -105,16 +105,16 @@ def test_same_seed_same_result(result, paper_problem):
 
 def test_other_seed_converges(result, paper_problem):
     other = plan(paper_problem, "randomized", seed=7)
-    assert other.success, other.status
+    assert other.success, other.message
     assert other.max_deviation_deg <= 0.001
 
 
 def test_i_max_stops_the_search(paper_problem):
     res = plan(paper_problem, "randomized", seed=0, i_max=3, candidates=1)
     assert not res.success
-    assert "did not reach 0.001 deg" in res.status
+    assert "did not reach 0.001 deg" in res.message
     assert all(it <= 3 for it in res.iterations["phase2_iterations"])
-    assert "path point" in res.status
+    assert "path point" in res.message
 
 
 def test_planar_4r_two_free_joints():
@@ -159,7 +159,7 @@ duration = 1.0
     assert far[0] == 2
     res = plan(problem, "randomized", seed=0)
     assert not res.success
-    assert "path point 2" in res.status and "out of reach" in res.status
+    assert "path point 2" in res.message and "out of reach" in res.message
     assert res.trajectory is None
 
 
@@ -240,10 +240,10 @@ def test_free_joint_choice_on_a_7_joint_arm(arm7):
 def test_singular_free_joints_stop_phase_1_with_a_message():
     problem = _seam("arm7.urdf", None, [0.5, -0.15, 0.4], [0.5, 0.15, 0.4], free_joints=[0, 1, 2, 3])
     res = plan(problem, "randomized", seed=0)
-    assert res.code is dynshape.Status.NOT_CONVERGED
-    assert res.status.startswith("phase 1 cannot start: with free joints [joint1, joint2, joint3, joint4]")
-    assert "singular at every sampled posture" in res.status
-    assert "set planner.randomized.free_joints" in res.status and "e.g. [" in res.status
+    assert res.status is dynshape.Status.NOT_CONVERGED
+    assert res.message.startswith("phase 1 cannot start: with free joints [joint1, joint2, joint3, joint4]")
+    assert "singular at every sampled posture" in res.message
+    assert "set planner.randomized.free_joints" in res.message and "e.g. [" in res.message
     assert res.iterations["posture_evaluations"] == 0 and res.solve_time_s < 10.0
 
 
@@ -320,7 +320,7 @@ def test_ur5_postures_stay_within_a_turn():
     problem = _seam("ur5.urdf", "tool0", [0.45, -0.15, 0.2], [0.45, 0.15, 0.2], i_max=15)
     res = plan(problem, "randomized", seed=0)
     assert res.info["options"]["free_joints"] == ["wrist_1_joint", "wrist_2_joint", "wrist_3_joint"]
-    assert res.code is dynshape.Status.NOT_CONVERGED and "did not reach" in res.status
+    assert res.status is dynshape.Status.NOT_CONVERGED and "did not reach" in res.message
     q = np.array([k.q for k in res.knots])
     assert len(q) == 4
     assert np.all(np.abs(q[0]) <= np.pi + 1e-9)  # phase 1 starts within one turn of mid (0)
@@ -369,11 +369,11 @@ def test_free_joint_choice_with_a_task_jacobian():
 def test_phase_1_without_any_posture_names_free_joints(paper_problem):
     """No draw of the free joint reaches point 0 (a range pointing away): the status says what to set."""
     res = plan(paper_problem, "randomized", seed=0, global_range_deg=[-90.0, -80.0], i_max=5)
-    assert res.code is dynshape.Status.NOT_CONVERGED
+    assert res.status is dynshape.Status.NOT_CONVERGED
     name = paper_problem.robot.joint_names[0]
-    assert res.status.startswith(f"phase 1 cannot start: with free joints [{name}] no draw of them gave a "
+    assert res.message.startswith(f"phase 1 cannot start: with free joints [{name}] no draw of them gave a "
                                  "posture reaching path point 0 on any of the 2 IK branches searched")
-    assert "set planner.randomized.free_joints" in res.status
+    assert "set planner.randomized.free_joints" in res.message
 
 
 # --- a held tool axis: m + 2 equations, least deviation when alignment is impossible ---------------
@@ -400,8 +400,8 @@ def test_held_axis_least_deviation_on_a_ur5_seam(ur5_seam4):
     """One redundant DOF for a 2-angle direction: the least deviation, honestly labelled, axis held."""
     problem, res = ur5_seam4
     robot, orient = problem.robot, problem.orientation
-    assert res.code is dynshape.Status.SOLVED and res.check.passed, res.status
-    assert res.status.startswith("least deviation on the self-motion: max 49.9 deg over the 4 path points "
+    assert res.status is dynshape.Status.SOLVED and res.check.passed, res.message
+    assert res.message.startswith("least deviation on the self-motion: max 49.9 deg over the 4 path points "
                                  "(exact alignment needs 2 redundant degrees of freedom, this task has 1 with "
                                  "the tool axis held); min condition number 1.29e+07; limits respected")
     assert res.info["alignment_dof"] == {"needed": 2, "free": 1, "search": "least deviation"}
@@ -532,8 +532,8 @@ def test_a_failed_tighter_retry_keeps_the_earlier_plan(paper_problem, monkeypatc
     monkeypatch.setattr(R, "phase3", too_fast)
     r = plan_randomized(paper_problem, seed=0)
     assert len(calls) == 2
-    assert r.code is dynshape.Status.LIMIT_VIOLATED and "velocity limit exceeded: forced" in r.status
-    assert "forced)" not in r.status and r.trajectory is not None
+    assert r.status is dynshape.Status.LIMIT_VIOLATED and "velocity limit exceeded: forced" in r.message
+    assert "forced)" not in r.message and r.trajectory is not None
     first = calls[0][0]
     assert [k.q.tolist() for k in r.knots] == [s.best.q.tolist() for s in first]
     assert [a["step_fraction"] for a in r.info["phase2_attempts"]] == [1.0, 2.0 / 3.0]

@@ -141,9 +141,9 @@ def test_no_held_axis_posture_at_point_0_is_said(panda, monkeypatch):
     problem, _, _ = panda
     monkeypatch.setattr(R, "branches_to_search", lambda *a, **k: ([], {"starts": 32, "reached": 14, "found": {}}, {}))
     r = R.plan_randomized(problem, seed=0)
-    assert r.code is dynshape.Status.NOT_CONVERGED and r.trajectory is None
-    assert r.status.startswith("phase 1 cannot start: of 32 full-IK solves at path point 0, 14 reached it")
-    assert "tool z axis along its direction" in r.status and "free_joints" not in r.status
+    assert r.status is dynshape.Status.NOT_CONVERGED and r.trajectory is None
+    assert r.message.startswith("phase 1 cannot start: of 32 full-IK solves at path point 0, 14 reached it")
+    assert "tool z axis along its direction" in r.message and "free_joints" not in r.message
 
 
 def test_more_full_ik_starts_while_none_is_usable(panda, monkeypatch):

@@ -66,7 +66,7 @@ def test_default_nlp_beats_the_quintic_on_an_unseen_arm(case):
     quintic = dynshape.plan(problem, planner="quintic")
     nlp = dynshape.plan(problem, planner="nlp")
     assert quintic.check.passed, quintic.check.failures
-    assert nlp.code is dynshape.Status.SOLVED, nlp.status
+    assert nlp.status is dynshape.Status.SOLVED, nlp.message
     assert nlp.check.passed, nlp.check.failures
     fig = nlp.check.figures
     assert fig["nominal_path_error_m"] < 1e-6
@@ -83,9 +83,9 @@ def test_paper_objective_with_gravity_solves_or_names_its_needle():
     # path point 5, condition number 1.1e8 against 146 and 228 beside it); the status must say so.
     problem = welding_task(*CASES["ur3, diagonal seam, bent-neck torch"])
     res = dynshape.plan(problem, planner="nlp", objective="paper", check_baseline=False)
-    if res.code is dynshape.Status.SOLVED:
+    if res.status is dynshape.Status.SOLVED:
         assert res.check.passed, res.check.failures
     else:
-        assert res.code is dynshape.Status.NOT_CONVERGED, res.status
-        assert "isolated maximum of the paper's condition number at path point" in res.status, res.status
-        assert "objective = 'covariance'" in res.status
+        assert res.status is dynshape.Status.NOT_CONVERGED, res.message
+        assert "isolated maximum of the paper's condition number at path point" in res.message, res.message
+        assert "objective = 'covariance'" in res.message

@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     print(result.table())
     for name, res in result.results.items():
         if not res.success:
-            print(f"{name}: {res.status}")
+            print(f"{name}: {res.message}")
     if args.out is not None:
         out = FsPath(args.out)
         print(f"wrote {', '.join(str(out / p.name) for p in written)}")

@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
         failed = write_json_atomic(out / "result.failed.json", result_record(problem, result, None, meta))
         for line in summary_lines(problem, result, None):
             print(line)
-        print(f"dynshape: plan did not succeed: {result.status} (written to {failed}; "
+        print(f"dynshape: plan did not succeed: {result.message} (written to {failed}; "
               f"{'an earlier result.json is left as it was' if (out / 'result.json').exists() else 'no result.json'})",
               file=sys.stderr)
         return 1

@@ -75,8 +75,8 @@ def baseline_key(problem: Problem, seed: int = 0, options: dict | None = None) -
 
 def baseline_record(result: PlanResult) -> dict:
     """The JSON-ready record of a post-checked randomized plan (outcome, check, Pinocchio figures)."""
-    base = {"planner": "randomized", "success": result.success, "code": result.code.value,
-            "status": result.status, "solve_time_s": result.solve_time_s}
+    base = {"planner": "randomized", "success": result.success, "code": result.status.value,
+            "status": result.message, "solve_time_s": result.solve_time_s}
     check = result.check
     if check is not None:
         base.update(check.figures)

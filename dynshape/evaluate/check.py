@@ -7,7 +7,7 @@ joint torques from ``pin.rnea`` against the torque limits, joint position and ve
 points the deviation angle and the condition number are recomputed from ``numpy.linalg.svd`` of
 ``N`` and must agree with what the planner reported.
 
-:func:`attach_check` runs the check on a plan and demotes a plan that fails it (code
+:func:`attach_check` runs the check on a plan and demotes a plan that fails it (status
 ``CHECK_FAILED``): a plan that fails the check is never reported as a success.
 """
 

@@ -25,7 +25,7 @@ def plan(problem: Problem, planner: str = "randomized", seed: int = 0, check: bo
         Seeds every random choice (random search, multi-start).
     check : bool
         Attach :func:`~dynshape.evaluate.check.post_check` (default True). A plan that fails it
-        has code ``CHECK_FAILED`` and the failure in ``status``.
+        has status ``CHECK_FAILED`` and the failure in ``message``.
     check_baseline : bool, optional
         Also plan with the randomized baseline (same seed) and put its figures beside the check
         (default: only for the NLP). It comes from the disk cache when it is there, else it runs

@@ -116,7 +116,7 @@ def summary_lines(problem: Problem, result: PlanResult, simulation: SimulationRe
     robot = problem.robot
     lines = [f"problem {problem.name}: robot {robot.name} ({robot.n} joints), "
              f"{problem.path.kind} path of {problem.path.length:.3g} m, {problem.duration:g} s",
-             f"planner {result.planner}: {'success' if result.success else 'FAILED'} - {result.status}",
+             f"planner {result.planner}: {'success' if result.success else 'FAILED'} - {result.message}",
              f"solve time {result.solve_time_s:.3f} s (build {result.build_time_s:.3f} s)"]
     if result.knots:
         rows = [{"point": k.index, "t": k.t, **{f"q{j + 1}": v for j, v in enumerate(np.rad2deg(k.q))},

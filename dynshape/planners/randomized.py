@@ -259,7 +259,7 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
                                "held_as": "equality" + ("" if orient.equality else " at the cone's axis")}
     bad = check_reachable(robot, points, seed=int(seed), orientation=orient)
     if bad:
-        return PlanResult(**record, code=Status.UNREACHABLE, status=unreachable_message(robot, points, bad),
+        return PlanResult(**record, status=Status.UNREACHABLE, message=unreachable_message(robot, points, bad),
                           solve_time_s=time.perf_counter() - t_start, info=info,
                           iterations={"unreachable_points": bad})
     t0 = time.perf_counter()  # the free joints: given, or chosen for a well-conditioned remainder
@@ -273,7 +273,7 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
     info["global_range_deg"] = np.rad2deg(ranges).tolist()
     solved = solved_joints(robot, free)
     if choice.singular:
-        return PlanResult(**record, code=Status.NOT_CONVERGED, status=_cannot_start(robot, choice, (
+        return PlanResult(**record, status=Status.NOT_CONVERGED, message=_cannot_start(robot, choice, (
             f"the solved joints' Jacobian {_names(robot, solved)} is singular at every sampled posture "
             f"reaching the path ({choice.samples} samples)")),
             solve_time_s=time.perf_counter() - t_start, info=info,
@@ -317,12 +317,12 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
                f"({iterations['phase1_trials_total']} draws, i_max = {opts['i_max']} per branch)")
         if not keys:  # held axis: no branch to search (the free joints do not matter then)
             scan = info["branch_scan"]
-            return PlanResult(**record, code=Status.NOT_CONVERGED, status=(
+            return PlanResult(**record, status=Status.NOT_CONVERGED, message=(
                 f"phase 1 cannot start: of {scan['starts']} full-IK solves at path point 0, {scan['reached']} "
                 f"reached it and none inside the joint limits (less {np.rad2deg(_LIMIT_MARGIN):g} deg) with the "
                 f"tool {orient.axis} axis along its direction and a regular Jacobian of the solved joints"),
                 solve_time_s=time.perf_counter() - t_start, iterations=iterations, info=info)
-        return PlanResult(**record, code=Status.NOT_CONVERGED, status=_cannot_start(robot, choice, why),
+        return PlanResult(**record, status=Status.NOT_CONVERGED, message=_cannot_start(robot, choice, why),
                           solve_time_s=time.perf_counter() - t_start, iterations=iterations, info=info)
     # Least deviation: every branch's start is followed along the path, the best chain kept.
     starts = least_starts(ctx, points[0], tangents[0], searches1, banks) if least else [chosen1]
@@ -381,7 +381,7 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
     if len(attempts) > 1:
         info["phase2_attempts"] = attempts
     if failure:
-        return PlanResult(**record, code=Status.NOT_CONVERGED, status=failure, knots=knots,
+        return PlanResult(**record, status=Status.NOT_CONVERGED, message=failure, knots=knots,
                           solve_time_s=time.perf_counter() - t_start, iterations=iterations, info=info)
 
     _, dist = problem.path.project(traj.tool_positions())
@@ -414,5 +414,5 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
     else:
         code = Status.NOT_CONVERGED if unconverged else Status.LIMIT_VIOLATED
         status = "; ".join(parts)
-    return PlanResult(**record, code=code, status=status, knots=knots, trajectory=traj, solve_time_s=solve_time,
+    return PlanResult(**record, status=code, message=status, knots=knots, trajectory=traj, solve_time_s=solve_time,
                       iterations=iterations, info=info)

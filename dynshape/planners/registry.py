@@ -42,8 +42,8 @@ def plan(problem: Problem, planner: str = "randomized", seed: int = 0, **options
     Returns
     -------
     PlanResult
-        Planning failures are results with a :class:`~dynshape.planners.result.Status` code and
-        a status line, not exceptions.
+        Planning failures are results with a :class:`~dynshape.planners.result.Status` and
+        a one-line message, not exceptions.
 
     Raises
     ------

@@ -96,12 +96,12 @@ def plan_resolved_rate(problem: Problem, seed: int = 0, **options) -> PlanResult
     orient = problem.orientation
     bad = check_reachable(robot, points, seed=int(seed), orientation=orient)
     if bad:
-        return PlanResult(**record, code=Status.UNREACHABLE, status=unreachable_message(robot, points, bad),
+        return PlanResult(**record, status=Status.UNREACHABLE, message=unreachable_message(robot, points, bad),
                           solve_time_s=time.perf_counter() - t_start, info=info)
     start = closest_ik(robot, points[0], opts["q_ref"], tol=_NEWTON_TOL, seed=int(seed), orientation=orient)
     if not start.success:
-        return PlanResult(**record, code=Status.UNREACHABLE,
-                          status=f"no start posture reaches path point 0: {start.message}",
+        return PlanResult(**record, status=Status.UNREACHABLE,
+                          message=f"no start posture reaches path point 0: {start.message}",
                           solve_time_s=time.perf_counter() - t_start, info=info)
 
     T = problem.duration
@@ -149,7 +149,7 @@ def plan_resolved_rate(problem: Problem, seed: int = 0, **options) -> PlanResult
     info["start_q_deg"] = np.rad2deg(start.q).tolist()
     iterations = {"grid_steps": steps, "newton_corrections": corrections}
     if failure:
-        return PlanResult(**record, code=failure_code, status=failure,
+        return PlanResult(**record, status=failure_code, message=failure,
                           solve_time_s=time.perf_counter() - t_start,
                           iterations=iterations, info=info)
     # v_des and a_des vanish at the ends; pin the rounding to exact rest.
@@ -177,5 +177,5 @@ def plan_resolved_rate(problem: Problem, seed: int = 0, **options) -> PlanResult
     parts.extend(motion_violations(robot, traj.t, traj.q, traj.qd, traj.tau))
     code = Status.LIMIT_VIOLATED if parts else Status.SOLVED
     status = "; ".join(parts) or f"tool on the path (within {dist.max():.2g} m); limits respected"
-    return PlanResult(**record, code=code, status=status, knots=knots, trajectory=traj,
+    return PlanResult(**record, status=code, message=status, knots=knots, trajectory=traj,
                       solve_time_s=time.perf_counter() - t_start, iterations=iterations, info=info)

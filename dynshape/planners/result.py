@@ -1,7 +1,8 @@
-"""Planner results: a return code with a message, one record per path point, the whole motion.
+"""Planner results: a status with a message, one record per path point, the whole motion.
 
-As toppra's return codes do, :class:`Status` says *what kind* of outcome a plan is, and the message
-(``PlanResult.status``) says what happened in words, naming the path point, constraint or joint.
+As toppra's return codes do, :class:`Status` (``PlanResult.status``) says *what kind* of outcome a
+plan is, and the message (``PlanResult.message``) says what happened in words, naming the path
+point, constraint or joint.
 Planning failures are results, never exceptions and never ``None``.
 """
 
@@ -126,9 +127,9 @@ class PlanResult:
     Attributes
     ----------
     planner : str
-    code : Status
-        The kind of outcome; ``success`` is ``code is Status.SOLVED``.
-    status : str
+    status : Status
+        The kind of outcome; ``success`` is ``status is Status.SOLVED``.
+    message : str
         One line: what happened, naming the path points / constraint / joint that failed.
     knots : list of Knot
         One per path point (empty when planning could not start).
@@ -165,8 +166,8 @@ class PlanResult:
     """
 
     planner: str
-    code: Status
-    status: str
+    status: Status
+    message: str
     knots: list[Knot] = field(default_factory=list)
     trajectory: Trajectory | None = None
     solve_time_s: float = 0.0
@@ -183,17 +184,17 @@ class PlanResult:
     global_start: GlobalStart | None = None
 
     def __post_init__(self):
-        self.code = Status(self.code)
+        self.status = Status(self.status)
 
     @property
     def success(self) -> bool:
-        """Whether the plan met every criterion (``code is Status.SOLVED``)."""
-        return self.code is Status.SOLVED
+        """Whether the plan met every criterion (``status is Status.SOLVED``)."""
+        return self.status is Status.SOLVED
 
-    def fail(self, code: Status, message: str) -> None:
-        """Mark the plan as failed (e.g. by the post-check) with a new code and message."""
-        self.code = Status(code)
-        self.status = message
+    def fail(self, status: Status, message: str) -> None:
+        """Mark the plan as failed (e.g. by the post-check) with a new status and message."""
+        self.status = Status(status)
+        self.message = message
 
     @property
     def max_deviation_deg(self) -> float:
@@ -216,24 +217,25 @@ class PlanResult:
         Raises
         ------
         ValueError
-            When the plan has no trajectory (see ``status``).
+            When the plan has no trajectory (see ``message``).
         """
         if self.trajectory is None:
-            raise ValueError(f"plan '{self.planner}' has no trajectory to sample ({self.status})")
+            raise ValueError(f"plan '{self.planner}' has no trajectory to sample ({self.message})")
         return self.trajectory.sample(t)
 
     def to_dict(self, trajectory_dt: float | None = 0.01) -> dict:
         """The result as plain data (trajectory sampled every ``trajectory_dt`` s).
 
         Numpy arrays are left as they are: :func:`dynshape.output.files.to_jsonable` turns any
-        nesting of them into JSON.
+        nesting of them into JSON. The keys are those of the files written so far: ``"code"`` holds
+        :attr:`status`'s value and ``"status"`` the :attr:`message`.
         """
         check = self.check.to_dict() if hasattr(self.check, "to_dict") else self.check
         return {
             "planner": self.planner,
             "success": self.success,
-            "code": self.code.value,
-            "status": self.status,
+            "code": self.status.value,
+            "status": self.message,
             "solve_time_s": self.solve_time_s,
             "build_time_s": self.build_time_s,
             "max_deviation_deg": self.max_deviation_deg,

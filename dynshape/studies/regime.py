@@ -107,7 +107,7 @@ def regime_study(problem: Problem, plans: Mapping[str, PlanResult], reference: s
                             f"({', '.join(plans)})")
     for label, res in plans.items():
         if res.trajectory is None:
-            raise DynshapeError(f"regime_study: plan {label!r} has no trajectory ({res.status})")
+            raise DynshapeError(f"regime_study: plan {label!r} has no trajectory ({res.message})")
     for g in gains:
         if g not in GAIN_MODES:
             raise DynshapeError(f"regime_study: gains must be among {', '.join(GAIN_MODES)}, got {g!r}")

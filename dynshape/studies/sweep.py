@@ -125,7 +125,7 @@ def _record(problem: Problem, result: PlanResult, sim: SimulationResult | None, 
     rec = dict(meta)
     rec.update({
         "success": bool(result.success),
-        "status": result.status,
+        "status": result.message,
         "check_passed": None if result.check is None else bool(result.check.passed),
         "check_failures": [] if result.check is None else list(result.check.failures),
         "max_deviation_deg": result.max_deviation_deg,

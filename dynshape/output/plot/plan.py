@@ -132,7 +132,7 @@ def joint_trajectory(result: PlanResult, ax: Axes | None = None) -> Figure:
 
 def _trajectory(result: PlanResult):
     if result.trajectory is None:
-        raise DynshapeError(f"plan '{result.planner}' has no trajectory to plot ({result.status})")
+        raise DynshapeError(f"plan '{result.planner}' has no trajectory to plot ({result.message})")
     return result.trajectory
 
 

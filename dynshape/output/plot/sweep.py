@@ -226,7 +226,7 @@ def postures(problem: Problem, plans: Mapping[str, PlanResult], axes: Sequence[A
     fig, axs = new_axes_grid(axes, len(items), (5.0 * min(ncols, len(items)), 4.6 * nrows), nrows=nrows)
     for ax, (label, res) in zip(axs, items):
         if not res.knots:
-            raise DynshapeError(f"plan {label!r} has no postures to draw ({res.status})")
+            raise DynshapeError(f"plan {label!r} has no postures to draw ({res.message})")
         plot.phase_postures(res, problem, ax=ax, scale=scale)
         ax.set_title(f"{label}\nmax dev {res.max_deviation_deg:.2g} deg, min c {res.min_condition_number:.3g}",
                      fontsize="medium")
@@ -238,7 +238,7 @@ def joint_paths(plans: Mapping[str, PlanResult], axes: Sequence[Axes] | None = N
     items = _plans(plans)
     for label, res in items:
         if res.trajectory is None:
-            raise DynshapeError(f"plan {label!r} has no trajectory to draw ({res.status})")
+            raise DynshapeError(f"plan {label!r} has no trajectory to draw ({res.message})")
     n = items[0][1].trajectory.robot.n
     fig, axs = new_axes_grid(axes, n, (3.6 * n, 3.4))
     names = items[0][1].trajectory.robot.joint_names

@@ -105,5 +105,5 @@ def plan_nlp(problem: Problem, seed: int = 0, **options) -> PlanResult:
     result = planner.solve(initial=options.get("initial"), seed=seed,
                            starts=int(options.get("starts") or DEFAULT_STARTS), **weights)
     if note:
-        result.status = f"{result.status}; {note}"
+        result.message = f"{result.message}; {note}"
     return result

@@ -281,7 +281,7 @@ class NLPPlanner:
         ``v_ref`` fixes the normalization of the across objective (default: its value at the
         first initial guess); pass the same value to compare solutions from different starts.
 
-        Returns an :class:`NLPResult` whose code is Ipopt's outcome; :func:`dynshape.plan` adds
+        Returns an :class:`NLPResult` whose status is Ipopt's outcome; :func:`dynshape.plan` adds
         the post-check.
         """
         for key in weights:
@@ -300,7 +300,7 @@ class NLPPlanner:
             try:
                 guesses = self.initial_guesses(initial, starts, seed, wv)
             except InfeasibleError as exc:
-                return NLPResult(**record, code=Status.INFEASIBLE, status=str(exc),
+                return NLPResult(**record, status=Status.INFEASIBLE, message=str(exc),
                                  solve_time_s=time.perf_counter() - t0)
             record["global_start"] = getattr(guesses, "record", None)  # how the guesses were found
         # One normalization for every start, so that their costs compare.
@@ -330,8 +330,8 @@ class NLPPlanner:
                 best = run
         solve_time = time.perf_counter() - t0
         if best is None:
-            return NLPResult(**record, code=Status.NUMERICAL_FAILURE,
-                             status=f"numerical failure: {runs[-1]['status']}",
+            return NLPResult(**record, status=Status.NUMERICAL_FAILURE,
+                             message=f"numerical failure: {runs[-1]['status']}",
                              solve_time_s=solve_time, starts=len(runs), info={"runs": runs})
         xs, f = best.x, best.f
         q, qd, qdd = self.unpack(xs)
@@ -342,7 +342,7 @@ class NLPPlanner:
         finite = bool(np.all(np.isfinite(xs)))
         iters = sum(r.get("iterations", 0) for r in runs)
         return NLPResult(
-            **record, code=code, status=status,
+            **record, status=code, message=status,
             knots=self._knots(q) if finite else [],
             trajectory=self.trajectory(q, qd, qdd) if finite else None,
             solve_time_s=solve_time, objective=f,

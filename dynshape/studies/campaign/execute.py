@@ -140,7 +140,7 @@ def execute_run(run: Run) -> dict:
         stage = "plan"
         result = plan(problem, planner=run.planner, seed=run.seed, check_baseline=False, **run.options)
         figures = result.check.figures if result.check is not None else {}
-        row.update(success=bool(result.success), code=result.code.value, status=first_line(result.status),
+        row.update(success=bool(result.success), code=result.status.value, status=first_line(result.message),
                    solve_time_s=_num(result.solve_time_s), build_time_s=_num(result.build_time_s),
                    max_deviation_deg=_num(result.max_deviation_deg),
                    min_condition_number=_num(result.min_condition_number),
