@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dynshape.errors import ProblemError
-from dynshape.planners import PlanResult, plan
+from dynshape.planners import PlanResult, run_planner as plan
 from dynshape.measure.numeric import sensitivity
 
 from conftest import random_states

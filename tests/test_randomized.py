@@ -10,7 +10,7 @@ import pytest
 
 import dynshape
 from dynshape.errors import DynshapeError, ProblemError
-from dynshape.planners import PlanResult, plan
+from dynshape.planners import PlanResult, run_planner as plan
 from dynshape.measure.numeric import PostureMeasure
 from dynshape.planners.randomized import plan_randomized
 from dynshape.task import problem_from_dict

@@ -39,7 +39,7 @@ import time
 from dynshape.cache import Worker, cache_dir, can_fork, code_version, content_key, read_json, write_atomic
 from dynshape.evaluate.check import post_check
 from dynshape.planners import PlanResult
-from dynshape.planners import plan as plan_raw
+from dynshape.planners import run_planner
 from dynshape.planners.randomized_search import SEARCH_DEADLINE
 from dynshape.task.options import check_options, default_options
 from dynshape.task.problem import Problem
@@ -115,7 +115,7 @@ def _compute(problem: Problem, seed: int, deadline: float | None = None) -> tupl
     """Plan with the randomized planner and post-check it: ``(record, cut short by the deadline)``."""
     token = SEARCH_DEADLINE.set(deadline)
     try:
-        rnd = plan_raw(problem, planner="randomized", seed=seed)
+        rnd = run_planner(problem, planner="randomized", seed=seed)
     finally:
         SEARCH_DEADLINE.reset(token)
     cut = deadline is not None and time.monotonic() > deadline

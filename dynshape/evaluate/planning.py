@@ -7,7 +7,7 @@ import time
 from dynshape.evaluate.baseline import BaselineJob, baseline_record, default_budget, store_baseline
 from dynshape.evaluate.check import attach_check
 from dynshape.planners import PlanResult
-from dynshape.planners import plan as plan_raw
+from dynshape.planners import run_planner
 from dynshape.task.problem import Problem
 
 __all__ = ["plan"]
@@ -44,7 +44,7 @@ def plan(problem: Problem, planner: str = "randomized", seed: int = 0, check: bo
     # Started first: a baseline that is not cached runs in a child process while we plan.
     job = BaselineJob(problem, seed) if baseline else None
     t0 = time.perf_counter()
-    result = plan_raw(problem, planner=planner, seed=seed, **options)
+    result = run_planner(problem, planner=planner, seed=seed, **options)
     elapsed = time.perf_counter() - t0
     if check:
         figures = None

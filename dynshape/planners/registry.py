@@ -16,7 +16,7 @@ from dynshape.planners.result import PlanResult
 from dynshape.task.options import PLANNER_NAMES, check_options
 from dynshape.task.problem import Problem
 
-__all__ = ["plan", "planner_function", "PLANNER_NAMES"]
+__all__ = ["run_planner", "planner_function", "PLANNER_NAMES"]
 
 
 def planner_function(name: str) -> Callable[..., PlanResult]:
@@ -33,8 +33,8 @@ def planner_function(name: str) -> Callable[..., PlanResult]:
     return plan_nlp
 
 
-def plan(problem: Problem, planner: str = "randomized", seed: int = 0, **options) -> PlanResult:
-    """Plan ``problem`` with ``planner`` (no post-check: see :func:`dynshape.plan`).
+def run_planner(problem: Problem, planner: str = "randomized", seed: int = 0, **options) -> PlanResult:
+    """Run the planner ``planner`` on ``problem``, without the post-check (:func:`dynshape.plan` adds it).
 
     Options come from the problem file's ``[planner.<name>]`` section, updated by ``**options``,
     and are checked against the registry (:mod:`dynshape.task.options`).

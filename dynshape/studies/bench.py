@@ -28,7 +28,7 @@ import numpy as np
 
 from dynshape.measure.casadi_measure import symbolic_measure
 from dynshape.model.robot import Robot
-from dynshape.planners import plan as plan_raw
+from dynshape.planners import run_planner
 from dynshape.planners.nlp import DEFAULT_STARTS, NLPPlanner
 from dynshape.task.options import NLP_STRUCTURE, NLP_WEIGHTS
 from dynshape.task.problem import Problem
@@ -69,7 +69,7 @@ def bench_knots(problem: Problem, knots=(40, 80, 160, 320), repeats: int = 3, se
                      "success": all(ok)})
     rnd = []
     for _ in range(repeats):
-        res = plan_raw(problem, planner="randomized", seed=seed)
+        res = run_planner(problem, planner="randomized", seed=seed)
         rnd.append(res.solve_time_s)
     out = {
         "problem": problem.name,
