@@ -10,13 +10,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any
+from typing import Protocol, TypedDict
 
 import numpy as np
 
 from dynshape.trajectory import Samples, Trajectory
 
-__all__ = ["Status", "Knot", "GlobalStart", "PlanResult"]
+__all__ = ["Status", "Knot", "GlobalStart", "PlanResult", "PostCheck", "Iterations", "NLPIterations",
+           "QuinticIterations", "RandomizedIterations", "PlanInfo", "NLPInfo", "QuinticInfo", "RandomizedInfo"]
 
 
 class Status(str, Enum):
@@ -120,6 +121,141 @@ class GlobalStart:
                 "best_objective": self.best_objective, "time_s": self.time_s, "note": self.note}
 
 
+class PostCheck(Protocol):
+    """The report of the independent post-check attached to a plan once it is planned.
+
+    Attributes
+    ----------
+    passed : bool
+        Whether every check held.
+    failures : list of str
+        One line per failed check.
+    figures : dict
+        What was measured, by name (JSON-ready numbers and lists).
+    summary : str
+        ``"passed"`` or the failures joined in one line.
+    """
+
+    passed: bool
+    failures: list[str]
+    figures: dict[str, object]
+
+    @property
+    def summary(self) -> str: ...
+
+    def to_dict(self) -> dict[str, object]: ...
+
+
+class NLPIterations(TypedDict, total=False):
+    """The NLP's counts: ``ipopt`` iterations summed over the starts, ``starts`` tried."""
+
+    ipopt: int
+    starts: int
+
+
+class QuinticIterations(TypedDict, total=False):
+    """The resolved-rate planner's counts: time-grid ``grid_steps`` and the Newton corrections
+    (``newton_corrections``) that pulled the tool back onto the path."""
+
+    grid_steps: int
+    newton_corrections: int
+
+
+class RandomizedIterations(TypedDict, total=False):
+    """The randomized planner's counts.
+
+    ``phase1_trials`` / ``phase1_iterations``: draws and descent iterations of the chosen phase-1
+    search; ``phase1_trials_total``: draws over every branch searched; ``phase2_trials`` /
+    ``phase2_iterations``: per later path point; ``posture_evaluations``, ``ik_failures``,
+    ``branch_enumerations``: work of the whole search; ``unreachable_points``: the path points out
+    of reach, when that stopped it.
+    """
+
+    phase1_trials: int
+    phase1_iterations: int
+    phase1_trials_total: int
+    phase2_trials: list[int]
+    phase2_iterations: list[int]
+    posture_evaluations: int
+    ik_failures: int
+    branch_enumerations: int
+    unreachable_points: list[int]
+
+
+#: A planner's counts, reported as they are (empty when it counted nothing).
+Iterations = NLPIterations | QuinticIterations | RandomizedIterations
+
+
+class NLPInfo(TypedDict, total=False):
+    """The NLP's figures: the settings of the solve and what Ipopt did.
+
+    ``objective`` the objective's name, ``knots`` K, ``weights`` the cost weights used, ``cost``
+    the objective value, ``limit_refinements`` the dense-grid tightening rounds, ``program``
+    ``"cache"`` or ``"built"``, ``warm_start`` whether it started from a previous plan, ``scales``
+    the cost terms' normalizations, ``terms`` each term's value at the result, ``ipopt_status``
+    Ipopt's final status, ``runs`` one record per Ipopt run (status, success, cost, iterations...).
+    """
+
+    objective: str
+    knots: int
+    weights: dict[str, float]
+    cost: float
+    limit_refinements: int
+    program: str
+    warm_start: bool
+    scales: dict[str, float]
+    terms: dict[str, float]
+    ipopt_status: str
+    runs: list[dict[str, object]]
+
+
+class QuinticInfo(TypedDict, total=False):
+    """The resolved-rate planner's figures: ``options`` (``dt``, ``q0_deg``), ``start_q_deg``,
+    ``newton_corrections``, and of the motion ``path_error_max_m``, ``max_abs_torque``,
+    ``max_abs_velocity`` (per joint) beside ``torque_limits``."""
+
+    options: dict[str, object]
+    start_q_deg: list[float]
+    newton_corrections: int
+    path_error_max_m: float
+    max_abs_torque: list[float]
+    max_abs_velocity: list[float]
+    torque_limits: list[float]
+
+
+class RandomizedInfo(TypedDict, total=False):
+    """The randomized planner's figures: the options and seed used, how the free joints and IK
+    branches were chosen, each phase's searches and wall times (s), and of the motion
+    ``path_error_max_m``, ``max_abs_torque``, ``max_abs_velocity`` (per joint) beside
+    ``torque_limits``."""
+
+    options: dict[str, object]
+    seed: int
+    global_range_deg: list[list[float]]
+    orientation: dict[str, object]
+    free_joints_s: float
+    free_joint_choice: dict[str, object]
+    alignment_dof: dict[str, object]
+    branch_scan: dict[str, object]
+    phase1_searches: list[dict[str, object]]
+    least_starts: int
+    chain_start_point: int
+    dtheta_max_deg: float
+    branch: int | list[int]
+    phase1_s: float
+    phase2_s: float
+    phase3_s: float
+    phase2_attempts: list[dict[str, object]]
+    path_error_max_m: float
+    max_abs_torque: list[float]
+    max_abs_velocity: list[float]
+    torque_limits: list[float]
+
+
+#: Further planner-specific figures for the report (settings used...).
+PlanInfo = NLPInfo | QuinticInfo | RandomizedInfo
+
+
 @dataclass
 class PlanResult:
     """What a planner returns; planning failures are reported here, never raised.
@@ -154,13 +290,12 @@ class PlanResult:
     search_history : ndarray (S, n) or None
         Postures visited by the planner's initial search, rad (the randomized planner's phase 1,
         paper Fig. 6a).
-    iterations : dict
+    iterations : Iterations
         Planner-specific counts (phase trials, posture evaluations...), reported as they are.
-    check : Any
-        The post-check report, or None.
-    info : dict
-        Further planner-specific figures for the report (settings used...); nothing outside
-        the planner reads them.
+    check : PostCheck or None
+        The post-check's report, None until one ran.
+    info : PlanInfo
+        Further planner-specific figures for the report (settings used...).
     global_start : GlobalStart or None
         How the initial guesses were found (the NLP), or None.
     """
@@ -178,9 +313,9 @@ class PlanResult:
     solver_iterations: int = 0
     starts: int = 0
     search_history: np.ndarray | None = None
-    iterations: dict = field(default_factory=dict)
-    check: Any = None
-    info: dict = field(default_factory=dict)
+    iterations: Iterations = field(default_factory=dict)
+    check: PostCheck | None = None
+    info: PlanInfo = field(default_factory=dict)
     global_start: GlobalStart | None = None
 
     def __post_init__(self):
@@ -230,7 +365,6 @@ class PlanResult:
         nesting of them into JSON. The keys are those of the files written so far: ``"code"`` holds
         :attr:`status`'s value and ``"status"`` the :attr:`message`.
         """
-        check = self.check.to_dict() if hasattr(self.check, "to_dict") else self.check
         return {
             "planner": self.planner,
             "success": self.success,
@@ -246,7 +380,7 @@ class PlanResult:
             "starts": self.starts,
             "iterations": self.iterations,
             "knots": [k.to_dict() for k in self.knots],
-            "check": check,
+            "check": None if self.check is None else self.check.to_dict(),
             "info": self.info,
             "global_start": None if self.global_start is None else self.global_start.to_dict(),
             "trajectory": None if self.trajectory is None else self.trajectory.to_dict(trajectory_dt),
