@@ -3,29 +3,37 @@
 from __future__ import annotations
 
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 import pytest
 
-import dynshape
-
 os.environ.setdefault("MPLBACKEND", "Agg")
 # The suite neither reads nor fills the user's cache, and never starts background compiles: a
 # test run leaves no processes behind and gives the same result on a warm and a cold machine.
+# The cache is the suite's own, set before dynshape is imported so that nothing (collection
+# included) reaches the user's cache, whether or not they set DYNSHAPE_CACHE_DIR.
 os.environ.setdefault("DYNSHAPE_COMPILE", "never")
+_USER_CACHE = os.environ.get("DYNSHAPE_CACHE_DIR")
+_SUITE_CACHE = tempfile.mkdtemp(prefix="dynshape-test-cache-")
+os.environ["DYNSHAPE_CACHE_DIR"] = _SUITE_CACHE
+
+import dynshape  # noqa: E402 - after the cache is redirected
 
 
 @pytest.fixture(scope="session", autouse=True)
-def _private_cache(tmp_path_factory):
-    old = os.environ.get("DYNSHAPE_CACHE_DIR")
-    os.environ["DYNSHAPE_CACHE_DIR"] = str(tmp_path_factory.mktemp("dynshape-cache"))
-    yield
-    if old is None:
+def _private_cache():
+    """The suite's own cache for the whole session (subprocesses inherit it), removed at the end."""
+    os.environ["DYNSHAPE_CACHE_DIR"] = _SUITE_CACHE
+    yield Path(_SUITE_CACHE)
+    if _USER_CACHE is None:
         os.environ.pop("DYNSHAPE_CACHE_DIR", None)
     else:
-        os.environ["DYNSHAPE_CACHE_DIR"] = old
+        os.environ["DYNSHAPE_CACHE_DIR"] = _USER_CACHE
+    shutil.rmtree(_SUITE_CACHE, ignore_errors=True)
 
 
 @pytest.fixture()

@@ -10,17 +10,22 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import stat
 import subprocess
 import sys
 import time
+import types
+import warnings
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
+import platformdirs
 import pytest
 
 import dynshape
 import dynshape.cache as cache
+import dynshape.cache.store as store
 from dynshape.cache import Claim, Worker, can_fork, compiled_function, compiler
 from dynshape.evaluate.baseline import baseline_figures, baseline_key, cached_baseline
 from dynshape.planners.nlp import NLPPlanner, get_planner
@@ -148,6 +153,75 @@ def test_compiled_function_is_built_once_then_loaded(tmp_cache):
     cache.compiled._LOADED.clear()
     g = compiled_function("twice", "jit", key, build)  # corrupt: rebuilt, no crash
     assert len(calls) == 2 and float(g(3.0)[0]) == 6.0
+
+
+def test_the_suite_runs_against_its_own_cache():
+    from conftest import _SUITE_CACHE, _USER_CACHE
+
+    assert cache.cache_dir() == Path(_SUITE_CACHE) != Path(_USER_CACHE or platformdirs.user_cache_dir("dynshape"))
+
+
+def test_cache_directories_are_created_private(tmp_cache):
+    assert not tmp_cache.exists()
+    leaf = cache.cache_dir("kernel", "deeper")
+    for d in (tmp_cache, tmp_cache / "kernel", leaf):
+        assert stat.S_IMODE(d.stat().st_mode) == 0o700, d
+    assert stat.S_IMODE(cache.staging_dir("kernel").stat().st_mode) == 0o700
+
+
+def _twice():
+    x = ca.SX.sym("x", 2)
+    return ca.Function("twice", [x], [2 * x])
+
+
+def _untrusted_warnings(call):
+    """What ``call()`` returns and the UntrustedCacheWarning messages it gave."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        out = call()
+    return out, [str(w.message) for w in caught if issubclass(w.category, cache.UntrustedCacheWarning)]
+
+
+@needs_cc
+@pytest.mark.parametrize("how", ["mode 0777", "another owner"])
+def test_compiled_code_is_not_loaded_from_a_directory_others_control(tmp_cache, monkeypatch, how):
+    monkeypatch.setattr(store, "_WARNED", set())
+    key = "test-untrusted-" + cache.content_key(time.time_ns())
+    assert compiled_function("twice", "jit", key, _twice).class_name() == "External"  # private: compiled
+    assert cache.is_compiled("jit", key)
+    if how == "mode 0777":
+        os.chmod(tmp_cache, 0o777)
+        expected = f"{tmp_cache} is writable by others (mode 0777)"
+    else:
+        monkeypatch.setattr(os, "getuid", lambda: os.stat(tmp_cache).st_uid + 1)
+        expected = f"{tmp_cache} is owned by another user (uid {os.stat(tmp_cache).st_uid})"
+    cache.compiled._LOADED.clear()  # as a new process would
+    f, messages = _untrusted_warnings(lambda: compiled_function("twice", "jit", key, _twice))
+    assert f.class_name() == "SXFunction" and float(f(3.0)[0]) == 6.0  # the interpreted function
+    assert len(messages) == 1 and "\n" not in messages[0] and expected in messages[0], messages
+    assert "using the interpreted functions" in messages[0]
+    # Once per directory; nothing loaded or compiled there, the entry left as it was.
+    (g, more) = _untrusted_warnings(lambda: cache.kernel(_twice(), policy="sync"))
+    assert g.class_name() == "SXFunction" and more == []
+    assert not cache.is_compiled("jit", key) and (tmp_cache / "jit" / f"{key}.so").is_file()
+    assert cache.jit_options() == {}
+
+
+def test_the_nlp_program_is_not_loaded_from_a_directory_others_can_write(tmp_cache, monkeypatch):
+    """The guard comes before the entry is read: an untrusted entry is neither restored nor removed."""
+    from dynshape.planners.nlp import stored
+
+    monkeypatch.setattr(store, "_WARNED", set())
+    restored = []
+    monkeypatch.setattr(stored, "_restore", lambda program, entry, manifest: restored.append(entry))
+    entry = cache.cache_dir("nlp", "somekey")
+    (entry / "manifest.json").write_text("{}")
+    program = types.SimpleNamespace(entry=entry)
+    assert stored.load_program(program) and restored == [entry]
+    os.chmod(entry.parent, 0o777)
+    loaded, messages = _untrusted_warnings(lambda: stored.load_program(program))
+    assert not loaded and restored == [entry] and (entry / "manifest.json").is_file()
+    assert len(messages) == 1 and f"{entry.parent} is writable by others (mode 0777)" in messages[0]
 
 
 def test_claims_are_exclusive_and_stale_ones_break(tmp_path):

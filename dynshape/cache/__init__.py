@@ -11,7 +11,8 @@ dynshape or CasADi, or an edited source file, never reads a stale entry) and pub
 assembled in a staging directory and renamed as a whole, so that a concurrent process sees
 either nothing or the complete entry. Readers verify what they load (digests in the entry's
 manifest) and treat anything unreadable as a miss: a corrupt entry is removed and rebuilt, never
-a crash.
+a crash. Compiled code is loaded only from directories private to this user (owned by them,
+writable by no one else: :func:`trusted`); the cache creates its directories with mode 0700.
 
 Compiled functions (:mod:`.compiled`): generated C compiled into a shared library with the shell
 compiler, once per machine, then loaded in milliseconds by every later process; small functions
@@ -38,10 +39,12 @@ from dynshape.cache.compiled import (COMPILE_FLAGS, compile_library, compiled_fu
                                      is_compiled, jit_options)
 from dynshape.cache.child_process import Worker, can_fork, run_detached
 from dynshape.cache.kernels import compile_queue, kernel, kernel_key
-from dynshape.cache.store import (Claim, cache_dir, code_version, compile_policy, content_key, file_digest,
-                                  prune, publish_dir, read_json, remove_entry, seen_before, staging_dir, write_atomic)
+from dynshape.cache.store import (Claim, UntrustedCacheWarning, cache_dir, code_version, compile_policy, content_key,
+                                  file_digest, prune, publish_dir, read_json, remove_entry, seen_before, staging_dir,
+                                  trusted, write_atomic)
 
 __all__ = ["cache_dir", "content_key", "code_version", "jit_options", "compiler", "compile_policy",
            "write_atomic", "read_json", "file_digest", "staging_dir", "publish_dir", "remove_entry", "prune",
            "Claim", "compile_library", "compiled_function", "is_compiled", "can_fork", "run_detached", "Worker",
-           "COMPILE_FLAGS", "compiler_slot", "kernel", "kernel_key", "compile_queue", "seen_before"]
+           "COMPILE_FLAGS", "compiler_slot", "kernel", "kernel_key", "compile_queue", "seen_before",
+           "trusted", "UntrustedCacheWarning"]

@@ -3,7 +3,9 @@
 CasADi generates C for a function (:class:`casadi.CodeGenerator`); :func:`compile_library` builds
 a shared library with the shell compiler, written atomically into the cache, and
 ``casadi.external`` (or ``nlpsol`` for a whole program) loads it in milliseconds. Nothing is
-compiled in, or written to, the current directory.
+compiled in, or written to, the current directory. Nothing is loaded from, or compiled into, a
+cache directory that another user could write (:func:`dynshape.cache.trusted`): the functions are
+then interpreted.
 """
 
 from __future__ import annotations
@@ -15,9 +17,13 @@ import subprocess
 import threading
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
-from dynshape.cache.store import Claim, cache_dir, file_digest, read_json, remove_entry, staging_dir, write_atomic
+from dynshape.cache.store import (Claim, cache_dir, file_digest, read_json, remove_entry, staging_dir, trusted,
+                                  write_atomic)
+
+if TYPE_CHECKING:
+    import casadi
 
 __all__ = ["COMPILE_FLAGS", "compiler", "compiler_slot", "jit_options", "compile_library", "compiled_function",
            "load_compiled", "is_compiled"]
@@ -27,7 +33,7 @@ __all__ = ["COMPILE_FLAGS", "compiler", "compiler_slot", "jit_options", "compile
 #: are long straight-line code).
 COMPILE_FLAGS: tuple[str, ...] = tuple(os.environ.get("DYNSHAPE_CFLAGS", "-O1").split())
 
-_LOADED: dict[str, Any] = {}
+_LOADED: dict[str, casadi.Function] = {}
 _LOADED_LOCK = threading.Lock()
 
 
@@ -50,10 +56,13 @@ def jit_options(flags: tuple[str, ...] = ("-O1",)) -> dict:
     CasADi's shell compiler writes its generated C file and shared object into ``directory``; by
     default that is the current directory, which a library must never litter. (Each process
     compiles again: for a function used in many processes prefer :func:`compiled_function`.)
+    Empty (no JIT: the function is interpreted) when that directory is not :func:`trusted`.
     """
     cc = compiler()
     if cc is None:
         raise RuntimeError("no C compiler (gcc, cc or clang) on PATH")
+    if not trusted(cache_dir("jit")):
+        return {}
     return {"jit": True, "compiler": "shell", "jit_temp_suffix": True,
             "jit_options": {"compiler": cc, "flags": list(flags), "verbose": False,
                             "directory": str(cache_dir("jit")) + os.sep}}
@@ -87,8 +96,8 @@ def compile_library(source: Path, library: Path, flags: tuple[str, ...] | None =
     os.replace(tmp, library)
 
 
-def compiled_function(name: str, kind: str, key: str, build: Callable[[], Any],
-                      flags: tuple[str, ...] | None = None, nice: bool = False):
+def compiled_function(name: str, kind: str, key: str, build: Callable[[], casadi.Function],
+                      flags: tuple[str, ...] | None = None, nice: bool = False) -> casadi.Function:
     """The casadi.Function ``name`` compiled to C once per ``key``, then loaded from the cache.
 
     The first call (per machine and key) builds the function (``build()``), generates C for it
@@ -97,7 +106,8 @@ def compiled_function(name: str, kind: str, key: str, build: Callable[[], Any],
     without building anything. ``key`` must digest everything the function depends on (include
     :func:`dynshape.cache.code_version`). ``nice`` runs the compiler at the lowest priority.
 
-    Returns the compiled function (``casadi.external``: same name, inputs and outputs).
+    Returns the compiled function (``casadi.external``: same name, inputs and outputs), or the
+    built one itself when ``cache_dir(kind)`` is not :func:`trusted` (nothing is compiled there).
 
     Raises
     ------
@@ -110,6 +120,8 @@ def compiled_function(name: str, kind: str, key: str, build: Callable[[], Any],
     if out is not None:
         return out
     root = cache_dir(kind)
+    if not trusted(root):
+        return build()
     library, manifest = root / f"{key}.so", root / f"{key}.json"
     fn = build()
     if fn.name() != name:
@@ -130,9 +142,10 @@ def compiled_function(name: str, kind: str, key: str, build: Callable[[], Any],
         return _LOADED.setdefault(key, out)
 
 
-def load_compiled(name: str, kind: str, key: str):
+def load_compiled(name: str, kind: str, key: str) -> casadi.Function | None:
     """The function ``name`` of a :func:`compiled_function` entry when the cache has it (loaded,
-    never built or compiled), else None (a corrupt entry is removed)."""
+    never built or compiled), else None (a corrupt entry is removed; nothing is loaded from a
+    directory that is not :func:`trusted`)."""
     with _LOADED_LOCK:
         if key in _LOADED:
             return _LOADED[key]
@@ -147,13 +160,16 @@ def load_compiled(name: str, kind: str, key: str):
 def is_compiled(kind: str, key: str) -> bool:
     """Whether :func:`compiled_function` has ``key`` in the cache already (loading it is cheap)."""
     root = cache_dir(kind)
-    return (root / f"{key}.json").is_file() and (root / f"{key}.so").is_file()
+    return (root / f"{key}.json").is_file() and (root / f"{key}.so").is_file() and trusted(root)
 
 
-def _load_function(library: Path, manifest: Path, name: str):
-    """The function ``name`` of a :func:`compiled_function` entry, or None (a corrupt entry is removed)."""
+def _load_function(library: Path, manifest: Path, name: str) -> casadi.Function | None:
+    """The function ``name`` of a :func:`compiled_function` entry, or None (a corrupt entry is
+    removed; an entry in a directory that is not :func:`trusted` is left alone, unread)."""
     import casadi as ca
 
+    if not trusted(library.parent):
+        return None
     meta = read_json(manifest)
     if meta is None:
         return None  # not compiled yet (or its manifest not written yet)

@@ -35,7 +35,7 @@ import dynshape.cache.compiled as _compiled
 from dynshape.cache.compiled import compiled_function, compiler, compiler_slot, is_compiled, load_compiled
 from dynshape.cache.child_process import run_detached
 from dynshape.cache.store import (by_age, cache_dir, compile_policy, content_key, prune, remove_entry, seen_before,
-                                  write_atomic)
+                                  trusted, write_atomic)
 
 __all__ = ["kernel", "kernel_key", "compile_queue"]
 
@@ -65,7 +65,8 @@ def kernel(fn, policy: str | None = None):
     policy : str, optional
         :func:`~dynshape.cache.compile_policy` (default: ``$DYNSHAPE_COMPILE``).
 
-    A failed compile, or a cache that cannot be written, only costs speed: ``fn`` is returned.
+    A failed compile, or a cache that cannot be written or is not private to this user
+    (:func:`~dynshape.cache.trusted`), only costs speed: ``fn`` is returned.
     """
     try:
         return _kernel(fn, compile_policy() if policy is None else policy)
@@ -78,8 +79,8 @@ def _kernel(fn, policy: str):
     loaded = load_compiled(fn.name(), KIND, key)
     if loaded is not None:
         return loaded
-    if policy == "never" or compiler() is None:
-        return fn
+    if policy == "never" or compiler() is None or not trusted(cache_dir(KIND)):
+        return fn  # nothing to compile into (an untrusted directory: nothing would be loaded from it)
     if policy == "sync":
         try:
             out = compiled_function(fn.name(), KIND, key, lambda: fn)

@@ -10,15 +10,18 @@ import hashlib
 import json
 import os
 import shutil
+import stat
 import sys
 import tempfile
+import threading
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
 import platformdirs
 
-__all__ = ["cache_dir", "content_key", "code_version", "compile_policy", "seen_before", "by_age", "write_atomic",
+__all__ = ["cache_dir", "trusted", "UntrustedCacheWarning", "content_key", "code_version", "compile_policy", "seen_before", "by_age", "write_atomic",
            "read_json", "file_digest", "staging_dir", "publish_dir", "remove_entry", "prune", "Claim"]
 
 ENV_VAR = "DYNSHAPE_CACHE_DIR"
@@ -26,18 +29,86 @@ COMPILE_ENV = "DYNSHAPE_COMPILE"
 COMPILE_POLICIES = ("auto", "background", "sync", "never")
 
 
+class UntrustedCacheWarning(UserWarning):
+    """Compiled code in the cache was not loaded: its directory is not private to this user."""
+
+
+_WARNED: set[str] = set()  # directories warned about (one warning per directory and process)
+_WARNED_LOCK = threading.Lock()
+
+
+def _root() -> Path:
+    root = os.environ.get(ENV_VAR) or platformdirs.user_cache_dir("dynshape", appauthor=False)
+    return Path(root).expanduser()
+
+
 def cache_dir(*parts: str) -> Path:
     """The cache directory (or a sub-directory of it), created if needed.
+
+    Directories it creates (the root, its missing parents, the sub-directories) are private:
+    mode 0700, so that no other user can place files in them (:func:`trusted`).
 
     Parameters
     ----------
     *parts : str
         Sub-directory names below the cache root.
     """
-    root = os.environ.get(ENV_VAR) or platformdirs.user_cache_dir("dynshape", appauthor=False)
-    path = Path(root).expanduser().joinpath(*parts)
-    path.mkdir(parents=True, exist_ok=True)
+    path = _root().joinpath(*parts)
+    _make_private_dirs(path)
     return path
+
+
+def _make_private_dirs(path: Path) -> None:
+    """``mkdir -p`` with mode 0700 for every directory created (``Path.mkdir(parents=True)``
+    gives the parents the default mode)."""
+    if path.is_dir():
+        return
+    if path.parent != path:
+        _make_private_dirs(path.parent)
+    path.mkdir(mode=0o700, exist_ok=True)
+
+
+def trusted(path: Path) -> bool:
+    """Whether compiled code may be loaded from ``path``, a directory in the cache.
+
+    It may when ``path`` and every directory between it and the cache root (both included) are
+    owned by this user and writable by no one else: the digests in an entry's manifest prove that
+    the library is the one the manifest names, not who wrote both. Otherwise this warns once per
+    directory (:class:`UntrustedCacheWarning`, one line) and returns False: callers then use the
+    interpreted functions. Where the system has no user ids (not POSIX) every directory is trusted.
+    """
+    if not hasattr(os, "getuid"):
+        return True
+    path, root = Path(path), _root()
+    chain = [path, *path.parents]
+    if root in chain:
+        chain = chain[:chain.index(root) + 1]
+    else:
+        chain = [path]
+    uid = os.getuid()
+    for directory in reversed(chain):  # from the root down: the warning names the outermost culprit
+        try:
+            st = directory.stat()
+        except OSError:
+            continue  # not there (yet): nothing to load from it
+        if st.st_uid != uid:
+            why = f"owned by another user (uid {st.st_uid})"
+        elif st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+            why = f"writable by others (mode {stat.S_IMODE(st.st_mode):04o})"
+        else:
+            continue
+        _warn_once(directory, f"dynshape: not loading compiled code from the cache: {directory} is {why}; "
+                              f"using the interpreted functions (chmod 700 it, or set {ENV_VAR} to a private directory)")
+        return False
+    return True
+
+
+def _warn_once(directory: Path, message: str) -> None:
+    with _WARNED_LOCK:
+        if str(directory) in _WARNED:
+            return
+        _WARNED.add(str(directory))
+    warnings.warn(message, UntrustedCacheWarning, stacklevel=3)
 
 
 def content_key(*items: Any) -> str:

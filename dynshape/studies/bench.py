@@ -228,8 +228,8 @@ def bench_kernels(problem_path: str | os.PathLike, knots=(40, 100), repeats: int
     root = Path(tempfile.mkdtemp(prefix="dynshape-bench-kernels-"))
     try:
         vm_root, kernel_root = root / "vm", root / "kernels"
-        vm_root.mkdir()
-        kernel_root.mkdir()
+        vm_root.mkdir(mode=0o700)  # private, or the cache would not load compiled code from them
+        kernel_root.mkdir(mode=0o700)
         t0 = time.perf_counter()
         first = _fresh(_KNOTS, [path, str(knots[0]), options], kernel_root, compile_policy="sync")
         compile_s = time.perf_counter() - t0
@@ -290,18 +290,18 @@ def bench_end_to_end(problem_path: str | os.PathLike, repeats: int = 3, seed: in
     root = Path(tempfile.mkdtemp(prefix="dynshape-bench-"))
     try:
         warm_root = root / "warm"
-        warm_root.mkdir()
+        warm_root.mkdir(mode=0o700)
         # Fill the warm cache as a user's earlier processes would: a plan, then a compile.
         _fresh(_FRESH, [path, "nlp", str(seed), *nlp_args], warm_root)
         compiled = _fresh(_COMPILE, [path, options], warm_root, compile_policy="sync")
         cold, warm, rnd = [], [], []
         for i in range(repeats):
             cold_root = root / f"cold{i}"
-            cold_root.mkdir()
+            cold_root.mkdir(mode=0o700)
             cold.append(_fresh(_FRESH, [path, "nlp", str(seed), *nlp_args], cold_root))
             warm.append(_fresh(_FRESH, [path, "nlp", str(seed), *nlp_args], warm_root))
             rnd_root = root / f"rnd{i}"
-            rnd_root.mkdir()
+            rnd_root.mkdir(mode=0o700)
             rnd.append(_fresh(_FRESH, [path, "randomized", str(other_seed), "{}"], rnd_root))
         out = {"problem": path, "repeats": repeats, "seed": seed, "randomized_seed": other_seed,
                "nlp_options": nlp_options or {}, "cold": _median_record(cold), "warm": _median_record(warm),

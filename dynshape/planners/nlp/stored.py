@@ -36,7 +36,7 @@ import numpy as np
 
 from dynshape.cache import (Claim, cache_dir, code_version, compile_library, compile_policy, compiler, compiler_slot,
                             content_key, file_digest, prune, publish_dir, read_json, remove_entry, run_detached,
-                            seen_before, staging_dir, write_atomic)
+                            seen_before, staging_dir, trusted, write_atomic)
 from dynshape.planners.nlp import terms as T
 from dynshape.planners.nlp.transcription import large_arm
 from dynshape.task.problem import Problem
@@ -73,6 +73,8 @@ def load_program(program) -> bool:
     Returns False when there is none; an entry that does not load is removed.
     """
     entry = program.entry
+    if not trusted(entry.parent):
+        return False
     manifest = read_json(entry / "manifest.json")
     if manifest is None:
         if entry.exists():  # a directory without a readable manifest: not ours to trust
@@ -205,7 +207,7 @@ def schedule_compile(program) -> str:
     ``auto``, or no child process possible).
     """
     policy = compile_policy()
-    if policy == "never" or compiler() is None:
+    if policy == "never" or compiler() is None or not trusted(program.entry.parent):
         return ""
     if large_arm(program.robot):
         return "kernels"
