@@ -63,7 +63,7 @@ from __future__ import annotations
 
 import casadi as ca
 
-__all__ = ["gram_eigenvalues", "gram_spectrum", "log_condition", "sin2_deviation", "alignment_residual",
+__all__ = ["gram_spectrum", "log_condition", "sin2_deviation", "alignment_residual",
            "alignment_margin", "row_factor"]
 
 #: Taylor coefficients of ``1 - cos(acos(1 - h) / 3)`` in ``h`` (k = 1..7), by series reversion of
@@ -240,12 +240,6 @@ def gram_spectrum(W, rows=None) -> tuple:
     if m == 2:
         return tr * lmax, tr * vol2 / lmax
     return tr * lmax, tr * top2 / lmax, tr * vol2 / top2
-
-
-def gram_eigenvalues(W, rows=None) -> tuple:
-    """Eigenvalues ``(lambda_max, lambda_min)`` of a symmetric 2x2 or 3x3 ``W``; see :func:`gram_spectrum`."""
-    spec = gram_spectrum(W, rows)
-    return spec[0], spec[-1]
 
 
 def log_condition(W, rows=None):

@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from dynshape.evaluate.monte_carlo import SimulationResult
     from dynshape.evaluate.prediction import Prediction
 
-__all__ = ["solve_report", "compare_report", "result_record", "summary_lines", "FIGURES", "COMPARE_FIGURES"]
+__all__ = ["solve_report", "compare_report", "result_record", "summary_lines", "FIGURES"]
 
 #: File name -> what the figure shows (paper figure it mirrors).
 FIGURES = {
@@ -140,16 +140,6 @@ def summary_lines(problem: Problem, result: PlanResult, simulation: SimulationRe
                      f"along RMS {simulation.along_rms_m * 1e3:.3f} mm; noise-free across max "
                      f"{simulation.nominal_across_max_m * 1e3:.3f} mm")
     return lines
-
-
-#: compare.png-style figures of :func:`compare_report`.
-COMPARE_FIGURES = {
-    "loci.png": "tool loci of every planner under the same disturbance draws, side by side",
-    "knot_measures.png": "deviation angle and condition number at the path points, per planner",
-    "torques.png": "joint torques of every planner against the limits",
-    "errors_path_frame.png": "tool error vs time in the path frame, one column per planner",
-    "loci_3d.png": "3-D paths: the loci in space of every planner (deviations exaggerated, factor per panel)",
-}
 
 
 def compare_report(comparison, out_dir: str | os.PathLike, figures: bool = True) -> list[Path]:

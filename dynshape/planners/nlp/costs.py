@@ -58,16 +58,6 @@ class SeparableCost:
     data: np.ndarray
     weights: np.ndarray
 
-    @classmethod
-    def from_value(cls, value: ca.Function, data: np.ndarray, weights: np.ndarray) -> "SeparableCost":
-        """A separable term whose per-knot derivatives are CasADi's AD of ``value``."""
-        q, d = (ca.MX.sym(name, value.sparsity_in(i)) for i, name in enumerate(("q", "d")))
-        f = value(q, d)
-        H, g = ca.hessian(f, q)
-        return cls(value, ca.Function(value.name() + "_grad", [q, d], [f, g]),
-                   ca.Function(value.name() + "_hess", [q, d], [f, g, H]), np.asarray(data, float),
-                   np.asarray(weights, float))
-
     def expression(self, tr: Transcription):
         """The term's value on the transcription: ``weights . f(Q, data)``, a casadi scalar."""
         vals = self.value.map(tr.K)(tr.Q, ca.DM(self.data))

@@ -141,10 +141,6 @@ class Transcription:
                                          for M in interior_maps(self.t, n, frac))
         return self._interior[frac]
 
-    def interior_times(self, frac: float) -> np.ndarray:
-        """Times of the samples at fraction ``frac`` of every segment, s (K - 1,)."""
-        return self.t[:-1] + frac * np.diff(self.t)
-
     @staticmethod
     def normals(tangents: np.ndarray) -> np.ndarray:
         """Path-normal bases side by side, (m, (m - 1) G) for ``tangents`` (G, m)."""
