@@ -39,6 +39,16 @@ def _slc(res) -> float:
     return float(np.log([k.condition_number for k in res.knots]).sum())
 
 
+def _assert_same_postures(a: np.ndarray, b: np.ndarray, atol: float, where: str) -> None:
+    """``a`` and ``b`` (P, n) hold the same postures to ``atol``, in any order (the order of the
+    roots found depends on floating-point details such as the BLAS kernel)."""
+    assert a.shape == b.shape, (where, a.shape, b.shape)
+    dist = np.abs(a[:, None, :] - b[None, :, :]).max(axis=2)  # (P, P) largest joint difference
+    match = dist.argmin(axis=1)
+    assert sorted(match) == list(range(len(b))), (where, dist)  # one to one
+    assert dist[np.arange(len(a)), match].max() <= atol, (where, a, b)
+
+
 def test_chain_on_issue_line_is_exact_and_best(issue_line):
     out = aligned_chain(issue_line)
     chain = out.chain
@@ -52,8 +62,8 @@ def test_chain_on_issue_line_is_exact_and_best(issue_line):
     assert [len(s) for s in out.sets] == [2] * 10
     tangents = issue_line.path.tangent(issue_line.path.point_s())
     ref = enumerate_aligned(issue_line.robot, issue_line.path.points, tangents, free=chain.free, refine="brentq")
-    for a, b in zip(out.sets, ref):
-        np.testing.assert_allclose(a.q, b.q, atol=1e-9)
+    for k, (a, b) in enumerate(zip(out.sets, ref)):
+        _assert_same_postures(a.q, b.q, atol=1e-9, where=f"path point {k}")
 
 
 def test_default_nlp_reaches_best_chain_on_issue_line(issue_line):

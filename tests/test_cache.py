@@ -246,7 +246,9 @@ def test_the_baseline_is_cached_and_reused(tmp_cache, paper_problem):
     first = dynshape.plan(paper_problem, planner="nlp", seed=5, baseline_budget_s=120.0)
     assert first.success and first.check.passed
     assert first.check.baseline["source"] == "computed"
-    assert cached_baseline(paper_problem, 5) is not None
+    stored, computed = cached_baseline(paper_problem, 5), first.check.baseline
+    assert stored is not None and stored["source"] == "cache"
+    assert all(stored[k] == computed[k] for k in ("success", "code", "status", "max_deviation_deg")), (stored, computed)
     second = dynshape.plan(paper_problem, planner="nlp", seed=5)
     base = second.check.baseline
     assert base["source"] == "cache"

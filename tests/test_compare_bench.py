@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 
 import numpy as np
@@ -10,7 +11,7 @@ import pytest
 
 from dynshape.cache import compiler
 from dynshape.cli import main
-from dynshape.studies.bench import bench_end_to_end
+from dynshape.studies.bench import bench_end_to_end, loglog_slope
 from dynshape.studies.comparison import compare
 
 from conftest import PROBLEMS
@@ -64,11 +65,18 @@ def test_bench_writes_json(tmp_path, capsys):
     out = tmp_path / "bench"
     assert main(["bench", "--knots", "10,19", "--repeats", "1", "--no-end-to-end", "--out", str(out)]) == 0
     data = json.loads((out / "bench.json").read_text())
-    assert data["knots"] == [10, 19]
+    assert data["knots"] == [10, 19] and data["success"] == [True, True]
+    # Times are reported, not tested: what is printed is what is written, and the slopes are theirs.
+    printed = capsys.readouterr().out
     for key in ("solve_time_s", "build_time_s"):
-        assert len(data[key]) == 2 and all(v > 0 for v in data[key])
-    assert data["randomized_time_s"] > 0
-    assert "solve / randomized" in capsys.readouterr().out
+        assert len(data[key]) == 2 and all(isinstance(v, float) and math.isfinite(v) for v in data[key])
+    for build, solve in zip(data["build_time_s"], data["solve_time_s"]):
+        ratio = solve / data["randomized_time_s"]
+        assert f"{build:.3f}" in printed and f"{solve:.3f}" in printed and f"{ratio:.2f}" in printed
+    assert f"randomized planner: {data['randomized_time_s']:.3f} s" in printed
+    assert data["solve_loglog_slope"] == loglog_slope(data["knots"], data["solve_time_s"])
+    assert data["build_loglog_slope"] == loglog_slope(data["knots"], data["build_time_s"])
+    assert "solve / randomized" in printed
 
 
 @pytest.mark.skipif(compiler() is None, reason="no C compiler")
@@ -88,9 +96,11 @@ def test_bench_end_to_end_cold_and_warm(tmp_path, monkeypatch):
     assert cold["program"] == "built" and cold["baseline"] == "computed" and cold["success"]
     assert warm["program"] == "cache" and warm["baseline"] == "cache" and warm["success"]
     assert rnd["success"] and data["compiled"]
-    for rec in (cold, warm, rnd):
-        assert rec["plan_s"] > 0 and rec["check_s"] > 0
-    assert data["warm_over_randomized"] > 0 and data["cold_over_randomized"] > 0
+    for rec in (cold, warm, rnd):  # one repeat: each record is one process's own times
+        assert all(math.isfinite(rec[k]) for k in ("plan_s", "check_s", "import_s", "build_s", "solve_s"))
+        assert rec["build_s"] + rec["solve_s"] <= rec["plan_s"]  # the plan's wall time holds both
+    assert data["warm_over_randomized"] == warm["plan_s"] / rnd["plan_s"]
+    assert data["cold_over_randomized"] == cold["plan_s"] / rnd["plan_s"]
     res = data["resolve"]
     if res["key"] != data["compiled_key"]:  # this process runs the sources it imported
         pytest.skip("dynshape's sources changed while the test ran (another program key)")

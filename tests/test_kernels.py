@@ -7,6 +7,7 @@ on whether the cache had a kernel.
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 
@@ -135,8 +136,10 @@ def test_the_kernel_benchmark_compares_both_ways_in_fresh_processes():
     assert out["objective"] == structure_of(dynshape.load_problem(PROBLEMS / "paper_3r_pd.toml"))["objective"]
     (row,) = out["rows"]
     assert row["knots"] == 12 and row["success"] and row["same_objective"]
-    assert row["vm_solve_s"] > 0 and row["kernels_solve_s"] > 0 and out["compile_s"] > 0
-    assert len(row["kernels_solve_samples_s"]) == 1 and row["kernels_solve_min_s"] == row["kernels_solve_s"]
+    # Times are reported, not tested: one repeat, so each median is its one sample.
+    assert row["vm_solve_samples_s"] == [row["vm_solve_s"]] and row["kernels_solve_samples_s"] == [row["kernels_solve_s"]]
+    assert row["kernels_solve_min_s"] == row["kernels_solve_s"] and math.isfinite(out["compile_s"])
+    assert row["solve_ratio"] == row["kernels_solve_s"] / row["vm_solve_s"]
 
 
 @needs_cc

@@ -244,7 +244,14 @@ def test_arm7_trajectory_in_3d(arm7):
     res = simulate(problem, traj, seed=2)
     assert res.positions.shape == (3, 301, 3) and res.trials == 3
     assert np.abs(res.nominal - traj.tool_positions(res.t)).max() < 1e-6
-    assert np.isfinite(res.across_rms_m) and res.across_max_m >= 0
+    # Across: the distance from the line, recomputed from the simulated positions.
+    u = (p1 - p0) / np.linalg.norm(p1 - p0)
+    rel = res.positions - p0
+    across = np.linalg.norm(rel - (rel @ u)[..., None] * u, axis=-1)
+    np.testing.assert_allclose(res.across, across, rtol=0, atol=1e-12)
+    assert res.across_max_m == pytest.approx(across.max(), rel=1e-12)
+    assert res.across_rms_m == pytest.approx(np.sqrt(np.mean(across ** 2)), rel=1e-12)
+    assert res.across_rms_m > res.nominal_across_rms_m  # the disturbance moves the tool off the line
 
 
 # --- bad input ----------------------------------------------------------------------------------
@@ -270,6 +277,10 @@ def test_bad_input_raises_one_line(paper_problem, paper_trajectory, sample_manip
 
 
 def test_same_urdf_loaded_twice_is_the_same_robot(paper_problem, paper_trajectory):
+    """A trajectory planned on one load of a URDF runs on another load of it, with the same numbers."""
     again = dynshape.load_problem(paper_problem.source)
-    res = simulate(again, paper_trajectory, trials=1)
-    assert res.trials == 1
+    assert again.robot is not paper_problem.robot and again.robot.fingerprint == paper_problem.robot.fingerprint
+    res = simulate(again, paper_trajectory, trials=2, seed=4)
+    ref = simulate(paper_problem, paper_trajectory, trials=2, seed=4)
+    assert res.trials == 2 and np.array_equal(res.positions, ref.positions)
+    assert np.array_equal(res.nominal, ref.nominal) and res.across_rms_m == ref.across_rms_m
