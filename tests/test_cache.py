@@ -14,7 +14,6 @@ import stat
 import subprocess
 import sys
 import time
-import types
 import warnings
 from pathlib import Path
 
@@ -29,8 +28,7 @@ import dynshape.cache.store as store
 from dynshape.cache import Claim, Worker, can_fork, compiled_function, compiler
 from dynshape.evaluate.baseline import baseline_figures, baseline_key, cached_baseline
 from dynshape.planners.nlp import NLPPlanner, get_planner
-from dynshape.planners.nlp.diagnosis import diagnose
-from dynshape.planners.nlp.stored import program_key
+from dynshape.planners.nlp.program_cache import program_key
 
 from conftest import PROBLEMS
 
@@ -81,11 +79,11 @@ def test_a_second_process_loads_the_compiled_program(tmp_cache, paper_problem):
     # In this process too; the loaded program keeps what diagnose and the checks need.
     loaded = NLPPlanner(paper_problem, **SMALL)
     assert loaded.source == "cache"
-    np.testing.assert_array_equal(loaded._lbg, built._lbg)
-    np.testing.assert_array_equal(loaded._ubx, built._ubx)
-    assert [b.label for b in loaded.blocks] == [b.label for b in built.blocks]
+    np.testing.assert_array_equal(loaded.rows.lbg, built.rows.lbg)
+    np.testing.assert_array_equal(loaded.parts.ubx, built.parts.ubx)
+    assert [b.label for b in loaded.rows.blocks] == [b.label for b in built.rows.blocks]
     x = reference.warm_start.x
-    assert diagnose(loaded, x, "Maximum_Iterations_Exceeded") == diagnose(built, x, "Maximum_Iterations_Exceeded")
+    assert loaded.diagnose(x, "Maximum_Iterations_Exceeded") == built.diagnose(x, "Maximum_Iterations_Exceeded")
     assert loaded.term_values(x) == pytest.approx(built.term_values(x), rel=1e-12)
     assert os.listdir(Path.cwd()) == []  # nothing in the working directory, ever
 
@@ -208,20 +206,21 @@ def test_compiled_code_is_not_loaded_from_a_directory_others_control(tmp_cache, 
 
 
 def test_the_nlp_program_is_not_loaded_from_a_directory_others_can_write(tmp_cache, monkeypatch):
-    """The guard comes before the entry is read: an untrusted entry is neither restored nor removed."""
-    from dynshape.planners.nlp import stored
+    """The guard comes before the entry is read: an entry of another format is removed from a
+    private cache (a rebuild follows), and left unread where others can write."""
+    from dynshape.planners.nlp.program_cache import load_program, program_entry
 
     monkeypatch.setattr(store, "_WARNED", set())
-    restored = []
-    monkeypatch.setattr(stored, "_restore", lambda program, entry, manifest: restored.append(entry))
-    entry = cache.cache_dir("nlp", "somekey")
-    (entry / "manifest.json").write_text("{}")
-    program = types.SimpleNamespace(entry=entry)
-    assert stored.load_program(program) and restored == [entry]
-    os.chmod(entry.parent, 0o777)
-    loaded, messages = _untrusted_warnings(lambda: stored.load_program(program))
-    assert not loaded and restored == [entry] and (entry / "manifest.json").is_file()
-    assert len(messages) == 1 and f"{entry.parent} is writable by others (mode 0777)" in messages[0]
+    for private in (True, False):
+        entry = program_entry("somekey")
+        entry.mkdir(parents=True, exist_ok=True)
+        (entry / "manifest.json").write_text(json.dumps({"format": -1}))
+        if not private:
+            os.chmod(entry.parent, 0o777)
+        loaded, messages = _untrusted_warnings(lambda: load_program(None, [], "somekey", {}))
+        assert loaded is None and (entry / "manifest.json").is_file() is not private
+        assert len(messages) == (0 if private else 1), messages
+    assert f"{entry.parent} is writable by others (mode 0777)" in messages[0]
 
 
 def test_claims_are_exclusive_and_stale_ones_break(tmp_path):
