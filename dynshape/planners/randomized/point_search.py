@@ -1,10 +1,12 @@
 """The paper's search at one path point (Sec. III-A steps 1-5) for the randomized planner.
 
 A :class:`SearchContext` holds what the searches of a plan share; :meth:`SearchContext.search`
-runs steps 1-5 at one point from a sampler of global draws (step 1), :func:`pick` keeps the
-converged search with the largest condition number (the paper's choice), :func:`phase2` runs
-them along the path (Sec. III-B, :mod:`dynshape.planners.randomized_phase2`; phase 1 at path point 0:
-:mod:`dynshape.planners.randomized_phase1`).
+runs steps 1-5 at one point from a sampler of global draws (step 1,
+:func:`~dynshape.planners.randomized.branches.branch_sampler` at point 0, a draw around point
+k-1's posture in phase 2), :func:`paper_choice` keeps the converged search with the largest
+condition number (the paper's choice), :func:`missed_criterion` says whether a point's search
+missed. Phase 1 runs the search at path point 0 (:mod:`~dynshape.planners.randomized.initial`),
+phase 2 along the path (:mod:`~dynshape.planners.randomized.walk`).
 
 A search stays on one IK branch, labelled by :func:`dynshape.model.redundancy.branch_key` (signs
 of ``det J_s`` and, for a 3-joint positioning remainder, of the elbow factor): a posture whose key
@@ -32,6 +34,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from operator import attrgetter
 from contextvars import ContextVar
 from dataclasses import dataclass, field
 
@@ -45,10 +48,11 @@ from dynshape.model.limits import POSITION_TOL
 from dynshape.model.redundancy import det_sign, elbow_sign, nearest_on_task, nearest_turn, self_motion_descent
 from dynshape.model.robot import Robot
 
-__all__ = ["Posture", "Search", "SearchContext", "pick", "chain_score", "det_sign", "Key",
-           "STALL_RTOL", "POLISH_STEP", "held_back", "missed"]
+__all__ = ["Posture", "Search", "SearchContext", "paper_choice", "missed_criterion", "Key",
+           "SEARCH_DEADLINE", "STALL_RTOL", "POLISH_STEP"]
 
 Key = tuple[int, ...]  # an IK branch: signs of det J_s (and of the elbow factor)
+_deviation = attrgetter("dev")
 
 #: Wall-time deadline (``time.monotonic()``, s) of the searches of plans started under it, or None:
 #: a caller that cannot wait (the NLP's baseline) sets it; a search past it stops as at i_max.
@@ -67,7 +71,12 @@ _POLISH_GAIN, _POLISH_MAX, _POLISH_MAX_STEP = 1e-11, 600, 0.05
 _ALIGN_ITERS, _ALIGN_FD, _ALIGN_MAX_STEP, _ALIGN_HALVINGS = 30, 1e-7, 0.2, 12
 
 
-@dataclass
+def _as_slice(idx: list[int]) -> slice | list[int]:
+    """``idx`` as a slice when its indices are contiguous (a view, not a copy, when indexing)."""
+    return slice(idx[0], idx[-1] + 1) if idx and idx == list(range(idx[0], idx[-1] + 1)) else idx
+
+
+@dataclass(slots=True)
 class Posture:
     q: np.ndarray
     dev: float  # rad
@@ -121,15 +130,15 @@ class SearchContext:
         self.lo, self.hi = self.robot.position_limits.T.copy()
         self.lo += self.limit_margin - POSITION_TOL  # less the rounding slack of model.limits
         self.hi -= self.limit_margin - POSITION_TOL
-        s = self.solved  # as a slice when contiguous: the held-axis Newton's inner loop
-        self._solved = slice(s[0], s[-1] + 1) if s and s == list(range(s[0], s[-1] + 1)) else s
+        # The joint index lists as slices when contiguous: views instead of copies in the inner loop.
+        self._solved, self._free = _as_slice(self.solved), _as_slice(self.free)
         self._eqs = self.equations or PositionEquations(self.robot, np.zeros((1, self.robot.m)))
 
     def key(self, q: np.ndarray, J: np.ndarray) -> Key:
         """The branch of ``q``: ``J`` its task Jacobian (rows = task equations, square on the solved joints)."""
         if self.pair is None:
-            return (det_sign(J[:, self.solved]),)  # the paper's 2R elbow: no second Pinocchio call
-        return (det_sign(J[:, self.solved]), elbow_sign(self.robot, q, self.pair, J[:3]))  # position rows
+            return (det_sign(J[:, self._solved]),)  # the paper's 2R elbow: no second Pinocchio call
+        return (det_sign(J[:, self._solved]), elbow_sign(self.robot, q, self.pair, J[:3]))  # position rows
 
     def evaluate(self, z: np.ndarray, seed_q: np.ndarray, p: np.ndarray, u_t: np.ndarray,
                  key: Key, ref: np.ndarray | None = None, J_seed: np.ndarray | None = None) -> Posture | None:
@@ -142,35 +151,39 @@ class SearchContext:
         """
         self.evaluations += 1
         q0 = seed_q.copy()
-        q0[self.free] = z
-        if self.equations is None:
+        q0[self._free] = z
+        eqs = self.equations
+        if eqs is None:
             q, err, _, J, _ = newton_ik(self.robot, p, q0, self.solved)
         else:
             if J_seed is not None:
                 _, _, dq, info = dgesv(J_seed[:, self._solved], J_seed[:, self.free] @ (z - seed_q[self.free]))
                 if info == 0:
                     q0[self._solved] -= dq
-            sol = newton_on(lambda x: self.equations.at(x, p), q0, self._solved)
+            sol = newton_on(lambda x: eqs.at(x, p), q0, self._solved)
             (q, J), err = (sol, 0.0) if sol is not None else ((q0, None), np.inf)
         if self.wide:
             q = nearest_turn(q, seed_q if ref is None else ref, self.wide)
         if err > 1e-10 or ((q < self.lo) | (q > self.hi)).any():
             self.ik_failures += 1
             return None
-        if self._beyond_step(q):
+        bound = self.step_bound  # _beyond_step, inline: this is the search's inner loop
+        if bound is not None and (np.abs(q - bound[0]) > bound[1]).any():
+            self.step_rejections += 1
             return None
-        if (det_sign(J[:, self.solved]) != key[0]) if self.det_only else (self.key(q, J) != key):
+        if (det_sign(J[:, self._solved]) != key[0]) if self.det_only else (self.key(q, J) != key):
             self.ik_failures += 1  # Newton jumped to another branch: not continuous with the seed
             return None
-        if self.equations is not None and not self.equations.along(q):
+        if eqs is not None and not eqs.along(q):
             self.axis_reversals += 1  # the torch pointing away from the workpiece
             return None
-        dev, cond = self.measure(q, u_t, J[:self.robot.m])  # the sensitivity output: the tool position
-        return Posture(q, dev, cond, None if self.equations is None else J)
+        dev, cond, _ = self.measure.with_direction(q, u_t, J[:self.robot.m])  # the output: the tool position
+        return Posture(q, dev, cond, None if eqs is None else J)
 
     def _beyond_step(self, q: np.ndarray) -> bool:
         """Whether ``q`` moves a joint beyond ``step_bound`` (counted as a step rejection)."""
-        if self.step_bound is None or not np.any(np.abs(q - self.step_bound[0]) > self.step_bound[1]):
+        bound = self.step_bound
+        if bound is None or not (np.abs(q - bound[0]) > bound[1]).any():
             return False
         self.step_rejections += 1
         return True
@@ -187,6 +200,7 @@ class SearchContext:
         out = Search(branch=key)
         r = len(self.free)
         stall = self.stall_window is not None
+        evaluate, free = self.evaluate, self._free
         while out.iterations < self.i_max:
             if self.deadline is not None and time.monotonic() > self.deadline:
                 break  # the caller's wall-time budget is spent
@@ -203,15 +217,16 @@ class SearchContext:
                 out.iterations += 1
                 eps = self.eps_factor * center.dev  # step 2
                 trial = [center]
-                z0 = center.q[self.free]
+                qc, Jc = center.q, center.J
+                z0 = qc[free]
                 for j in range(r):
                     for sgn in (-1.0, 1.0):
                         z = z0.copy()
                         z[j] += sgn * eps
-                        cand = self.evaluate(z, center.q, p, u_t, key, J_seed=center.J)
+                        cand = evaluate(z, qc, p, u_t, key, J_seed=Jc)
                         if cand is not None:
                             trial.append(cand)
-                m = min(trial, key=lambda c: c.dev)  # step 3
+                m = min(trial, key=_deviation)  # step 3
                 if out.best is None or m.dev < out.best.dev:
                     out.best = center = m
                     out.history.append(m.q)
@@ -224,9 +239,9 @@ class SearchContext:
 
     def branch_at(self, q: np.ndarray, p: np.ndarray) -> Key:
         """The branch of ``q`` on the task at ``p`` (:meth:`key` with the task Jacobian there)."""
-        return self.key(q, self._task(q, p)[1])
+        return self.key(q, self.task(q, p)[1])
 
-    def _task(self, q: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def task(self, q: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(residual, task Jacobian)`` at ``q`` for the target ``p`` (position rows first)."""
         return self._eqs.at(q, p)
 
@@ -236,7 +251,7 @@ class SearchContext:
         None as :meth:`evaluate`, with no branch key (these steps are small and continuous).
         """
         self.evaluations += 1
-        sol = nearest_on_task(lambda x: self._task(x, p), q)
+        sol = nearest_on_task(lambda x: self.task(x, p), q)
         if sol is None or ((sol[0] < self.lo) | (sol[0] > self.hi)).any():
             self.ik_failures += 1
             return None
@@ -291,7 +306,7 @@ class SearchContext:
 
         b, e = s.best, across(s.best)
         for _ in range(_ALIGN_ITERS):
-            J = self._task(b.q, p)[1]
+            J = self.task(b.q, p)[1]
             V = np.linalg.svd(J)[2][J.shape[0]:].T  # (n, r): the self-motion's tangent
             D = np.empty((m - 1, V.shape[1]))
             for i in range(V.shape[1]):
@@ -326,14 +341,14 @@ class SearchContext:
             return
         h = max(self.eps_factor * s.best.dev, POLISH_STEP)
         s.best, s.local_min, used, moves = self_motion_descent(
-            lambda x: self._task(x, p), lambda x: self.project(x, p, u_t), s.best, h, POLISH_STEP,
+            lambda x: self.task(x, p), lambda x: self.project(x, p, u_t), s.best, h, POLISH_STEP,
             _POLISH_MAX_STEP, _POLISH_MAX, _POLISH_GAIN)
         s.history.extend(moves)
         self.polish_evaluations += used
         s.converged = bool(s.converged or s.best.dev < self.epsilon)
 
 
-def pick(searches: list[Search]) -> Search | None:
+def paper_choice(searches: list[Search]) -> Search | None:
     """The converged search with the largest condition number, else the smallest deviation."""
     done = [s for s in searches if s.converged]
     if done:
@@ -342,22 +357,6 @@ def pick(searches: list[Search]) -> Search | None:
     return min(found, key=lambda s: s.best.dev) if found else None
 
 
-def missed(s: Search, least: bool) -> bool:
+def missed_criterion(s: Search, least: bool) -> bool:
     """Whether a point's search missed its criterion (epsilon; least deviation: a local minimum)."""
     return not (s.converged or (least and s.local_min))
-
-
-def chain_score(chain: list[Search], least: bool) -> tuple[int, float, float]:
-    """A chain's rank (smaller wins): points that missed their criterion, largest deviation, -smallest cond."""
-    return sum(missed(s, least) for s in chain), max(s.best.dev for s in chain), -min(s.best.cond for s in chain)
-
-
-def held_back(ctx: SearchContext, knots: list, tol: float = 1e-4) -> str:
-    """Why the descent stopped short: the points whose posture is within ``tol`` (rad) of the search's
-    bounds (position limits less ``limit_margin``; the descent's last steps are ``POLISH_STEP``)."""
-    held: dict[str, list[int]] = {}
-    for k in knots:
-        for j in np.flatnonzero((k.q - ctx.lo < tol) | (ctx.hi - k.q < tol)):
-            held.setdefault(ctx.robot.joint_names[j], []).append(k.index)
-    return "".join(f"; point{'s' if len(v) > 1 else ''} {', '.join(map(str, v))} held back by the "
-                   f"limit of {name}" for name, v in held.items())
