@@ -40,7 +40,7 @@ import numpy as np
 import pinocchio as pin
 
 import dynshape
-from dynshape.planners import plan as plan_planner
+from dynshape.planners import run_planner as plan_planner
 from dynshape.task.options import default_options
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -296,7 +296,7 @@ def bench(problem_path: Path = PAPER, repeats: int = 7, seed: int = 0) -> dict:
             "same_search_counts": (plain["phase2_trials"] == planned.iterations["phase2_trials"]
                                    and plain["phase2_iterations"] == planned.iterations["phase2_iterations"]),
         },
-        "planner_status": str(planned.status),
+        "planner_status": planned.message,
     }
 
 
