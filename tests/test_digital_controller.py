@@ -214,7 +214,7 @@ def test_post_check_names_the_unstable_rate(paper):
     rho = sampled_spectral_radius(p.robot, p.tracking.law(p.robot), traj, 20.0, 0, np.array([0.0, 0.6]))
     assert np.all(rho > 1.0)
     res = dynshape.plan(slow, planner="quintic", check_baseline=False)
-    assert not res.check.passed and res.code == dynshape.Status.CHECK_FAILED
+    assert not res.check.passed and res.status == dynshape.Status.CHECK_FAILED
     msg = [f for f in res.check.failures if "unstable at rate_hz = 20" in f]
     assert msg and "nearest path point 0" in msg[0] and "t = 0 s" in msg[0]
     fast = p.with_changes(tracking=replace(p.tracking, rate_hz=1000.0))

@@ -12,7 +12,7 @@ from dynshape.errors import DynshapeError
 from dynshape.model.control import CONTROLLERS, Tracking
 from dynshape.task import Problem, default_problem_path, load_problem
 
-__all__ = ["load", "vec", "figure_path", "sibling", "add_tracking_arguments", "tracking_from_args"]
+__all__ = ["load", "vec", "figure_path", "sibling", "positive_int", "add_tracking_arguments", "tracking_from_args"]
 
 
 def load(path: str | None) -> Problem:
@@ -36,6 +36,13 @@ def figure_path(path: str) -> FsPath:
 def sibling(path: FsPath, tag: str) -> FsPath:
     """``dir/name-tag.ext`` next to ``dir/name.ext``."""
     return path.with_name(f"{path.stem}-{tag}{path.suffix}")
+
+
+def positive_int(option: str, value: int | None) -> int | None:
+    """``value`` unless it is below 1 (one-line error naming ``option``)."""
+    if value is not None and value < 1:
+        raise DynshapeError(f"{option} must be >= 1, got {value}")
+    return value
 
 
 def _floats(text: str) -> tuple[float, ...]:

@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     if not result.success:
         for line in summary_lines(problem, result, None):
             print(line)
-        print(f"dynshape: plan did not succeed: {result.status} (nothing validated or written)", file=sys.stderr)
+        print(f"dynshape: plan did not succeed: {result.message} (nothing validated or written)", file=sys.stderr)
         return 1
     out = FsPath(args.out)
     with AtomicOutputDir(out) as tmp:

@@ -294,7 +294,7 @@ class Plant:
     reference posture; here it is the current one.
 
     ``parametric`` adds a per-trial input ``pi`` (10 per moving link): the plant's dynamic
-    parameters (:meth:`dynshape.model.symbolic.SymbolicRobot.parametric_dynamics`).
+    parameters (:meth:`dynshape.model.casadi_robot.SymbolicRobot.parametric_dynamics`).
 
     Attributes
     ----------
