@@ -42,25 +42,25 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 from scipy.interpolate import CubicSpline
-from scipy.linalg.lapack import dgesv
 
 from dynshape.errors import DynshapeError
+from dynshape.model.angles import TWO_PI, shift_into_limits, wrap_angle
 from dynshape.model.ik import newton_ik, solved_joints
-from dynshape.model.limits import POSITION_TOL, limit_violation
+from dynshape.model.limits import limit_violation
+from dynshape.model.newton import MinNormStep, Safeguards, Task, newton, solve_square
 from dynshape.model.robot import Robot
 
-# A task at one target: posture (n,) -> (residual (rows,), task Jacobian (rows, n)).
-Task = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 __all__ = ["default_free_joints", "branch_sign", "branch_key", "det_sign", "elbow_pair", "elbow_sign", "elbow_is_exact",
-           "ik_branches", "branch_solutions", "same_posture", "wrap_into_limits", "wide_joints", "nearest_turn",
+           "ik_branches", "branch_solutions", "same_posture", "wide_joints", "nearest_turn",
            "one_turn_range", "nearest_on_task", "self_motion_descent", "held_motion"]
 
-_TWO_PI = 2.0 * np.pi
 # A joint range counts as more than one turn only beyond this slack: URDFs spell pi with ten
 # digits (3.141592654 > pi), and such a +-pi joint must keep its exact paper behaviour.
 _TURN_SLACK = 1e-6
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+_PSEUDO_INVERSE = MinNormStep(0.0)
+_EVERY_STEP = Safeguards(max_step=None, halvings=None, stalls=None)
 
 
 # --- free joints: the paper's default -----------------------------------------------------------
@@ -75,7 +75,7 @@ def default_free_joints(robot: Robot) -> list[int]:
 def wide_joints(robot: Robot) -> list[int]:
     """Revolute joints whose limits span more than one turn (every angle is reached twice)."""
     lo, hi = robot.position_limits.T
-    return [j for j in range(robot.n) if robot.kinds[j] == "R" and hi[j] - lo[j] > _TWO_PI + _TURN_SLACK]
+    return [j for j in range(robot.n) if robot.kinds[j] == "R" and hi[j] - lo[j] > TWO_PI + _TURN_SLACK]
 
 
 def nearest_turn(q: np.ndarray, ref: np.ndarray, joints: Sequence[int]) -> np.ndarray:
@@ -89,7 +89,7 @@ def nearest_turn(q: np.ndarray, ref: np.ndarray, joints: Sequence[int]) -> np.nd
         return q
     q = q.copy()
     j = list(joints)
-    q[j] += _TWO_PI * np.round((ref[j] - q[j]) / _TWO_PI)
+    q[j] += TWO_PI * np.round((ref[j] - q[j]) / TWO_PI)
     return q
 
 
@@ -102,7 +102,7 @@ def one_turn_range(robot: Robot, joints: Sequence[int]) -> np.ndarray:
     lo, hi = robot.sampling_range()
     out = np.column_stack([lo, hi])[list(joints)].copy()
     for i, j in enumerate(joints):
-        if robot.kinds[j] == "R" and out[i, 1] - out[i, 0] > _TWO_PI + _TURN_SLACK:
+        if robot.kinds[j] == "R" and out[i, 1] - out[i, 0] > TWO_PI + _TURN_SLACK:
             mid = 0.5 * (out[i, 0] + out[i, 1])
             out[i] = [mid - np.pi, mid + np.pi]
     return out
@@ -223,24 +223,6 @@ def elbow_is_exact(robot: Robot, q: np.ndarray, solved: Sequence[int], tol: floa
     return bool(np.linalg.norm(np.cross(ob_oa, za)) <= tol or np.linalg.norm(np.cross(zb, zc)) <= tol)
 
 
-def wrap_into_limits(robot: Robot, q: np.ndarray, joints: Sequence[int]) -> np.ndarray:
-    """Shift revolute angles outside their limits by multiples of 2 pi into them, when possible.
-
-    Only for seed-independent solves (branch enumeration, reachability): the shifted posture is
-    physically the same, but it is not continuous with a seed.
-    """
-    q = q.copy()
-    lo, hi = robot.position_limits.T
-    for j in joints:
-        if robot.kinds[j] != "R" or lo[j] - POSITION_TOL <= q[j] <= hi[j] + POSITION_TOL:
-            continue
-        k = np.ceil((lo[j] - q[j]) / _TWO_PI - 1e-12)
-        shifted = q[j] + k * _TWO_PI
-        if shifted <= hi[j] + POSITION_TOL:
-            q[j] = shifted
-    return q
-
-
 def _seed_values(robot: Robot, j: int, count: int) -> np.ndarray:
     lo, hi = robot.sampling_range()
     lo, hi = lo[j], hi[j]
@@ -253,7 +235,7 @@ def same_posture(robot: Robot, a: np.ndarray, b: np.ndarray, tol: float) -> bool
     """Whether two postures agree within ``tol`` (max-abs, revolute angles modulo 2 pi)."""
     d = a - b
     rev = np.array(robot.kinds) == "R"
-    d[rev] = (d[rev] + np.pi) % _TWO_PI - np.pi
+    d[rev] = wrap_angle(d[rev])
     return bool(np.abs(d).max() <= tol)
 
 
@@ -278,7 +260,7 @@ def branch_solutions(robot: Robot, p: np.ndarray, base: np.ndarray, solved: list
         # more than a turn about the mid): fresh postures start there.
         q = nearest_turn(q, base, wide)
         if limit_violation(robot, q, solved):
-            q = wrap_into_limits(robot, q, solved)
+            q = shift_into_limits(robot, q, solved)
             if limit_violation(robot, q, solved):
                 continue
         yield q
@@ -300,7 +282,7 @@ def ik_branches(robot: Robot, p: np.ndarray, q_free: np.ndarray, free: Sequence[
         Newton is started from ``seeds_per_joint ** m`` deterministic seeds (a grid over the
         solved joints' ranges, at most [-pi, pi]). The 3^3 grid finds all four solutions of the
         UR5's and the 7-joint arms' 3-joint remainders as often as a 7^3 grid does
-        (``tests/test_randomized.py``).
+        (``tests/test_redundancy.py``).
 
     Returns
     -------
@@ -341,18 +323,14 @@ def nearest_on_task(task: Task, q: np.ndarray, tol: float = 1e-10, max_iter: int
     """The posture meeting ``task(q) -> (residual, J)`` nearest ``q`` (n,): ``(q, J)``, or None.
 
     Minimum-norm Newton steps ``J^T (J J^T)^-1 e`` (to first order the nearest point of the
-    task's solutions), until the residual norm is at most ``tol``; None when it is not within
-    ``max_iter`` steps (or ``J J^T`` is singular). Joint limits are not checked.
+    task's solutions, :class:`~dynshape.model.newton.MinNormStep`), until the residual norm is at
+    most ``tol``; None when it is not within ``max_iter`` evaluations of the task (or ``J J^T`` is
+    singular). Joint limits are not checked.
     """
-    for _ in range(max_iter):
-        e, J = task(q)
-        if float(e @ e) <= tol * tol:
-            return q, J
-        _, _, y, info = dgesv(J @ J.T, e)
-        if info != 0:
-            return None
-        q = q + J.T @ y
-    return None
+    if max_iter < 1:
+        return None
+    r = newton(task, q, _PSEUDO_INVERSE, tol=tol, max_iter=max_iter - 1, guard=_EVERY_STEP)
+    return (r.q, r.J) if r.converged else None
 
 
 def self_motion_descent(task: Task, step: Callable[[np.ndarray], Any], start: Any, h: float,
@@ -436,8 +414,9 @@ def held_motion(task: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.nd
         for _ in range(30):
             e, J = task(q, P[i])
             d = Q_ref[i] - q
-            _, _, y, info = dgesv(J @ J.T, e - J @ d)
-            if info != 0:
+            try:
+                y = solve_square(J @ J.T, e - J @ d, strict=True)
+            except np.linalg.LinAlgError:
                 return float(t[i]), int(np.searchsorted(t_knots, t[i]))
             dq = d + J.T @ y
             q = q + dq
