@@ -42,14 +42,17 @@ from dynshape.task.options import PLANNER_NAMES, check_options
 from dynshape.model.orientation import Orientation
 from dynshape.task.path import Path
 from dynshape.task.problem import Disturbance, Problem
+from dynshape.task.timelaw import ConstantSpeed, TimeLaw
 
 __all__ = ["load_problem", "problem_from_dict", "default_problem_path", "read_toml"]
 
 _SCHEMA: dict[str, dict[str, tuple]] = {
     "robot": {"urdf": (str,), "frame": (str,), "task": (str,), "torque_limits": (list,)},
     "path": {"kind": (str,), "start": (list,), "end": (list,), "vertices": (list,),
-             "center": (list,), "sweep_deg": (int, float), "normal": (list,), "points": (int,)},
-    "timing": {"duration": (int, float)},
+             "center": (list,), "sweep_deg": (int, float), "normal": (list,), "points": (int,),
+             "file": (str,), "units": (str,), "blend_radius": (int, float), "corners": (str,)},
+    "timing": {"duration": (int, float), "speed": (int, float, str), "lead_in": (int, float),
+               "lead_out": (int, float), "accel_time": (int, float)},
     "disturbance": {"variance": (int, float, list), "period": (int, float), "trials": (int,)},
     "tool": {"frame": (str,), "offset": (list,), "rpy_deg": (list,)},
     "orientation": {"axis": (str,), "direction": (list, str), "tolerance_deg": (int, float)},
@@ -58,8 +61,12 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
 }
 _TOP = {"name": (str,), "description": (str,), "robot": (dict,), "tool": (dict,), "path": (dict,),
         "orientation": (dict,), "timing": (dict,), "disturbance": (dict,), "tracking": (dict,), "planner": (dict,)}
-_PATH_KEYS = {"line": {"start", "end"}, "polyline": {"vertices"}, "arc": {"center", "start", "sweep_deg"}}
-_PATH_OPTIONAL = {"line": {"normal"}, "polyline": {"normal"}, "arc": {"normal"}}
+_PATH_KEYS = {"line": {"start", "end"}, "polyline": {"vertices"}, "arc": {"center", "start", "sweep_deg"},
+              "points": {"file"}}
+_PATH_OPTIONAL = {"line": {"normal"}, "polyline": {"normal", "blend_radius", "corners"}, "arc": {"normal"},
+                  "points": {"units"}}
+_UNITS = {"m": 1.0, "mm": 1e-3}
+DEFAULT_ACCEL_TIME = 0.2  # s: the speed ramp on the leads when timing.accel_time is not given
 
 
 def default_problem_path() -> FsPath:
@@ -155,46 +162,8 @@ def problem_from_dict(data: dict, base_dir: str | os.PathLike = ".", name: str =
         robot = robot.with_tool(offset=_vector("tool.offset", tool.get("offset", [0.0, 0.0, 0.0]), 3),
                                 rpy_deg=_vector("tool.rpy_deg", tool.get("rpy_deg", [0.0, 0.0, 0.0]), 3))
 
-    p = data["path"]
-    kind = p.get("kind")
-    if kind is None:
-        raise ProblemError("missing key 'path.kind'")
-    if kind not in _PATH_KEYS:
-        raise ProblemError(f"path.kind must be one of {', '.join(_PATH_KEYS)}, got {kind!r}")
-    extra = set(p) - _PATH_KEYS[kind] - _PATH_OPTIONAL[kind] - {"kind", "points"}
-    if extra:
-        raise ProblemError(f"key 'path.{sorted(extra)[0]}' does not apply to path.kind = {kind!r}")
-    for key in sorted(_PATH_KEYS[kind]):
-        if key not in p:
-            raise ProblemError(f"missing key 'path.{key}' for path.kind = {kind!r}")
-    n_points = p.get("points", 10)
-    if n_points < 2:
-        raise ProblemError(f"path.points must be >= 2, got {n_points}")
-    m = robot.m
-    normal = _vector("path.normal", p["normal"], 3) if "normal" in p else None
-    if normal is not None and m != 3:
-        raise ProblemError("path.normal applies to 3-D (task 'xyz') paths only")
-    if kind == "line":
-        start, end = _vector("path.start", p["start"], m), _vector("path.end", p["end"], m)
-        if np.linalg.norm(end - start) < 1e-9:
-            raise ProblemError("path.start and path.end coincide")
-        geo = Path.line(start, end, n_points, normal)
-    elif kind == "polyline":
-        verts = p["vertices"]
-        if len(verts) < 2:
-            raise ProblemError("path.vertices needs at least 2 points")
-        geo = Path.polyline([_vector(f"path.vertices[{i}]", v, m) for i, v in enumerate(verts)], n_points,
-                            normal=normal)
-    else:
-        geo = Path.arc(_vector("path.center", p["center"], m), _vector("path.start", p["start"], m),
-                       p["sweep_deg"], n_points, normal)
-
-    timing = data["timing"]
-    if "duration" not in timing:
-        raise ProblemError("missing key 'timing.duration'")
-    duration = float(timing["duration"])
-    if not (np.isfinite(duration) and duration > 0):
-        raise ProblemError(f"timing.duration must be positive, got {duration}")
+    geo = _path(data["path"], robot.m, base_dir)
+    geo, duration, constant_speed = _timing(data["timing"], geo)
 
     dist = data.get("disturbance", {})
     var = dist.get("variance", 4.0)
@@ -229,7 +198,156 @@ def problem_from_dict(data: dict, base_dir: str | os.PathLike = ".", name: str =
         orientation=orientation,
         planner={k: dict(v) for k, v in planner.items()},
         source=source,
+        constant_speed=constant_speed,
     )
+
+
+def _path(p: dict, m: int, base_dir: FsPath) -> Path:
+    """The ``[path]`` section as a :class:`Path` (task dimension ``m``)."""
+    kind = p.get("kind")
+    if kind is None:
+        raise ProblemError("missing key 'path.kind'")
+    if kind not in _PATH_KEYS:
+        raise ProblemError(f"path.kind must be one of {', '.join(_PATH_KEYS)}, got {kind!r}")
+    extra = set(p) - _PATH_KEYS[kind] - _PATH_OPTIONAL[kind] - {"kind", "points"}
+    if extra:
+        raise ProblemError(f"key 'path.{sorted(extra)[0]}' does not apply to path.kind = {kind!r}")
+    for key in sorted(_PATH_KEYS[kind]):
+        if key not in p:
+            raise ProblemError(f"missing key 'path.{key}' for path.kind = {kind!r}")
+    n_points = p.get("points", 10)
+    if n_points < 2:
+        raise ProblemError(f"path.points must be >= 2, got {n_points}")
+    normal = _vector("path.normal", p["normal"], 3) if "normal" in p else None
+    if normal is not None and m != 3:
+        raise ProblemError("path.normal applies to 3-D (task 'xyz') paths only")
+    if kind == "line":
+        start, end = _vector("path.start", p["start"], m), _vector("path.end", p["end"], m)
+        if np.linalg.norm(end - start) < 1e-9:
+            raise ProblemError("path.start and path.end coincide")
+        geo = Path.line(start, end, n_points, normal)
+    elif kind == "polyline":
+        verts = p["vertices"]
+        if len(verts) < 2:
+            raise ProblemError("path.vertices needs at least 2 points")
+        verts = [_vector(f"path.vertices[{i}]", v, m) for i, v in enumerate(verts)]
+        corners = p.get("corners", "blend" if "blend_radius" in p else "stop")
+        if corners not in ("stop", "blend"):
+            raise ProblemError(f"path.corners must be \"stop\" or \"blend\", got {corners!r}")
+        if corners == "stop":
+            if "blend_radius" in p:
+                raise ProblemError("path.blend_radius does not apply to path.corners = \"stop\"")
+            geo = Path.polyline(verts, n_points, normal=normal)
+        elif "blend_radius" not in p:
+            raise ProblemError("missing key 'path.blend_radius' for path.corners = \"blend\"")
+        else:
+            geo = Path.blended(verts, p["blend_radius"], n_points, normal)
+    elif kind == "arc":
+        geo = Path.arc(_vector("path.center", p["center"], m), _vector("path.start", p["start"], m),
+                       p["sweep_deg"], n_points, normal)
+    else:
+        geo = _seam_file(p, m, n_points, base_dir)
+    return geo
+
+
+def _seam_file(p: dict, m: int, n_points: int, base_dir: FsPath) -> Path:
+    """A ``kind = "points"`` path: the samples of ``path.file`` (CSV: a header line naming the
+    columns ``x, y, z`` and optionally ``nx, ny, nz``, then one row per sample)."""
+    units = p.get("units", "m")
+    if units not in _UNITS:
+        raise ProblemError(f"path.units must be \"m\" or \"mm\", got {units!r}")
+    file = FsPath(p["file"])
+    file = file if file.is_absolute() else base_dir / file
+    if not file.is_file():
+        raise ProblemError(f"path.file: seam file not found: {file}")
+    try:
+        lines = file.read_text(encoding="utf-8").splitlines()
+    except UnicodeDecodeError:
+        raise ProblemError(f"path.file: {file.name} is not a text file") from None
+    numbered = [(i + 1, ln) for i, ln in enumerate(lines) if ln.strip() and not ln.lstrip().startswith("#")]
+    if not numbered:
+        raise ProblemError(f"path.file: {file.name} is empty")
+    header_line, header = numbered[0]
+    cols = [c.strip().lower() for c in header.replace(";", ",").split(",")]
+    need = ["x", "y", "z"][:m] if m == 2 else ["x", "y", "z"]
+    for c in need:
+        if c not in cols:
+            raise ProblemError(f"path.file: {file.name} line {header_line}: missing column '{c}' in the header "
+                               f"(columns: {', '.join(cols)})")
+    has_n = [c in cols for c in ("nx", "ny", "nz")]
+    if any(has_n) and not all(has_n):
+        missing = [c for c, h in zip(("nx", "ny", "nz"), has_n) if not h][0]
+        raise ProblemError(f"path.file: {file.name} line {header_line}: missing column '{missing}' "
+                           f"(normals need nx, ny and nz)")
+    if all(has_n) and m != 3:
+        raise ProblemError(f"path.file: {file.name}: normals nx, ny, nz apply to 3-D (task 'xyz') paths only")
+    if m == 2 and "z" in cols:
+        need = ["x", "y"]
+    names = need + (["nx", "ny", "nz"] if all(has_n) else [])
+    idx = [cols.index(c) for c in names]
+    rows, labels = [], []
+    for line_no, text in numbered[1:]:
+        fields = [f.strip() for f in text.replace(";", ",").split(",")]
+        label = f"{file.name} line {line_no}"
+        if len(fields) != len(cols):
+            raise ProblemError(f"path.file: {label}: {len(fields)} values for {len(cols)} columns")
+        row = []
+        for j, c in zip(idx, names):
+            try:
+                val = float(fields[j])
+            except ValueError:
+                raise ProblemError(f"path.file: {label}: column '{c}' is not a number: {fields[j]!r}") from None
+            if not np.isfinite(val):
+                raise ProblemError(f"path.file: {label}: column '{c}' is not a finite number ({fields[j]})")
+            row.append(val)
+        rows.append(row)
+        labels.append(label)
+    data = np.asarray(rows, dtype=float).reshape(len(rows), len(names))
+    X = data[:, :len(need)] * _UNITS[units]
+    N = data[:, len(need):] if all(has_n) else None
+    try:
+        return Path.from_samples(X, N, n_points, labels=labels,
+                                 source={"file": str(file), "units": units})
+    except ProblemError as exc:
+        raise ProblemError(f"path.file: {exc}") from None
+
+
+def _timing(timing: dict, path: Path) -> tuple[Path, float, ConstantSpeed | None]:
+    """The ``[timing]`` section: the path with its leads, the duration and the constant speed."""
+    if "speed" in timing:
+        if "duration" in timing:
+            raise ProblemError("timing.speed and timing.duration exclude each other (the speed sets the duration)")
+        speed = timing["speed"]
+        if isinstance(speed, str):
+            raise ProblemError(f"timing.speed = {speed!r}: a file gives a number of m/s; the largest speed is "
+                               f"found by dynshape.studies.max_speed (dynshape solve --max-speed)")
+        speed = float(speed)
+        if not (np.isfinite(speed) and speed > 0):
+            raise ProblemError(f"timing.speed must be positive, got {speed}")
+        if "accel_time" in timing:
+            accel = float(timing["accel_time"])
+        elif "lead_in" in timing or "lead_out" in timing:
+            accel = 2 * min(float(timing.get("lead_in", np.inf)), float(timing.get("lead_out", np.inf))) / speed
+        else:
+            accel = DEFAULT_ACCEL_TIME
+        if not (np.isfinite(accel) and accel > 0):
+            raise ProblemError(f"timing.accel_time must be positive, got {accel}")
+        cs = ConstantSpeed(speed, accel)
+        lead_in = float(timing.get("lead_in", cs.ramp_length))
+        lead_out = float(timing.get("lead_out", cs.ramp_length))
+        path = path.with_leads(lead_in, lead_out)
+        duration = cs.duration(path.length)
+        TimeLaw(path, duration, cs)  # checks the leads against the ramp
+        return path, duration, cs
+    for key in ("lead_in", "lead_out", "accel_time"):
+        if key in timing:
+            raise ProblemError(f"timing.{key} applies to a constant speed (timing.speed) only")
+    if "duration" not in timing:
+        raise ProblemError("missing key 'timing.duration' (or 'timing.speed')")
+    duration = float(timing["duration"])
+    if not (np.isfinite(duration) and duration > 0):
+        raise ProblemError(f"timing.duration must be positive, got {duration}")
+    return path, duration, None
 
 
 def _tracking(section: dict, n: int) -> Tracking:
@@ -261,8 +379,26 @@ def _orientation(section: dict | None, robot: Robot, path: Path) -> Orientation 
         if direction.lstrip("-") != "path-normal" or direction.count("-") > 2:
             raise ProblemError(f"orientation.direction must be a 3-vector, \"path-normal\" or \"-path-normal\", "
                                f"got {direction!r}")
-        direction = (-1.0 if direction.startswith("-") else 1.0) * path.normal
+        direction = (-1.0 if direction.startswith("-") else 1.0) * _held_normal(path)
     else:
         direction = _vector("orientation.direction", direction, 3)
     return Orientation(axis=section.get("axis", "z"), direction=direction,
                        tolerance_deg=section.get("tolerance_deg", 0.0))
+
+
+def _held_normal(path: Path) -> np.ndarray:
+    """The one workpiece normal an orientation can hold along ``path``.
+
+    The planners hold a tool axis along one world direction; a sampled seam's normals must then
+    agree along the seam (to 0.01 deg), else the error says by how much they turn.
+    """
+    if path.kind != "points":
+        return path.normal
+    lo, hi = path.seam_range
+    normals = path.normal_at(np.linspace(lo, hi, 400))
+    spread = float(np.degrees(np.arccos(np.clip(normals @ path.normal, -1.0, 1.0))).max())
+    if spread > 0.01:
+        raise ProblemError(f"orientation.direction = \"path-normal\": the seam's normals turn by up to {spread:.3g} deg "
+                           f"from their mean, and the planners hold the tool axis along one direction; give a "
+                           f"world direction with orientation.tolerance_deg >= {spread:.3g}, or drop [orientation]")
+    return path.normal

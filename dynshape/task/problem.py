@@ -20,7 +20,7 @@ from dynshape.model.control import OPEN_LOOP, Tracking
 from dynshape.model.robot import Robot
 from dynshape.model.orientation import Orientation
 from dynshape.task.path import Path
-from dynshape.task.timelaw import TimeLaw
+from dynshape.task.timelaw import ConstantSpeed, TimeLaw
 
 __all__ = ["Problem", "Disturbance"]
 
@@ -89,6 +89,7 @@ class Problem:
     source: FsPath | None = None
     tracking: Tracking = OPEN_LOOP
     orientation: Orientation | None = None
+    constant_speed: ConstantSpeed | None = None  # travel speed of [timing] speed (TimeLaw)
 
     def __post_init__(self):
         object.__setattr__(self, "planner", _frozen_options(self.planner))
@@ -96,7 +97,7 @@ class Problem:
     @property
     def time_law(self) -> TimeLaw:
         """Prescribed ``s(t)`` along the path."""
-        return TimeLaw(self.path, self.duration)
+        return TimeLaw(self.path, self.duration, self.constant_speed)
 
     @cached_property
     def _point_times(self) -> np.ndarray:
@@ -126,7 +127,8 @@ class Problem:
                 for k, d in self.planner.items()}
         return content_key("problem", self.robot.fingerprint, self.path.to_dict(), self.duration,
                            self.disturbance.to_dict(), self.tracking.to_dict(),
-                           None if self.orientation is None else self.orientation.to_dict(), opts)
+                           None if self.orientation is None else self.orientation.to_dict(), opts,
+                           *(() if self.constant_speed is None else (self.constant_speed.to_dict(),)))
 
     def to_dict(self) -> dict:
         return {
@@ -140,4 +142,5 @@ class Problem:
             "disturbance": self.disturbance.to_dict(),
             "tracking": self.tracking.to_dict(),
             "orientation": None if self.orientation is None else self.orientation.to_dict(),
+            **({} if self.constant_speed is None else {"constant_speed": self.constant_speed.to_dict()}),
         }
