@@ -9,13 +9,7 @@ The planners use its path points (equally spaced in arc length, both ends includ
 tangent ``u_t`` at those points, ``d^2 p / ds^2`` and the distance of any tool position from the
 curve. The time law along it is in :mod:`dynshape.task.timelaw`.
 
-Sampled seams are a natural cubic spline through the samples in their cumulative chord length
-``u``, re-parametrized by its exact arc length: ``S(u)`` by 16-point Gauss-Legendre quadrature of
-``|c'(u)|`` on each sample interval and ``u(s)`` by Newton's method to round-off, so the tangent
-is unit and ``d^2 p / ds^2`` is the curve's curvature vector to machine precision. The curve is C2
-(cubic spline, smooth re-parametrization) and its curvature is zero at both ends (natural end
-conditions), so straight leads join it C2. The file's normals are splined the same way and made
-orthogonal to the tangent.
+Sampled seams: :class:`~dynshape.task.curves.SplinePiece`.
 """
 
 from __future__ import annotations
@@ -23,192 +17,13 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from functools import cached_property
 
-import hashlib
-
 import numpy as np
-from scipy.interpolate import CubicSpline
-from scipy.spatial import cKDTree
 
 from dynshape.errors import ProblemError
+from dynshape.task.curves import (ArcPiece, Corner, LinePiece, PieceChain, SplinePiece, blend_pieces,
+                                  spline_through)
 
-__all__ = ["Path", "LinePiece", "ArcPiece", "SplinePiece", "Corner"]
-
-_GL_X, _GL_W = np.polynomial.legendre.leggauss(16)
-
-
-# --- pieces of a composite path -------------------------------------------------------------------
-@dataclass(frozen=True, eq=False)
-class LinePiece:
-    """A straight piece from ``a`` along the unit direction ``d`` for ``length`` m.
-
-    ``nrm``: the workpiece normal held along it (3-D), or None for the path's normal.
-    """
-
-    a: np.ndarray
-    d: np.ndarray
-    length: float
-    nrm: np.ndarray | None = None
-
-    def eval(self, s: np.ndarray, order: int) -> np.ndarray:
-        """Point (order 0), unit tangent (1) or ``d^2 p / ds^2`` (2) at local arc lengths ``s`` (S,)."""
-        if order == 0:
-            return self.a + s[:, None] * self.d
-        if order == 1:
-            return np.tile(self.d, (s.size, 1))
-        return np.zeros((s.size, self.d.size))
-
-    def normal(self, s: np.ndarray) -> np.ndarray | None:
-        return None if self.nrm is None else np.tile(self.nrm, (s.size, 1))
-
-    def refine(self, p: np.ndarray, s0: np.ndarray) -> np.ndarray:
-        """Local arc length of the closest point of this piece to ``p`` (P, m)."""
-        return np.clip((p - self.a) @ self.d, 0.0, self.length)
-
-
-@dataclass(frozen=True, eq=False)
-class ArcPiece:
-    """A circular arc ``c + r (cos(s/r) e1 + sin(s/r) e2)``, ``s in [0, r sweep]`` (sweep > 0)."""
-
-    center: np.ndarray
-    e1: np.ndarray
-    e2: np.ndarray
-    radius: float
-    sweep: float
-
-    @property
-    def length(self) -> float:
-        return self.radius * self.sweep
-
-    def eval(self, s: np.ndarray, order: int) -> np.ndarray:
-        phi = s / self.radius
-        c, sn = np.cos(phi)[:, None], np.sin(phi)[:, None]
-        if order == 0:
-            return self.center + self.radius * (c * self.e1 + sn * self.e2)
-        if order == 1:
-            return -sn * self.e1 + c * self.e2
-        return -(c * self.e1 + sn * self.e2) / self.radius
-
-    def normal(self, s: np.ndarray) -> None:
-        return None
-
-    def refine(self, p: np.ndarray, s0: np.ndarray) -> np.ndarray:
-        rel = p - self.center
-        phi = np.mod(np.arctan2(rel @ self.e2, rel @ self.e1), 2 * np.pi)
-        outside = phi > self.sweep
-        # Outside the sweep the closest point is whichever end is nearer on the circle.
-        phi = np.where(outside, np.where(phi - self.sweep < 2 * np.pi - phi, self.sweep, 0.0), phi)
-        return phi * self.radius
-
-
-class SplinePiece:
-    """A natural cubic spline through samples, re-parametrized by its exact arc length.
-
-    Parameters
-    ----------
-    samples : ndarray (N, m)
-        Points, m, N >= 4, no two consecutive ones equal.
-    normals : ndarray (N, 3) or None
-        Unit workpiece normals at the samples (3-D).
-    """
-
-    def __init__(self, samples: np.ndarray, normals: np.ndarray | None = None):
-        self.samples = samples
-        self.u = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(samples, axis=0), axis=1))])
-        self.c = CubicSpline(self.u, samples, axis=0, bc_type="natural")
-        self.c1 = self.c.derivative(1)
-        self.c2 = self.c.derivative(2)
-        self.n_spline = None if normals is None else CubicSpline(self.u, normals, axis=0, bc_type="natural")
-        a, b = self.u[:-1], self.u[1:]
-        nodes = (a + b)[:, None] / 2 + (b - a)[:, None] / 2 * _GL_X
-        seg = (b - a) / 2 * (self._speed(nodes) @ _GL_W)
-        self.S = np.concatenate([[0.0], np.cumsum(seg)])
-        self.length = float(self.S[-1])
-
-    def _speed(self, u: np.ndarray) -> np.ndarray:
-        return np.linalg.norm(self.c1(u), axis=-1)
-
-    def _interval(self, u: np.ndarray) -> np.ndarray:
-        return np.clip(np.searchsorted(self.u, u, side="right") - 1, 0, self.u.size - 2)
-
-    def arc_length(self, u: np.ndarray) -> np.ndarray:
-        """Arc length ``S(u)`` at chord parameters ``u`` (S,), m."""
-        i = self._interval(u)
-        a = self.u[i]
-        half = (u - a) / 2
-        nodes = a[:, None] + half[:, None] * (_GL_X + 1)
-        return self.S[i] + half * (self._speed(nodes) @ _GL_W)
-
-    def parameter(self, s: np.ndarray) -> np.ndarray:
-        """Chord parameter ``u(s)`` at arc lengths ``s`` (S,) by Newton's method (to round-off)."""
-        s = np.clip(s, 0.0, self.length)
-        i = np.clip(np.searchsorted(self.S, s, side="right") - 1, 0, self.S.size - 2)
-        lo, hi = self.u[i], self.u[i + 1]
-        u = lo + (s - self.S[i]) / (self.S[i + 1] - self.S[i]) * (hi - lo)
-        for _ in range(12):
-            # Integral from the interval's own start, so that Newton stays on one cubic piece.
-            half = (u - lo) / 2
-            nodes = lo[:, None] + half[:, None] * (_GL_X + 1)
-            f = self.S[i] + half * (self._speed(nodes) @ _GL_W) - s
-            u = np.clip(u - f / self._speed(u), lo, hi)
-            if np.max(np.abs(f), initial=0.0) <= 1e-15 * max(1.0, self.length):
-                break
-        return u
-
-    def eval(self, s: np.ndarray, order: int) -> np.ndarray:
-        u = self.parameter(s)
-        if order == 0:
-            return self.c(u)
-        d1 = self.c1(u)
-        sp = np.linalg.norm(d1, axis=1, keepdims=True)
-        t = d1 / sp
-        if order == 1:
-            return t
-        d2 = self.c2(u)
-        return (d2 - np.sum(d2 * t, axis=1, keepdims=True) * t) / sp ** 2
-
-    def normal(self, s: np.ndarray) -> np.ndarray | None:
-        if self.n_spline is None:
-            return None
-        u = self.parameter(s)
-        t = self.c1(u)
-        t /= np.linalg.norm(t, axis=1, keepdims=True)
-        n = self.n_spline(u)
-        n = n - np.sum(n * t, axis=1, keepdims=True) * t
-        return n / np.linalg.norm(n, axis=1, keepdims=True)
-
-    def refine(self, p: np.ndarray, s0: np.ndarray) -> np.ndarray:
-        u = self.parameter(s0)
-        for _ in range(6):  # Newton on |c(u) - p|^2 / 2 from the nearest dense sample
-            r = self.c(u) - p
-            d1, d2 = self.c1(u), self.c2(u)
-            g = np.sum(r * d1, axis=1)
-            h = np.sum(d1 * d1, axis=1) + np.sum(r * d2, axis=1)
-            u = np.clip(u - np.where(h > 0, g / np.where(h > 0, h, 1.0), 0.0), 0.0, self.u[-1])
-        return self.arc_length(u)
-
-
-@dataclass(frozen=True)
-class Corner:
-    """A blended polyline corner: where the tool leaves the polyline and by how much.
-
-    Attributes
-    ----------
-    vertex : int
-        Index of the polyline vertex.
-    s_start, s_end : float
-        Arc lengths where the blend arc begins and ends on the path, m.
-    deviation : float
-        Distance from the vertex to the arc (the largest distance from the polyline), m.
-    """
-
-    vertex: int
-    s_start: float
-    s_end: float
-    deviation: float
-
-    def to_dict(self) -> dict:
-        return {"vertex": self.vertex, "s_start_m": self.s_start, "s_end_m": self.s_end,
-                "deviation_m": self.deviation}
+__all__ = ["Path"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -234,18 +49,14 @@ class Path:
         3-D arc it is also the axis the arc turns about. For a sampled seam with normals, their
         mean (the normal at ``s`` is :meth:`normal_at`). None in 2-D.
     pieces : tuple
-        For composite paths (sampled seams, blended polylines, arcs with leads), the pieces
-        (:class:`LinePiece`, :class:`ArcPiece`, :class:`SplinePiece`) one after the other; empty
-        for the plain line, polyline and arc.
+        The pieces (:mod:`dynshape.task.curves`) of a composite path (a sampled seam, a blended
+        polyline, an arc with leads); empty for the plain line, polyline and arc.
     lead_in, lead_out : float
-        Lengths of the straight extensions before and after the seam, m: the seam is
-        ``s in [lead_in, length - lead_out]`` (:attr:`seam_range`).
+        Straight extensions before and after the seam, m (the seam: :attr:`seam_range`).
     blend_radius : float
-        Radius of the arcs joining a blended polyline's segments, m (0: the tool stops at corners).
-    blend_corners : tuple of Corner
-        The blended corners (where the tool leaves the polyline, and by how much).
+        A blended polyline's corner radius, m; ``blend_corners`` its :class:`Corner` records.
     source : dict or None
-        For a sampled seam: the file and a digest of its samples.
+        A sampled seam's file.
     """
 
     kind: str
@@ -328,63 +139,13 @@ class Path:
     @classmethod
     def from_samples(cls, samples, normals=None, n_points: int = 10, labels=None,
                      source: dict | None = None) -> "Path":
-        """A seam through sampled points (module docstring: the interpolant).
-
-        Parameters
-        ----------
-        samples : array (N, m)
-            Points along the seam in order, m; N >= 4, finite, no point repeated.
-        normals : array (N, 3), optional
-            Unit workpiece normals at the samples (3-D); each must be at least 60 deg away from
-            the seam's tangent there (it is then made orthogonal to it).
-        labels : sequence of str, optional
-            How errors name sample ``i`` (e.g. ``"seam.csv line 7"``); ``"sample i"`` otherwise.
-        source : dict, optional
-            Where the samples come from (kept in :meth:`to_dict`).
-        """
-        X = np.asarray(samples, dtype=float)
-        name = (lambda i: labels[i]) if labels is not None else (lambda i: f"sample {i}")
-        if X.ndim != 2 or X.shape[1] not in (2, 3):
-            raise ProblemError(f"seam samples must be rows of 2 or 3 coordinates, got shape {X.shape}")
-        if X.shape[0] < 4:
-            raise ProblemError(f"a seam needs at least 4 samples, got {X.shape[0]}")
-        bad = np.argwhere(~np.isfinite(X))
-        if bad.size:
-            raise ProblemError(f"{name(int(bad[0, 0]))}: coordinate {'xyz'[int(bad[0, 1])]} is not a finite number")
-        step = np.linalg.norm(np.diff(X, axis=0), axis=1)
-        rep = np.flatnonzero(step < 1e-9)
-        if rep.size:
-            i = int(rep[0])
-            raise ProblemError(f"{name(i + 1)} repeats the point of {name(i)}")
-        N = None
-        if normals is not None:
-            N = np.asarray(normals, dtype=float)
-            if X.shape[1] != 3 or N.shape != X.shape:
-                raise ProblemError(f"seam normals must be one 3-vector per sample of a 3-D seam, got shape {N.shape}")
-            bad = np.argwhere(~np.isfinite(N))
-            if bad.size:
-                raise ProblemError(f"{name(int(bad[0, 0]))}: normal n{'xyz'[int(bad[0, 1])]} is not a finite number")
-            norm = np.linalg.norm(N, axis=1)
-            off = np.flatnonzero(np.abs(norm - 1.0) > 1e-3)
-            if off.size:
-                i = int(off[0])
-                raise ProblemError(f"{name(i)}: normal ({', '.join(f'{x:g}' for x in N[i])}) is not a unit vector "
-                                   f"(norm {norm[i]:.6g})")
-            N = N / norm[:, None]
-        piece = SplinePiece(X, N)
-        if N is not None:
-            t = piece.c1(piece.u)
-            t /= np.linalg.norm(t, axis=1, keepdims=True)
-            cos = np.abs(np.sum(t * N, axis=1))
-            tang = np.flatnonzero(cos > 0.5)
-            if tang.size:
-                i = int(tang[0])
-                raise ProblemError(f"{name(i)}: normal is {np.degrees(np.arccos(cos[i])):.3g} deg from the seam's "
-                                   f"tangent (it must be at least 60 deg away, ideally 90)")
-            mean = N.sum(axis=0)
-            nrm = mean / np.linalg.norm(mean) if np.linalg.norm(mean) > 1e-9 else N[0]
-        else:
-            nrm = _workpiece_normal(X.shape[1], None)
+        """A seam through ``samples`` (N, m), N >= 4, with optional unit ``normals`` (N, 3), each
+        at least 60 deg from the tangent (:func:`~dynshape.task.curves.spline_through`); errors
+        name sample ``i`` as ``labels[i]``; ``source`` (the file) is kept in :meth:`to_dict`."""
+        piece, nrm = spline_through(samples, normals, labels)
+        if nrm is None:
+            nrm = _workpiece_normal(piece.samples.shape[1], None)
+        X = piece.samples
         return cls._checked(kind="points", m=X.shape[1], n_points=n_points, vertices=X, normal=nrm,
                             pieces=(piece,), source=source)
 
@@ -397,53 +158,16 @@ class Path:
         one segment must not overlap.
         """
         base = cls.polyline(vertices, n_points, normal=normal)
-        r = float(radius)
-        if not (np.isfinite(r) and r > 0):
-            raise ProblemError(f"path.blend_radius must be a positive number of metres, got {radius!r}")
         v = base.vertices
-        seg = base.segment_lengths
-        dirs = np.diff(v, axis=0) / seg[:, None]
-        cut = np.zeros(len(v))  # tangent length of the blend at each vertex
-        turn = np.zeros(len(v))
-        for i in range(1, len(v) - 1):
-            c = float(np.clip(dirs[i - 1] @ dirs[i], -1.0, 1.0))
-            turn[i] = np.arccos(c)
-            if turn[i] > np.pi - 1e-6:
-                raise ProblemError(f"path.vertices[{i}]: the path turns back on itself there (cannot blend a 180 deg corner)")
-            cut[i] = r * np.tan(turn[i] / 2)
-        for k in range(len(seg)):
-            if cut[k] + cut[k + 1] > seg[k] * (1 + 1e-12):
-                raise ProblemError(f"path.blend_radius {r:g} m is too large for segment {k} ({seg[k]:.4g} m long): "
-                                   f"its corner blends need {cut[k] + cut[k + 1]:.4g} m")
-        pieces, corners, s = [], [], 0.0
-        start = v[0]
-        for k in range(len(seg)):
-            end = v[k + 1] - cut[k + 1] * dirs[k]
-            L = float(np.linalg.norm(end - start))
-            if L > 1e-12:
-                pieces.append(LinePiece(start, dirs[k], L))
-                s += L
-            i = k + 1
-            if i < len(v) - 1 and turn[i] > 1e-9:
-                a, b = dirs[i - 1], dirs[i]
-                w = b - (b @ a) * a
-                w /= np.linalg.norm(w)
-                arc = ArcPiece(center=end + r * w, e1=-w, e2=a, radius=r, sweep=float(turn[i]))
-                pieces.append(arc)
-                corners.append(Corner(vertex=i, s_start=s, s_end=s + arc.length,
-                                      deviation=float(r / np.cos(turn[i] / 2) - r)))
-                s += arc.length
-            start = v[k + 1] + cut[k + 1] * dirs[k + 1] if k + 1 < len(seg) else end
+        pieces, corners = blend_pieces(v, base.segment_lengths, radius)
+        r = float(radius)
         return cls._checked(kind="polyline", m=base.m, n_points=n_points, vertices=v, normal=base.normal,
                             pieces=tuple(pieces), blend_radius=r, blend_corners=tuple(corners))
 
     def with_leads(self, lead_in: float, lead_out: float) -> "Path":
-        """This path with straight extensions of ``lead_in`` / ``lead_out`` m along its end tangents.
-
-        The seam is then ``s in [lead_in, length - lead_out]`` of the new path (:attr:`seam_range`).
-        A polyline that stops at its corners cannot get leads (nothing runs at constant speed
-        through its corners): blend it first.
-        """
+        """This path with straight extensions of ``lead_in`` / ``lead_out`` m along its end
+        tangents (not for a polyline that stops at its corners: nothing runs at a constant speed
+        through them)."""
         for key, val in (("lead_in", lead_in), ("lead_out", lead_out)):
             if not (np.isfinite(val) and val >= 0):
                 raise ProblemError(f"timing.{key} must be a length >= 0 in metres, got {val!r}")
@@ -458,17 +182,13 @@ class Path:
             return Path._checked(kind="line", m=self.m, n_points=self.n_points,
                                  vertices=np.vstack([self.start - lead_in * t0, self.end + lead_out * t1]),
                                  normal=self.normal, lead_in=float(lead_in), lead_out=float(lead_out))
-        base = self.pieces or (ArcPiece(self.center, self.e1, self.e2, self.radius, abs(self.sweep)),)
-        n0 = self.normal_at(0.0) if self.m == 3 else None
-        n1 = self.normal_at(L) if self.m == 3 else None
-        pieces = list(base)
-        if lead_in > 0:
-            pieces.insert(0, LinePiece(self.start - lead_in * t0, t0, float(lead_in), n0))
-        if lead_out > 0:
-            pieces.append(LinePiece(self.end, t1, float(lead_out), n1))
+        n0, n1 = (self.normal_at(0.0), self.normal_at(L)) if self.m == 3 else (None, None)
+        pieces = ((LinePiece(self.start - lead_in * t0, t0, float(lead_in), n0),) if lead_in > 0 else ()) \
+            + (self.pieces or (ArcPiece(self.center, self.e1, self.e2, self.radius, abs(self.sweep)),)) \
+            + ((LinePiece(self.end, t1, float(lead_out), n1),) if lead_out > 0 else ())
         corners = tuple(Corner(c.vertex, c.s_start + lead_in, c.s_end + lead_in, c.deviation)
                         for c in self.blend_corners)
-        return replace(self, pieces=tuple(pieces), lead_in=float(lead_in), lead_out=float(lead_out),
+        return replace(self, pieces=pieces, lead_in=float(lead_in), lead_out=float(lead_out),
                        blend_corners=corners)
 
     @classmethod
@@ -517,19 +237,9 @@ class Path:
         """A polyline without blends: the tool must stop at every vertex."""
         return self.kind == "polyline" and not self.pieces
 
-    def _pieces_eval(self, s: np.ndarray, what) -> np.ndarray:
-        cum = self.corners
-        idx = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(self.pieces) - 1)
-        out = None
-        for k in np.unique(idx):
-            sel = idx == k
-            val = what(self.pieces[k], s[sel] - cum[k])
-            if val is None:
-                return None
-            if out is None:
-                out = np.empty((s.size, val.shape[1]))
-            out[sel] = val
-        return out
+    @cached_property
+    def _chain(self) -> PieceChain:
+        return PieceChain(self.pieces)
 
     @property
     def corners(self) -> np.ndarray:
@@ -547,7 +257,7 @@ class Path:
         scalar = np.ndim(s) == 0
         s = np.clip(np.atleast_1d(np.asarray(s, float)), 0.0, self.length)
         if self.pieces:
-            out = self._pieces_eval(s, lambda piece, ls: piece.eval(ls, 0))
+            out = self._chain.each(s, lambda piece, ls: piece.eval(ls, 0))
         elif self.kind == "arc":
             phi = s / self.radius
             out = self.center + self.radius * (np.cos(phi)[:, None] * self.e1 + np.sin(phi)[:, None] * self.e2)
@@ -563,7 +273,7 @@ class Path:
         scalar = np.ndim(s) == 0
         s = np.clip(np.atleast_1d(np.asarray(s, float)), 0.0, self.length)
         if self.pieces:
-            out = self._pieces_eval(s, lambda piece, ls: piece.eval(ls, 1))
+            out = self._chain.each(s, lambda piece, ls: piece.eval(ls, 1))
         elif self.kind == "arc":
             phi = s / self.radius
             out = -np.sin(phi)[:, None] * self.e1 + np.cos(phi)[:, None] * self.e2
@@ -578,7 +288,7 @@ class Path:
         scalar = np.ndim(s) == 0
         s = np.clip(np.atleast_1d(np.asarray(s, float)), 0.0, self.length)
         if self.pieces:
-            out = self._pieces_eval(s, lambda piece, ls: piece.eval(ls, 2))
+            out = self._chain.each(s, lambda piece, ls: piece.eval(ls, 2))
         elif self.kind == "arc":
             phi = s / self.radius
             out = -(np.cos(phi)[:, None] * self.e1 + np.sin(phi)[:, None] * self.e2) / self.radius
@@ -607,7 +317,7 @@ class Path:
         """
         p = np.atleast_2d(np.asarray(p, float))
         if self.pieces:
-            return self._pieces_project(p)
+            return self._chain.project(p)
         if self.kind == "arc":
             rel = p - self.center
             a = rel @ self.e1
@@ -636,38 +346,6 @@ class Path:
             best_s = np.where(better, cum[k] + r * L, best_s)
         return best_s, best_d
 
-    @cached_property
-    def _dense(self) -> tuple:
-        """Dense samples of a composite path (a k-d tree, their arc lengths), for projections."""
-        L = self.length
-        s = np.concatenate([c + np.linspace(0.0, p.length, max(8, int(np.ceil(4000 * p.length / L))))
-                            for c, p in zip(self.corners[:-1], self.pieces)])
-        return cKDTree(self.point(s)), s
-
-    def _pieces_project(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        tree, s_dense = self._dense
-        _, j = tree.query(p)
-        s0 = s_dense[j]
-        cum = self.corners
-        idx = np.clip(np.searchsorted(cum, s0, side="right") - 1, 0, len(self.pieces) - 1)
-        s = np.empty(p.shape[0])
-        for k in np.unique(idx):
-            sel = idx == k
-            s[sel] = cum[k] + self.pieces[k].refine(p[sel], s0[sel] - cum[k])
-        dist = np.linalg.norm(p - self.point(s), axis=1)
-        # A refinement stopped at its piece's end: the closest point may lie on the next piece.
-        for step, end in ((-1, cum[idx]), (1, cum[idx + 1])):
-            at_end = np.flatnonzero((np.abs(s - end) < 1e-12 * max(1.0, cum[-1]))
-                                    & (idx + step >= 0) & (idx + step < len(self.pieces)))
-            for k in np.unique(idx[at_end] + step):
-                sel = at_end[idx[at_end] + step == k]
-                piece = self.pieces[k]
-                s_new = cum[k] + piece.refine(p[sel], np.full(sel.size, 0.0 if step > 0 else piece.length))
-                d_new = np.linalg.norm(p[sel] - self.point(s_new), axis=1)
-                better = d_new < dist[sel]
-                s[sel[better]], dist[sel[better]] = s_new[better], d_new[better]
-        return s, dist
-
     def normal_at(self, s) -> np.ndarray:
         """Unit workpiece normal at arc lengths ``s`` (S,), (S, 3) (or (3,) for scalar ``s``):
         a sampled seam's interpolated normals, otherwise :attr:`normal`; orthogonal to the
@@ -677,7 +355,7 @@ class Path:
         scalar = np.ndim(s) == 0
         s = np.clip(np.atleast_1d(np.asarray(s, float)), 0.0, self.length)
         t = np.atleast_2d(self.tangent(s))
-        n = self._pieces_eval(s, lambda piece, ls: piece.normal(ls)) if self.pieces else None
+        n = self._chain.each(s, lambda piece, ls: piece.normal(ls)) if self.pieces else None
         if n is None:
             n = self.normal - (t @ self.normal)[:, None] * t
             n /= np.linalg.norm(n, axis=1, keepdims=True)
@@ -748,15 +426,8 @@ class Path:
         if self.kind == "arc":
             d.update(center=self.center.tolist(), radius_m=self.radius, sweep_deg=float(np.rad2deg(self.sweep)))
         if self.kind == "points":
-            piece = next(p for p in self.pieces if isinstance(p, SplinePiece))
-            digest = hashlib.sha256(piece.samples.tobytes())
-            if piece.n_spline is not None:
-                digest.update(np.ascontiguousarray(piece.n_spline(piece.u)).tobytes())
-            d.update(samples=int(piece.samples.shape[0]), samples_sha256=digest.hexdigest(),
-                     normals=piece.n_spline is not None, interpolant="natural cubic spline, arc-length parametrized")
             del d["vertices"]
-            if self.source is not None:
-                d["source"] = dict(self.source)
+            d.update(next(p for p in self.pieces if isinstance(p, SplinePiece)).to_dict(), source=self.source)
         if self.blend_radius:
             d.update(blend_radius_m=self.blend_radius, corners=[c.to_dict() for c in self.blend_corners])
         if self.lead_in or self.lead_out:

@@ -1,0 +1,132 @@
+"""Seams from files: the CSV reader, the arc-length spline and its normals, their errors."""
+
+from __future__ import annotations
+
+from pathlib import Path as FsPath
+
+import numpy as np
+import pytest
+
+from dynshape.errors import ProblemError
+from dynshape.task import load_problem
+from dynshape.task.path import Path
+
+ROOT = FsPath(__file__).resolve().parent.parent
+
+
+def _seam(n=12):
+    th = np.linspace(0, np.pi, n)
+    return np.c_[0.5 + 0.1 * np.cos(th), 0.1 * np.sin(th), 0.3 + 0.02 * np.sin(2 * th)]
+
+
+def test_spline_is_arc_length_parametrized_and_interpolates():
+    X = _seam()
+    p = Path.from_samples(X, None, 20)
+    s = np.linspace(0, p.length, 2001)
+    assert np.abs(np.linalg.norm(p.tangent(s), axis=1) - 1).max() < 1e-14
+    # The arc length of the chord polygon of a fine sampling matches the path's length.
+    chords = np.linalg.norm(np.diff(p.point(s), axis=0), axis=1)
+    assert abs(chords.sum() - p.length) < 1e-7 and np.abs(chords - s[1] + s[0]).max() < 1e-9
+    assert np.abs(p.point(p.pieces[0].S) - X).max() < 1e-13  # through every sample
+
+
+def test_spline_derivatives_match_finite_differences():
+    p = Path.from_samples(_seam(), None, 20)
+    S = p.pieces[0].S
+    s, h = (S[:-1] + S[1:]) / 2, 1e-4
+    g = 1e-5
+    assert np.abs((p.point(s + g) - p.point(s - g)) / (2 * g) - p.tangent(s)).max() < 1e-7
+    fd2 = (p.point(s + h) - 2 * p.point(s) + p.point(s - h)) / h ** 2
+    assert np.abs(fd2 - p.curvature_vector(s)).max() < 1e-4 * np.abs(p.curvature_vector(s)).max()
+    assert np.abs(p.curvature_vector([0.0, p.length])).max() < 1e-12  # natural ends: C2 with leads
+
+
+def test_normals_are_unit_and_orthogonal_and_projection_inverts():
+    X = _seam()
+    N = np.tile([0.0, 0.0, 1.0], (len(X), 1))
+    p = Path.from_samples(X, N, 20).with_leads(0.02, 0.03)
+    s = np.linspace(0, p.length, 777)
+    n = p.normal_at(s)
+    assert np.abs(np.linalg.norm(n, axis=1) - 1).max() < 1e-14
+    assert np.abs(np.sum(n * p.tangent(s), axis=1)).max() < 1e-14
+    s_back, d = p.project(p.point(s) + 1e-3 * n)
+    assert np.abs(s_back - s).max() < 1e-12 and np.abs(d - 1e-3).max() < 1e-12
+    normal, lateral = p.across_axes(s)
+    assert np.allclose(normal, n) and np.abs(np.sum(lateral * n, axis=1)).max() < 1e-14
+
+
+def test_leads_are_straight_and_join_smoothly():
+    p = Path.from_samples(_seam(), None, 20)
+    e = p.with_leads(0.02, 0.03)
+    assert e.seam_range == (0.02, 0.02 + p.length)
+    assert np.allclose(e.point(0.0), p.point(0.0) - 0.02 * p.tangent(0.0))
+    assert np.allclose(e.point(e.length), p.point(p.length) + 0.03 * p.tangent(p.length))
+    k = e.curvature_vector(np.array([0.02 - 1e-9, 0.02 + 1e-9]))
+    assert np.abs(k).max() < 1e-6
+
+
+def _write(tmp_path, header, rows, toml_extra="", units=None):
+    lines = [header] + [", ".join(str(v) for v in r) for r in rows]
+    (tmp_path / "seam.csv").write_text("\n".join(lines) + "\n")
+    toml = (ROOT / "problems" / "ur5_s_curve.toml").read_text()
+    toml = toml.replace('urdf = "robots/ur5.urdf"', f'urdf = "{ROOT / "problems" / "robots" / "ur5.urdf"}"')
+    toml = toml.replace('file = "seams/s_curve.csv"', 'file = "seam.csv"')
+    toml = toml.replace('units = "mm"', f'units = "{units}"' if units else "")
+    (tmp_path / "p.toml").write_text(toml + toml_extra)
+    return tmp_path / "p.toml"
+
+
+ROWS = [[450 + 50 * np.sin(2 * np.pi * u), -150 + 300 * u, 100, 0, 0, 1] for u in np.linspace(0, 1, 8)]
+
+
+def test_loader_reads_mm_and_holds_the_normal(tmp_path):
+    prob = load_problem(_write(tmp_path, "x, y, z, nx, ny, nz", ROWS, units="mm"))
+    assert prob.path.kind == "points" and np.allclose(prob.path.start[:2], [0.45 - 0.01 * 0, -0.15 - 0.0], atol=0.02)
+    assert np.allclose(prob.orientation.direction, [0, 0, -1])
+    assert prob.path.to_dict()["samples"] == 8
+
+
+@pytest.mark.parametrize("header, rows, message", [
+    ("x, y, z, nx, ny, nz", ROWS[:3], "at least 4 samples"),
+    ("x, y, nx, ny, nz", ROWS, "missing column 'z'"),
+    ("x, y, z, nx, ny", ROWS, "missing column 'nz'"),
+    ("x, y, z, nx, ny, nz", ROWS[:3] + [ROWS[2]] + ROWS[3:], "seam.csv line 5 repeats the point of seam.csv line 4"),
+    ("x, y, z, nx, ny, nz", ROWS[:2] + [[1, 2, "nan", 0, 0, 1]] + ROWS[3:], "seam.csv line 4: column 'z' is not a finite"),
+    ("x, y, z, nx, ny, nz", ROWS[:2] + [ROWS[2][:3] + [0, 0, 2]] + ROWS[3:], "seam.csv line 4: normal (0, 0, 2) is not a unit"),
+    ("x, y, z, nx, ny, nz", ROWS[:2] + [ROWS[2][:3] + [0, 1, 0]] + ROWS[3:], "seam.csv line 4: normal is"),
+])
+def test_loader_errors_name_the_row_and_column(tmp_path, header, rows, message):
+    with pytest.raises(ProblemError, match="^path.file: .*") as exc:
+        load_problem(_write(tmp_path, header, rows, units="mm"))
+    assert message in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_missing_file(tmp_path):
+    f = _write(tmp_path, "x, y, z", ROWS)
+    (tmp_path / "seam.csv").unlink()
+    with pytest.raises(ProblemError, match="seam file not found"):
+        load_problem(f)
+
+
+def test_varying_normals_cannot_be_held_exactly():
+    with pytest.raises(ProblemError, match="normals turn by up to 30 deg"):
+        text = (ROOT / "problems" / "panda_saddle.toml").read_text()
+        from dynshape.task.loader import read_toml, problem_from_dict
+        data = read_toml(ROOT / "problems" / "panda_saddle.toml", "problem file", ProblemError)
+        data["orientation"] = {"axis": "z", "direction": "-path-normal"}
+        problem_from_dict(data, base_dir=ROOT / "problems")
+        assert text
+
+
+def test_blended_corner_report():
+    b = Path.blended([[0.4, 0, 0.3], [0.6, 0, 0.3], [0.6, 0.2, 0.3]], 0.03, 20)
+    (c,) = b.blend_corners
+    assert c.vertex == 1 and abs(c.deviation - 0.03 * (np.sqrt(2) - 1)) < 1e-15
+    s_mid = (c.s_start + c.s_end) / 2
+    assert abs(np.linalg.norm(b.point(s_mid) - [0.6, 0, 0.3]) - c.deviation) < 1e-15
+    s = np.linspace(0, b.length, 3001)
+    t = b.tangent(s)
+    assert np.abs(np.linalg.norm(t, axis=1) - 1).max() < 1e-14
+    assert np.abs(np.diff(t, axis=0)).max() < 0.02  # no tangent jump (0.94 mm steps, 1/r = 33)
+    with pytest.raises(ProblemError, match="too large for segment 0"):
+        Path.blended([[0.4, 0, 0.3], [0.45, 0, 0.3], [0.45, 0.2, 0.3]], 0.06, 20)
