@@ -62,15 +62,29 @@ class Trajectory:
         Sampling step of the ``t, q, qd, qdd, tau`` arrays, s.
     kind : str
         Short description of the interpolant (for reports).
+    knots : dict, optional
+        The knot data the interpolant is built from (``t`` and ``q``, and ``qd``, ``qdd`` for
+        Hermite pieces) with its ``kind``: :meth:`from_knots` rebuilds the same motion from it.
     """
 
     def __init__(self, robot: Robot, fn: Callable[[np.ndarray, int], np.ndarray], duration: float,
-                 dt: float = DEFAULT_DT, kind: str = ""):
+                 dt: float = DEFAULT_DT, kind: str = "", knots: dict | None = None):
         self.robot = robot
         self._fn = fn
         self.duration = float(duration)
         self.dt = float(dt)
         self.kind = kind
+        self.knots = knots
+
+    @classmethod
+    def from_knots(cls, robot: Robot, knots: dict, dt: float = DEFAULT_DT) -> "Trajectory":
+        """The motion of :attr:`knots` data (as written in ``result.json``), without re-planning."""
+        arr = {k: np.asarray(knots[k], dtype=float) for k in ("t", "q", "qd", "qdd") if knots.get(k) is not None}
+        if knots.get("kind") == "cubic spline (clamped)":
+            return cls.cubic_spline(robot, arr["t"], arr["q"], dt)
+        if knots.get("kind") in ("quintic Hermite", "cubic Hermite"):
+            return cls.hermite(robot, arr["t"], arr["q"], arr["qd"], arr.get("qdd"), dt)
+        raise ValueError(f"unknown interpolant kind {knots.get('kind')!r}")
 
     # --- constructors ---------------------------------------------------------------------------
     @classmethod
@@ -83,7 +97,8 @@ class Trajectory:
         def fn(t, order):
             return spline(t, order)
 
-        return cls(robot, fn, float(t_knots[-1] - t_knots[0]), dt, kind="cubic spline (clamped)")
+        return cls(robot, fn, float(t_knots[-1] - t_knots[0]), dt, kind="cubic spline (clamped)",
+                   knots={"kind": "cubic spline (clamped)", "t": np.array(t_knots, float), "q": np.array(q_knots, float)})
 
     @classmethod
     def hermite(cls, robot: Robot, t_knots: np.ndarray, q: np.ndarray, qd: np.ndarray,
@@ -101,7 +116,9 @@ class Trajectory:
         def fn(t, order):
             return np.stack([p(t, order) for p in polys], axis=-1)
 
-        return cls(robot, fn, float(t_knots[-1] - t_knots[0]), dt, kind=kind)
+        return cls(robot, fn, float(t_knots[-1] - t_knots[0]), dt, kind=kind,
+                   knots={"kind": kind, "t": t_knots.copy(), "q": np.array(q, float), "qd": np.array(qd, float),
+                          "qdd": None if qdd is None else np.array(qdd, float)})
 
     # --- evaluation -----------------------------------------------------------------------------
     def __call__(self, t, order: int = 0) -> np.ndarray:
@@ -176,4 +193,6 @@ class Trajectory:
             "qd": self(t, 1).tolist(),
             "qdd": self(t, 2).tolist(),
             "tau": (self.tau if dt is None else self.torques(t)).tolist(),
+            "knots": None if self.knots is None else {k: np.asarray(v).tolist() if k != "kind" else v
+                                                      for k, v in self.knots.items() if v is not None},
         }

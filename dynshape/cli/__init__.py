@@ -10,6 +10,7 @@ Usage::
     dynshape bench [PROBLEM] [--knots 40,80,160,320] [--repeats R] [--symbolic] [--out DIR]
     dynshape campaign SPEC --out DIR [--workers N | --scheduler ADDRESS] [--list] [--retry-errors]
                       [--no-progress] [--no-figures]
+    dynshape export RESULT.json --format {csv,jointtrajectory,urscript} [--rate HZ] --out FILE
 
 Exit status: 0 success, 1 the plan did not succeed (its result is still written), 2 bad input
 (one ``dynshape: error: ...`` line on stderr, never a traceback). Any other exception is a bug and
@@ -26,12 +27,12 @@ import sys
 from collections.abc import Sequence
 
 from dynshape import __version__
-from dynshape.cli import bench, campaign, compare, sensitivity, solve
+from dynshape.cli import bench, campaign, compare, export, sensitivity, solve
 from dynshape.errors import DynshapeError
 
 __all__ = ["main", "build_parser", "COMMANDS"]
 
-COMMANDS = (sensitivity, solve, compare, bench, campaign)
+COMMANDS = (sensitivity, solve, compare, bench, campaign, export)
 
 
 class _Parser(argparse.ArgumentParser):

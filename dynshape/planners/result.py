@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from dynshape.errors import DynshapeError
+from dynshape.planners.export import export_trajectory
 from dynshape.trajectory import Samples, Trajectory
 
 __all__ = ["Status", "Knot", "GlobalStart", "PlanResult"]
@@ -221,6 +223,13 @@ class PlanResult:
         if self.trajectory is None:
             raise ValueError(f"plan '{self.planner}' has no trajectory to sample ({self.status})")
         return self.trajectory.sample(t)
+
+    def export(self, path, format: str = "csv", rate: float = 500.0):
+        """Write the plan's motion for a robot controller (:mod:`dynshape.planners.export`):
+        ``format`` ``"csv"``, ``"jointtrajectory"`` or ``"urscript"``, sampled at ``rate`` Hz."""
+        if self.trajectory is None:
+            raise DynshapeError(f"plan '{self.planner}' has no trajectory to export ({self.status})")
+        return export_trajectory(self.trajectory, path, format, rate)
 
     def to_dict(self, trajectory_dt: float | None = 0.01) -> dict:
         """The result as plain data (trajectory sampled every ``trajectory_dt`` s).

@@ -358,7 +358,8 @@ class NLPPlanner:
     def trajectory(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> Trajectory:
         """The plan's motion through knot data (K, n) each: quintic Hermite pieces (:class:`QuinticMotion`)."""
         return Trajectory(self.robot, QuinticMotion(self.t, q, qd, qdd), float(self.t[-1] - self.t[0]),
-                          kind="quintic Hermite")
+                          kind="quintic Hermite",
+                          knots={"kind": "quintic Hermite", "t": self.t, "q": q, "qd": qd, "qdd": qdd})
 
     def _warm_solver(self):
         """The solver with warm-start options (made on first use: milliseconds from the cache)."""
