@@ -79,3 +79,20 @@ def test_velocity_follows_a_curved_seam_at_the_speed():
     assert np.abs(v[on] - 0.05).max() < 1e-15
     a = law.acceleration(t[on])
     assert np.abs(np.sum(a * law.velocity(t[on]), axis=1)).max() < 1e-14  # centripetal only
+
+
+def test_max_speed_finds_the_limit_and_names_what_breaks():
+    from pathlib import Path as FsPath
+
+    from dynshape.studies.max_speed import max_speed
+    from dynshape.task.loader import problem_from_dict, read_toml
+    root = FsPath(__file__).resolve().parent.parent / "problems"
+    data = read_toml(root / "paper_3r.toml", "problem file", ProblemError)
+    data["timing"] = {"speed": "max", "accel_time": 0.1}
+    problem = problem_from_dict(data, base_dir=root)
+    assert problem.constant_speed.maximize
+    found = max_speed(problem, margin=0.05)
+    assert found.plan.success and found.problem.constant_speed.speed == found.speed
+    over = [ok for v, ok, _ in found.trials if v == found.speed * 1.05]
+    assert over == [False] and found.breaks.startswith("torque limit exceeded: joint 'joint2'")
+    assert 1.3 < found.speed < 1.6

@@ -41,6 +41,11 @@ def run(args: argparse.Namespace) -> int:
         problem = problem.with_changes(tracking=tracking)
     out = FsPath(args.out)
     meta = {"command": "solve", "seed": args.seed, "trials": trials}
+    if problem.constant_speed is not None and problem.constant_speed.maximize:
+        from dynshape.studies.max_speed import max_speed  # timing.speed = "max"
+        found = max_speed(problem, seed=args.seed)
+        problem, meta["max_speed"] = found.problem, found.to_dict()
+        print(f"travel speed {found.speed:.4g} m/s (at +{found.margin:.0%}: {found.breaks})")
     result = plan(problem, args.planner, args.seed)
     if not result.success:
         # A failed plan never replaces an earlier result: it is written beside it.

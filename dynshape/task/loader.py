@@ -67,6 +67,7 @@ _PATH_OPTIONAL = {"line": {"normal"}, "polyline": {"normal", "blend_radius", "co
                   "points": {"units"}}
 _UNITS = {"m": 1.0, "mm": 1e-3}
 DEFAULT_ACCEL_TIME = 0.2  # s: the speed ramp on the leads when timing.accel_time is not given
+MAX_SPEED_GUESS = 0.05  # m/s: where the search of timing.speed = "max" starts
 
 
 def default_problem_path() -> FsPath:
@@ -318,10 +319,10 @@ def _timing(timing: dict, path: Path) -> tuple[Path, float, ConstantSpeed | None
         if "duration" in timing:
             raise ProblemError("timing.speed and timing.duration exclude each other (the speed sets the duration)")
         speed = timing["speed"]
-        if isinstance(speed, str):
-            raise ProblemError(f"timing.speed = {speed!r}: a file gives a number of m/s; the largest speed is "
-                               f"found by dynshape.studies.max_speed (dynshape solve --max-speed)")
-        speed = float(speed)
+        maximize = isinstance(speed, str)
+        if maximize and speed != "max":
+            raise ProblemError(f"timing.speed must be a number of m/s or \"max\", got {speed!r}")
+        speed = MAX_SPEED_GUESS if maximize else float(speed)
         if not (np.isfinite(speed) and speed > 0):
             raise ProblemError(f"timing.speed must be positive, got {speed}")
         if "accel_time" in timing:
@@ -332,7 +333,7 @@ def _timing(timing: dict, path: Path) -> tuple[Path, float, ConstantSpeed | None
             accel = DEFAULT_ACCEL_TIME
         if not (np.isfinite(accel) and accel > 0):
             raise ProblemError(f"timing.accel_time must be positive, got {accel}")
-        cs = ConstantSpeed(speed, accel)
+        cs = ConstantSpeed(speed, accel, maximize)
         lead_in = float(timing.get("lead_in", cs.ramp_length))
         lead_out = float(timing.get("lead_out", cs.ramp_length))
         path = path.with_leads(lead_in, lead_out)

@@ -75,6 +75,7 @@ class Path:
     blend_radius: float = 0.0
     blend_corners: tuple = ()
     source: dict | None = None
+    unextended: "Path | None" = None  # the path before with_leads
 
     # --- constructors ---------------------------------------------------------------------------
     @classmethod
@@ -181,7 +182,8 @@ class Path:
         if self.kind == "line":
             return Path._checked(kind="line", m=self.m, n_points=self.n_points,
                                  vertices=np.vstack([self.start - lead_in * t0, self.end + lead_out * t1]),
-                                 normal=self.normal, lead_in=float(lead_in), lead_out=float(lead_out))
+                                 normal=self.normal, lead_in=float(lead_in), lead_out=float(lead_out),
+                                 unextended=self)
         n0, n1 = (self.normal_at(0.0), self.normal_at(L)) if self.m == 3 else (None, None)
         pieces = ((LinePiece(self.start - lead_in * t0, t0, float(lead_in), n0),) if lead_in > 0 else ()) \
             + (self.pieces or (ArcPiece(self.center, self.e1, self.e2, self.radius, abs(self.sweep)),)) \
@@ -189,7 +191,7 @@ class Path:
         corners = tuple(Corner(c.vertex, c.s_start + lead_in, c.s_end + lead_in, c.deviation)
                         for c in self.blend_corners)
         return replace(self, pieces=pieces, lead_in=float(lead_in), lead_out=float(lead_out),
-                       blend_corners=corners)
+                       blend_corners=corners, unextended=self)
 
     @classmethod
     def _checked(cls, **kw) -> "Path":

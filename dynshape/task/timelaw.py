@@ -58,10 +58,14 @@ class ConstantSpeed:
         Travel speed, m/s.
     accel_time : float
         Duration of each speed ramp, s.
+    maximize : bool
+        ``timing.speed = "max"``: ``speed`` is a first guess, the largest speed the arm's limits
+        allow is to be found (:func:`dynshape.studies.max_speed.max_speed`).
     """
 
     speed: float
     accel_time: float
+    maximize: bool = False
 
     def __post_init__(self):
         if isinstance(self.speed, bool) or not (np.isfinite(self.speed) and self.speed > 0):
@@ -80,7 +84,8 @@ class ConstantSpeed:
 
     def to_dict(self) -> dict:
         return {"speed_m_s": self.speed, "accel_time_s": self.accel_time,
-                "peak_acceleration_m_s2": 1.875 * self.speed / self.accel_time}
+                "peak_acceleration_m_s2": 1.875 * self.speed / self.accel_time,
+                **({"maximize": True} if self.maximize else {})}
 
 
 @dataclass(frozen=True, eq=False)
