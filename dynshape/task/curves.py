@@ -53,9 +53,11 @@ class LinePiece:
     def normal(self, s: np.ndarray) -> np.ndarray | None:
         return None if self.nrm is None else np.tile(self.nrm, (s.size, 1))
 
-    def refine(self, p: np.ndarray, s0: np.ndarray) -> np.ndarray:
-        """Local arc length of the closest point of this piece to ``p`` (P, m)."""
-        return np.clip((p - self.a) @ self.d, 0.0, self.length)
+    def refine(self, p: np.ndarray, s0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Local arc length (P,) and the closest point (P, m) of this piece for positions ``p``
+        (P, m), from first guesses ``s0`` (P,)."""
+        s = np.clip((p - self.a) @ self.d, 0.0, self.length)
+        return s, self.eval(s, 0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -90,7 +92,8 @@ class ArcPiece:
         outside = phi > self.sweep
         # Outside the sweep the closest point is whichever end is nearer on the circle.
         phi = np.where(outside, np.where(phi - self.sweep < 2 * np.pi - phi, self.sweep, 0.0), phi)
-        return phi * self.radius
+        s = phi * self.radius
+        return s, self.eval(s, 0)
 
 
 class SplinePiece:
@@ -116,6 +119,8 @@ class SplinePiece:
         seg = (b - a) / 2 * (self._speed(nodes) @ _GL_W)
         self.S = np.concatenate([[0.0], np.cumsum(seg)])
         self.length = float(self.S[-1])
+        self._u_table = np.linspace(0.0, self.u[-1], 32 * self.u.size)
+        self._s_table = self.arc_length(self._u_table)
 
     def _speed(self, u: np.ndarray) -> np.ndarray:
         return np.linalg.norm(self.c1(u), axis=-1)
@@ -177,15 +182,17 @@ class SplinePiece:
         return {"samples": int(self.samples.shape[0]), "samples_sha256": digest.hexdigest(),
                 "normals": self.n_spline is not None, "interpolant": "natural cubic spline, arc-length parametrized"}
 
-    def refine(self, p: np.ndarray, s0: np.ndarray) -> np.ndarray:
-        u = self.parameter(s0)
-        for _ in range(6):  # Newton on |c(u) - p|^2 / 2 from the nearest dense sample
+    def refine(self, p: np.ndarray, s0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # Newton on |c(u) - p|^2 / 2 in the chord parameter, from the guess's u (a table is
+        # close enough to start from).
+        u = np.interp(s0, self._s_table, self._u_table)
+        for _ in range(6):
             r = self.c(u) - p
             d1, d2 = self.c1(u), self.c2(u)
             g = np.sum(r * d1, axis=1)
             h = np.sum(d1 * d1, axis=1) + np.sum(r * d2, axis=1)
             u = np.clip(u - np.where(h > 0, g / np.where(h > 0, h, 1.0), 0.0), 0.0, self.u[-1])
-        return self.arc_length(u)
+        return self.arc_length(u), self.c(u)
 
 
 @dataclass(frozen=True)
@@ -248,18 +255,21 @@ class PieceChain:
             self._tree = (cKDTree(self.point(s)), s)
         return self._tree
 
-    def project(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Arc length of the closest point (P,) and the distance (P,) for positions ``p`` (P, m)."""
+    def project(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Arc length of the closest point (P,), the distance (P,) and the closest point (P, m)
+        for positions ``p`` (P, m)."""
         tree, s_dense = self._dense()
         _, j = tree.query(p)
         s0 = s_dense[j]
         cum = self.cum
         idx = np.clip(np.searchsorted(cum, s0, side="right") - 1, 0, len(self.pieces) - 1)
         s = np.empty(p.shape[0])
+        dist = np.empty(p.shape[0])
+        feet = np.empty_like(p)
         for k in np.unique(idx):
             sel = idx == k
-            s[sel] = cum[k] + self.pieces[k].refine(p[sel], s0[sel] - cum[k])
-        dist = np.linalg.norm(p - self.point(s), axis=1)
+            ls, feet[sel] = self.pieces[k].refine(p[sel], s0[sel] - cum[k])
+            s[sel], dist[sel] = cum[k] + ls, np.linalg.norm(p[sel] - feet[sel], axis=1)
         # A refinement stopped at its piece's end: the closest point may lie on the next piece.
         for step, end in ((-1, cum[idx]), (1, cum[idx + 1])):
             at_end = np.flatnonzero((np.abs(s - end) < 1e-12 * max(1.0, cum[-1]))
@@ -267,11 +277,11 @@ class PieceChain:
             for k in np.unique(idx[at_end] + step):
                 sel = at_end[idx[at_end] + step == k]
                 piece = self.pieces[k]
-                s_new = cum[k] + piece.refine(p[sel], np.full(sel.size, 0.0 if step > 0 else piece.length))
-                d_new = np.linalg.norm(p[sel] - self.point(s_new), axis=1)
+                ls, foot = piece.refine(p[sel], np.full(sel.size, 0.0 if step > 0 else piece.length))
+                s_new, d_new = cum[k] + ls, np.linalg.norm(p[sel] - foot, axis=1)
                 better = d_new < dist[sel]
-                s[sel[better]], dist[sel[better]] = s_new[better], d_new[better]
-        return s, dist
+                s[sel[better]], dist[sel[better]], feet[sel[better]] = s_new[better], d_new[better], foot[better]
+        return s, dist, feet
 
 
 def spline_through(samples, normals=None, labels=None) -> tuple[SplinePiece, np.ndarray | None]:

@@ -161,9 +161,8 @@ class Path:
         base = cls.polyline(vertices, n_points, normal=normal)
         v = base.vertices
         pieces, corners = blend_pieces(v, base.segment_lengths, radius)
-        r = float(radius)
         return cls._checked(kind="polyline", m=base.m, n_points=n_points, vertices=v, normal=base.normal,
-                            pieces=tuple(pieces), blend_radius=r, blend_corners=tuple(corners))
+                            pieces=pieces, blend_radius=float(radius), blend_corners=corners)
 
     def with_leads(self, lead_in: float, lead_out: float) -> "Path":
         """This path with straight extensions of ``lead_in`` / ``lead_out`` m along its end
@@ -319,7 +318,7 @@ class Path:
         """
         p = np.atleast_2d(np.asarray(p, float))
         if self.pieces:
-            return self._chain.project(p)
+            return self._chain.project(p)[:2]
         if self.kind == "arc":
             rel = p - self.center
             a = rel @ self.e1
@@ -393,9 +392,11 @@ class Path:
         cands_x.append(S + np.minimum(u0, 0.0)[:, None] * T0)
         cands_s.append(np.where(u1 > 0, L + u1, np.inf))
         cands_x.append(E + np.maximum(u1, 0.0)[:, None] * T1)
-        s_in, _ = self.project(p)  # on the path as drawn (ends included)
+        # On the path as drawn (ends included).
+        s_in, _, foot = self._chain.project(p) if self.pieces else (*self.project(p), None)
+        foot = self.point(s_in) if foot is None else foot
         cands_s.append(s_in)
-        cands_x.append(self.point(s_in))
+        cands_x.append(foot)
         S_all = np.stack(cands_s)  # (3, P)
         X_all = np.stack(cands_x)  # (3, P, m)
         d = np.linalg.norm(p[None] - X_all, axis=2)
