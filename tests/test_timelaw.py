@@ -96,3 +96,36 @@ def test_max_speed_finds_the_limit_and_names_what_breaks():
     over = [ok for v, ok, _ in found.trials if v == found.speed * 1.05]
     assert over == [False] and found.breaks.startswith("torque limit exceeded: joint 'joint2'")
     assert 1.3 < found.speed < 1.6
+
+
+@pytest.mark.parametrize("timing, message", [
+    ({"speed": 0.1, "duration": 1.0}, "timing.speed and timing.duration exclude each other"),
+    ({"speed": "fast"}, "timing.speed must be a number of m/s or \"max\""),
+    ({"duration": 1.0, "lead_in": 0.01}, "timing.lead_in applies to a constant speed"),
+    ({"speed": 0.1, "lead_in": 0.001, "accel_time": 0.1}, "timing.lead_in = 0.001 m is shorter than the 0.005 m"),
+    ({"speed": -0.1}, "timing.speed must be positive"),
+])
+def test_timing_errors_name_the_key(timing, message):
+    from pathlib import Path as FsPath
+
+    from dynshape.task.loader import problem_from_dict, read_toml
+    root = FsPath(__file__).resolve().parent.parent / "problems"
+    data = read_toml(root / "paper_3r.toml", "problem file", ProblemError)
+    data["timing"] = timing
+    with pytest.raises(ProblemError) as exc:
+        problem_from_dict(data, base_dir=root)
+    assert message in str(exc.value)
+
+
+def test_default_leads_are_the_ramp():
+    from pathlib import Path as FsPath
+
+    from dynshape.task.loader import DEFAULT_ACCEL_TIME, problem_from_dict, read_toml
+    root = FsPath(__file__).resolve().parent.parent / "problems"
+    data = read_toml(root / "paper_3r.toml", "problem file", ProblemError)
+    data["timing"] = {"speed": 0.1}
+    p = problem_from_dict(data, base_dir=root)
+    assert p.path.lead_in == p.path.lead_out == 0.1 * DEFAULT_ACCEL_TIME / 2
+    assert p.path.kind == "line" and abs(p.path.length - 0.3 - 2 * p.path.lead_in) < 1e-15
+    assert p.fingerprint != problem_from_dict(dict(data, timing={"speed": 0.1, "accel_time": 0.3}),
+                                              base_dir=root).fingerprint
