@@ -1,7 +1,7 @@
 """Benchmark of process paths (not collected by pytest; no timed assertions).
 
 Run: ``python tests/bench_process.py [--trials 50] [--out DIR] [--skip-timing]``. For the shipped
-seams (``ur5_s_curve``, ``ur5_blended``, ``panda_saddle``) and one seam no setting was tuned on
+seams (``ur5_s_curve``, ``ur5_blended``, ``ur5_saddle``, ``panda_saddle``) and one seam no setting was tuned on
 (a wavy seam written by this script), it plans with the NLP and the quintic planner and reports:
 
 * the tool speed on the 1 ms grid over the seam (leads excluded) against the set speed (worst
@@ -64,6 +64,7 @@ def _figures(problem, plan) -> dict:
            "path_error_max_m": float(dist.max())}
     if problem.orientation is not None:
         axis = np.array([problem.orientation.tool_axis(robot.tool_rotation(qi)) for qi in q])
+        # Against the file's normals (the examples hold the torch against them).
         target = -path.normal_at(np.clip(s_proj, 0.0, path.length))
         out["axis_off_file_normals_max_deg"] = float(np.degrees(np.arccos(np.clip(np.sum(axis * target, axis=1),
                                                                                   -1, 1))).max())
@@ -95,7 +96,8 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     rows, record = [], {"trials": args.trials, "problems": {}}
     with tempfile.TemporaryDirectory() as tmp:
-        problems = [dynshape.load_problem(ROOT / f"{name}.toml") for name in ("ur5_s_curve", "ur5_blended", "panda_saddle")]
+        problems = [dynshape.load_problem(ROOT / f"{name}.toml") for name in ("ur5_s_curve", "ur5_blended", "ur5_saddle",
+                                                                               "panda_saddle")]
         problems.append(_untuned(Path(tmp)))
         if args.only:
             problems = [p for p in problems if p.name in args.only.split(",")]
@@ -123,8 +125,8 @@ def main(argv=None) -> None:
             if len(across) == 2:
                 entry["across_ratio_nlp_over_quintic"] = across["nlp"] / across["quintic"]
             record["problems"][problem.name] = entry
-    print(format_table(["problem", "planner", "ok", "speed err %", "path err mm", "axis off deg",
-                        "across RMS um", "plan s"], rows))
+    heads = ["problem", "planner", "ok", "speed err %", "path err mm", "axis off deg", "across RMS um", "plan s"]
+    print(format_table([dict(zip(heads, r)) for r in rows], [(h, h, "{}") for h in heads]))
     for name, e in record["problems"].items():
         if "across_ratio_nlp_over_quintic" in e:
             print(f"{name}: across RMS NLP / quintic = {e['across_ratio_nlp_over_quintic']:.3f}")

@@ -108,14 +108,20 @@ def test_missing_file(tmp_path):
         load_problem(f)
 
 
-def test_varying_normals_cannot_be_held_exactly():
-    with pytest.raises(ProblemError, match="normals turn by up to 30 deg"):
-        text = (ROOT / "problems" / "panda_saddle.toml").read_text()
-        from dynshape.task.loader import read_toml, problem_from_dict
-        data = read_toml(ROOT / "problems" / "panda_saddle.toml", "problem file", ProblemError)
-        data["orientation"] = {"axis": "z", "direction": "-path-normal"}
+def test_turning_normals_are_followed_exactly_or_refused_as_a_cone():
+    from dynshape.task.loader import problem_from_dict, read_toml
+    data = read_toml(ROOT / "problems" / "panda_saddle.toml", "problem file", ProblemError)
+    data["orientation"] = {"axis": "z", "direction": "-path-normal"}
+    prob = problem_from_dict(data, base_dir=ROOT / "problems")
+    assert prob.orientation.follow == -1.0 and prob.orientation.to_dict()["follow_path_normal"] == -1.0
+    d, N, N1, N2 = prob.time_law.held_frames(np.linspace(0, prob.duration, 50), -1.0)
+    s = prob.time_law.s(np.linspace(0, prob.duration, 50))
+    assert np.allclose(d, -prob.path.normal_at(s)) and np.abs(np.einsum("tij,ti->tj", N, d)).max() < 1e-15
+    flat = load_problem(ROOT / "problems" / "ur5_s_curve.toml")
+    assert flat.orientation.follow == 0.0 and np.allclose(flat.orientation.direction, [0, 0, -1])
+    data["orientation"]["tolerance_deg"] = 5.0
+    with pytest.raises(ProblemError, match="normals turn, and an axis following them is held exactly"):
         problem_from_dict(data, base_dir=ROOT / "problems")
-        assert text
 
 
 def test_blended_corner_report():

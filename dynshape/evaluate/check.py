@@ -105,7 +105,9 @@ def _figures(problem: Problem, result: PlanResult, dt: float) -> tuple[dict, Sam
     point_error = [float(np.linalg.norm(robot.position(k.q) - k.point)) for k in result.knots]
     orientation = {}
     if problem.orientation is not None:
-        err = problem.orientation.error_deg(np.array([robot.tool_rotation(q) for q in s.q]))
+        orient = problem.orientation
+        held = problem.time_law.held_frames(s.t, orient.follow)[0] if orient.follow else None  # turning normals
+        err = orient.error_deg(np.array([robot.tool_rotation(q) for q in s.q]), held)
         orientation = {"orientation_error_max_deg": float(np.max(err))}
     return {**orientation,
         "dt_s": float(s.t[1] - s.t[0]),

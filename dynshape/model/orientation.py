@@ -40,11 +40,16 @@ class Orientation:
         Unit world direction the axis must point along.
     tolerance_deg : float
         0 for an equality; the half-angle of the allowed cone otherwise, deg (< 90).
+    follow : float
+        0: one direction for the whole path. +1 or -1: the axis follows plus or minus the path's
+        workpiece normal point by point (a seam whose normals turn); ``direction`` is then their
+        mean, which planners that hold one direction use (the NLP follows the normals).
     """
 
     axis: str
     direction: np.ndarray
     tolerance_deg: float = 0.0
+    follow: float = 0.0
 
     def __post_init__(self):
         if self.axis.lstrip("-") not in _AXES or self.axis.count("-") > 1:
@@ -88,11 +93,13 @@ class Orientation:
         """The constrained tool axis in the world for rotations ``R`` (..., 3, 3), (..., 3)."""
         return self.sign * np.asarray(R)[..., :, self.index]
 
-    def error_deg(self, R: np.ndarray) -> np.ndarray:
-        """Angle between the tool axis and ``direction`` for rotations ``R`` (..., 3, 3), deg."""
+    def error_deg(self, R: np.ndarray, direction: np.ndarray | None = None) -> np.ndarray:
+        """Angle between the tool axis and ``direction`` (default :attr:`direction`; or one unit
+        direction per rotation, (..., 3)) for rotations ``R`` (..., 3, 3), deg."""
         a = self.tool_axis(R)
-        c = np.clip(a @ self.direction, -1.0, 1.0)
-        s = np.linalg.norm(np.cross(a, self.direction), axis=-1)
+        d = self.direction if direction is None else np.asarray(direction, dtype=float)
+        c = np.clip(a @ d if direction is None else np.sum(a * d, axis=-1), -1.0, 1.0)
+        s = np.linalg.norm(np.cross(a, d), axis=-1)
         return np.degrees(np.arctan2(s, c))
 
     def residual(self, R: np.ndarray) -> np.ndarray:
@@ -112,4 +119,5 @@ class Orientation:
         return self.sign * R[:, self.index]
 
     def to_dict(self) -> dict:
-        return {"axis": self.axis, "direction": self.direction.tolist(), "tolerance_deg": self.tolerance_deg}
+        return {"axis": self.axis, "direction": self.direction.tolist(), "tolerance_deg": self.tolerance_deg,
+                **({"follow_path_normal": self.follow} if self.follow else {})}

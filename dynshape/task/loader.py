@@ -380,26 +380,22 @@ def _orientation(section: dict | None, robot: Robot, path: Path) -> Orientation 
         if direction.lstrip("-") != "path-normal" or direction.count("-") > 2:
             raise ProblemError(f"orientation.direction must be a 3-vector, \"path-normal\" or \"-path-normal\", "
                                f"got {direction!r}")
-        direction = (-1.0 if direction.startswith("-") else 1.0) * _held_normal(path)
+        sign = -1.0 if direction.startswith("-") else 1.0
+        direction, follow = sign * path.normal, sign * _turning_normals(path)
+        if follow and section.get("tolerance_deg", 0.0):
+            raise ProblemError("orientation.tolerance_deg: the seam's normals turn, and an axis following them is "
+                               "held exactly (tolerance_deg = 0); for a cone give a world direction")
     else:
-        direction = _vector("orientation.direction", direction, 3)
-    return Orientation(axis=section.get("axis", "z"), direction=direction,
+        direction, follow = _vector("orientation.direction", direction, 3), 0.0
+    return Orientation(axis=section.get("axis", "z"), direction=direction, follow=follow,
                        tolerance_deg=section.get("tolerance_deg", 0.0))
 
 
-def _held_normal(path: Path) -> np.ndarray:
-    """The one workpiece normal an orientation can hold along ``path``.
-
-    The planners hold a tool axis along one world direction; a sampled seam's normals must then
-    agree along the seam (to 0.01 deg), else the error says by how much they turn.
-    """
+def _turning_normals(path: Path) -> float:
+    """1.0 when ``path`` is a sampled seam whose normals turn (by more than 0.01 deg from their
+    mean), so that a held axis must follow them point by point; 0.0 otherwise."""
     if path.kind != "points":
-        return path.normal
+        return 0.0
     lo, hi = path.seam_range
     normals = path.normal_at(np.linspace(lo, hi, 400))
-    spread = float(np.degrees(np.arccos(np.clip(normals @ path.normal, -1.0, 1.0))).max())
-    if spread > 0.01:
-        raise ProblemError(f"orientation.direction = \"path-normal\": the seam's normals turn by up to {spread:.3g} deg "
-                           f"from their mean, and the planners hold the tool axis along one direction; give a "
-                           f"world direction with orientation.tolerance_deg >= {spread:.3g}, or drop [orientation]")
-    return path.normal
+    return float(np.degrees(np.arccos(np.clip(normals @ path.normal, -1.0, 1.0))).max() > 0.01)

@@ -170,6 +170,32 @@ class TimeLaw:
         return (self.path.tangent(s) * self.s(t, 2)[:, None]
                 + self.path.curvature_vector(s) * (sd ** 2)[:, None])
 
+    def held_frames(self, t, sign: float, h: float = 1e-5) -> tuple[np.ndarray, ...]:
+        """A tool axis along ``sign`` times the path's workpiece normal, at times ``t`` (T,).
+
+        Returns ``d`` (T, 3), the unit direction, and ``N, N', N''`` (T, 3, 2): the basis
+        ``[tangent, d x tangent]`` of the plane orthogonal to ``d`` and its first and second time
+        derivatives along the law (central differences in arc length, step ``h`` m, carried by
+        ``s'`` and ``s''``). The axis ``a`` holds the direction when ``N^T a = 0`` and ``d^T a > 0``.
+        """
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        path = self.path
+        s, sd, sdd = self.s(t), self.s(t, 1), self.s(t, 2)
+
+        def frame(x):
+            x = np.clip(x, 0.0, path.length)
+            d = sign * path.normal_at(x)
+            tan = path.tangent(x)
+            return d, np.stack([tan, np.cross(d, tan)], axis=2)
+
+        d, N = frame(s)
+        # The stencil's centre kept h inside the path (a shift of at most h at its ends).
+        c = np.clip(s, h, path.length - h)
+        (_, N_lo), (_, N_c), (_, N_hi) = frame(c - h), frame(c), frame(c + h)
+        N_s = (N_hi - N_lo) / (2 * h)
+        N_ss = (N_hi - 2 * N_c + N_lo) / h ** 2
+        return d, N, N_s * sd[:, None, None], N_ss * (sd ** 2)[:, None, None] + N_s * sdd[:, None, None]
+
     def time_at(self, s) -> np.ndarray:
         """Times at which the tool reaches arc lengths ``s`` (S,), s."""
         s = np.atleast_1d(np.asarray(s, float))

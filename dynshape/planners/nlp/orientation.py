@@ -34,6 +34,8 @@ class OrientationConstraint(ConstraintTerm):
         q, v, a = ca.SX.sym("q", n), ca.SX.sym("qd", n), ca.SX.sym("qdd", n)
         axis = orient.symbolic_axis(tr.robot.symbolic.rotation(q))
         d = ca.DM(orient.direction)
+        if orient.follow and orient.equality:
+            return self._following(tr, q, v, a, axis)
         if orient.equality:
             Nd = ca.DM(orient.normals())
             value = Nd.T @ axis
@@ -58,6 +60,29 @@ class OrientationConstraint(ConstraintTerm):
             out.append(_block(self, "orientation cone", fn.map(K - 1)(z[0]), cos_tol, np.inf,
                               1, K - 1, joint_rows=False, interior=True, frac=frac,
                               local=Local(row, z, weights=segment_weights(tr.t, frac))))
+        return out
+
+    def _following(self, tr: Transcription, q, v, a, axis):
+        """The axis along the path's normals: ``N(t)^T a = 0`` with ``N`` the basis orthogonal to
+        the direction at each knot (:meth:`~dynshape.task.timelaw.TimeLaw.held_frames`), its rate
+        ``N'^T a + N^T a'`` and acceleration ``N''^T a + 2 N'^T a' + N^T a''``, and ``d^T a >= 0``."""
+        K = tr.K
+        d, N, N1, N2 = tr.problem.time_law.held_frames(tr.t, tr.problem.orientation.follow)
+        dk, Nk, N1k, N2k = (ca.SX.sym(name, 3, c) for name, c in (("d", 1), ("N", 2), ("N1", 2), ("N2", 2)))
+        rate_axis = ca.jtimes(axis, q, v)
+        acc_axis = ca.jtimes(axis, q, a) + ca.jtimes(rate_axis, q, v)
+        rows = ca.vertcat(Nk.T @ axis, N1k.T @ axis + Nk.T @ rate_axis,
+                          N2k.T @ axis + 2 * N1k.T @ rate_axis + Nk.T @ acc_axis, ca.dot(dk, axis))
+        fn = ca.Function("orientation_following", [q, v, a, dk, Nk, N1k, N2k], [rows])
+        # A (3, 2) input mapped over K knots is their (3, 2 K) side by side.
+        data = (d.T, *(np.transpose(M, (1, 0, 2)).reshape(3, 2 * K) for M in (N, N1, N2)))
+        res = fn.map(K)(tr.Q, tr.V, tr.A, *data)
+        local = Local(fn, (tr.Q, tr.V, tr.A), data)
+        out = [_block(self, label, res[2 * i:2 * i + 2, :], 0.0, 0.0, 2, K, joint_rows=False,
+                      local=local, local_row=2 * i)
+               for i, label in enumerate(("orientation", "orientation rate", "orientation acceleration"))]
+        out.append(_block(self, "orientation sign", res[6, :], 0.0, np.inf, 1, K, joint_rows=False,
+                          local=local, local_row=6))
         return out
 
     def explain(self, block, value, excess, bound):
