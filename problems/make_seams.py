@@ -5,7 +5,9 @@ how they were made.
 
 * ``s_curve.csv``: an S-shaped seam on a flat plate at z = 0.1 m (normals +z), 40 samples, mm.
 * ``saddle.csv``: half of the saddle where a branch pipe (radius 50 mm, vertical axis) meets a
-  main pipe (radius 100 mm, axis along x), 40 samples, m, with the main pipe's surface normals.
+  main pipe (radius 100 mm, axis along x), 40 samples, m, with the main pipe's surface normals
+  (they turn by 30 deg).
+* ``saddle_wide.csv``: the same for a 40 mm branch on a 150 mm main pipe (normals turn by 15.5 deg).
 """
 
 from __future__ import annotations
@@ -42,3 +44,4 @@ if __name__ == "__main__":
     HERE.mkdir(exist_ok=True)
     write(HERE / "s_curve.csv", s_curve(), "x, y, z, nx, ny, nz")
     write(HERE / "saddle.csv", saddle(), "x, y, z, nx, ny, nz")
+    write(HERE / "saddle_wide.csv", saddle(center=(0.5, 0.0, 0.0), r=0.04, R=0.15), "x, y, z, nx, ny, nz")

@@ -10,8 +10,9 @@ Sampled seams are a natural cubic spline through the samples in their cumulative
 ``|c'(u)|`` on each sample interval and ``u(s)`` by Newton's method to round-off, so the tangent
 is unit and ``d^2 p / ds^2`` is the curve's curvature vector to machine precision. The curve is C2
 (cubic spline, smooth re-parametrization) and its curvature is zero at both ends (natural end
-conditions), so straight leads join it C2. The file's normals are splined the same way and made
-orthogonal to the tangent.
+conditions), so straight leads join it C2. The file's normals are a cubic spline in the same
+parameter with zero end slopes (so that, with the zero end curvature, a held axis stops turning
+where the straight leads begin), made orthogonal to the tangent and unit.
 """
 
 from __future__ import annotations
@@ -113,7 +114,9 @@ class SplinePiece:
         self.c = CubicSpline(self.u, samples, axis=0, bc_type="natural")
         self.c1 = self.c.derivative(1)
         self.c2 = self.c.derivative(2)
-        self.n_spline = None if normals is None else CubicSpline(self.u, normals, axis=0, bc_type="natural")
+        # Clamped (zero end slope): with the zero end curvature the normal then stops turning at
+        # both ends, so a held axis turns smoothly from the straight leads onto the seam.
+        self.n_spline = None if normals is None else CubicSpline(self.u, normals, axis=0, bc_type="clamped")
         a, b = self.u[:-1], self.u[1:]
         nodes = (a + b)[:, None] / 2 + (b - a)[:, None] / 2 * _GL_X
         seg = (b - a) / 2 * (self._speed(nodes) @ _GL_W)
