@@ -136,3 +136,16 @@ def test_blended_corner_report():
     assert np.abs(np.diff(t, axis=0)).max() < 0.02  # no tangent jump (0.94 mm steps, 1/r = 33)
     with pytest.raises(ProblemError, match="too large for segment 0"):
         Path.blended([[0.4, 0, 0.3], [0.45, 0, 0.3], [0.45, 0.2, 0.3]], 0.06, 20)
+
+
+def test_held_frame_time_derivatives_match_differences():
+    from dynshape.task.loader import problem_from_dict, read_toml
+    data = read_toml(ROOT / "problems" / "panda_saddle.toml", "problem file", ProblemError)
+    data["orientation"] = {"axis": "z", "direction": "-path-normal"}
+    law = problem_from_dict(data, base_dir=ROOT / "problems").time_law
+    t = np.linspace(0.3 * law.duration, 0.7 * law.duration, 7)
+    dt = 1e-4
+    _, N, N1, N2 = law.held_frames(t, -1.0)
+    (_, Nm, N1m, _), (_, Np, N1p, _) = law.held_frames(t - dt, -1.0), law.held_frames(t + dt, -1.0)
+    assert np.abs((Np - Nm) / (2 * dt) - N1).max() < 1e-4 * np.abs(N1).max()
+    assert np.abs((N1p - N1m) / (2 * dt) - N2).max() < 2e-2 * np.abs(N2).max()
