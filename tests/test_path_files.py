@@ -111,7 +111,6 @@ def test_missing_file(tmp_path):
 def test_turning_normals_are_followed_exactly_or_refused_as_a_cone():
     from dynshape.task.loader import problem_from_dict, read_toml
     data = read_toml(ROOT / "problems" / "panda_saddle.toml", "problem file", ProblemError)
-    data["orientation"] = {"axis": "z", "direction": "-path-normal"}
     prob = problem_from_dict(data, base_dir=ROOT / "problems")
     assert prob.orientation.follow == -1.0 and prob.orientation.to_dict()["follow_path_normal"] == -1.0
     d, N, N1, N2 = prob.time_law.held_frames(np.linspace(0, prob.duration, 50), -1.0)
