@@ -179,10 +179,8 @@ class Path:
         L = self.length
         t0, t1 = self.tangent(0.0), self.tangent(L)
         if self.kind == "line":
-            return Path._checked(kind="line", m=self.m, n_points=self.n_points,
-                                 vertices=np.vstack([self.start - lead_in * t0, self.end + lead_out * t1]),
-                                 normal=self.normal, lead_in=float(lead_in), lead_out=float(lead_out),
-                                 unextended=self)
+            return replace(self, vertices=np.vstack([self.start - lead_in * t0, self.end + lead_out * t1]),
+                           lead_in=float(lead_in), lead_out=float(lead_out), unextended=self)
         n0, n1 = (self.normal_at(0.0), self.normal_at(L)) if self.m == 3 else (None, None)
         pieces = ((LinePiece(self.start - lead_in * t0, t0, float(lead_in), n0),) if lead_in > 0 else ()) \
             + (self.pieces or (ArcPiece(self.center, self.e1, self.e2, self.radius, abs(self.sweep)),)) \
