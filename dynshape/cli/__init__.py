@@ -1,4 +1,4 @@
-"""Command line: ``dynshape sensitivity | solve | compare | bench | campaign``, one module per command.
+"""Command line: ``dynshape sensitivity | solve | compare | bench | campaign | validate``, one module per command.
 
 Usage::
 
@@ -11,6 +11,7 @@ Usage::
     dynshape campaign SPEC --out DIR [--workers N | --scheduler ADDRESS] [--list] [--retry-errors]
                       [--no-progress] [--no-figures]
     dynshape export RESULT.json --format {csv,jointtrajectory,urscript} [--rate HZ] --out FILE
+    dynshape validate PROBLEM [--planner NAME] [--plant MODEL.xml|URDF] [--trials N] [--seed S] --out DIR
 
 Exit status: 0 success, 1 the plan did not succeed (its result is still written), 2 bad input
 (one ``dynshape: error: ...`` line on stderr, never a traceback). Any other exception is a bug and
@@ -27,12 +28,12 @@ import sys
 from collections.abc import Sequence
 
 from dynshape.version import __version__
-from dynshape.cli import bench, campaign, compare, export, sensitivity, solve
+from dynshape.cli import bench, campaign, compare, export, sensitivity, solve, validate
 from dynshape.errors import DynshapeError
 
 __all__ = ["main", "build_parser", "COMMANDS"]
 
-COMMANDS = (sensitivity, solve, compare, bench, campaign, export)
+COMMANDS = (sensitivity, solve, compare, bench, campaign, validate, export)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -35,19 +35,22 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from dynshape.evaluate.coefficients import PART_NAMES, coefficient_inputs, dry_friction, error_parts, forced_response
 from dynshape.evaluate.integrate import reference_samples, stage_times
 from dynshape.evaluate.monte_carlo import check_trajectory
 from dynshape.evaluate.stability import stable_substeps
 from dynshape.evaluate.noise import check_substeps, time_grid, variance_vector
-from dynshape.model.control import Tracking, linearization
+from dynshape.model.control import FRICTION_IMPEDANCE_MAX, FRICTION_TIMECONST, Tracking, linearization
 from dynshape.task.problem import Problem
 from dynshape.trajectory import Trajectory
 
-__all__ = ["Prediction", "predict", "lyapunov_recursion"]
+__all__ = ["Prediction", "predict", "lyapunov_recursion", "PART_NAMES"]
 
 # Joint-angle standard deviation (rad) above which the linearization is not to be trusted: at
 # ~0.1 rad (6 deg) second-order terms reach several percent of the first-order ones.
 _LINEAR_STD_RAD = 0.1
+# Passes of the dry friction's statistical linearization (its slope depends on the covariance).
+_DRY_ITERATIONS = 2
 
 
 @dataclass(eq=False)
@@ -69,7 +72,20 @@ class Prediction:
         The noise-free reference's own errors (its across distance and signed along error), m:
         the mean of the linearized error, non-zero when the plan leaves the path (splines).
     normal_var, lateral_var : ndarray (T,) or None
-        3-D paths: the across variance's parts along the workpiece normal and beside the seam.
+        3-D paths: the across variance's parts along the workpiece normal and beside the seam
+        (white noise only).
+    across_parts, along_parts : dict of str to ndarray (T,), or None
+        With ``[disturbance.friction]`` or ``[disturbance.model]``: the mean-square error at each
+        time split into its parts (:data:`PART_NAMES`), m^2: ``noise`` (the reference's own
+        error squared plus the white-noise variance, today's statistic), ``friction_bias`` and
+        ``model_bias`` (the square of the error the mean coefficients cause), ``friction_spread``
+        and ``model_spread`` (the variance their draws cause), ``cross`` (the cross terms of the
+        mean errors: reference x friction x model; it can be negative). They sum to the total.
+        None without friction or model error.
+    coefficients : tuple of str
+        Names of the drawn coefficients the sensitivities are taken to (empty without).
+    tool_sensitivity : ndarray (T, m, p) or None
+        First-order tool error per unit of each coefficient, m per unit.
     tracking : Tracking
     gains : dict
     elapsed_s : float
@@ -88,19 +104,40 @@ class Prediction:
     elapsed_s: float = 0.0
     normal_var: np.ndarray | None = field(default=None, repr=False)
     lateral_var: np.ndarray | None = field(default=None, repr=False)
+    across_parts: dict | None = field(default=None, repr=False)
+    along_parts: dict | None = field(default=None, repr=False)
+    coefficients: tuple = ()
+    tool_sensitivity: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def across_rms_m(self) -> float:
         """Predicted RMS across-path error over time, mean included: ``sqrt(mean_t(mu^2 + var))``, m.
 
-        The same statistic as :attr:`SimulationResult.across_rms_m` (all trials and times).
+        The same statistic as :attr:`SimulationResult.across_rms_m` (all trials and times); with
+        friction or model error the sum of :attr:`across_parts`.
         """
+        if self.across_parts is not None:
+            return float(np.sqrt(max(np.mean(sum(self.across_parts.values())), 0.0)))
         return float(np.sqrt(np.mean(self.across_mean ** 2 + self.across_var)))
 
     @property
     def along_rms_m(self) -> float:
         """Predicted RMS along-path error over time, mean included, m."""
+        if self.along_parts is not None:
+            return float(np.sqrt(max(np.mean(sum(self.along_parts.values())), 0.0)))
         return float(np.sqrt(np.mean(self.along_mean ** 2 + self.along_var)))
+
+    def parts_rms_m(self, which: str = "across") -> dict[str, float] | None:
+        """Each part's time-averaged RMS, m: ``sqrt(mean_t(part))`` (``cross`` signed:
+        ``sign * sqrt(|mean|)``); their squares sum to the total's square. None without parts."""
+        parts = self.across_parts if which == "across" else self.along_parts
+        if parts is None:
+            return None
+        out = {}
+        for name, v in parts.items():
+            ms = float(np.mean(v))
+            out[name] = float(np.copysign(np.sqrt(abs(ms)), ms))
+        return out
 
     @property
     def across_normal_rms_m(self) -> float | None:
@@ -139,6 +176,8 @@ class Prediction:
              "across_normal_rms_m": self.across_normal_rms_m, "across_lateral_rms_m": self.across_lateral_rms_m,
              "joint_std_max_rad": self.joint_std_max_rad, "linear": self.linear,
              "tracking": {**self.tracking.to_dict(), **self.gains}, "elapsed_s": self.elapsed_s}
+        if self.across_parts is not None:
+            d.update(across_parts_rms_m=self.parts_rms_m("across"), along_parts_rms_m=self.parts_rms_m("along"))
         if arrays:
             d.update(t=self.t.tolist(), across_std_m=self.across_std_m.tolist(),
                      along_std_m=self.along_std_m.tolist())
@@ -228,13 +267,41 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
     B_all = np.asarray(B_all).reshape(2 * n, times.size, n).transpose(1, 0, 2)
     A3 = np.stack([A_all[:N], A_all[N + 1:], A_all[1:N + 1]])
     B3 = np.stack([B_all[:N], B_all[N + 1:], B_all[1:N + 1]])
-    Phi_s, Gam_s = _rk4_transition(A3, B3, stages[:, 2] - stages[:, 0])
-    # Chain the substeps of each period under the same held sample.
-    Phi_s, Gam_s = Phi_s.reshape(K, S, 2 * n, 2 * n), Gam_s.reshape(K, S, 2 * n, n)
-    Phi, Gam = Phi_s[:, 0], Gam_s[:, 0]
-    for s in range(1, S):
-        Phi, Gam = Phi_s[:, s] @ Phi, Phi_s[:, s] @ Gam + Gam_s[:, s]
-    P = lyapunov_recursion(Phi, (Gam * variance) @ np.swapaxes(Gam, 1, 2))
+    h_sub = stages[:, 2] - stages[:, 0]
+
+    def covariance(A3):
+        Phi_sub, Gam_s = _rk4_transition(A3, B3, h_sub)
+        # Chain the substeps of each period under the same held sample.
+        Phi_s, Gam_s = Phi_sub.reshape(K, S, 2 * n, 2 * n), Gam_s.reshape(K, S, 2 * n, n)
+        Phi, Gam = Phi_s[:, 0], Gam_s[:, 0]
+        for s in range(1, S):
+            Phi, Gam = Phi_s[:, s] @ Phi, Phi_s[:, s] @ Gam + Gam_s[:, s]
+        return Phi_sub, lyapunov_recursion(Phi, (Gam * variance) @ np.swapaxes(Gam, 1, 2))
+
+    friction = problem.disturbance.friction
+    dry = None
+    if friction is None:
+        Phi_sub, P = covariance(A3)
+    else:
+        # Linearize about the mean arm: its mean viscous friction damps the loop (-M^-1 diag(b)
+        # in the velocity columns) and so, statistically linearized, does its dry friction
+        # (:func:`dry_friction`): the noise and every coefficient's response feel both.
+        base = A3.copy()
+        base[..., n:] -= B3 * friction.viscous.mean(axis=1)
+        Phi_sub, P = covariance(base)
+        minv = np.diagonal(B_all[:, n:, :], axis1=1, axis2=2)  # (M^-1)_jj at the samples
+        noise_acc = np.einsum("tij,j,tij->ti", B_all[:, n:, :], variance, B_all[:, n:, :])
+        beta = 2.0 / (FRICTION_IMPEDANCE_MAX * FRICTION_TIMECONST)
+        for _ in range(_DRY_ITERATIONS):
+            sigma = np.sqrt(np.maximum(np.diagonal(P[:, n:, n:], axis1=1, axis2=2), 0.0))
+            sigma = np.stack([np.interp(times, t, sigma[:, j]) for j in range(n)], axis=1)
+            # The held noise sample's own acceleration enters the holding torque directly.
+            sigma = np.sqrt(sigma ** 2 + noise_acc / beta ** 2)
+            dry = dry_friction(ref[:, n:2 * n], ref[:, 2 * n:3 * n], sigma, minv, friction.coulomb.mean(axis=1))
+            slope = dry[1]
+            A3 = base.copy()
+            A3[..., n:] -= B3 * np.stack([slope[:N], slope[N + 1:], slope[1:N + 1]])[:, :, None, :]
+            Phi_sub, P = covariance(A3)
 
     q_ref = trajectory(t, 0)
     J = np.asarray(robot.mapped("jacobian", t.size)(q_ref.T)).reshape(m, t.size, n).transpose(1, 0, 2)
@@ -250,9 +317,21 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
         normal, lateral = problem.path.across_axes(np.clip(s_foot, 0.0, problem.path.length))
         parts = {"normal_var": np.einsum("ti,tij,tj->t", normal, C, normal),
                  "lateral_var": np.einsum("ti,tij,tj->t", lateral, C, lateral)}
+    across_var = np.einsum("tij,tji->t", proj, C)
+    along_var = np.einsum("ti,tij,tj->t", u_des, C, u_des)
+    across_mean = np.linalg.norm(offset, axis=1)
+    along_mean = np.einsum("tm,tm->t", p_ref - time_law.position(t), u_des)
+    names, G, mean, var, group = coefficient_inputs(problem, ref, None if dry is None else dry[0])
+    if names:
+        G3 = np.stack([G[:N], G[N + 1:], G[1:N + 1]])
+        Z = forced_response(Phi_sub, A3, B3, G3, h_sub, S)
+        E = J @ Z[:, :n]  # (T, m, p): tool error per unit coefficient
+        # Along-path error of the reference: its tangential offset from the prescribed point.
+        along_ref = p_ref - time_law.position(t)
+        parts.update(tool_sensitivity=E, coefficients=names,
+                     **error_parts(proj, u_des, offset, along_ref, E, mean, var, group,
+                                    across_mean ** 2 + across_var, along_mean ** 2 + along_var))
     return Prediction(**parts,
-        t=t, P=P, tool_cov=C, across_var=np.einsum("tij,tji->t", proj, C),
-        along_var=np.einsum("ti,tij,tj->t", u_des, C, u_des),
-        across_mean=np.linalg.norm(offset, axis=1),
-        along_mean=np.einsum("tm,tm->t", p_ref - time_law.position(t), u_des),
+        t=t, P=P, tool_cov=C, across_var=across_var, along_var=along_var,
+        across_mean=across_mean, along_mean=along_mean,
         tracking=tracking, gains=law.to_dict(), elapsed_s=time.perf_counter() - t0)

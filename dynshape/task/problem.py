@@ -19,15 +19,71 @@ from dynshape.cache import content_key
 from dynshape.model.control import OPEN_LOOP, Tracking
 from dynshape.model.robot import Robot
 from dynshape.model.orientation import Orientation
+from dynshape.task.cell import Cell
 from dynshape.task.path import Path
 from dynshape.task.timelaw import ConstantSpeed, TimeLaw
 
-__all__ = ["Problem", "Disturbance"]
+__all__ = ["Problem", "Disturbance", "Friction", "ModelError"]
+
+
+def _ranges(value) -> np.ndarray:
+    """A read-only (n, 2) float array of [lo, hi] ranges."""
+    a = np.array(value, dtype=float, copy=True).reshape(-1, 2)
+    a.flags.writeable = False
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class Friction:
+    """Unmodelled joint friction of the arm (``[disturbance.friction]``).
+
+    Each Monte Carlo trial draws every joint's coefficients uniformly in ``[lo, hi]``.
+
+    Attributes
+    ----------
+    viscous : ndarray (n, 2)
+        ``[lo, hi]`` of the viscous coefficient ``b_j`` per joint, N m s/rad.
+    coulomb : ndarray (n, 2)
+        ``[lo, hi]`` of the dry-friction level ``c_j`` per joint, N m (dry friction with
+        stiction: the joint is held at rest up to ``c_j``).
+    """
+
+    viscous: np.ndarray
+    coulomb: np.ndarray
+
+    def __post_init__(self):
+        object.__setattr__(self, "viscous", _ranges(self.viscous))
+        object.__setattr__(self, "coulomb", _ranges(self.coulomb))
+
+    def to_dict(self) -> dict:
+        return {"viscous": self.viscous.tolist(), "coulomb": self.coulomb.tolist()}
+
+
+@dataclass(frozen=True, eq=False)
+class ModelError:
+    """Errors of the planning model the controller's feedforward uses (``[disturbance.model]``).
+
+    Attributes
+    ----------
+    mass : float
+        Relative standard deviation of every moving link's mass; its first moment and rotational
+        inertia are scaled with it (dimensionless).
+    payload : float
+        Upper end of an unknown extra point mass at the tool centre point, drawn uniformly in
+        ``[0, payload]``, kg.
+    """
+
+    mass: float = 0.0
+    payload: float = 0.0
+
+    def to_dict(self) -> dict:
+        return {"mass": float(self.mass), "payload": float(self.payload)}
 
 
 @dataclass(frozen=True, eq=False)
 class Disturbance:
-    """Zero-mean white-noise joint torques, each sample held for ``period`` seconds.
+    """What disturbs the arm: zero-mean white-noise joint torques, each sample held for
+    ``period`` seconds, and optionally unmodelled friction and model errors.
 
     Attributes
     ----------
@@ -37,11 +93,17 @@ class Disturbance:
         Hold time of one sample, s.
     trials : int
         Default number of Monte Carlo trials.
+    friction : Friction or None
+        Unmodelled joint friction drawn per trial (None: none).
+    model : ModelError or None
+        Errors of the planning model drawn per trial (None: the plant is the planning model).
     """
 
     variance: np.ndarray
     period: float = 1e-3
     trials: int = 50
+    friction: Friction | None = None
+    model: ModelError | None = None
 
     @property
     def std(self) -> np.ndarray:
@@ -49,9 +111,13 @@ class Disturbance:
         return np.sqrt(self.variance)
 
     def to_dict(self) -> dict:
-        return {"variance": self.variance.tolist(), "period": self.period, "trials": self.trials}
-
-
+        # Absent parts are left out, so problems without them keep their fingerprints.
+        d = {"variance": self.variance.tolist(), "period": self.period, "trials": self.trials}
+        if self.friction is not None:
+            d["friction"] = self.friction.to_dict()
+        if self.model is not None:
+            d["model"] = self.model.to_dict()
+        return d
 
 
 def _frozen_options(planner: Mapping[str, Mapping[str, Any]]) -> Mapping[str, Mapping[str, Any]]:
@@ -78,6 +144,9 @@ class Problem:
         The controller that tracks the plan (``[tracking]``; open loop by default).
     orientation : Orientation or None
         A tool axis held along a world direction (``[orientation]``), or none.
+    cell : Cell or None
+        Obstacles and the robot's and tool's capsules (``[[obstacle]]``, ``[cell]``, ``[tool]
+        radius``), or none.
     """
 
     name: str
@@ -90,6 +159,7 @@ class Problem:
     tracking: Tracking = OPEN_LOOP
     orientation: Orientation | None = None
     constant_speed: ConstantSpeed | None = None  # travel speed of [timing] speed (TimeLaw)
+    cell: Cell | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "planner", _frozen_options(self.planner))
@@ -128,7 +198,9 @@ class Problem:
         return content_key("problem", self.robot.fingerprint, self.path.to_dict(), self.duration,
                            self.disturbance.to_dict(), self.tracking.to_dict(),
                            None if self.orientation is None else self.orientation.to_dict(), opts,
-                           *(() if self.constant_speed is None else (self.constant_speed.to_dict(),)))
+                           *(() if self.constant_speed is None else (self.constant_speed.to_dict(),)),
+                           # Only a problem with a cell digests one: the others keep their keys.
+                           *(() if self.cell is None else (self.cell.to_dict(),)))
 
     def to_dict(self) -> dict:
         return {
@@ -143,4 +215,5 @@ class Problem:
             "tracking": self.tracking.to_dict(),
             "orientation": None if self.orientation is None else self.orientation.to_dict(),
             **({} if self.constant_speed is None else {"constant_speed": self.constant_speed.to_dict()}),
+            **({} if self.cell is None else {"cell": self.cell.to_dict()}),
         }
