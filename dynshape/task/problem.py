@@ -21,7 +21,7 @@ from dynshape.model.robot import Robot
 from dynshape.model.orientation import Orientation
 from dynshape.task.cell import Cell
 from dynshape.task.path import Path
-from dynshape.task.timelaw import TimeLaw
+from dynshape.task.timelaw import ConstantSpeed, TimeLaw
 
 __all__ = ["Problem", "Disturbance", "Friction", "ModelError"]
 
@@ -158,6 +158,7 @@ class Problem:
     source: FsPath | None = None
     tracking: Tracking = OPEN_LOOP
     orientation: Orientation | None = None
+    constant_speed: ConstantSpeed | None = None  # travel speed of [timing] speed (TimeLaw)
     cell: Cell | None = None
 
     def __post_init__(self):
@@ -166,7 +167,7 @@ class Problem:
     @property
     def time_law(self) -> TimeLaw:
         """Prescribed ``s(t)`` along the path."""
-        return TimeLaw(self.path, self.duration)
+        return TimeLaw(self.path, self.duration, self.constant_speed)
 
     @cached_property
     def _point_times(self) -> np.ndarray:
@@ -197,6 +198,7 @@ class Problem:
         return content_key("problem", self.robot.fingerprint, self.path.to_dict(), self.duration,
                            self.disturbance.to_dict(), self.tracking.to_dict(),
                            None if self.orientation is None else self.orientation.to_dict(), opts,
+                           *(() if self.constant_speed is None else (self.constant_speed.to_dict(),)),
                            # Only a problem with a cell digests one: the others keep their keys.
                            *(() if self.cell is None else (self.cell.to_dict(),)))
 
@@ -212,5 +214,6 @@ class Problem:
             "disturbance": self.disturbance.to_dict(),
             "tracking": self.tracking.to_dict(),
             "orientation": None if self.orientation is None else self.orientation.to_dict(),
+            **({} if self.constant_speed is None else {"constant_speed": self.constant_speed.to_dict()}),
             **({} if self.cell is None else {"cell": self.cell.to_dict()}),
         }
