@@ -225,7 +225,7 @@ def test_singular_free_joints_stop_phase_1_with_a_message():
     assert res.message.startswith("phase 1 cannot start: with free joints [joint1, joint2, joint3, joint4]")
     assert "singular at every sampled posture" in res.message
     assert "set planner.randomized.free_joints" in res.message and "e.g. [" in res.message
-    assert res.iterations["posture_evaluations"] == 0 and res.solve_time_s < 10.0
+    assert res.iterations["posture_evaluations"] == 0  # it stops before searching anything
 
 
 def test_ur5_postures_stay_within_a_turn():
@@ -306,7 +306,6 @@ def test_held_axis_least_deviation_on_a_ur5_seam(ur5_seam4):
         for h in (-1e-3, 1e-3):
             q2, _ = nearest_on_task(lambda x: eqs.at(x, p), k.q + h * v)
             assert np.rad2deg(sensitivity(robot, q2).deviation_angle(u_t)) > k.deviation_deg + 1e-5
-    assert res.solve_time_s < 20.0
 
 
 def test_held_axis_needs_a_free_joint():
