@@ -7,6 +7,7 @@ on whether the cache had a kernel.
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 
@@ -109,7 +110,7 @@ def test_a_plan_with_compiled_kernels_is_the_plan_without(tmp_cache, monkeypatch
         fast.compile()
     assert any((tmp_cache / "kernel").glob("*.so"))
     a, b = plain.solve(), fast.solve()
-    assert a.code == b.code == Status.SOLVED and a.solver_iterations == b.solver_iterations
+    assert a.status == b.status == Status.SOLVED and a.solver_iterations == b.solver_iterations
     assert np.array_equal(a.knot_q, b.knot_q) and a.objective == b.objective
 
 
@@ -135,8 +136,10 @@ def test_the_kernel_benchmark_compares_both_ways_in_fresh_processes():
     assert out["objective"] == structure_of(dynshape.load_problem(PROBLEMS / "paper_3r_pd.toml"))["objective"]
     (row,) = out["rows"]
     assert row["knots"] == 12 and row["success"] and row["same_objective"]
-    assert row["vm_solve_s"] > 0 and row["kernels_solve_s"] > 0 and out["compile_s"] > 0
-    assert len(row["kernels_solve_samples_s"]) == 1 and row["kernels_solve_min_s"] == row["kernels_solve_s"]
+    # Times are reported, not tested: one repeat, so each median is its one sample.
+    assert row["vm_solve_samples_s"] == [row["vm_solve_s"]] and row["kernels_solve_samples_s"] == [row["kernels_solve_s"]]
+    assert row["kernels_solve_min_s"] == row["kernels_solve_s"] and math.isfinite(out["compile_s"])
+    assert row["solve_ratio"] == row["kernels_solve_s"] / row["vm_solve_s"]
 
 
 @needs_cc

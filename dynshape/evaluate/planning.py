@@ -7,7 +7,7 @@ import time
 from dynshape.evaluate.baseline import BaselineJob, baseline_record, default_budget, store_baseline
 from dynshape.evaluate.check import attach_check
 from dynshape.planners import PlanResult
-from dynshape.planners import plan as plan_raw
+from dynshape.planners import run_planner
 from dynshape.task.problem import Problem
 
 __all__ = ["plan"]
@@ -25,7 +25,7 @@ def plan(problem: Problem, planner: str = "randomized", seed: int = 0, check: bo
         Seeds every random choice (random search, multi-start).
     check : bool
         Attach :func:`~dynshape.evaluate.check.post_check` (default True). A plan that fails it
-        has code ``CHECK_FAILED`` and the failure in ``status``.
+        has status ``CHECK_FAILED`` and the failure in ``message``.
     check_baseline : bool, optional
         Also plan with the randomized baseline (same seed) and put its figures beside the check
         (default: only for the NLP). It comes from the disk cache when it is there, else it runs
@@ -44,7 +44,7 @@ def plan(problem: Problem, planner: str = "randomized", seed: int = 0, check: bo
     # Started first: a baseline that is not cached runs in a child process while we plan.
     job = BaselineJob(problem, seed) if baseline else None
     t0 = time.perf_counter()
-    result = plan_raw(problem, planner=planner, seed=seed, **options)
+    result = run_planner(problem, planner=planner, seed=seed, **options)
     elapsed = time.perf_counter() - t0
     if check:
         figures = None

@@ -29,7 +29,7 @@ from scipy.optimize import minimize
 from dynshape.cache import jit_options
 from dynshape.errors import DynshapeError
 from dynshape.model.robot import Robot
-from dynshape.model.symbolic import cholesky_solve
+from dynshape.model.casadi_robot import cholesky_solve
 
 __all__ = ["CONTROLLERS", "Tracking", "ControlLaw", "OPEN_LOOP", "max_inertia_diagonal", "control_torque",
            "closed_loop_field", "linearization", "Plant", "saturated_control"]
@@ -294,7 +294,7 @@ class Plant:
     reference posture; here it is the current one.
 
     ``parametric`` adds a per-trial input ``pi`` (10 per moving link): the plant's dynamic
-    parameters (:meth:`dynshape.model.symbolic.SymbolicRobot.parametric_dynamics`).
+    parameters (:meth:`dynshape.model.casadi_robot.SymbolicRobot.parametric_dynamics`).
 
     Attributes
     ----------

@@ -1,7 +1,8 @@
-"""Planner results: a return code with a message, one record per path point, the whole motion.
+"""Planner results: a status with a message, one record per path point, the whole motion.
 
-As toppra's return codes do, :class:`Status` says *what kind* of outcome a plan is, and the message
-(``PlanResult.status``) says what happened in words, naming the path point, constraint or joint.
+As toppra's return codes do, :class:`Status` (``PlanResult.status``) says *what kind* of outcome a
+plan is, and the message (``PlanResult.message``) says what happened in words, naming the path
+point, constraint or joint.
 Planning failures are results, never exceptions and never ``None``.
 """
 
@@ -9,13 +10,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any
+from typing import Protocol, TypedDict
 
 import numpy as np
 
+from dynshape.errors import DynshapeError
+from dynshape.planners.export import export_trajectory
 from dynshape.trajectory import Samples, Trajectory
 
-__all__ = ["Status", "Knot", "GlobalStart", "PlanResult"]
+__all__ = ["Status", "Knot", "GlobalStart", "PlanResult", "PostCheck", "Iterations", "NLPIterations",
+           "QuinticIterations", "RandomizedIterations", "PlanInfo", "NLPInfo", "QuinticInfo", "RandomizedInfo"]
 
 
 class Status(str, Enum):
@@ -119,6 +123,141 @@ class GlobalStart:
                 "best_objective": self.best_objective, "time_s": self.time_s, "note": self.note}
 
 
+class PostCheck(Protocol):
+    """The report of the independent post-check attached to a plan once it is planned.
+
+    Attributes
+    ----------
+    passed : bool
+        Whether every check held.
+    failures : list of str
+        One line per failed check.
+    figures : dict
+        What was measured, by name (JSON-ready numbers and lists).
+    summary : str
+        ``"passed"`` or the failures joined in one line.
+    """
+
+    passed: bool
+    failures: list[str]
+    figures: dict[str, object]
+
+    @property
+    def summary(self) -> str: ...
+
+    def to_dict(self) -> dict[str, object]: ...
+
+
+class NLPIterations(TypedDict, total=False):
+    """The NLP's counts: ``ipopt`` iterations summed over the starts, ``starts`` tried."""
+
+    ipopt: int
+    starts: int
+
+
+class QuinticIterations(TypedDict, total=False):
+    """The resolved-rate planner's counts: time-grid ``grid_steps`` and the Newton corrections
+    (``newton_corrections``) that pulled the tool back onto the path."""
+
+    grid_steps: int
+    newton_corrections: int
+
+
+class RandomizedIterations(TypedDict, total=False):
+    """The randomized planner's counts.
+
+    ``phase1_trials`` / ``phase1_iterations``: draws and descent iterations of the chosen phase-1
+    search; ``phase1_trials_total``: draws over every branch searched; ``phase2_trials`` /
+    ``phase2_iterations``: per later path point; ``posture_evaluations``, ``ik_failures``,
+    ``branch_enumerations``: work of the whole search; ``unreachable_points``: the path points out
+    of reach, when that stopped it.
+    """
+
+    phase1_trials: int
+    phase1_iterations: int
+    phase1_trials_total: int
+    phase2_trials: list[int]
+    phase2_iterations: list[int]
+    posture_evaluations: int
+    ik_failures: int
+    branch_enumerations: int
+    unreachable_points: list[int]
+
+
+#: A planner's counts, reported as they are (empty when it counted nothing).
+Iterations = NLPIterations | QuinticIterations | RandomizedIterations
+
+
+class NLPInfo(TypedDict, total=False):
+    """The NLP's figures: the settings of the solve and what Ipopt did.
+
+    ``objective`` the objective's name, ``knots`` K, ``weights`` the cost weights used, ``cost``
+    the objective value, ``limit_refinements`` the dense-grid tightening rounds, ``program``
+    ``"cache"`` or ``"built"``, ``warm_start`` whether it started from a previous plan, ``scales``
+    the cost terms' normalizations, ``terms`` each term's value at the result, ``ipopt_status``
+    Ipopt's final status, ``runs`` one record per Ipopt run (status, success, cost, iterations...).
+    """
+
+    objective: str
+    knots: int
+    weights: dict[str, float]
+    cost: float
+    limit_refinements: int
+    program: str
+    warm_start: bool
+    scales: dict[str, float]
+    terms: dict[str, float]
+    ipopt_status: str
+    runs: list[dict[str, object]]
+
+
+class QuinticInfo(TypedDict, total=False):
+    """The resolved-rate planner's figures: ``options`` (``dt``, ``q0_deg``), ``start_q_deg``,
+    ``newton_corrections``, and of the motion ``path_error_max_m``, ``max_abs_torque``,
+    ``max_abs_velocity`` (per joint) beside ``torque_limits``."""
+
+    options: dict[str, object]
+    start_q_deg: list[float]
+    newton_corrections: int
+    path_error_max_m: float
+    max_abs_torque: list[float]
+    max_abs_velocity: list[float]
+    torque_limits: list[float]
+
+
+class RandomizedInfo(TypedDict, total=False):
+    """The randomized planner's figures: the options and seed used, how the free joints and IK
+    branches were chosen, each phase's searches and wall times (s), and of the motion
+    ``path_error_max_m``, ``max_abs_torque``, ``max_abs_velocity`` (per joint) beside
+    ``torque_limits``."""
+
+    options: dict[str, object]
+    seed: int
+    global_range_deg: list[list[float]]
+    orientation: dict[str, object]
+    free_joints_s: float
+    free_joint_choice: dict[str, object]
+    alignment_dof: dict[str, object]
+    branch_scan: dict[str, object]
+    phase1_searches: list[dict[str, object]]
+    least_starts: int
+    chain_start_point: int
+    dtheta_max_deg: float
+    branch: int | list[int]
+    phase1_s: float
+    phase2_s: float
+    phase3_s: float
+    phase2_attempts: list[dict[str, object]]
+    path_error_max_m: float
+    max_abs_torque: list[float]
+    max_abs_velocity: list[float]
+    torque_limits: list[float]
+
+
+#: Further planner-specific figures for the report (settings used...).
+PlanInfo = NLPInfo | QuinticInfo | RandomizedInfo
+
+
 @dataclass
 class PlanResult:
     """What a planner returns; planning failures are reported here, never raised.
@@ -126,9 +265,9 @@ class PlanResult:
     Attributes
     ----------
     planner : str
-    code : Status
-        The kind of outcome; ``success`` is ``code is Status.SOLVED``.
-    status : str
+    status : Status
+        The kind of outcome; ``success`` is ``status is Status.SOLVED``.
+    message : str
         One line: what happened, naming the path points / constraint / joint that failed.
     knots : list of Knot
         One per path point (empty when planning could not start).
@@ -153,20 +292,19 @@ class PlanResult:
     search_history : ndarray (S, n) or None
         Postures visited by the planner's initial search, rad (the randomized planner's phase 1,
         paper Fig. 6a).
-    iterations : dict
+    iterations : Iterations
         Planner-specific counts (phase trials, posture evaluations...), reported as they are.
-    check : Any
-        The post-check report, or None.
-    info : dict
-        Further planner-specific figures for the report (settings used...); nothing outside
-        the planner reads them.
+    check : PostCheck or None
+        The post-check's report, None until one ran.
+    info : PlanInfo
+        Further planner-specific figures for the report (settings used...).
     global_start : GlobalStart or None
         How the initial guesses were found (the NLP), or None.
     """
 
     planner: str
-    code: Status
-    status: str
+    status: Status
+    message: str
     knots: list[Knot] = field(default_factory=list)
     trajectory: Trajectory | None = None
     solve_time_s: float = 0.0
@@ -177,23 +315,23 @@ class PlanResult:
     solver_iterations: int = 0
     starts: int = 0
     search_history: np.ndarray | None = None
-    iterations: dict = field(default_factory=dict)
-    check: Any = None
-    info: dict = field(default_factory=dict)
+    iterations: Iterations = field(default_factory=dict)
+    check: PostCheck | None = None
+    info: PlanInfo = field(default_factory=dict)
     global_start: GlobalStart | None = None
 
     def __post_init__(self):
-        self.code = Status(self.code)
+        self.status = Status(self.status)
 
     @property
     def success(self) -> bool:
-        """Whether the plan met every criterion (``code is Status.SOLVED``)."""
-        return self.code is Status.SOLVED
+        """Whether the plan met every criterion (``status is Status.SOLVED``)."""
+        return self.status is Status.SOLVED
 
-    def fail(self, code: Status, message: str) -> None:
-        """Mark the plan as failed (e.g. by the post-check) with a new code and message."""
-        self.code = Status(code)
-        self.status = message
+    def fail(self, status: Status, message: str) -> None:
+        """Mark the plan as failed (e.g. by the post-check) with a new status and message."""
+        self.status = Status(status)
+        self.message = message
 
     @property
     def max_deviation_deg(self) -> float:
@@ -216,24 +354,31 @@ class PlanResult:
         Raises
         ------
         ValueError
-            When the plan has no trajectory (see ``status``).
+            When the plan has no trajectory (see ``message``).
         """
         if self.trajectory is None:
-            raise ValueError(f"plan '{self.planner}' has no trajectory to sample ({self.status})")
+            raise ValueError(f"plan '{self.planner}' has no trajectory to sample ({self.message})")
         return self.trajectory.sample(t)
+
+    def export(self, path, format: str = "csv", rate: float = 500.0):
+        """Write the plan's motion for a robot controller (:mod:`dynshape.planners.export`):
+        ``format`` ``"csv"``, ``"jointtrajectory"`` or ``"urscript"``, sampled at ``rate`` Hz."""
+        if self.trajectory is None:
+            raise DynshapeError(f"plan '{self.planner}' has no trajectory to export ({self.status})")
+        return export_trajectory(self.trajectory, path, format, rate)
 
     def to_dict(self, trajectory_dt: float | None = 0.01) -> dict:
         """The result as plain data (trajectory sampled every ``trajectory_dt`` s).
 
         Numpy arrays are left as they are: :func:`dynshape.output.files.to_jsonable` turns any
-        nesting of them into JSON.
+        nesting of them into JSON. The keys are those of the files written so far: ``"code"`` holds
+        :attr:`status`'s value and ``"status"`` the :attr:`message`.
         """
-        check = self.check.to_dict() if hasattr(self.check, "to_dict") else self.check
         return {
             "planner": self.planner,
             "success": self.success,
-            "code": self.code.value,
-            "status": self.status,
+            "code": self.status.value,
+            "status": self.message,
             "solve_time_s": self.solve_time_s,
             "build_time_s": self.build_time_s,
             "max_deviation_deg": self.max_deviation_deg,
@@ -244,7 +389,7 @@ class PlanResult:
             "starts": self.starts,
             "iterations": self.iterations,
             "knots": [k.to_dict() for k in self.knots],
-            "check": check,
+            "check": None if self.check is None else self.check.to_dict(),
             "info": self.info,
             "global_start": None if self.global_start is None else self.global_start.to_dict(),
             "trajectory": None if self.trajectory is None else self.trajectory.to_dict(trajectory_dt),

@@ -23,7 +23,7 @@ from dynshape.errors import ProblemError
 from dynshape.measure.closed_loop import stationary_covariance_function
 from dynshape.measure.closed_loop_derivatives import across_variance_functions
 from dynshape.measure.numeric import normal_basis
-from dynshape.measure.symbolic import symbolic_measure
+from dynshape.measure.casadi_measure import symbolic_measure
 from dynshape.planners.nlp.hermite import smoothness_gram
 from dynshape.planners.nlp.transcription import Transcription
 
@@ -57,16 +57,6 @@ class SeparableCost:
     hessian: ca.Function
     data: np.ndarray
     weights: np.ndarray
-
-    @classmethod
-    def from_value(cls, value: ca.Function, data: np.ndarray, weights: np.ndarray) -> "SeparableCost":
-        """A separable term whose per-knot derivatives are CasADi's AD of ``value``."""
-        q, d = (ca.MX.sym(name, value.sparsity_in(i)) for i, name in enumerate(("q", "d")))
-        f = value(q, d)
-        H, g = ca.hessian(f, q)
-        return cls(value, ca.Function(value.name() + "_grad", [q, d], [f, g]),
-                   ca.Function(value.name() + "_hess", [q, d], [f, g, H]), np.asarray(data, float),
-                   np.asarray(weights, float))
 
     def expression(self, tr: Transcription):
         """The term's value on the transcription: ``weights . f(Q, data)``, a casadi scalar."""

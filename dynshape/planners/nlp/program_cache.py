@@ -39,7 +39,7 @@ import numpy as np
 
 from dynshape.cache import (Claim, cache_dir, code_version, compile_library, compile_policy, compiler, compiler_slot,
                             content_key, file_digest, prune, publish_dir, read_json, remove_entry, run_detached,
-                            seen_before, staging_dir, write_atomic)
+                            seen_before, staging_dir, trusted, write_atomic)
 from dynshape.model.robot import Robot
 from dynshape.planners.nlp.build import COST_NAME, G_NAME, TAU_NAME, TERMS_NAME, ProgramParts
 from dynshape.planners.nlp.constraints import Block, ConstraintRows, ConstraintTerm
@@ -86,6 +86,8 @@ def load_program(tr: Transcription, constraints: list[ConstraintTerm], key: str,
     load is removed.
     """
     entry = program_entry(key)
+    if not trusted(entry.parent):
+        return None
     manifest = read_json(entry / "manifest.json")
     if manifest is None:
         if entry.exists():  # a directory without a readable manifest: not ours to trust
@@ -210,7 +212,7 @@ def schedule_compile(key: str, robot: Robot, compile: Callable[[bool], Path]) ->
     ``auto``, or no child process possible).
     """
     policy = compile_policy()
-    if policy == "never" or compiler() is None:
+    if policy == "never" or compiler() is None or not trusted(program_entry(key).parent):
         return ""
     if large_arm(robot):
         return "kernels"
