@@ -58,15 +58,15 @@ def kernel_key(fn) -> str:
 def kernel(fn, policy: str | None = None):
     """``fn``'s compiled twin (``casadi.external``) when the cache has it, else ``fn`` itself.
 
+    A failed compile, or a cache that cannot be written or is not private to this user
+    (:func:`~dynshape.cache.trusted`), only costs speed: ``fn`` is returned.
+
     Parameters
     ----------
     fn : casadi.Function
         A function CasADi can generate C for (SX, or MX without plugins that cannot).
     policy : str, optional
         :func:`~dynshape.cache.compile_policy` (default: ``$DYNSHAPE_COMPILE``).
-
-    A failed compile, or a cache that cannot be written or is not private to this user
-    (:func:`~dynshape.cache.trusted`), only costs speed: ``fn`` is returned.
     """
     try:
         return _kernel(fn, compile_policy() if policy is None else policy)

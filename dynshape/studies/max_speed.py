@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from dynshape.errors import ProblemError
-from dynshape.planners.registry import plan
+from dynshape.planners.registry import run_planner as plan
 from dynshape.planners.result import PlanResult
 from dynshape.task.problem import Problem
 from dynshape.task.timelaw import ConstantSpeed
