@@ -108,7 +108,7 @@ def main(argv=None) -> None:
             for planner in ("nlp", "quintic"):
                 t0 = time.perf_counter()
                 plan = dynshape.plan(problem, planner=planner, seed=0)
-                fig = {"success": plan.success, "status": plan.status, "plan_s": time.perf_counter() - t0}
+                fig = {"success": plan.success, "status": plan.message, "plan_s": time.perf_counter() - t0}
                 if plan.trajectory is not None:
                     fig.update(_figures(problem, plan))
                     sim = dynshape.simulate(problem, plan.trajectory, trials=args.trials, seed=0)

@@ -30,7 +30,7 @@ def test_blended_polyline_keeps_its_speed_through_the_corner():
     assert corner.vertex == 1 and 0 < corner.deviation < 0.05
     assert problem.path.to_dict()["corners"][0]["deviation_m"] == corner.deviation
     plan = dynshape.plan(problem, planner="quintic", check_baseline=False)
-    assert plan.success, plan.status
+    assert plan.success, plan.message
     traj = plan.trajectory
     t = traj.t
     v = np.array([np.linalg.norm(problem.robot.jacobian(q) @ qd) for q, qd in zip(traj.q, traj.qd)])

@@ -37,7 +37,7 @@ class MaxSpeed:
         The problem re-timed at ``speed``.
     plan : PlanResult
         Its plan.
-    trials : list of (speed, success, status)
+    trials : list of (speed, success, message)
         Every speed tried, in order.
     """
 
@@ -87,7 +87,7 @@ def max_speed(problem: Problem, planner: str = "quintic", seed: int = 0, margin:
             raise ProblemError(f"timing.speed = \"max\": no answer within {max_plans} plans")
         prob = problem_at_speed(problem, v)
         res = plan(prob, planner=planner, seed=seed)
-        trials.append((v, res.success, res.status))
+        trials.append((v, res.success, res.message))
         results[v] = (prob, res)
         return res.success
 
@@ -125,5 +125,5 @@ def max_speed(problem: Problem, planner: str = "quintic", seed: int = 0, margin:
             break
         lo = hi = top  # feasible one step up (not monotone here): step on from it
     prob, res = results[lo]
-    return MaxSpeed(speed=lo, breaks=results[lo * (1 + margin)][1].status, problem=prob, plan=res,
+    return MaxSpeed(speed=lo, breaks=results[lo * (1 + margin)][1].message, problem=prob, plan=res,
                     margin=margin, trials=trials)
