@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from dynshape.errors import ProblemError
-from dynshape.model.geometry import (Box, Capsule, CapsuleObstacle, Plane, Sphere, bounding_capsule,
-                                     capsule_distance, collision_capsules, link_capsules, obstacle_from_dict,
-                                     segment_point_distance, self_collision_pairs, sphere_chain,
-                                     world_capsules)
+from dynshape.model.geometry import (Capsule, bounding_capsule, capsule_distance, collision_capsules, link_capsules,
+                                     segment_point_distance, self_collision_pairs, sphere_chain, world_capsules)
+from dynshape.model.obstacles import Box, CapsuleObstacle, Plane, Sphere
+from dynshape.task.cell import obstacle_from_dict
 from dynshape.model.robot import Robot
 
 ROBOTS = Path(__file__).resolve().parent.parent / "problems" / "robots"

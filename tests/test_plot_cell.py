@@ -8,7 +8,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from dynshape.model.geometry import Box, Capsule, CapsuleObstacle, Plane, Sphere
+from dynshape.model.geometry import Capsule
+from dynshape.model.obstacles import Box, CapsuleObstacle, Plane, Sphere
 from dynshape.output.plot.cell import draw_capsules, draw_obstacles
 
 OBSTACLES = [Box("workpiece", np.array([0.45, 0, 0.05]), np.array([0.3, 0.5, 0.1]), np.eye(3)),

@@ -1,4 +1,4 @@
-"""Collision geometry of a cell: the robot's links and tool as capsules, obstacles as primitives.
+"""Collision geometry of a robot: its links and tool as capsules.
 
 A link's collision shape is a **capsule** (a segment swept by a sphere): its distance to a point,
 a plane, a sphere or another capsule is a closed form that stays smooth wherever the segments are
@@ -7,16 +7,12 @@ joint housings). URDF has no capsule element, so a capsule is written as a ``<cy
 ``<sphere>`` of the same radius at each end; :func:`link_capsules` reads such triples back as one
 capsule and bounds every other primitive or mesh by a capsule (conservative: never smaller).
 
-Obstacles (:class:`Box`, :class:`Plane`, :class:`Sphere`, :class:`CapsuleObstacle`) live in the
-world frame. Signed distances (negative inside) between a capsule and an obstacle are computed
-exactly by coal (the collision library Pinocchio ships with), the reference every planner's
-constraint is checked against.
-
-For an optimizer each obstacle also gives its signed distance field as a CasADi expression of a
-point (:meth:`Box.casadi_distance` ...), differentiable wherever the point is outside, and a
-capsule is covered by a chain of balls (:func:`sphere_chain`: the union holds the capsule, the
-balls a few percent larger), so "capsule clear of obstacle" becomes smooth rows "ball centre's
-distance >= ball radius + margin" with exact derivatives through the arm's kinematics.
+The obstacles a capsule must clear are in :mod:`dynshape.model.obstacles`. Signed distances
+(negative inside) between capsules and obstacles are computed exactly by coal (the collision
+library Pinocchio ships with: :func:`capsule_distance`), the reference the closed forms are
+checked against. For an optimizer a capsule is covered by a chain of balls (:func:`sphere_chain`:
+the union holds the capsule, the balls a few percent larger), so "capsule clear of obstacle"
+becomes smooth rows on the balls' centres.
 """
 
 from __future__ import annotations
@@ -25,18 +21,17 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
-import casadi as ca
 import coal
 import numpy as np
 import pinocchio as pin
 from scipy.optimize import minimize
 from scipy.spatial.transform import Rotation
 
-from dynshape.errors import ModelError, ProblemError
+from dynshape.errors import ModelError
 
-__all__ = ["Capsule", "LinkCapsule", "Box", "Plane", "Sphere", "CapsuleObstacle", "Obstacle",
-           "bounding_capsule", "collision_points", "collision_capsules", "link_capsules", "obstacle_from_dict", "capsule_distance",
-           "segment_point_distance", "segment_segment_distance", "placed_segments", "self_collision_pairs", "sphere_chain", "tool_capsule", "world_capsules"]
+__all__ = ["Capsule", "LinkCapsule", "bounding_capsule", "collision_points", "collision_capsules", "link_capsules",
+           "capsule_distance", "coal_capsule", "coal_transform", "segment_point_distance", "segment_segment_distance",
+           "placed_segments", "self_collision_pairs", "sphere_chain", "tool_capsule", "world_capsules"]
 
 # m: ends of a cylinder and its cap spheres closer than this are one capsule (files keep 6 digits).
 _END_TOLERANCE = 1e-5
@@ -360,25 +355,6 @@ def sphere_chain(capsule: Capsule, spacing: float | None = None) -> tuple[np.nda
     return capsule.a + t * (capsule.b - capsule.a), float(np.hypot(capsule.radius, step / 2))
 
 
-def _golden_min(f, a: np.ndarray, b: np.ndarray, iterations: int = 48) -> np.ndarray:
-    """min over s in [0, 1] of the convex ``f(a + s (b - a))``, vectorized over the segments."""
-    ratio = (np.sqrt(5.0) - 1.0) / 2.0
-    lo, hi = np.zeros(a.shape[:-1]), np.ones(a.shape[:-1])
-    d = b - a
-    x1, x2 = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
-    f1, f2 = f(a + x1[..., None] * d), f(a + x2[..., None] * d)
-    for _ in range(iterations):
-        left = f1 <= f2  # the minimum lies in [lo, x2]
-        hi, lo = np.where(left, x2, hi), np.where(left, lo, x1)
-        x2n, x1n = np.where(left, x1, lo + ratio * (hi - lo)), np.where(left, hi - ratio * (hi - lo), x2)
-        moved = np.where(left, x1n, x2n)
-        fm = f(a + moved[..., None] * d)
-        f1, f2 = np.where(left, fm, f2), np.where(left, f1, fm)
-        x1, x2 = x1n, x2n
-    ends = np.minimum(f(a), f(b))
-    return np.minimum(np.minimum(f1, f2), ends)
-
-
 def placed_segments(robot, capsules: tuple[LinkCapsule, ...], q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The capsules' segment ends at every posture of ``q`` (T, n) rad: ``a, b`` (T, C, 3), world, m."""
     model, data = robot.model, robot.data
@@ -394,240 +370,6 @@ def placed_segments(robot, capsules: tuple[LinkCapsule, ...], q: np.ndarray) -> 
             rot[k, j], pos[k, j] = data.oMi[j].rotation, data.oMi[j].translation
     R, p = rot[:, joints], pos[:, joints]
     return np.einsum("tcij,cj->tci", R, la) + p, np.einsum("tcij,cj->tci", R, lb) + p
-
-
-def _smooth_norm(v, eps: float = 1e-9):
-    # Differentiable at 0 (sqrt's derivative is infinite there); off by at most eps elsewhere.
-    return ca.sqrt(ca.sumsqr(v) + eps * eps) - eps
-
-
-# --- obstacles ----------------------------------------------------------------------------------------
-def _coal_transform(rotation: np.ndarray, translation: np.ndarray) -> coal.Transform3s:
-    T = coal.Transform3s()
-    T.setRotation(np.asarray(rotation, dtype=float))
-    T.setTranslation(np.asarray(translation, dtype=float))
-    return T
-
-
-def _frame_with_z(z: np.ndarray) -> np.ndarray:
-    """A rotation whose third column is the unit vector ``z`` (the capsule is symmetric about it)."""
-    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = np.cross(helper, z)
-    x /= np.linalg.norm(x)
-    return np.column_stack([x, np.cross(z, x), z])
-
-
-def _capsule_shape(c: Capsule) -> tuple[coal.CollisionGeometry, coal.Transform3s]:
-    """coal's capsule (along its z axis, centred) and its placement for ``c``."""
-    d = c.b - c.a
-    length = float(np.linalg.norm(d))
-    if length <= 0.0:
-        return coal.Sphere(max(c.radius, 1e-12)), _coal_transform(np.eye(3), (c.a + c.b) / 2)
-    return coal.Capsule(max(c.radius, 1e-12), length), _coal_transform(_frame_with_z(d / length), (c.a + c.b) / 2)
-
-
-@dataclass(frozen=True)
-class Box:
-    """A box obstacle: ``center`` (3,) m, edge lengths ``size`` (3,) m, orientation ``rotation`` (3, 3)."""
-
-    name: str
-    center: np.ndarray
-    size: np.ndarray
-    rotation: np.ndarray
-
-    def shape(self):
-        return coal.Box(*map(float, self.size)), _coal_transform(self.rotation, self.center)
-
-    def signed_distance(self, points: np.ndarray) -> np.ndarray:
-        """Signed distance of each point (k, 3) to the box, m (k,): negative inside."""
-        local = (np.atleast_2d(points) - self.center) @ self.rotation
-        q = np.abs(local) - self.size / 2
-        outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
-        return outside + np.minimum(q.max(axis=1), 0.0)
-
-    def segment_distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """Least signed distance of the segments ``a``-``b`` (..., 3) to the box, m (...).
-
-        The box's signed distance is convex, so along a segment it has one minimum: golden-section
-        search on the segment parameter, vectorized (to 1e-9 of the segment's length).
-        """
-        return _golden_min(self.signed_distance_nd, a, b)
-
-    def signed_distance_nd(self, points: np.ndarray) -> np.ndarray:
-        """:meth:`signed_distance` of points (..., 3), m (...)."""
-        local = (points - self.center) @ self.rotation
-        q = np.abs(local) - self.size / 2
-        return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
-
-    def casadi_distance(self, p):
-        """:meth:`signed_distance` of a CasADi point ``p`` (3,): C1 outside the box."""
-        local = ca.mtimes(self.rotation.T, p - self.center)
-        q = ca.fabs(local) - self.size / 2
-        return _smooth_norm(ca.fmax(q, 0.0)) + ca.fmin(ca.mmax(q), 0.0)
-
-
-@dataclass(frozen=True)
-class Plane:
-    """A half-space obstacle bounded by the plane through ``point`` with unit ``normal``.
-
-    The free side is where the normal points; the obstacle fills the other side.
-    """
-
-    name: str
-    point: np.ndarray
-    normal: np.ndarray
-
-    def shape(self):
-        return coal.Halfspace(self.normal, float(self.normal @ self.point)), _coal_transform(np.eye(3), np.zeros(3))
-
-    def signed_distance(self, points: np.ndarray) -> np.ndarray:
-        """Signed distance of each point (k, 3) to the plane, m (k,): negative on the obstacle's side."""
-        return (np.atleast_2d(points) - self.point) @ self.normal
-
-    def segment_distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """Least signed distance of the segments ``a``-``b`` (..., 3) to the plane, m (...)."""
-        return np.minimum((a - self.point) @ self.normal, (b - self.point) @ self.normal)
-
-    def casadi_distance(self, p):
-        """:meth:`signed_distance` of a CasADi point ``p`` (3,)."""
-        return ca.dot(self.normal, p - self.point)
-
-
-@dataclass(frozen=True)
-class Sphere:
-    """A ball obstacle: ``center`` (3,) m, ``radius`` m."""
-
-    name: str
-    center: np.ndarray
-    radius: float
-
-    def shape(self):
-        return coal.Sphere(float(self.radius)), _coal_transform(np.eye(3), self.center)
-
-    def signed_distance(self, points: np.ndarray) -> np.ndarray:
-        """Signed distance of each point (k, 3) to the ball, m (k,): negative inside."""
-        return np.linalg.norm(np.atleast_2d(points) - self.center, axis=1) - self.radius
-
-    def segment_distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """Least signed distance of the segments ``a``-``b`` (..., 3) to the ball, m (...)."""
-        return segment_segment_distance(a, b, self.center, self.center) - self.radius
-
-    def casadi_distance(self, p):
-        """:meth:`signed_distance` of a CasADi point ``p`` (3,)."""
-        return _smooth_norm(p - self.center) - self.radius
-
-
-@dataclass(frozen=True)
-class CapsuleObstacle:
-    """A capsule obstacle (a pipe, a clamp bar): segment ``a``-``b`` m, ``radius`` m."""
-
-    name: str
-    a: np.ndarray
-    b: np.ndarray
-    radius: float
-
-    def shape(self):
-        return _capsule_shape(Capsule(self.a, self.b, self.radius))
-
-    def signed_distance(self, points: np.ndarray) -> np.ndarray:
-        """Signed distance of each point (k, 3) to the capsule, m (k,): negative inside."""
-        return segment_point_distance(self.a, self.b, points) - self.radius
-
-    def segment_distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """Least signed distance of the segments ``a``-``b`` (..., 3) to the capsule, m (...)."""
-        return segment_segment_distance(a, b, self.a, self.b) - self.radius
-
-    def casadi_distance(self, p):
-        """:meth:`signed_distance` of a CasADi point ``p`` (3,): C1 off the segment."""
-        d = self.b - self.a
-        dd = float(d @ d)
-        t = 0.0 if dd == 0.0 else ca.fmin(ca.fmax(ca.dot(p - self.a, d) / dd, 0.0), 1.0)
-        return _smooth_norm(p - self.a - t * d) - self.radius
-
-
-Obstacle = Box | Plane | Sphere | CapsuleObstacle
-
-
-def capsule_distance(capsule: Capsule, other: Obstacle | Capsule) -> float:
-    """Signed distance between a world-frame capsule and an obstacle or another capsule, m.
-
-    Negative when they overlap (coal's penetration depth). Exact for these primitives.
-    """
-    s1, T1 = _capsule_shape(capsule)
-    s2, T2 = _capsule_shape(other) if isinstance(other, Capsule) else other.shape()
-    request, result = coal.DistanceRequest(), coal.DistanceResult()
-    request.enable_signed_distance = True
-    return float(coal.distance(s1, T1, s2, T2, request, result))
-
-
-# --- problem files ---------------------------------------------------------------------------------------
-_KINDS = {"box": ("center", "size"), "plane": ("point", "normal"), "sphere": ("center", "radius"),
-          "capsule": ("a", "b", "radius")}
-_OPTIONAL = {"box": ("rpy_deg",)}
-
-
-def _vec3(where: str, key: str, value) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        arr = np.zeros(0)
-    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
-        raise ProblemError(f"{where}.{key} must be a list of 3 finite numbers, got {value!r}")
-    return arr
-
-
-def _positive(where: str, key: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (np.isfinite(value) and value > 0):
-        raise ProblemError(f"{where}.{key} must be a positive number (m), got {value!r}")
-    return float(value)
-
-
-def obstacle_from_dict(spec: dict, index: int) -> Obstacle:
-    """One ``[[obstacle]]`` table of a problem file as an obstacle.
-
-    Keys: ``kind`` ("box": ``center``, ``size``, optional ``rpy_deg``; "plane": ``point``,
-    ``normal``; "sphere": ``center``, ``radius``; "capsule": ``a``, ``b``, ``radius``), optional
-    ``name`` (default ``"<kind> <index>"``). Lengths in m.
-
-    Raises
-    ------
-    ProblemError
-        One line naming ``obstacle[index].key``: a missing or unknown key, a size or radius not
-        positive, a zero normal, a degenerate capsule.
-    """
-    where = f"obstacle[{index}]"
-    if not isinstance(spec, dict):
-        raise ProblemError(f"{where} must be a table, got {spec!r}")
-    kind = spec.get("kind")
-    if kind not in _KINDS:
-        raise ProblemError(f"{where}.kind must be one of {', '.join(_KINDS)}, got {kind!r}")
-    allowed = {"kind", "name", *_KINDS[kind], *_OPTIONAL.get(kind, ())}
-    for key in spec:
-        if key not in allowed:
-            raise ProblemError(f"{where}: unknown key {key!r} for a {kind} (keys: {', '.join(sorted(allowed))})")
-    for key in _KINDS[kind]:
-        if key not in spec:
-            raise ProblemError(f"{where}.{key} is missing (a {kind} needs {', '.join(_KINDS[kind])})")
-    name = spec.get("name", f"{kind} {index}")
-    if not isinstance(name, str) or not name:
-        raise ProblemError(f"{where}.name must be a non-empty string, got {name!r}")
-    if kind == "box":
-        size = _vec3(where, "size", spec["size"])
-        if np.any(size <= 0):
-            raise ProblemError(f"{where}.size must be positive edge lengths (m), got {spec['size']!r}")
-        rpy = _vec3(where, "rpy_deg", spec.get("rpy_deg", [0.0, 0.0, 0.0]))
-        return Box(name, _vec3(where, "center", spec["center"]), size,
-                   Rotation.from_euler("xyz", np.deg2rad(rpy)).as_matrix())
-    if kind == "plane":
-        normal = _vec3(where, "normal", spec["normal"])
-        norm = float(np.linalg.norm(normal))
-        if norm < 1e-12:
-            raise ProblemError(f"{where}.normal must not be zero")
-        return Plane(name, _vec3(where, "point", spec["point"]), normal / norm)
-    if kind == "sphere":
-        return Sphere(name, _vec3(where, "center", spec["center"]), _positive(where, "radius", spec["radius"]))
-    a, b = _vec3(where, "a", spec["a"]), _vec3(where, "b", spec["b"])
-    return CapsuleObstacle(name, a, b, _positive(where, "radius", spec["radius"]))
 
 
 def world_capsules(robot, capsules: tuple[LinkCapsule, ...], q: np.ndarray) -> list[Capsule]:
@@ -667,3 +409,43 @@ def tool_capsule(model: pin.Model, mount: str, tcp: str, radius: float, contact:
         raise ValueError(f"the tool is {length:.3g} m long: too short for radius {radius:g} m and contact {contact:g} m")
     b = a + (tip - a) * (keep / length) if length > 0 else a.copy()
     return LinkCapsule("tool", int(fm.parentJoint), Capsule(a, b, float(radius)))
+
+
+# --- coal -------------------------------------------------------------------------------------------
+def coal_transform(rotation: np.ndarray, translation: np.ndarray) -> coal.Transform3s:
+    T = coal.Transform3s()
+    T.setRotation(np.asarray(rotation, dtype=float))
+    T.setTranslation(np.asarray(translation, dtype=float))
+    return T
+
+
+def _frame_with_z(z: np.ndarray) -> np.ndarray:
+    """A rotation whose third column is the unit vector ``z`` (the capsule is symmetric about it)."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+def coal_capsule(c: Capsule) -> tuple[coal.CollisionGeometry, coal.Transform3s]:
+    """coal's capsule (along its z axis, centred) and its placement for the capsule ``c``."""
+    d = c.b - c.a
+    length = float(np.linalg.norm(d))
+    if length <= 0.0:
+        return coal.Sphere(max(c.radius, 1e-12)), coal_transform(np.eye(3), (c.a + c.b) / 2)
+    return coal.Capsule(max(c.radius, 1e-12), length), coal_transform(_frame_with_z(d / length), (c.a + c.b) / 2)
+
+
+def capsule_distance(capsule: Capsule, other) -> float:
+    """Signed distance between a world-frame capsule and an obstacle or another capsule, m.
+
+    ``other``: a :class:`Capsule` or an obstacle of :mod:`dynshape.model.obstacles`.
+
+    Negative when they overlap (coal's penetration depth). Exact for these primitives.
+    """
+    s1, T1 = coal_capsule(capsule)
+    # An obstacle (dynshape.model.obstacles) gives its own coal shape and placement.
+    s2, T2 = coal_capsule(other) if isinstance(other, Capsule) else other.shape()
+    request, result = coal.DistanceRequest(), coal.DistanceResult()
+    request.enable_signed_distance = True
+    return float(coal.distance(s1, T1, s2, T2, request, result))

@@ -1,6 +1,6 @@
 """The work cell around the arm: obstacles, the clearance to keep, the robot's and tool's capsules.
 
-A problem file declares it with ``[[obstacle]]`` tables (:func:`dynshape.model.geometry.obstacle_from_dict`),
+A problem file declares it with ``[[obstacle]]`` tables (:func:`obstacle_from_dict`),
 ``[cell]`` (``margin``: the least distance, m, between the robot or tool and any obstacle;
 ``self_collision``: also keep non-adjacent links apart, default true) and the tool's
 ``[tool] radius`` / ``contact`` (the torch as a capsule from the flange to ``contact`` m short of
@@ -14,13 +14,15 @@ from dataclasses import dataclass
 from pathlib import Path as FsPath
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from dynshape.errors import ProblemError
-from dynshape.model.geometry import (LinkCapsule, Obstacle, link_capsules, obstacle_from_dict, placed_segments,
-                                     segment_segment_distance, self_collision_pairs, tool_capsule)
+from dynshape.model.geometry import (LinkCapsule, link_capsules, placed_segments, segment_segment_distance,
+                                     self_collision_pairs, tool_capsule)
+from dynshape.model.obstacles import Box, CapsuleObstacle, Obstacle, Plane, Sphere
 from dynshape.model.robot import Robot
 
-__all__ = ["Cell", "read_cell", "check_path_clear", "CELL_KEYS", "TOOL_GEOMETRY_KEYS"]
+__all__ = ["Cell", "read_cell", "obstacle_from_dict", "check_path_clear", "CELL_KEYS", "TOOL_GEOMETRY_KEYS"]
 
 #: Keys of ``[cell]`` and the tool geometry keys of ``[tool]`` (types as the loader checks them).
 CELL_KEYS = {"margin": (int, float), "self_collision": (bool,)}
@@ -92,6 +94,75 @@ class Cell:
                 "capsules": [{"link": c.link, "joint": c.joint, "a": arr(c.capsule.a), "b": arr(c.capsule.b),
                               "radius": c.capsule.radius} for c in self.capsules],
                 "self_pairs": [list(p) for p in self.self_pairs]}
+
+
+_KINDS = {"box": ("center", "size"), "plane": ("point", "normal"), "sphere": ("center", "radius"),
+          "capsule": ("a", "b", "radius")}
+_OPTIONAL = {"box": ("rpy_deg",)}
+
+
+def _vec3(where: str, key: str, value) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        arr = np.zeros(0)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise ProblemError(f"{where}.{key} must be a list of 3 finite numbers, got {value!r}")
+    return arr
+
+
+def _positive(where: str, key: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (np.isfinite(value) and value > 0):
+        raise ProblemError(f"{where}.{key} must be a positive number (m), got {value!r}")
+    return float(value)
+
+
+def obstacle_from_dict(spec: dict, index: int) -> Obstacle:
+    """One ``[[obstacle]]`` table of a problem file as an obstacle.
+
+    Keys: ``kind`` ("box": ``center``, ``size``, optional ``rpy_deg``; "plane": ``point``,
+    ``normal``; "sphere": ``center``, ``radius``; "capsule": ``a``, ``b``, ``radius``), optional
+    ``name`` (default ``"<kind> <index>"``). Lengths in m.
+
+    Raises
+    ------
+    ProblemError
+        One line naming ``obstacle[index].key``: a missing or unknown key, a size or radius not
+        positive, a zero normal, a degenerate capsule.
+    """
+    where = f"obstacle[{index}]"
+    if not isinstance(spec, dict):
+        raise ProblemError(f"{where} must be a table, got {spec!r}")
+    kind = spec.get("kind")
+    if kind not in _KINDS:
+        raise ProblemError(f"{where}.kind must be one of {', '.join(_KINDS)}, got {kind!r}")
+    allowed = {"kind", "name", *_KINDS[kind], *_OPTIONAL.get(kind, ())}
+    for key in spec:
+        if key not in allowed:
+            raise ProblemError(f"{where}: unknown key {key!r} for a {kind} (keys: {', '.join(sorted(allowed))})")
+    for key in _KINDS[kind]:
+        if key not in spec:
+            raise ProblemError(f"{where}.{key} is missing (a {kind} needs {', '.join(_KINDS[kind])})")
+    name = spec.get("name", f"{kind} {index}")
+    if not isinstance(name, str) or not name:
+        raise ProblemError(f"{where}.name must be a non-empty string, got {name!r}")
+    if kind == "box":
+        size = _vec3(where, "size", spec["size"])
+        if np.any(size <= 0):
+            raise ProblemError(f"{where}.size must be positive edge lengths (m), got {spec['size']!r}")
+        rpy = _vec3(where, "rpy_deg", spec.get("rpy_deg", [0.0, 0.0, 0.0]))
+        return Box(name, _vec3(where, "center", spec["center"]), size,
+                   Rotation.from_euler("xyz", np.deg2rad(rpy)).as_matrix())
+    if kind == "plane":
+        normal = _vec3(where, "normal", spec["normal"])
+        norm = float(np.linalg.norm(normal))
+        if norm < 1e-12:
+            raise ProblemError(f"{where}.normal must not be zero")
+        return Plane(name, _vec3(where, "point", spec["point"]), normal / norm)
+    if kind == "sphere":
+        return Sphere(name, _vec3(where, "center", spec["center"]), _positive(where, "radius", spec["radius"]))
+    a, b = _vec3(where, "a", spec["a"]), _vec3(where, "b", spec["b"])
+    return CapsuleObstacle(name, a, b, _positive(where, "radius", spec["radius"]))
 
 
 def _nonneg(key: str, value, default: float) -> float:

@@ -13,7 +13,8 @@ from matplotlib.axes import Axes
 from matplotlib.patches import Circle, Polygon
 from scipy.spatial import ConvexHull
 
-from dynshape.model.geometry import Box, Capsule, CapsuleObstacle, Obstacle, Plane, Sphere
+from dynshape.model.geometry import Capsule
+from dynshape.model.obstacles import Box, CapsuleObstacle, Obstacle, Plane, Sphere
 
 __all__ = ["draw_obstacles", "draw_capsules", "OBSTACLE_COLOR"]
 
