@@ -72,9 +72,11 @@ PLANNER_OPTIONS: dict[str, dict[str, Option]] = {
         "knots": Option(None, "integer", "number of knots K (default 4 (P - 1) + 1), >= the path points",
                         minimum=2),
         "objective": Option(None, "choice", "cost: the paper's criterion, the open-loop across-path variance, "
-                            "or the closed-loop across-path covariance under the problem's controller (default: "
-                            "paper; where gravity acts, covariance under a controller, else across)",
-                            choices=("paper", "across", "covariance")),
+                            "the closed-loop across-path covariance under the problem's controller, or the across-path mean "
+                            "square of every disturbance (noise, friction, model error) propagated along the motion "
+                            "(default: robust with [disturbance.friction] or [disturbance.model]; else paper; "
+                            "where gravity acts, covariance under a controller, else across)",
+                            choices=("paper", "across", "covariance", "robust")),
         "alignment": Option(None, "choice", "paper objective: u_max along the path as a weighted penalty or "
                             "as a constraint (default: the constraint when an aligned posture exists at every "
                             "path point and a velocity-feasible chain of them, else the penalty; the other "

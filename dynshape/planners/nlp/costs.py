@@ -23,12 +23,14 @@ from dynshape.errors import ProblemError
 from dynshape.measure.closed_loop import stationary_covariance_function
 from dynshape.measure.closed_loop_derivatives import across_variance_functions
 from dynshape.measure.numeric import normal_basis
+from dynshape.measure.propagated import Coefficients, propagated_function
 from dynshape.measure.symbolic import symbolic_measure
 from dynshape.planners.nlp.hermite import smoothness_gram
 from dynshape.planners.nlp.transcription import Transcription
+from dynshape.task.problem import Problem
 
 __all__ = ["CostTerm", "SeparableCost", "Smoothness", "DeviationCost", "ConditionCost", "AcrossCost",
-           "CovarianceCost", "time_weights"]
+           "CovarianceCost", "RobustCost", "time_weights", "robust_function"]
 
 
 @dataclass(frozen=True)
@@ -84,6 +86,8 @@ class CostTerm:
     name = "cost"
     weight = ""
     normalize = False
+    #: Ipopt options a program with this term needs (e.g. a Hessian approximation).
+    solver_options: dict = {}
 
     def expression(self, tr: Transcription):
         raise NotImplementedError
@@ -231,3 +235,54 @@ class CovarianceCost(CostTerm):
         return ca.dot(ca.DM(time_weights(tr.t)), vals.T)
 
 
+
+
+def robust_function(problem: Problem, t: np.ndarray) -> ca.Function:
+    """The propagated across mean square's parts on the grid ``t`` for ``problem``'s controller,
+    noise, friction and model error (:func:`dynshape.measure.propagated.propagated_function`:
+    ``(Q, Qm, Vm, Am, NB) -> parts (6, K)``, m^2)."""
+    robot, dist = problem.robot, problem.disturbance
+    n = robot.n
+    law = problem.tracking.law(robot)
+    variance = np.broadcast_to(np.asarray(dist.variance, float), (n,)).astype(float)
+    coef = Coefficients.none(n)
+    fr, me = dist.friction, dist.model
+    if fr is not None or me is not None:
+        def stats(ranges):
+            lo, hi = ranges[:, 0], ranges[:, 1]
+            return 0.5 * (lo + hi), (hi - lo) ** 2 / 12.0
+
+        z = np.zeros(n)
+        vm, vv = stats(fr.viscous) if fr is not None else (z, z)
+        cm, cv = stats(fr.coulomb) if fr is not None else (z, z)
+        mass = me.mass if me is not None else 0.0
+        payload = me.payload if me is not None else 0.0
+        coef = Coefficients(vm, vv, cm, cv, mass ** 2, 0.5 * payload, payload ** 2 / 12.0)
+    return propagated_function(robot, law.kind, law.kp, law.kd, variance, dist.period, coef,
+                               np.asarray(t, float))
+
+
+class RobustCost(CostTerm):
+    """Time-averaged across-path mean square over every disturbance, propagated along the motion.
+
+    ``sum_k w_k ms_k / v_ref`` over the knots (trapezoid weights ``w_k``): ``ms_k`` the across
+    mean square at knot ``k`` of the white noise, the friction's and the model error's bias and
+    spread (:mod:`dynshape.measure.propagated`), integrated from rest along the plan under the
+    problem's controller (or open loop) with one implicit-midpoint step per segment, the
+    linearization at the segment's midpoint (the Hermite pieces' exact midpoint samples).
+    ``v_ref`` (the ``"robust"`` scale) is its value at the initial guess.
+
+    The chain couples every knot, so the term's exact Hessian is dense; programs with it let
+    Ipopt approximate the Hessian of the Lagrangian (limited-memory quasi-Newton).
+    """
+
+    name, weight, normalize = "robust", "w_across", True
+    solver_options = {"ipopt.hessian_approximation": "limited-memory"}
+
+    def expression(self, tr):
+        fn = tr.memo("robust_function", lambda: robust_function(tr.problem, tr.t))
+        if tr.graph == "sx":
+            fn = fn.expand()
+        Qm, Vm, Am = tr.interior(0.5)
+        parts = fn(tr.Q, Qm, Vm, Am, ca.DM(tr.normals(tr.knot_tangents)))
+        return ca.dot(ca.DM(time_weights(tr.t)), ca.sum1(parts).T)

@@ -112,6 +112,8 @@ def pointwise_cost(problem: Problem, Q: np.ndarray, tangent: np.ndarray, objecti
                    weights: dict) -> np.ndarray:
     """The NLP's per-point objective for postures ``Q`` (S, n) at a path point with ``tangent``."""
     robot, dist = problem.robot, problem.disturbance
+    if objective == "robust":  # its per-point counterpart: the stationary (or short-horizon) variance
+        objective = "covariance" if problem.tracking.closed_loop else "across"
     if objective == "across":
         return across_variance(robot, Q, tangent, dist.variance)
     if objective == "covariance":
@@ -220,7 +222,7 @@ def roadmap_guess(tr: Transcription, objective: str, weights: dict, seed: int, s
     postures = sample_postures(robot, problem.path.points, samples, rng, problem.orientation, freeze=robot.m == 3)
     costs = [pointwise_cost(problem, Q, tr.point_tangents[j], objective, weights)
              if len(Q) else Q[:, 0] for j, Q in enumerate(postures)]
-    if objective in ("across", "covariance") and any(len(c) for c in costs):  # dimensionless, as in the program
+    if objective in ("across", "covariance", "robust") and any(len(c) for c in costs):  # dimensionless, as in the program
         scale = np.median(np.concatenate([c for c in costs if len(c)]))
         costs = [c / scale for c in costs]
     chain = roadmap_chain(robot, postures, costs, tr.point_times)

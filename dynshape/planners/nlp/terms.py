@@ -11,7 +11,7 @@ from dynshape.planners.nlp.constraints import (AlignmentConstraint, Block, Const
                                                PathConstraint, PositionLimit, RestToRest, SymmetricLimit,
                                                TorqueLimit, VelocityLimit)
 from dynshape.planners.nlp.costs import (AcrossCost, ConditionCost, CostTerm, CovarianceCost, DeviationCost,
-                                         Smoothness)
+                                         RobustCost, Smoothness)
 
 __all__ = ["Block", "ConstraintTerm", "CostTerm", "SymmetricLimit", "select_terms"]
 
@@ -33,6 +33,8 @@ def select_terms(objective: str, alignment: str, midpoints: bool,
         costs.append(ConditionCost())
     elif objective == "across":
         costs.append(AcrossCost())
+    elif objective == "robust":
+        costs.append(RobustCost())
     else:
         costs.append(CovarianceCost())
     return constraints, costs

@@ -177,12 +177,15 @@ def _points(idx: Sequence[int]) -> str:
 
 
 def default_objective(problem: Problem) -> str:
-    """The NLP objective of ``problem`` when its options name none: ``"paper"`` without gravity;
+    """The NLP objective of ``problem`` when its options name none: ``"robust"`` with friction or
+    model error in ``[disturbance]``; else ``"paper"`` without gravity;
     with gravity, where the paper's N is ill-posed, ``"covariance"`` under a tracking controller
     and ``"across"`` open loop (:func:`resolve_alignment`)."""
     explicit = problem.options("nlp").get("objective")
     if explicit is not None:
         return explicit
+    if problem.disturbance.friction is not None or problem.disturbance.model is not None:
+        return "robust"
     if gravity_acts(problem.robot):
         return "covariance" if problem.tracking.closed_loop else "across"
     return "paper"

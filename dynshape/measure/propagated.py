@@ -1,0 +1,254 @@
+"""The tool error propagated along a motion: white noise, friction and model error, to first order.
+
+About the reference ``x_ref(t) = [q_ref; qd_ref]`` the tracking error ``dx`` obeys
+``dx' = A(t) dx + B(t) (d + g(t) theta)`` (:func:`dynshape.model.control.linearization`, the
+linearization :func:`dynshape.predict` uses): ``d`` white noise of intensity ``W = variance *
+period`` (N^2 m^2 s), ``theta`` the drawn coefficients (joint viscous and dry friction, link mass
+factors, payload) and ``g(t)`` the torque per unit coefficient along the reference. So the error
+is ``dx = z(t) theta + noise response``: its mean square across the path at time ``t`` is::
+
+    tr(Nb^T J P_qq J^T Nb) + |sum_i a_i mu_i|^2 + sum_i |a_i|^2 sigma_i^2,   a_i = Nb^T J z_i,q
+
+(``P`` the noise covariance, ``mu_i``, ``sigma_i^2`` the draws' mean and variance). Because ``z``
+and ``P`` accumulate along the motion, a plan is judged by the whole history, not posture by
+posture: friction's bias and an open loop's drift are what they are at the time, not their
+stationary values.
+
+Discretization (:func:`propagated_function`): one implicit-midpoint (Tustin) step per segment of a
+time grid, with ``A``, ``B`` and ``g`` at the segment's midpoint::
+
+    L = I - h A / 2,   Phi = L^-1 (I + h A / 2),   z+ = Phi z + L^-1 h B g,
+    P+ = Phi P Phi^T + h L^-1 B W B^T L^-T
+
+It is A-stable (a stiff mode, as a joint held by dry friction, cannot blow up a coarse grid), its
+fixed points are exact (with ``A`` frozen the recursion's stationary ``P`` solves
+``A P + P A^T + B W B^T = 0`` and the forced response settles at ``-A^-1 B g``, the quasi-static
+error) and its transient error is second order in ``h``.
+
+Friction along the reference: viscous ``-b qd``; dry friction as the plant's held-joint law
+(:class:`dynshape.model.control.Plant`), statistically linearized as
+:func:`dynshape.evaluate.coefficients.dry_friction` does it (its mean torque per unit level and
+its mean slope, an extra damping in ``A``, for the joint velocity spread the propagated ``P`` gives
+at the segment's start; a floor on the spread keeps the noise-free law smooth), at the mean level;
+the mean viscous coefficient damps the loop too. Continuous control (a digital controller's hold is not modelled here).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import pinocchio as pin
+
+from dynshape.model.control import FRICTION_IMPEDANCE, FRICTION_IMPEDANCE_MAX, FRICTION_TIMECONST, linearization
+from dynshape.model.robot import Robot
+
+#: Floor of the velocity spread in the dry friction's statistical linearization, as a fraction of
+#: the velocity below which a joint is held: keeps the noise-free law (a clip) smooth.
+_SMOOTH = 0.1
+
+__all__ = ["Coefficients", "PROPAGATED_PARTS", "propagated_function"]
+
+#: Rows of :func:`propagated_function`'s output, m^2 each (:data:`dynshape.evaluate.PART_NAMES`'s order).
+PROPAGATED_PARTS = ("noise", "friction_bias", "friction_spread", "model_bias", "model_spread", "cross")
+
+
+def _link_parameters(robot: Robot) -> np.ndarray:
+    """The planning model's dynamic parameters of every moving link, (n_links, 10) (Pinocchio's order)."""
+    model = robot.model
+    return np.array([model.inertias[j].toDynamicParameters() for j in range(1, model.njoints)])
+
+
+@dataclass(frozen=True)
+class Coefficients:
+    """The drawn coefficients' statistics, as the propagation needs them.
+
+    Attributes
+    ----------
+    viscous_mean, viscous_var : ndarray (n,)
+        Joint viscous friction, N m s/rad and its variance.
+    coulomb_mean, coulomb_var : ndarray (n,)
+        Joint dry friction level, N m and its variance.
+    mass_var : float
+        Variance of every link's mass factor (its mean is 1).
+    payload_mean, payload_var : float
+        Tool point mass, kg, and its variance.
+    """
+
+    viscous_mean: np.ndarray
+    viscous_var: np.ndarray
+    coulomb_mean: np.ndarray
+    coulomb_var: np.ndarray
+    mass_var: float = 0.0
+    payload_mean: float = 0.0
+    payload_var: float = 0.0
+
+    @classmethod
+    def none(cls, n: int) -> "Coefficients":
+        z = np.zeros(n)
+        return cls(z, z, z, z)
+
+
+def _held(k, c: float, mu, sigma):
+    """``(E[clip(k w / c, -1, 1)], P(|w| < c / k))`` for ``w ~ N(mu, sigma^2)``: the dry friction's
+    mean torque per unit level and the fraction of time a joint is held (casadi, smooth in
+    ``mu`` for ``sigma > 0``)."""
+    edge = c / k
+    sig = ca.sqrt(sigma * sigma + (_SMOOTH * edge) ** 2)
+    lo, hi = (-edge - mu) / sig, (edge - mu) / sig
+
+    def cdf(x):
+        return 0.5 * (1.0 + ca.erf(x / np.sqrt(2.0)))
+
+    def pdf(x):
+        return ca.exp(-0.5 * x * x) / np.sqrt(2.0 * np.pi)
+
+    inside = cdf(hi) - cdf(lo)
+    w_in = mu * inside - sig * (pdf(hi) - pdf(lo))  # E[w; |w| < edge]
+    return (k / c) * w_in + (1.0 - cdf(hi)) - cdf(lo), inside
+
+
+def _inputs(robot: Robot, coef: Coefficients, q, v, a, minv, sigma):
+    """Torque per unit coefficient (n, p) at a reference sample, its means, variances, groups,
+    and the dry friction's damping (n,). ``sigma`` (n): the joint velocities' standard deviation
+    about the reference (the dry friction's statistical linearization)."""
+    n = robot.n
+    cols, mean, var, group = [], [], [], []
+    beta = 2.0 / (FRICTION_IMPEDANCE_MAX * FRICTION_TIMECONST)
+    d = FRICTION_IMPEDANCE
+    slope = ca.SX.zeros(n)
+    for j in range(n):
+        if coef.viscous_mean[j] > 0 or coef.viscous_var[j] > 0:
+            g = ca.SX.zeros(n)
+            g[j] = -v[j]
+            cols.append(g), mean.append(coef.viscous_mean[j]), var.append(coef.viscous_var[j]), group.append("friction")
+    for j in range(n):
+        c = coef.coulomb_mean[j]
+        if c > 0:
+            k = beta * d / minv[j]
+            g = ca.SX.zeros(n)
+            # A held joint keeps the fraction 1 - d of its other acceleration: the holding torque
+            # the reference needs is 1 / (1 - d) larger (k_ref), its fluctuations see k.
+            g[j] = -_held(k / (1.0 - d), c, v[j] + a[j] / beta, sigma[j])[0]
+            cols.append(g), mean.append(c), var.append(coef.coulomb_var[j]), group.append("friction")
+            slope[j] = k * _held(k, c, v[j] + a[j] / beta, sigma[j])[1]
+    if coef.mass_var > 0 or coef.payload_var > 0 or coef.payload_mean > 0:
+        dyn = robot.symbolic.parametric_dynamics
+        base = _link_parameters(robot)
+        L = base.shape[0]
+
+        def torque(pi):
+            M, bias = dyn(q, v, ca.DM(pi.ravel()))
+            return M @ a + bias
+
+        if coef.mass_var > 0:
+            for link in range(L):
+                pi = np.zeros_like(base)
+                pi[link] = base[link]
+                cols.append(-torque(pi)), mean.append(0.0), var.append(coef.mass_var), group.append("model")
+        if coef.payload_var > 0 or coef.payload_mean > 0:
+            frame = robot.model.frames[robot.frame_id]
+            pi = np.zeros_like(base)
+            pi[int(frame.parentJoint) - 1] = pin.Inertia(1.0, np.asarray(frame.placement.translation),
+                                                         np.zeros((3, 3))).toDynamicParameters()
+            cols.append(-torque(pi)), mean.append(coef.payload_mean), var.append(coef.payload_var)
+            group.append("model")
+    G = ca.horzcat(*cols) if cols else ca.SX.zeros(n, 0)
+    return G, np.array(mean), np.array(var), np.array(group, dtype=str), slope
+
+
+def propagated_function(robot: Robot, kind: str, kp: np.ndarray, kd: np.ndarray, variance: np.ndarray,
+                        period: float, coef: Coefficients, t: np.ndarray) -> ca.Function:
+    """``(Q, Qm, Vm, Am, NB) -> parts (6, K)``: the propagated across mean square's parts.
+
+    Parameters
+    ----------
+    robot : Robot
+    kind : str
+        The control law (:class:`dynshape.model.control.ControlLaw` kind; ``"none"``: open loop).
+    kp, kd : ndarray (n,)
+        Gains.
+    variance : ndarray (n,)
+        White-noise variance per joint of samples held ``period`` s, N^2 m^2 (intensity
+        ``variance * period``).
+    period : float
+    coef : Coefficients
+        The drawn coefficients' statistics.
+    t : ndarray (K,)
+        Grid times, s (from rest at ``t[0]``: ``z = 0``, ``P = 0``).
+
+    The inputs are the reference's joint positions at the grid times (n, K), its positions,
+    velocities and accelerations at the segments' midpoints (n, K - 1) each, and the path-normal
+    bases at the grid times side by side (m, (m - 1) K). Output rows :data:`PROPAGATED_PARTS`, m^2 at each grid time;
+    their sum is the mean square. The torque limits are not in the linearization (a plan inside
+    them is not saturated).
+    """
+    n, m = robot.n, robot.m
+    K = len(t)
+    intensity = np.asarray(variance, float) * period
+    x, qm, vm, am = ca.SX.sym("x", 2 * n), ca.SX.sym("q", n), ca.SX.sym("v", n), ca.SX.sym("a", n)
+    minv_fn = ca.Function("minv", [qm], [ca.inv(robot.symbolic.mass_matrix(qm))])
+    Minv = minv_fn(qm)
+    P = ca.SX.sym("P", 2 * n, 2 * n)
+    # The velocity spread at the segment's start, and the held noise sample's own acceleration
+    # over beta (as the prediction's statistical linearization).
+    beta = 2.0 / (FRICTION_IMPEDANCE_MAX * FRICTION_TIMECONST)
+    noise_acc = (Minv * Minv) @ ca.DM(variance)
+    sigma = ca.sqrt(ca.fmax(ca.diag(P[n:, n:]), 0.0) + noise_acc / beta ** 2)
+    G, mean, var, group, slope = _inputs(robot, coef, qm, vm, am, ca.diag(Minv), sigma)
+    p = G.shape[1]
+    tau = robot.symbolic.inverse_dynamics(qm, vm, am)
+    lin = linearization(robot, kind)
+    A, B = lin(ca.vertcat(qm, vm), ca.vertcat(qm, vm, am, tau), ca.DM(kp), ca.DM(kd), ca.DM.ones(n) * 1e300)
+    A21, A22 = A[n:, :n], A[n:, n:] - Minv @ ca.diag(ca.DM(coef.viscous_mean) + slope)
+    Bl = B[n:, :]
+    h = ca.SX.sym("h")
+    Z = ca.SX.sym("Z", 2 * n, p)
+    # L = [[I, -h/2 I], [-h/2 A21, I - h/2 A22]]: its solve reduces to the n x n Schur complement
+    # S = I - h/2 A22 - h^2/4 A21 (L x = r: x2 = S^-1 (r2 + h/2 A21 r1), x1 = r1 + h/2 x2).
+    S = ca.SX.eye(n) - 0.5 * h * A22 - 0.25 * h * h * A21
+
+    def solve_L(r1, r2):
+        x2 = ca.solve(S, r2 + 0.5 * h * A21 @ r1)
+        return ca.vertcat(r1 + 0.5 * h * x2, x2)
+
+    def plus(M):  # (I + h A / 2) M
+        return M + 0.5 * h * ca.vertcat(M[n:, :], A21 @ M[:n, :] + A22 @ M[n:, :])
+
+    Phi = solve_L(*(lambda R: (R[:n, :], R[n:, :]))(plus(ca.SX.eye(2 * n))))
+    Gam = solve_L(ca.SX.zeros(n, n), h * Bl)  # L^-1 h B
+    Zn = Phi @ Z + (solve_L(ca.SX.zeros(n, p), h * Bl @ G) if p else ca.SX.zeros(2 * n, 0))
+    Pn = Phi @ P @ Phi.T + (Gam @ ca.diag(ca.DM(intensity)) @ Gam.T) / h
+    Pn = 0.5 * (Pn + Pn.T)
+    step = ca.Function("propagate_step", [Z, P, qm, vm, am, h], [Zn, Pn], {"cse": True})
+
+    q, nb = ca.SX.sym("q", n), ca.SX.sym("nb", m, m - 1)
+    Jn = nb.T @ robot.symbolic.jacobian(q)  # (m - 1, n)
+    noise = ca.trace(Jn @ P[:n, :n] @ Jn.T)
+    E = Jn @ Z[:n, :]  # (m - 1, p): across error per unit coefficient
+    parts = [noise]
+    bias = {}
+    for g in ("friction", "model"):
+        sel = np.flatnonzero(group == g).tolist()
+        if sel:
+            b = E[:, sel] @ ca.DM(mean[sel])
+            parts += [ca.sumsqr(b), ca.sumsqr(E[:, sel] @ ca.diag(ca.sqrt(ca.DM(var[sel]))))]
+        else:
+            b = ca.SX.zeros(m - 1)
+            parts += [ca.SX(0), ca.SX(0)]
+        bias[g] = b
+    parts.append(2.0 * ca.dot(bias["friction"], bias["model"]))
+    readout = ca.Function("propagate_readout", [Z, P, q, nb], [ca.vertcat(*parts)], {"cse": True})
+
+    Qs = ca.MX.sym("Q", n, K)
+    Qm, Vm, Am = (ca.MX.sym(s, n, K - 1) for s in ("Qm", "Vm", "Am"))
+    NB = ca.MX.sym("NB", m, (m - 1) * K)
+    z, Pk = ca.MX.zeros(2 * n, p), ca.MX.zeros(2 * n, 2 * n)
+    out = [readout(z, Pk, Qs[:, 0], NB[:, :m - 1])]
+    dt = np.diff(np.asarray(t, float))
+    for k in range(K - 1):
+        z, Pk = step(z, Pk, Qm[:, k], Vm[:, k], Am[:, k], dt[k])
+        out.append(readout(z, Pk, Qs[:, k + 1], NB[:, (m - 1) * (k + 1):(m - 1) * (k + 2)]))
+    return ca.Function("propagated_across", [Qs, Qm, Vm, Am, NB], [ca.horzcat(*out)],
+                       ["Q", "Qm", "Vm", "Am", "NB"], ["parts"])
