@@ -42,8 +42,15 @@ def default_planners(problem: Problem) -> tuple[str, ...]:
 
     ``"nlp"`` plans on the problem's own objective (the paper's criterion without gravity, the
     closed-loop covariance with it: :func:`~dynshape.planners.nlp.aligned.default_objective`);
-    the second entry is the other one of the two, so that both are always compared.
+    the second entry is the other one of the two, so that both are always compared. With
+    friction or model error in ``[disturbance]`` the robust objective and the covariance (open
+    loop: the paper's criterion) are the two compared.
     """
+    dist = problem.disturbance
+    if dist.friction is not None or dist.model is not None:
+        # The plan chosen against every disturbance, and the covariance plan it must beat.
+        own = "nlp" if default_objective(problem) == "robust" else "nlp:robust"
+        return (own, "nlp:covariance" if problem.tracking.closed_loop else "nlp:paper", "randomized", "quintic")
     if problem.tracking.closed_loop:
         other = "paper" if default_objective(problem) == "covariance" else "covariance"
         return ("nlp", f"nlp:{other}", "randomized", "quintic")

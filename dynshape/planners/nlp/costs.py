@@ -26,7 +26,7 @@ from dynshape.measure.numeric import normal_basis
 from dynshape.measure.propagated import Coefficients, propagated_function
 from dynshape.measure.symbolic import symbolic_measure
 from dynshape.planners.nlp.hermite import smoothness_gram
-from dynshape.planners.nlp.transcription import Transcription
+from dynshape.planners.nlp.transcription import Transcription, large_arm
 from dynshape.task.problem import Problem
 
 __all__ = ["CostTerm", "SeparableCost", "Smoothness", "DeviationCost", "ConditionCost", "AcrossCost",
@@ -86,8 +86,9 @@ class CostTerm:
     name = "cost"
     weight = ""
     normalize = False
-    #: Ipopt options a program with this term needs (e.g. a Hessian approximation).
-    solver_options: dict = {}
+    def solver_options(self, tr: Transcription) -> dict:
+        """Ipopt options a program with this term needs (e.g. a Hessian approximation)."""
+        return {}
 
     def expression(self, tr: Transcription):
         raise NotImplementedError
@@ -272,12 +273,17 @@ class RobustCost(CostTerm):
     linearization at the segment's midpoint (the Hermite pieces' exact midpoint samples).
     ``v_ref`` (the ``"robust"`` scale) is its value at the initial guess.
 
-    The chain couples every knot, so the term's exact Hessian is dense; programs with it let
-    Ipopt approximate the Hessian of the Lagrangian (limited-memory quasi-Newton).
+    The chain couples every knot, so the term's exact Hessian is dense: CasADi's exact Hessian
+    converges in a dozen iterations on a 3-joint arm, where Ipopt's limited-memory quasi-Newton
+    approximation stalls (it approximates the constraints' curvature too) and ends at a worse
+    plan; on 6-7 joint arms (:func:`.transcription.large_arm`) the dense Hessian is too costly
+    per iteration and the program uses the approximation.
     """
 
     name, weight, normalize = "robust", "w_across", True
-    solver_options = {"ipopt.hessian_approximation": "limited-memory"}
+
+    def solver_options(self, tr):
+        return {"ipopt.hessian_approximation": "limited-memory"} if large_arm(tr.robot) else {}
 
     def expression(self, tr):
         fn = tr.memo("robust_function", lambda: robust_function(tr.problem, tr.t))
