@@ -1,0 +1,134 @@
+"""Benchmark: the robust objective against the quintic and the covariance plan (and open loop against
+the paper's criterion), on the project's Monte Carlo with friction drawn.
+
+Per cell and plan: the Monte Carlo's across RMS (``--trials``, seed 0: the same draws for every
+plan), ds.predict's across RMS and its parts, the post-check, the solve's iterations and time, and
+the quasi-static friction estimate (rss over joints of the across part of ``J (Kp + G)^-1 tau_f``,
+each joint's coefficient counted separately, per unit coefficient; mean over the path points) on
+the plan and at the best posture of the self-motion at each point (the lower bound the issue
+names). Prints a table and writes JSON.
+
+    python tests/bench_robust.py [--cells paper_3r_friction,...] [--trials 200] [--out bench_robust.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import dynshape as ds
+from dynshape.measure.numeric import normal_basis
+from dynshape.planners.nlp.guess import sample_postures
+
+PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
+CELLS = ("paper_3r_friction", "ur5_seam_friction", "panda_seam_friction", "paper_3r_small_noise")
+
+
+def quasi_static(problem, q: np.ndarray, qd: np.ndarray, tangent: np.ndarray) -> tuple[float, float]:
+    """Across error per unit viscous / Coulomb coefficient at posture ``q`` moving at ``qd``, m
+    (rss over joints of ``|Nb^T J (Kp + G)^-1 e_j tau_j|``)."""
+    robot = problem.robot
+    law = problem.tracking.law(robot)
+    J = np.asarray(robot.symbolic.jacobian(q))
+    G = np.asarray(robot.symbolic.gravity_derivative(q))
+    C = np.linalg.solve(np.diag(law.kp) + G, np.eye(robot.n))
+    across = normal_basis(tangent).T @ J @ C  # (m - 1, n): across error per unit joint torque
+    per = np.linalg.norm(across, axis=0)
+    return float(np.linalg.norm(per * np.abs(qd))), float(np.linalg.norm(per))
+
+
+def friction_estimates(problem, traj, samples: int = 256) -> dict:
+    """The quasi-static estimate on the plan and its per-point minimum over the self-motion."""
+    robot = problem.robot
+    times = problem.point_times()
+    tangents = problem.path.tangent(problem.path.point_s())
+    v_des = problem.time_law.velocity(times)
+    plan_v, plan_c, best_v, best_c = [], [], [], []
+    postures = sample_postures(robot, problem.path.points, samples, np.random.default_rng(0), problem.orientation,
+                               freeze=robot.m == 3)
+    for j, t in enumerate(times):
+        v, c = quasi_static(problem, traj(np.array([t]), 0)[0], traj(np.array([t]), 1)[0], tangents[j])
+        plan_v.append(v), plan_c.append(c)
+        bv, bc = np.inf, np.inf
+        for q in postures[j]:
+            J = np.asarray(robot.symbolic.jacobian(q))
+            qd = np.linalg.pinv(J) @ v_des[j]  # no self-motion velocity
+            vv, cc = quasi_static(problem, q, qd, tangents[j])
+            bv, bc = min(bv, vv), min(bc, cc)
+        best_v.append(bv), best_c.append(bc)
+    return {"viscous_plan_mm": 1e3 * float(np.mean(plan_v)), "coulomb_plan_mm": 1e3 * float(np.mean(plan_c)),
+            "viscous_best_mm": 1e3 * float(np.mean(best_v)), "coulomb_best_mm": 1e3 * float(np.mean(best_c))}
+
+
+def run_cell(name: str, trials: int) -> list[dict]:
+    problem = ds.load_problem(PROBLEMS / f"{name}.toml")
+    closed = problem.tracking.closed_loop
+    rows, plans = [], {}
+    entries = [("quintic", "quintic", {}), ("nlp:covariance" if closed else "nlp:paper", "nlp",
+                                            {"objective": "covariance" if closed else "paper"}),
+               ("nlp:robust", "nlp", {"objective": "robust"})]
+    if not closed:
+        entries[1][2]["alignment"] = "penalty"
+    for label, planner, opts in entries:
+        if label == "nlp:robust":
+            opts = {**opts, "initial": plans[entries[1][0]]}  # start from the covariance (paper) plan
+        t0 = time.perf_counter()
+        res = ds.plan(problem, planner, **opts)
+        wall = time.perf_counter() - t0
+        plans[label] = res
+        row = {"cell": name, "plan": label, "status": str(res.status), "plan_s": wall,
+               "iterations": getattr(res, "solver_iterations", 0) or 0,
+               "check": bool(res.check.passed) if res.check is not None else None}
+        if res.trajectory is None:
+            rows.append(row)
+            continue
+        pred = ds.predict(problem, res.trajectory)
+        sim = ds.simulate(problem, res.trajectory, trials=trials, seed=0)
+        row.update(mc_mm=1e3 * sim.across_rms_m, pred_mm=1e3 * pred.across_rms_m,
+                   pred_over_mc=pred.across_rms_m / sim.across_rms_m,
+                   parts_mm={k: 1e3 * v for k, v in (pred.parts_rms_m() or {"noise": pred.across_rms_m}).items()})
+        if problem.disturbance.friction is not None:
+            row.update(friction_estimates(problem, res.trajectory))
+        rows.append(row)
+        print(f"  {name} {label}: {row.get('mc_mm', float('nan')):.4f} mm MC, {wall:.1f} s", file=sys.stderr, flush=True)
+    base = {r["plan"]: r.get("mc_mm") for r in rows}
+    for r in rows:
+        if r.get("mc_mm") is not None:
+            r["vs_quintic"] = r["mc_mm"] / base["quintic"]
+            r["vs_second"] = r["mc_mm"] / base[entries[1][0]]
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cells", default=",".join(CELLS))
+    ap.add_argument("--trials", type=int, default=200)
+    ap.add_argument("--out", default="bench_robust.json")
+    args = ap.parse_args(argv)
+    rows = []
+    for cell in args.cells.split(","):
+        rows += run_cell(cell, args.trials)
+    head = (f"{'cell':22s} {'plan':15s} {'MC mm':>9s} {'pred/MC':>7s} {'/quint':>6s} {'/2nd':>6s} {'check':>5s} "
+            f"{'it':>5s} {'s':>6s}  parts (mm)  quasi-static visc/coul plan|best (mm/unit)")
+    print(head)
+    for r in rows:
+        parts = " ".join(f"{k[:6]}={v:.3g}" for k, v in r.get("parts_mm", {}).items() if abs(v) > 0)
+        qs = (f"{r['viscous_plan_mm']:.2f}/{r['coulomb_plan_mm']:.2f}|{r['viscous_best_mm']:.2f}/"
+              f"{r['coulomb_best_mm']:.2f}" if "viscous_plan_mm" in r else "")
+        print(f"{r['cell']:22s} {r['plan']:15s} {r.get('mc_mm', float('nan')):9.4f} {r.get('pred_over_mc', float('nan')):7.3f} "
+              f"{r.get('vs_quintic', float('nan')):6.3f} {r.get('vs_second', float('nan')):6.3f} {str(r['check'])[:5]:>5s} "
+              f"{r['iterations']:5d} {r['plan_s']:6.1f}  {parts}  {qs}")
+    out = Path(args.out)
+    tmp = out.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"trials": args.trials, "rows": rows}, indent=1, default=str))
+    tmp.replace(out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
