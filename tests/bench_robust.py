@@ -65,7 +65,7 @@ def friction_estimates(problem, traj, samples: int = 256) -> dict:
             "viscous_best_mm": 1e3 * float(np.mean(best_v)), "coulomb_best_mm": 1e3 * float(np.mean(best_c))}
 
 
-def run_cell(name: str, trials: int) -> list[dict]:
+def run_cell(name: str, trials: int, max_iter: int) -> list[dict]:
     problem = ds.load_problem(PROBLEMS / f"{name}.toml")
     closed = problem.tracking.closed_loop
     rows, plans = [], {}
@@ -76,7 +76,8 @@ def run_cell(name: str, trials: int) -> list[dict]:
         entries[1][2]["alignment"] = "penalty"
     for label, planner, opts in entries:
         if label == "nlp:robust":
-            opts = {**opts, "initial": plans[entries[1][0]]}  # start from the covariance (paper) plan
+            # Start from the covariance (paper) plan.
+            opts = {**opts, "initial": plans[entries[1][0]], "max_iter": max_iter}
         t0 = time.perf_counter()
         res = ds.plan(problem, planner, **opts)
         wall = time.perf_counter() - t0
@@ -109,10 +110,11 @@ def main(argv=None) -> int:
     ap.add_argument("--cells", default=",".join(CELLS))
     ap.add_argument("--trials", type=int, default=200)
     ap.add_argument("--out", default="bench_robust.json")
+    ap.add_argument("--max-iter", type=int, default=1000, help="Ipopt iterations of the robust solve")
     args = ap.parse_args(argv)
     rows = []
     for cell in args.cells.split(","):
-        rows += run_cell(cell, args.trials)
+        rows += run_cell(cell, args.trials, args.max_iter)
     head = (f"{'cell':22s} {'plan':15s} {'MC mm':>9s} {'pred/MC':>7s} {'/quint':>6s} {'/2nd':>6s} {'check':>5s} "
             f"{'it':>5s} {'s':>6s}  parts (mm)  quasi-static visc/coul plan|best (mm/unit)")
     print(head)

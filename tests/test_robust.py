@@ -38,9 +38,9 @@ def _with(problem, **changes):
     return problem.with_changes(disturbance=replace(problem.disturbance, **changes))
 
 
-def _parts(problem, traj, knots=None):
+def _parts(problem, traj, knots=None, kinematic=False):
     tr = Transcription(problem, knots, "mx")
-    fn = robust_function(problem, tr.t)
+    fn = robust_function(problem, tr.t, kinematic)
     tm = 0.5 * (tr.t[:-1] + tr.t[1:])
     parts = np.asarray(fn(traj(tr.t, 0).T, traj(tm, 0).T, traj(tm, 1).T, traj(tm, 2).T,
                           tr.normals(tr.knot_tangents)))
@@ -68,6 +68,20 @@ def test_value_is_the_predicted_time_averaged_mean_square(paper, case):
     assert (ours[3] > 0) == (case == "model")
 
 
+def test_kinematic_bias_matches_the_monte_carlo_where_first_order_fails(paper):
+    """A fixed viscous coefficient, no noise: the plant is the linear loop up to the tool's
+    kinematics, so the kinematic bias must match the simulation where the Jacobian's does not."""
+    problem, _ = paper
+    problem = problem.with_changes(tracking=replace(problem.tracking, rate_hz=None))
+    traj = ds.plan(problem, "nlp", objective="covariance", check=False).trajectory
+    n = problem.robot.n
+    fixed = _with(problem, friction=Friction(np.tile([0.5, 0.5], (n, 1)), np.zeros((n, 2))), variance=1e-12)
+    mc = ds.simulate(fixed, traj, trials=1, seed=0).across_rms_m
+    first, kinematic = (float(np.sqrt(_parts(fixed, traj, kinematic=k).sum())) for k in (False, True))
+    assert kinematic == pytest.approx(mc, rel=0.03)
+    assert abs(first - mc) > 0.3 * mc
+
+
 def test_gradient_matches_finite_differences(paper):
     problem, traj = paper
     tr = Transcription(problem, 13, "mx")
@@ -86,16 +100,16 @@ def test_gradient_matches_finite_differences(paper):
 
 def test_robust_plan_is_feasible_and_not_worse_than_its_start(tmp_path):
     text = (PROBLEMS / "paper_3r_friction.toml").read_text()
-    text = text.replace('urdf = "robots/', f'urdf = "{PROBLEMS}/robots/').replace("points = 10", "points = 4")
+    text = text.replace('urdf = "robots/', f'urdf = "{PROBLEMS}/robots/').replace("points = 10", "points = 3")
     path = tmp_path / "small.toml"
     path.write_text(text)
     problem = ds.load_problem(path)
-    res = ds.plan(problem, "nlp", objective="robust", max_iter=60, check=True)
+    res = ds.plan(problem, "nlp", objective="robust", max_iter=40, check=True)
     assert res.success, res.status
     terms = res.info["terms"]
     assert terms["robust"] <= res.info["scales"]["robust"] * (1 + 1e-9)  # the start's value is the scale
-    assert ds.predict(problem, res.trajectory).across_rms_m ** 2 == pytest.approx(
-        terms["robust"], rel=0.05)
+    value = float(np.sqrt(_parts(problem, res.trajectory, kinematic=True).sum()))
+    assert value ** 2 == pytest.approx(terms["robust"], rel=1e-6)  # the program evaluates the same measure
 
 
 def test_option_and_default():

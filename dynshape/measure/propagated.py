@@ -159,7 +159,8 @@ def _inputs(robot: Robot, coef: Coefficients, q, v, a, minv, sigma):
 
 
 def propagated_function(robot: Robot, kind: str, kp: np.ndarray, kd: np.ndarray, variance: np.ndarray,
-                        period: float, coef: Coefficients, t: np.ndarray) -> ca.Function:
+                        period: float, coef: Coefficients, t: np.ndarray,
+                        kinematic: bool = True) -> ca.Function:
     """``(Q, Qm, Vm, Am, NB) -> parts (6, K)``: the propagated across mean square's parts.
 
     Parameters
@@ -227,18 +228,30 @@ def propagated_function(robot: Robot, kind: str, kp: np.ndarray, kd: np.ndarray,
     Jn = nb.T @ robot.symbolic.jacobian(q)  # (m - 1, n)
     noise = ca.trace(Jn @ P[:n, :n] @ Jn.T)
     E = Jn @ Z[:n, :]  # (m - 1, p): across error per unit coefficient
+    pos = robot.symbolic.position
+    sel = {g: np.flatnonzero(group == g).tolist() for g in ("friction", "model")}
+    dq = {g: Z[:n, sel[g]] @ ca.DM(mean[sel[g]]) if sel[g] else ca.SX.zeros(n) for g in sel}
+    if kinematic:
+        # Through the tool's own kinematics: joint errors of 0.01-0.1 rad (weak gains against
+        # real friction) along a direction the Jacobian barely sees still move the tool at
+        # second order. The spread is the central difference about the mean error.
+        def across(d):
+            return nb.T @ (pos(q + d) - pos(q))
+
+        mean_q = dq["friction"] + dq["model"]
+        bias = {g: across(dq[g]) for g in sel}
+        total = across(mean_q)
+        sd = np.sqrt(var)
+        spread = ca.horzcat(*[0.5 * (across(mean_q + sd[i] * Z[:n, i]) - across(mean_q - sd[i] * Z[:n, i]))
+                              for i in range(p)]) if p else ca.SX.zeros(m - 1, 0)
+    else:
+        bias = {g: Jn @ dq[g] for g in sel}
+        total = bias["friction"] + bias["model"]
+        spread = E @ ca.diag(ca.sqrt(ca.DM(var))) if p else ca.SX.zeros(m - 1, 0)
     parts = [noise]
-    bias = {}
     for g in ("friction", "model"):
-        sel = np.flatnonzero(group == g).tolist()
-        if sel:
-            b = E[:, sel] @ ca.DM(mean[sel])
-            parts += [ca.sumsqr(b), ca.sumsqr(E[:, sel] @ ca.diag(ca.sqrt(ca.DM(var[sel]))))]
-        else:
-            b = ca.SX.zeros(m - 1)
-            parts += [ca.SX(0), ca.SX(0)]
-        bias[g] = b
-    parts.append(2.0 * ca.dot(bias["friction"], bias["model"]))
+        parts += [ca.sumsqr(bias[g]), ca.sumsqr(spread[:, sel[g]]) if sel[g] else ca.SX(0)]
+    parts.append(ca.sumsqr(total) - parts[1] - parts[3])
     readout = ca.Function("propagate_readout", [Z, P, q, nb], [ca.vertcat(*parts)], {"cse": True})
 
     Qs = ca.MX.sym("Q", n, K)

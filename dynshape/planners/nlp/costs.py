@@ -238,9 +238,10 @@ class CovarianceCost(CostTerm):
 
 
 
-def robust_function(problem: Problem, t: np.ndarray) -> ca.Function:
+def robust_function(problem: Problem, t: np.ndarray, kinematic: bool = True) -> ca.Function:
     """The propagated across mean square's parts on the grid ``t`` for ``problem``'s controller,
-    noise, friction and model error (:func:`dynshape.measure.propagated.propagated_function`:
+    noise, friction and model error (:func:`dynshape.measure.propagated.propagated_function`,
+    ``kinematic`` there:
     ``(Q, Qm, Vm, Am, NB) -> parts (6, K)``, m^2)."""
     robot, dist = problem.robot, problem.disturbance
     n = robot.n
@@ -260,7 +261,7 @@ def robust_function(problem: Problem, t: np.ndarray) -> ca.Function:
         payload = me.payload if me is not None else 0.0
         coef = Coefficients(vm, vv, cm, cv, mass ** 2, 0.5 * payload, payload ** 2 / 12.0)
     return propagated_function(robot, law.kind, law.kp, law.kd, variance, dist.period, coef,
-                               np.asarray(t, float))
+                               np.asarray(t, float), kinematic)
 
 
 class RobustCost(CostTerm):
