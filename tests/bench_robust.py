@@ -29,9 +29,10 @@ PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
 CELLS = ("paper_3r_friction", "ur5_seam_friction", "panda_seam_friction", "paper_3r_small_noise")
 
 
-def quasi_static(problem, q: np.ndarray, qd: np.ndarray, tangent: np.ndarray) -> tuple[float, float]:
+def quasi_static(problem, q: np.ndarray, qd: np.ndarray, tangent: np.ndarray) -> tuple[float, float, float]:
     """Across error per unit viscous / Coulomb coefficient at posture ``q`` moving at ``qd``, m
-    (rss over joints of ``|Nb^T J (Kp + G)^-1 e_j tau_j|``)."""
+    (rss over joints of ``|Nb^T J (Kp + G)^-1 e_j tau_j|``), and the cell's friction mean square
+    there (the draws' mean error squared plus their variance's), m^2."""
     robot = problem.robot
     law = problem.tracking.law(robot)
     J = np.asarray(robot.symbolic.jacobian(q))
@@ -39,7 +40,11 @@ def quasi_static(problem, q: np.ndarray, qd: np.ndarray, tangent: np.ndarray) ->
     C = np.linalg.solve(np.diag(law.kp) + G, np.eye(robot.n))
     across = normal_basis(tangent).T @ J @ C  # (m - 1, n): across error per unit joint torque
     per = np.linalg.norm(across, axis=0)
-    return float(np.linalg.norm(per * np.abs(qd))), float(np.linalg.norm(per))
+    fr = problem.disturbance.friction
+    (vlo, vhi), (clo, chi) = fr.viscous.T, fr.coulomb.T
+    bias = across @ (-0.5 * (vlo + vhi) * qd - 0.5 * (clo + chi) * np.sign(qd))
+    spread = np.sum(per ** 2 * ((vhi - vlo) ** 2 / 12.0 * qd ** 2 + (chi - clo) ** 2 / 12.0))
+    return float(np.linalg.norm(per * np.abs(qd))), float(np.linalg.norm(per)), float(bias @ bias + spread)
 
 
 def friction_estimates(problem, traj, samples: int = 256) -> dict:
@@ -48,21 +53,25 @@ def friction_estimates(problem, traj, samples: int = 256) -> dict:
     times = problem.point_times()
     tangents = problem.path.tangent(problem.path.point_s())
     v_des = problem.time_law.velocity(times)
-    plan_v, plan_c, best_v, best_c = [], [], [], []
+    plan_v, plan_c, best_v, best_c, plan_ms, best_ms = [], [], [], [], [], []
     postures = sample_postures(robot, problem.path.points, samples, np.random.default_rng(0), problem.orientation,
                                freeze=robot.m == 3)
     for j, t in enumerate(times):
-        v, c = quasi_static(problem, traj(np.array([t]), 0)[0], traj(np.array([t]), 1)[0], tangents[j])
-        plan_v.append(v), plan_c.append(c)
-        bv, bc = np.inf, np.inf
+        v, c, ms = quasi_static(problem, traj(np.array([t]), 0)[0], traj(np.array([t]), 1)[0], tangents[j])
+        plan_v.append(v), plan_c.append(c), plan_ms.append(ms)
+        bv, bc, bms = np.inf, np.inf, np.inf
         for q in postures[j]:
             J = np.asarray(robot.symbolic.jacobian(q))
             qd = np.linalg.pinv(J) @ v_des[j]  # no self-motion velocity
-            vv, cc = quasi_static(problem, q, qd, tangents[j])
-            bv, bc = min(bv, vv), min(bc, cc)
-        best_v.append(bv), best_c.append(bc)
+            vv, cc, mm = quasi_static(problem, q, qd, tangents[j])
+            bv, bc, bms = min(bv, vv), min(bc, cc), min(bms, mm)
+        best_v.append(bv), best_c.append(bc), best_ms.append(bms)
     return {"viscous_plan_mm": 1e3 * float(np.mean(plan_v)), "coulomb_plan_mm": 1e3 * float(np.mean(plan_c)),
-            "viscous_best_mm": 1e3 * float(np.mean(best_v)), "coulomb_best_mm": 1e3 * float(np.mean(best_c))}
+            "viscous_best_mm": 1e3 * float(np.mean(best_v)), "coulomb_best_mm": 1e3 * float(np.mean(best_c)),
+            # The cell's friction error, quasi-static, RMS over the path points: on the plan and the
+            # per-point minimum over the self-motion (the bound; an estimate, not a strict one).
+            "friction_plan_mm": 1e3 * float(np.sqrt(np.mean(plan_ms))),
+            "friction_bound_mm": 1e3 * float(np.sqrt(np.mean(best_ms)))}
 
 
 def run_cell(name: str, trials: int, max_iter: int) -> list[dict]:
@@ -116,12 +125,13 @@ def main(argv=None) -> int:
     for cell in args.cells.split(","):
         rows += run_cell(cell, args.trials, args.max_iter)
     head = (f"{'cell':22s} {'plan':15s} {'MC mm':>9s} {'pred/MC':>7s} {'/quint':>6s} {'/2nd':>6s} {'check':>5s} "
-            f"{'it':>5s} {'s':>6s}  parts (mm)  quasi-static visc/coul plan|best (mm/unit)")
+            f"{'it':>5s} {'s':>6s}  parts (mm)  quasi-static visc/coul plan|best (mm/unit); cell's friction plan|bound")
     print(head)
     for r in rows:
         parts = " ".join(f"{k[:6]}={v:.3g}" for k, v in r.get("parts_mm", {}).items() if abs(v) > 0)
         qs = (f"{r['viscous_plan_mm']:.2f}/{r['coulomb_plan_mm']:.2f}|{r['viscous_best_mm']:.2f}/"
-              f"{r['coulomb_best_mm']:.2f}" if "viscous_plan_mm" in r else "")
+              f"{r['coulomb_best_mm']:.2f}; cell {r['friction_plan_mm']:.2f}|{r['friction_bound_mm']:.2f} mm"
+              if "viscous_plan_mm" in r else "")
         print(f"{r['cell']:22s} {r['plan']:15s} {r.get('mc_mm', float('nan')):9.4f} {r.get('pred_over_mc', float('nan')):7.3f} "
               f"{r.get('vs_quintic', float('nan')):6.3f} {r.get('vs_second', float('nan')):6.3f} {str(r['check'])[:5]:>5s} "
               f"{r['iterations']:5d} {r['plan_s']:6.1f}  {parts}  {qs}")
