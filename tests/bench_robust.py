@@ -23,7 +23,9 @@ import numpy as np
 
 import dynshape as ds
 from dynshape.measure.numeric import normal_basis
+from dynshape.planners.nlp.costs import robust_function, time_weights
 from dynshape.planners.nlp.guess import sample_postures
+from dynshape.planners.nlp.transcription import Transcription
 
 PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
 CELLS = ("paper_3r_friction", "ur5_seam_friction", "panda_seam_friction", "paper_3r_small_noise")
@@ -74,6 +76,15 @@ def friction_estimates(problem, traj, samples: int = 256) -> dict:
             "friction_bound_mm": 1e3 * float(np.sqrt(np.mean(best_ms)))}
 
 
+def propagated_rms(problem, traj) -> float:
+    """The robust objective's measure (kinematic bias) of ``traj`` on the program's knot grid, m."""
+    tr = Transcription(problem, None, "mx")
+    tm = 0.5 * (tr.t[:-1] + tr.t[1:])
+    parts = np.asarray(robust_function(problem, tr.t)(traj(tr.t, 0).T, traj(tm, 0).T, traj(tm, 1).T, traj(tm, 2).T,
+                                                      tr.normals(tr.knot_tangents)))
+    return float(np.sqrt(max(float(parts.sum(axis=0) @ time_weights(tr.t)), 0.0)))
+
+
 def run_cell(name: str, trials: int, max_iter: int) -> list[dict]:
     problem = ds.load_problem(PROBLEMS / f"{name}.toml")
     closed = problem.tracking.closed_loop
@@ -101,6 +112,7 @@ def run_cell(name: str, trials: int, max_iter: int) -> list[dict]:
         sim = ds.simulate(problem, res.trajectory, trials=trials, seed=0)
         row.update(mc_mm=1e3 * sim.across_rms_m, pred_mm=1e3 * pred.across_rms_m,
                    pred_over_mc=pred.across_rms_m / sim.across_rms_m,
+                   robust_mm=1e3 * propagated_rms(problem, res.trajectory),
                    parts_mm={k: 1e3 * v for k, v in (pred.parts_rms_m() or {"noise": pred.across_rms_m}).items()})
         if problem.disturbance.friction is not None:
             row.update(friction_estimates(problem, res.trajectory))
@@ -111,6 +123,7 @@ def run_cell(name: str, trials: int, max_iter: int) -> list[dict]:
         if r.get("mc_mm") is not None:
             r["vs_quintic"] = r["mc_mm"] / base["quintic"]
             r["vs_second"] = r["mc_mm"] / base[entries[1][0]]
+            r["robust_over_mc"] = r["robust_mm"] / r["mc_mm"]
     return rows
 
 
@@ -124,7 +137,7 @@ def main(argv=None) -> int:
     rows = []
     for cell in args.cells.split(","):
         rows += run_cell(cell, args.trials, args.max_iter)
-    head = (f"{'cell':22s} {'plan':15s} {'MC mm':>9s} {'pred/MC':>7s} {'/quint':>6s} {'/2nd':>6s} {'check':>5s} "
+    head = (f"{'cell':22s} {'plan':15s} {'MC mm':>9s} {'pred/MC':>7s} {'rob/MC':>6s} {'/quint':>6s} {'/2nd':>6s} {'check':>5s} "
             f"{'it':>5s} {'s':>6s}  parts (mm)  quasi-static visc/coul plan|best (mm/unit); cell's friction plan|bound")
     print(head)
     for r in rows:
@@ -133,6 +146,7 @@ def main(argv=None) -> int:
               f"{r['coulomb_best_mm']:.2f}; cell {r['friction_plan_mm']:.2f}|{r['friction_bound_mm']:.2f} mm"
               if "viscous_plan_mm" in r else "")
         print(f"{r['cell']:22s} {r['plan']:15s} {r.get('mc_mm', float('nan')):9.4f} {r.get('pred_over_mc', float('nan')):7.3f} "
+              f"{r.get('robust_over_mc', float('nan')):6.3f} "
               f"{r.get('vs_quintic', float('nan')):6.3f} {r.get('vs_second', float('nan')):6.3f} {str(r['check'])[:5]:>5s} "
               f"{r['iterations']:5d} {r['plan_s']:6.1f}  {parts}  {qs}")
     out = Path(args.out)
