@@ -102,7 +102,7 @@ def run_cell(name: str, trials: int, max_iter: int) -> list[dict]:
         res = ds.plan(problem, planner, **opts)
         wall = time.perf_counter() - t0
         plans[label] = res
-        row = {"cell": name, "plan": label, "status": str(res.status), "plan_s": wall,
+        row = {"cell": name, "plan": label, "status": str(res.message), "plan_s": wall,
                "iterations": getattr(res, "solver_iterations", 0) or 0,
                "check": bool(res.check.passed) if res.check is not None else None}
         if res.trajectory is None:

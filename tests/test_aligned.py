@@ -39,6 +39,16 @@ def _slc(res) -> float:
     return float(np.log([k.condition_number for k in res.knots]).sum())
 
 
+def _assert_same_postures(a: np.ndarray, b: np.ndarray, atol: float, where: str) -> None:
+    """``a`` and ``b`` (P, n) hold the same postures to ``atol``, in any order (the order of the
+    roots found depends on floating-point details such as the BLAS kernel)."""
+    assert a.shape == b.shape, (where, a.shape, b.shape)
+    dist = np.abs(a[:, None, :] - b[None, :, :]).max(axis=2)  # (P, P) largest joint difference
+    match = dist.argmin(axis=1)
+    assert sorted(match) == list(range(len(b))), (where, dist)  # one to one
+    assert dist[np.arange(len(a)), match].max() <= atol, (where, a, b)
+
+
 def test_chain_on_issue_line_is_exact_and_best(issue_line):
     out = aligned_chain(issue_line)
     chain = out.chain
@@ -52,8 +62,8 @@ def test_chain_on_issue_line_is_exact_and_best(issue_line):
     assert [len(s) for s in out.sets] == [2] * 10
     tangents = issue_line.path.tangent(issue_line.path.point_s())
     ref = enumerate_aligned(issue_line.robot, issue_line.path.points, tangents, free=chain.free, refine="brentq")
-    for a, b in zip(out.sets, ref):
-        np.testing.assert_allclose(a.q, b.q, atol=1e-9)
+    for k, (a, b) in enumerate(zip(out.sets, ref)):
+        _assert_same_postures(a.q, b.q, atol=1e-9, where=f"path point {k}")
 
 
 def test_default_nlp_reaches_best_chain_on_issue_line(issue_line):
@@ -61,7 +71,7 @@ def test_default_nlp_reaches_best_chain_on_issue_line(issue_line):
     assert options["alignment"] == "constraint" and options["objective"] == "paper" and note == ""
     assert options["graph"] == "mx"  # the cheaper build, the graph the cache compiles
     res = plan(issue_line, planner="nlp", check_baseline=False)
-    assert res.success, res.status
+    assert res.success, res.message
     assert res.alignment == "constraint" and res.starts == 1
     assert abs(_slc(res) - ISSUE_LINE_BEST) <= 0.1
     assert res.max_deviation_deg <= 1e-3
@@ -82,7 +92,7 @@ def test_default_nlp_reaches_starts8_optimum(base, path, best):
     chain = cached_chain(problem).chain
     assert chain is not None
     res = plan(problem, planner="nlp", check_baseline=False)
-    assert res.success, res.status
+    assert res.success, res.message
     assert res.alignment == "constraint"
     assert res.max_deviation_deg <= 1e-3
     # The NLP from the chain only climbs (the r = 2 chain is a sample of the aligned curves).
@@ -98,7 +108,7 @@ def test_point_without_aligned_posture_falls_back_to_penalty():
     assert "path points 0, 9" in note
     res = plan(problem, planner="nlp", check_baseline=False)
     assert res.alignment == "penalty"
-    assert "no exactly aligned posture at path points 0, 9" in res.status
+    assert "no exactly aligned posture at path points 0, 9" in res.message
     # An explicit option wins, without a note.
     options, note = resolve_alignment(problem, {"alignment": "constraint"})
     assert options["alignment"] == "constraint" and note == ""
@@ -118,7 +128,7 @@ def test_paper_task_default_alignment_keeps_known_answers(paper_problem):
     options, note = resolve_alignment(bare, {})
     assert options["alignment"] == "constraint" and note == ""
     res = plan(bare, planner="nlp", check_baseline=False)
-    assert res.success, res.status
+    assert res.success, res.message
     assert res.max_deviation_deg <= 1e-13
     assert 3.5341 <= res.min_condition_number <= 3.5343
     assert 13.5550 <= _slc(res) <= 13.5552

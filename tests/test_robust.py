@@ -105,7 +105,7 @@ def test_robust_plan_is_feasible_and_not_worse_than_its_start(tmp_path):
     path.write_text(text)
     problem = ds.load_problem(path)
     res = ds.plan(problem, "nlp", objective="robust", max_iter=40, check=True)
-    assert res.success, res.status
+    assert res.success, res.message
     terms = res.info["terms"]
     assert terms["robust"] <= res.info["scales"]["robust"] * (1 + 1e-9)  # the start's value is the scale
     value = float(np.sqrt(_parts(problem, res.trajectory, kinematic=True).sum()))

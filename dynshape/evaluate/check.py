@@ -7,7 +7,7 @@ joint torques from ``pin.rnea`` against the torque limits, joint position and ve
 points the deviation angle and the condition number are recomputed from ``numpy.linalg.svd`` of
 ``N`` and must agree with what the planner reported.
 
-:func:`attach_check` runs the check on a plan and demotes a plan that fails it (code
+:func:`attach_check` runs the check on a plan and demotes a plan that fails it (status
 ``CHECK_FAILED``): a plan that fails the check is never reported as a success.
 """
 
@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dynshape.errors import DynshapeError
+from dynshape.evaluate.clearance import clearance
 from dynshape.evaluate.monte_carlo import noise_free_run
 from dynshape.evaluate.stability import sampled_spectral_radius
 from dynshape.evaluate.tracking_error import tracking_errors
@@ -107,7 +108,9 @@ def _figures(problem: Problem, result: PlanResult, dt: float) -> tuple[dict, Sam
     point_error = [float(np.linalg.norm(robot.position(k.q) - k.point)) for k in result.knots]
     orientation = {}
     if problem.orientation is not None:
-        err = problem.orientation.error_deg(np.array([robot.tool_rotation(q) for q in s.q]))
+        orient = problem.orientation
+        held = problem.time_law.held_frames(s.t, orient.follow)[0] if orient.follow else None  # turning normals
+        err = orient.error_deg(np.array([robot.tool_rotation(q) for q in s.q]), held)
         orientation = {"orientation_error_max_deg": float(np.max(err))}
     return {**orientation,
         "dt_s": float(s.t[1] - s.t[0]),
@@ -171,6 +174,11 @@ def post_check(problem: Problem, result: PlanResult, dt: float = DEFAULT_DT,
         if not fig["orientation_error_max_deg"] <= limit:
             failures.append(f"the tool axis leaves its direction by {fig['orientation_error_max_deg']:.3g} deg "
                             f"(> {limit:.3g} deg)")
+    if problem.cell is not None:
+        near = clearance(problem.robot, problem.cell, s.t, s.q)
+        fig["clearance"] = near.to_dict()
+        if not near.ok:
+            failures.append(f"the motion {near.message}")
     failures.extend(_sampled_failures(problem, result, fig))
     failures.extend(_tracking_failures(problem, result, fig))
     if result.alignment == "constraint" and fig["deviation_deg"]:

@@ -106,16 +106,20 @@ class ComparisonResult:
                          "orientation_deg": rec.get("orientation_error_max_deg"),
                          "pred_across_mm": mm(pred.get("across_rms_m")), "pred_along_mm": mm(pred.get("along_rms_m")),
                          "across_rms_mm": mm(mc.get("across_rms_m")), "across_max_mm": mm(mc.get("across_max_m")),
-                         "along_rms_mm": mm(mc.get("along_rms_m"))})
-        return format_table(rows, _COLUMNS)
+                         "along_rms_mm": mm(mc.get("along_rms_m")),
+                         "clearance_mm": mm((rec.get("clearance") or {}).get("distance_m"))})
+        # A cell's least distance to its obstacles: only where the problem declares one.
+        columns = _COLUMNS + ([("clearance_mm", "clearance mm", "{:.3g}")]
+                              if any(r["clearance_mm"] is not None for r in rows) else [])
+        return format_table(rows, columns)
 
 
 def _record(problem: Problem, result: PlanResult, prediction: Prediction | None, sim) -> dict:
     rec = {
         "planner": result.planner,
         "success": bool(result.success),
-        "code": result.code.value,
-        "status": result.status,
+        "code": result.status.value,
+        "status": result.message,
         "solve_time_s": result.solve_time_s,
         "build_time_s": result.build_time_s,
         "max_deviation_deg": result.max_deviation_deg,
@@ -132,7 +136,7 @@ def _record(problem: Problem, result: PlanResult, prediction: Prediction | None,
         figs = result.check.figures if result.check is not None else trajectory_figures(problem, result)
         rec["nominal_path_error_m"] = figs["nominal_path_error_m"]
         rec["max_torque_ratio"] = figs["max_torque_ratio"]
-        for key in ("orientation_error_max_deg", "tracked_path_error_m"):  # held tool axis; closed loop
+        for key in ("orientation_error_max_deg", "tracked_path_error_m", "clearance"):  # axis; closed loop; cell
             if key in figs:
                 rec[key] = figs[key]
     if result.check is not None:

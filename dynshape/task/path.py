@@ -1,19 +1,27 @@
 """Tool paths: curves in the task space parametrized by arc length.
 
 A :class:`Path` is a curve in the task space (m = 2 or 3) parametrized by arc length
-``s in [0, length]``: a straight segment, a polyline, or a circular arc. The planners use its
-path points (equally spaced in arc length, both ends included), its unit tangent ``u_t`` at those
-points and the distance of any tool position from the curve. The time law along it is in
-:mod:`dynshape.task.timelaw`.
+``s in [0, length]``: a straight segment, a polyline, a circular arc, a seam sampled in a file
+(:meth:`Path.from_samples`), or a polyline whose corners are blended with arcs
+(:meth:`Path.blended`). Any of them may get straight lead-in and lead-out extensions along its end
+tangents (:meth:`Path.with_leads`), where a constant-speed time law accelerates and decelerates.
+The planners use its path points (equally spaced in arc length, both ends included), its unit
+tangent ``u_t`` at those points, ``d^2 p / ds^2`` and the distance of any tool position from the
+curve. The time law along it is in :mod:`dynshape.task.timelaw`.
+
+Sampled seams: :class:`~dynshape.task.curves.SplinePiece`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 
 from dynshape.errors import ProblemError
+from dynshape.task.curves import (ArcPiece, Corner, LinePiece, PieceChain, SplinePiece, blend_pieces,
+                                  spline_through)
 
 __all__ = ["Path"]
 
@@ -22,12 +30,13 @@ __all__ = ["Path"]
 class Path:
     """A tool path in task coordinates.
 
-    Use :meth:`line`, :meth:`polyline` or :meth:`arc`.
+    Use :meth:`line`, :meth:`polyline`, :meth:`arc`, :meth:`from_samples` or :meth:`blended`,
+    and :meth:`with_leads` for lead-in and lead-out extensions.
 
     Attributes
     ----------
     kind : str
-        ``"line"``, ``"polyline"`` or ``"arc"``.
+        ``"line"``, ``"polyline"``, ``"arc"`` or ``"points"`` (a sampled seam).
     m : int
         Task dimension.
     n_points : int
@@ -37,7 +46,17 @@ class Path:
     normal : ndarray (3,) or None
         For 3-D paths, the workpiece normal (unit; world z unless given): across-path errors are
         split into a part along it and a lateral part, and an orientation can refer to it. For a
-        3-D arc it is also the axis the arc turns about. None in 2-D.
+        3-D arc it is also the axis the arc turns about. For a sampled seam with normals, their
+        mean (the normal at ``s`` is :meth:`normal_at`). None in 2-D.
+    pieces : tuple
+        The pieces (:mod:`dynshape.task.curves`) of a composite path (a sampled seam, a blended
+        polyline, an arc with leads); empty for the plain line, polyline and arc.
+    lead_in, lead_out : float
+        Straight extensions before and after the seam, m (the seam: :attr:`seam_range`).
+    blend_radius : float
+        A blended polyline's corner radius, m; ``blend_corners`` its :class:`Corner` records.
+    source : dict or None
+        A sampled seam's file.
     """
 
     kind: str
@@ -50,6 +69,13 @@ class Path:
     e1: np.ndarray | None = None  # arc: unit vector center -> start
     e2: np.ndarray | None = None  # arc: in-plane unit vector, 90 deg ahead of e1 along the sweep
     normal: np.ndarray | None = None
+    pieces: tuple = ()
+    lead_in: float = 0.0
+    lead_out: float = 0.0
+    blend_radius: float = 0.0
+    blend_corners: tuple = ()
+    source: dict | None = None
+    unextended: "Path | None" = None  # the path before with_leads
 
     # --- constructors ---------------------------------------------------------------------------
     @classmethod
@@ -112,6 +138,59 @@ class Path:
                             center=c, radius=radius, sweep=sweep, e1=e1, e2=e2, normal=nrm)
 
     @classmethod
+    def from_samples(cls, samples, normals=None, n_points: int = 10, labels=None,
+                     source: dict | None = None) -> "Path":
+        """A seam through ``samples`` (N, m), N >= 4, with optional unit ``normals`` (N, 3), each
+        at least 60 deg from the tangent (:func:`~dynshape.task.curves.spline_through`); errors
+        name sample ``i`` as ``labels[i]``; ``source`` (the file) is kept in :meth:`to_dict`."""
+        piece, nrm = spline_through(samples, normals, labels)
+        if nrm is None:
+            nrm = _workpiece_normal(piece.samples.shape[1], None)
+        X = piece.samples
+        return cls._checked(kind="points", m=X.shape[1], n_points=n_points, vertices=X, normal=nrm,
+                            pieces=(piece,), source=source)
+
+    @classmethod
+    def blended(cls, vertices, radius: float, n_points: int = 10, normal=None) -> "Path":
+        """A polyline through ``vertices`` (V, m) whose corners are circular arcs of ``radius`` m.
+
+        Each arc is tangent to both segments of its corner, so the tangent is continuous and a
+        constant speed is possible through it (the curvature jumps to ``1/radius``). Two blends on
+        one segment must not overlap.
+        """
+        base = cls.polyline(vertices, n_points, normal=normal)
+        v = base.vertices
+        pieces, corners = blend_pieces(v, base.segment_lengths, radius)
+        return cls._checked(kind="polyline", m=base.m, n_points=n_points, vertices=v, normal=base.normal,
+                            pieces=pieces, blend_radius=float(radius), blend_corners=corners)
+
+    def with_leads(self, lead_in: float, lead_out: float) -> "Path":
+        """This path with straight extensions of ``lead_in`` / ``lead_out`` m along its end
+        tangents (not for a polyline that stops at its corners: nothing runs at a constant speed
+        through them)."""
+        for key, val in (("lead_in", lead_in), ("lead_out", lead_out)):
+            if not (np.isfinite(val) and val >= 0):
+                raise ProblemError(f"timing.{key} must be a length >= 0 in metres, got {val!r}")
+        if self.lead_in or self.lead_out:
+            raise ProblemError("the path already has leads")
+        if self.kind == "polyline" and not self.pieces:
+            raise ProblemError("a polyline with corners = \"stop\" cannot run at a constant speed: "
+                               "set path.blend_radius")
+        L = self.length
+        t0, t1 = self.tangent(0.0), self.tangent(L)
+        if self.kind == "line":
+            return replace(self, vertices=np.vstack([self.start - lead_in * t0, self.end + lead_out * t1]),
+                           lead_in=float(lead_in), lead_out=float(lead_out), unextended=self)
+        n0, n1 = (self.normal_at(0.0), self.normal_at(L)) if self.m == 3 else (None, None)
+        pieces = ((LinePiece(self.start - lead_in * t0, t0, float(lead_in), n0),) if lead_in > 0 else ()) \
+            + (self.pieces or (ArcPiece(self.center, self.e1, self.e2, self.radius, abs(self.sweep)),)) \
+            + ((LinePiece(self.end, t1, float(lead_out), n1),) if lead_out > 0 else ())
+        corners = tuple(Corner(c.vertex, c.s_start + lead_in, c.s_end + lead_in, c.deviation)
+                        for c in self.blend_corners)
+        return replace(self, pieces=pieces, lead_in=float(lead_in), lead_out=float(lead_out),
+                       blend_corners=corners, unextended=self)
+
+    @classmethod
     def _checked(cls, **kw) -> "Path":
         n_points = kw["n_points"]
         if isinstance(n_points, bool) or not isinstance(n_points, (int, np.integer)) or n_points < 2:
@@ -121,7 +200,10 @@ class Path:
     # --- geometry -------------------------------------------------------------------------------
     @property
     def segment_lengths(self) -> np.ndarray:
-        """Lengths of the straight segments (a single entry for an arc), m."""
+        """Lengths of the straight segments (a single entry for an arc; of the pieces for a
+        composite path), m."""
+        if self.pieces:
+            return np.array([p.length for p in self.pieces])
         if self.kind == "arc":
             return np.array([self.radius * abs(self.sweep)])
         return np.linalg.norm(np.diff(self.vertices, axis=0), axis=1)
@@ -133,11 +215,30 @@ class Path:
 
     @property
     def start(self) -> np.ndarray:
+        if self.pieces:
+            return self.pieces[0].eval(np.zeros(1), 0)[0]
         return self.vertices[0]
 
     @property
     def end(self) -> np.ndarray:
+        if self.pieces:
+            last = self.pieces[-1]
+            return last.eval(np.array([last.length]), 0)[0]
         return self.vertices[-1]
+
+    @property
+    def seam_range(self) -> tuple[float, float]:
+        """Arc lengths where the seam (the path without its leads) begins and ends, m."""
+        return self.lead_in, self.length - self.lead_out
+
+    @property
+    def stops_at_corners(self) -> bool:
+        """A polyline without blends: the tool must stop at every vertex."""
+        return self.kind == "polyline" and not self.pieces
+
+    @cached_property
+    def _chain(self) -> PieceChain:
+        return PieceChain(self.pieces)
 
     @property
     def corners(self) -> np.ndarray:
@@ -154,7 +255,9 @@ class Path:
         """Points at arc lengths ``s`` (S,), m, shape (S, m) (or (m,) for scalar ``s``)."""
         scalar = np.ndim(s) == 0
         s = np.clip(np.atleast_1d(np.asarray(s, float)), 0.0, self.length)
-        if self.kind == "arc":
+        if self.pieces:
+            out = self._chain.each(s, lambda piece, ls: piece.eval(ls, 0))
+        elif self.kind == "arc":
             phi = s / self.radius
             out = self.center + self.radius * (np.cos(phi)[:, None] * self.e1 + np.sin(phi)[:, None] * self.e2)
         else:
@@ -168,7 +271,9 @@ class Path:
         """Unit tangents at ``s`` (S,), shape (S, m); at a polyline corner, the outgoing one."""
         scalar = np.ndim(s) == 0
         s = np.clip(np.atleast_1d(np.asarray(s, float)), 0.0, self.length)
-        if self.kind == "arc":
+        if self.pieces:
+            out = self._chain.each(s, lambda piece, ls: piece.eval(ls, 1))
+        elif self.kind == "arc":
             phi = s / self.radius
             out = -np.sin(phi)[:, None] * self.e1 + np.cos(phi)[:, None] * self.e2
         else:
@@ -181,7 +286,9 @@ class Path:
         """``d^2 p / ds^2`` at ``s`` (S,), 1/m, shape (S, m) (zero on straight pieces)."""
         scalar = np.ndim(s) == 0
         s = np.clip(np.atleast_1d(np.asarray(s, float)), 0.0, self.length)
-        if self.kind == "arc":
+        if self.pieces:
+            out = self._chain.each(s, lambda piece, ls: piece.eval(ls, 2))
+        elif self.kind == "arc":
             phi = s / self.radius
             out = -(np.cos(phi)[:, None] * self.e1 + np.sin(phi)[:, None] * self.e2) / self.radius
         else:
@@ -208,6 +315,8 @@ class Path:
             Euclidean distance from the path, m.
         """
         p = np.atleast_2d(np.asarray(p, float))
+        if self.pieces:
+            return self._chain.project(p)[:2]
         if self.kind == "arc":
             rel = p - self.center
             a = rel @ self.e1
@@ -235,6 +344,21 @@ class Path:
             best_d = np.where(better, dist, best_d)
             best_s = np.where(better, cum[k] + r * L, best_s)
         return best_s, best_d
+
+    def normal_at(self, s) -> np.ndarray:
+        """Unit workpiece normal at arc lengths ``s`` (S,), (S, 3) (or (3,) for scalar ``s``):
+        a sampled seam's interpolated normals, otherwise :attr:`normal`; orthogonal to the
+        tangent."""
+        if self.m != 3:
+            raise ProblemError("workpiece normals are defined for 3-D paths")
+        scalar = np.ndim(s) == 0
+        s = np.clip(np.atleast_1d(np.asarray(s, float)), 0.0, self.length)
+        t = np.atleast_2d(self.tangent(s))
+        n = self._chain.each(s, lambda piece, ls: piece.normal(ls)) if self.pieces else None
+        if n is None:
+            n = self.normal - (t @ self.normal)[:, None] * t
+            n /= np.linalg.norm(n, axis=1, keepdims=True)
+        return n[0] if scalar else n
 
     def project_extended(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Closest point on the path extended by its end tangents, for positions ``p`` (P, m).
@@ -266,9 +390,11 @@ class Path:
         cands_x.append(S + np.minimum(u0, 0.0)[:, None] * T0)
         cands_s.append(np.where(u1 > 0, L + u1, np.inf))
         cands_x.append(E + np.maximum(u1, 0.0)[:, None] * T1)
-        s_in, _ = self.project(p)  # on the path as drawn (ends included)
+        # On the path as drawn (ends included).
+        s_in, _, foot = self._chain.project(p) if self.pieces else (*self.project(p), None)
+        foot = self.point(s_in) if foot is None else foot
         cands_s.append(s_in)
-        cands_x.append(self.point(s_in))
+        cands_x.append(foot)
         S_all = np.stack(cands_s)  # (3, P)
         X_all = np.stack(cands_x)  # (3, P, m)
         d = np.linalg.norm(p[None] - X_all, axis=2)
@@ -286,6 +412,9 @@ class Path:
         if self.m != 3:
             raise ProblemError("across-path axes are defined for 3-D paths")
         t = np.atleast_2d(self.tangent(np.atleast_1d(s)))
+        if self.pieces:
+            n = np.atleast_2d(self.normal_at(np.atleast_1d(s)))
+            return n, np.cross(t, n)
         n = self.normal - (t @ self.normal)[:, None] * t
         n /= np.linalg.norm(n, axis=1, keepdims=True)
         return n, np.cross(t, n)
@@ -297,6 +426,13 @@ class Path:
             d["normal"] = self.normal.tolist()
         if self.kind == "arc":
             d.update(center=self.center.tolist(), radius_m=self.radius, sweep_deg=float(np.rad2deg(self.sweep)))
+        if self.kind == "points":
+            del d["vertices"]
+            d.update(next(p for p in self.pieces if isinstance(p, SplinePiece)).to_dict(), source=self.source)
+        if self.blend_radius:
+            d.update(blend_radius_m=self.blend_radius, corners=[c.to_dict() for c in self.blend_corners])
+        if self.lead_in or self.lead_out:
+            d.update(lead_in_m=self.lead_in, lead_out_m=self.lead_out)
         return d
 
 

@@ -19,8 +19,9 @@ from dynshape.cache import content_key
 from dynshape.model.control import OPEN_LOOP, Tracking
 from dynshape.model.robot import Robot
 from dynshape.model.orientation import Orientation
+from dynshape.task.cell import Cell
 from dynshape.task.path import Path
-from dynshape.task.timelaw import TimeLaw
+from dynshape.task.timelaw import ConstantSpeed, TimeLaw
 
 __all__ = ["Problem", "Disturbance", "Friction", "ModelError"]
 
@@ -143,6 +144,9 @@ class Problem:
         The controller that tracks the plan (``[tracking]``; open loop by default).
     orientation : Orientation or None
         A tool axis held along a world direction (``[orientation]``), or none.
+    cell : Cell or None
+        Obstacles and the robot's and tool's capsules (``[[obstacle]]``, ``[cell]``, ``[tool]
+        radius``), or none.
     """
 
     name: str
@@ -154,6 +158,8 @@ class Problem:
     source: FsPath | None = None
     tracking: Tracking = OPEN_LOOP
     orientation: Orientation | None = None
+    constant_speed: ConstantSpeed | None = None  # travel speed of [timing] speed (TimeLaw)
+    cell: Cell | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "planner", _frozen_options(self.planner))
@@ -161,7 +167,7 @@ class Problem:
     @property
     def time_law(self) -> TimeLaw:
         """Prescribed ``s(t)`` along the path."""
-        return TimeLaw(self.path, self.duration)
+        return TimeLaw(self.path, self.duration, self.constant_speed)
 
     @cached_property
     def _point_times(self) -> np.ndarray:
@@ -191,7 +197,10 @@ class Problem:
                 for k, d in self.planner.items()}
         return content_key("problem", self.robot.fingerprint, self.path.to_dict(), self.duration,
                            self.disturbance.to_dict(), self.tracking.to_dict(),
-                           None if self.orientation is None else self.orientation.to_dict(), opts)
+                           None if self.orientation is None else self.orientation.to_dict(), opts,
+                           *(() if self.constant_speed is None else (self.constant_speed.to_dict(),)),
+                           # Only a problem with a cell digests one: the others keep their keys.
+                           *(() if self.cell is None else (self.cell.to_dict(),)))
 
     def to_dict(self) -> dict:
         return {
@@ -205,4 +214,6 @@ class Problem:
             "disturbance": self.disturbance.to_dict(),
             "tracking": self.tracking.to_dict(),
             "orientation": None if self.orientation is None else self.orientation.to_dict(),
+            **({} if self.constant_speed is None else {"constant_speed": self.constant_speed.to_dict()}),
+            **({} if self.cell is None else {"cell": self.cell.to_dict()}),
         }

@@ -12,7 +12,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from dynshape.measure.symbolic import symbolic_measure
+from dynshape.measure.casadi_measure import symbolic_measure
 from dynshape.planners.nlp.constraints import ConstraintRows
 from dynshape.planners.nlp.transcription import Transcription
 from dynshape.planners.result import Status
