@@ -2,7 +2,7 @@
 
 A 6-7 joint arm's per-point functions (the exact Hessian of the inverse dynamics at one grid
 point, the posture data of the covariance and its derivatives) are 10,000-60,000 SX instructions
-each. Compiled to C they evaluate 3-6x faster than in CasADi's virtual machine, and compiling one
+each. Compiled to C they evaluate several times faster than in CasADi's virtual machine, and compiling one
 takes seconds, where compiling a whole program made of them takes minutes and gigabytes
 (:mod:`dynshape.planners.nlp.program_cache`). :func:`kernel` returns a function's compiled twin from the
 cache when it is there and the function itself otherwise, after asking for its compilation as
@@ -58,15 +58,15 @@ def kernel_key(fn) -> str:
 def kernel(fn, policy: str | None = None):
     """``fn``'s compiled twin (``casadi.external``) when the cache has it, else ``fn`` itself.
 
+    A failed compile, or a cache that cannot be written or is not private to this user
+    (:func:`~dynshape.cache.trusted`), only costs speed: ``fn`` is returned.
+
     Parameters
     ----------
     fn : casadi.Function
         A function CasADi can generate C for (SX, or MX without plugins that cannot).
     policy : str, optional
         :func:`~dynshape.cache.compile_policy` (default: ``$DYNSHAPE_COMPILE``).
-
-    A failed compile, or a cache that cannot be written or is not private to this user
-    (:func:`~dynshape.cache.trusted`), only costs speed: ``fn`` is returned.
     """
     try:
         return _kernel(fn, compile_policy() if policy is None else policy)
