@@ -163,6 +163,12 @@ def propagated_function(robot: Robot, kind: str, kp: np.ndarray, kd: np.ndarray,
                         kinematic: bool = True) -> ca.Function:
     """``(Q, Qm, Vm, Am, NB) -> parts (6, K)``: the propagated across mean square's parts.
 
+    The inputs are the reference's joint positions at the grid times (n, K), its positions,
+    velocities and accelerations at the segments' midpoints (n, K - 1) each, and the path-normal
+    bases at the grid times side by side (m, (m - 1) K). Output rows :data:`PROPAGATED_PARTS`,
+    m^2 at each grid time; their sum is the mean square. The torque limits are not in the
+    linearization (a plan inside them is not saturated).
+
     Parameters
     ----------
     robot : Robot
@@ -174,16 +180,14 @@ def propagated_function(robot: Robot, kind: str, kp: np.ndarray, kd: np.ndarray,
         White-noise variance per joint of samples held ``period`` s, N^2 m^2 (intensity
         ``variance * period``).
     period : float
+        s.
     coef : Coefficients
         The drawn coefficients' statistics.
     t : ndarray (K,)
         Grid times, s (from rest at ``t[0]``: ``z = 0``, ``P = 0``).
-
-    The inputs are the reference's joint positions at the grid times (n, K), its positions,
-    velocities and accelerations at the segments' midpoints (n, K - 1) each, and the path-normal
-    bases at the grid times side by side (m, (m - 1) K). Output rows :data:`PROPAGATED_PARTS`, m^2 at each grid time;
-    their sum is the mean square. The torque limits are not in the linearization (a plan inside
-    them is not saturated).
+    kinematic : bool
+        Pass the mean coefficients' joint error through the exact forward kinematics (default),
+        else the first-order (Jacobian) response only.
     """
     n, m = robot.n, robot.m
     K = len(t)
