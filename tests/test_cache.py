@@ -205,6 +205,23 @@ def test_compiled_code_is_not_loaded_from_a_directory_others_control(tmp_cache, 
     assert cache.jit_options() == {}
 
 
+@needs_cc
+def test_simd_kernels_are_neither_loaded_nor_compiled_where_others_can_write(tmp_cache, monkeypatch):
+    from dynshape.evaluate.vector_kernel import is_kernel_compiled, vector_kernel
+
+    monkeypatch.setattr(store, "_WARNED", set())
+    x = ca.SX.sym("x", 2)
+    fn = ca.Function("double", [x], [2 * x])
+    key = "test-simd-" + cache.content_key(time.time_ns())
+    assert vector_kernel(lambda: fn, [True], key) is not None and is_kernel_compiled(key)  # private: compiled
+    os.chmod(tmp_cache, 0o777)
+    other = "test-simd-other-" + cache.content_key(time.time_ns())
+    for k in (key, other):  # the compiled one is not loaded, the new one is not compiled
+        got, messages = _untrusted_warnings(lambda: vector_kernel(lambda: fn, [True], k))
+        assert got is None and not is_kernel_compiled(k)
+    assert not any(other in p.name for p in (tmp_cache / "jit").iterdir())
+
+
 def test_the_nlp_program_is_not_loaded_from_a_directory_others_can_write(tmp_cache, monkeypatch):
     """The guard comes before the entry is read: an entry of another format is removed from a
     private cache (a rebuild follows), and left unread where others can write."""

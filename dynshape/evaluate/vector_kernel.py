@@ -33,7 +33,8 @@ import numpy as np
 
 from dynshape.cache import compiler
 from dynshape.cache.compiled import compile_library
-from dynshape.cache.store import cache_dir, content_key, file_digest, read_json, remove_entry, staging_dir, write_atomic
+from dynshape.cache.store import (cache_dir, content_key, file_digest, read_json, remove_entry, staging_dir, trusted,
+                                  write_atomic)
 
 __all__ = ["VectorKernel", "vector_kernel", "is_kernel_compiled", "LANES"]
 
@@ -91,7 +92,7 @@ def is_kernel_compiled(key: str) -> bool:
     """Whether :func:`vector_kernel` has ``key`` in the cache already (loading it is cheap)."""
     full = _library_key(key)
     root = cache_dir("jit")
-    return (root / f"{full}.json").is_file() and (root / f"{full}.so").is_file()
+    return trusted(root) and (root / f"{full}.json").is_file() and (root / f"{full}.so").is_file()
 
 
 def _literal(c: float) -> str:
@@ -168,14 +169,17 @@ class VectorKernel:
 def vector_kernel(build: Callable[[], ca.Function], mapped: list[bool], key: str) -> VectorKernel | None:
     """The batch kernel of the function ``build()`` returns (``mapped[i]``: argument ``i``
     differs between trials), compiled once per ``key`` into the cache (``build`` is called only
-    then); None when the function has an instruction not translated here or no C compiler is
-    found (the caller evaluates it with CasADi).
+    then); None when the function has an instruction not translated here, no C compiler is
+    found, or the cache directory is not :func:`dynshape.cache.trusted` (the caller evaluates it
+    with CasADi).
 
     ``key`` must digest everything ``fn`` depends on (as for
     :func:`dynshape.cache.compiled_function`) and ``mapped``.
     """
     key = _library_key(key)
     root = cache_dir("jit")  # beside CasADi's compiled functions: one pruning for both
+    if not trusted(root):  # another user could have written the library: load nothing, compile nothing
+        return None
     library, manifest = root / f"{key}.so", root / f"{key}.json"
     with _LOCK:  # loaded once per library file (another cache directory is another entry)
         if str(library) in _LOADED:
