@@ -19,7 +19,7 @@ from dynshape.evaluate.stability import sampled_spectral_radius
 from dynshape.measure.closed_loop import (sampled_stationary_covariance, sampled_transition,
                                           stationary_covariance)
 from dynshape.model.control import FRICTION_IMPEDANCE, FRICTION_IMPEDANCE_MAX, FRICTION_TIMECONST, Plant
-from dynshape.task.problem import Friction, ModelError
+from dynshape.task.problem import Friction, ModelUncertainty
 
 PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
 
@@ -154,7 +154,7 @@ def test_parametric_plant_is_the_planning_model_at_its_parameters_and_carries_th
     np.testing.assert_allclose(np.asarray(acc(q, qd, tau, pi)).ravel(), robot.forward_dynamics(q, qd, tau),
                                rtol=1e-10, atol=1e-10)
     # a payload at the TCP: the torque holding the arm still grows by m J_tcp^T g
-    prob = p.with_changes(disturbance=replace(p.disturbance, model=ModelError(payload=2.0)))
+    prob = p.with_changes(disturbance=replace(p.disturbance, model=ModelUncertainty(payload=2.0)))
     draws = trial_draws(prob, 1, seed=0)
     pi_load = plant_parameters(robot, draws)[0]
     zero = np.zeros(robot.n)
@@ -171,7 +171,7 @@ def test_friction_and_model_error_move_the_tool_and_the_nominal_stays_the_planni
     base = dynshape.simulate(_quiet(p), traj, trials=3, seed=0, progress=False)
     fr = _quiet(p).with_changes(disturbance=replace(_quiet(p).disturbance,
                                                     friction=Friction(np.tile([0, .5], (n, 1)), np.tile([0, 1.], (n, 1))),
-                                                    model=ModelError(0.1, 0.5)))
+                                                    model=ModelUncertainty(0.1, 0.5)))
     res = dynshape.simulate(fr, traj, trials=3, seed=0, progress=False)
     assert res.draws is not None and res.draws.trials == 3
     assert res.across_rms_m > 100 * max(base.across_rms_m, 1e-9)
@@ -226,7 +226,7 @@ def test_simd_kernel_is_bit_identical_to_casadi_on_every_plant(paper):
     p, traj = paper
     n = p.robot.n
     fr = replace(p.disturbance, friction=Friction(np.tile([0, .5], (n, 1)), np.tile([0, 1.], (n, 1))),
-                 model=ModelError(0.1, 0.5))
+                 model=ModelUncertainty(0.1, 0.5))
     for prob in (p.with_changes(disturbance=fr), p.with_changes(disturbance=fr, tracking=replace(p.tracking, rate_hz=1000.0)),
                  p.with_changes(tracking=replace(p.tracking, rate_hz=500.0, delay=1))):
         a = dynshape.simulate(prob, traj, trials=5, seed=2, jit=False, progress=False)

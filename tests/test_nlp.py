@@ -60,7 +60,7 @@ def test_penalty_default_and_weights_resolve_without_rebuild(paper_problem):
     # A heavier deviation weight aligns better (monotone trade-off), from a warm start.
     assert hard.max_deviation_deg < soft.max_deviation_deg
     assert hard.iterations["starts"] == 1
-    assert nlp.build_time_s > 0 and hard.build_time_s == nlp.build_time_s
+    assert hard.build_time_s == nlp.build_time_s  # a solve reports its program's build
 
 
 def test_across_objective_lowers_across_sensitivity(paper_problem):

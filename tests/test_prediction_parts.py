@@ -15,7 +15,7 @@ import pytest
 
 import dynshape as ds
 from dynshape.evaluate.prediction import PART_NAMES
-from dynshape.task.problem import Friction, ModelError
+from dynshape.task.problem import Friction, ModelUncertainty
 
 from conftest import PROBLEMS
 
@@ -54,7 +54,7 @@ def test_without_friction_or_model_error_the_prediction_is_todays(paper):
 def test_parts_sum_to_the_total_and_are_reported(paper):
     problem, traj = paper
     fr = Friction(np.tile([0.0, 0.5], (3, 1)), np.tile([0.0, 1.0], (3, 1)))
-    pred = ds.predict(_with(problem, friction=fr, model=ModelError(mass=0.1, payload=0.5)), traj)
+    pred = ds.predict(_with(problem, friction=fr, model=ModelUncertainty(mass=0.1, payload=0.5)), traj)
     assert tuple(pred.across_parts) == PART_NAMES and tuple(pred.along_parts) == PART_NAMES
     assert len(pred.coefficients) == 3 + 3 + 3 + 1 and pred.tool_sensitivity.shape == (pred.t.size, 2, 10)
     rms = pred.parts_rms_m("across")
@@ -79,7 +79,7 @@ def test_viscous_friction_bias_is_the_monte_carlos(paper):
 
 def test_model_error_parts_agree_with_the_monte_carlo(paper):
     problem, traj = paper
-    p = _with(problem, variance=np.full(3, 1e-8), model=ModelError(mass=0.1, payload=0.5))
+    p = _with(problem, variance=np.full(3, 1e-8), model=ModelUncertainty(mass=0.1, payload=0.5))
     pred = ds.predict(p, traj)
     sim = ds.simulate(p, traj, trials=40, seed=0)
     assert pred.parts_rms_m()["model_bias"] > 0 and pred.parts_rms_m()["model_spread"] > 0

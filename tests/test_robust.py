@@ -23,7 +23,7 @@ from dynshape.planners.nlp.costs import RobustCost, robust_function, time_weight
 from dynshape.planners.nlp.transcription import Transcription
 from dynshape.studies.comparison import default_planners
 from dynshape.task.options import check_options
-from dynshape.task.problem import Friction, ModelError
+from dynshape.task.problem import Friction, ModelUncertainty
 
 from conftest import PROBLEMS
 
@@ -53,7 +53,7 @@ def test_value_is_the_predicted_time_averaged_mean_square(paper, case):
     if case == "noise":
         problem = _with(problem, friction=None)
     elif case == "model":
-        problem = _with(problem, model=ModelError(mass=0.1, payload=0.5))
+        problem = _with(problem, model=ModelUncertainty(mass=0.1, payload=0.5))
     ours = _parts(problem, traj)
     pred = ds.predict(problem, traj)
     assert ours.sum() == pytest.approx(pred.across_rms_m ** 2, rel=0.02)
@@ -121,7 +121,7 @@ def test_option_and_default():
     n = arc.robot.n
     fr = Friction(np.tile([0.0, 0.5], (n, 1)), np.tile([0.0, 1.0], (n, 1)))
     assert default_objective(_with(arc, friction=fr)) == "robust"
-    assert default_objective(_with(arc, model=ModelError(mass=0.1))) == "robust"
+    assert default_objective(_with(arc, model=ModelUncertainty(mass=0.1))) == "robust"
     assert default_planners(_with(arc, friction=fr))[:2] == ("nlp", "nlp:covariance" if arc.tracking.closed_loop
                                                               else "nlp:paper")
     ur5 = ds.load_problem(PROBLEMS / "ur5_seam_friction.toml")

@@ -19,7 +19,7 @@ import dynshape as ds
 from dynshape.cli import main
 from dynshape.errors import DynshapeError
 from dynshape.evaluate.draws import TrialDraws, plant_parameters
-from dynshape.task.problem import ModelError
+from dynshape.task.problem import ModelUncertainty
 
 from conftest import PROBLEMS, ROBOTS, one_error_line
 
@@ -187,7 +187,7 @@ def test_mujoco_and_monte_carlo_agree_at_the_controller_rate(cell):
 def test_mujoco_and_monte_carlo_agree_with_model_error():
     problem = ds.load_problem(PROBLEMS / "paper_3r_pd.toml")
     problem = problem.with_changes(disturbance=replace(problem.disturbance, variance=np.full(3, 1e-2),
-                                                       model=ModelError(mass=0.2, payload=0.5)))
+                                                       model=ModelUncertainty(mass=0.2, payload=0.5)))
     _agree(problem, "quintic", trials=8)
 
 

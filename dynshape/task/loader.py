@@ -42,7 +42,7 @@ from dynshape.task.options import PLANNER_NAMES, check_options
 from dynshape.model.orientation import Orientation
 from dynshape.task.cell import CELL_KEYS, TOOL_GEOMETRY_KEYS, check_path_clear, read_cell
 from dynshape.task.path import Path
-from dynshape.task.problem import Disturbance, Friction, ModelError, Problem
+from dynshape.task.problem import Disturbance, Friction, ModelUncertainty, Problem
 from dynshape.task.timelaw import ConstantSpeed, TimeLaw
 
 __all__ = ["load_problem", "problem_from_dict", "default_problem_path", "read_toml"]
@@ -399,7 +399,7 @@ def _friction(section: dict | None, n: int) -> Friction | None:
                        else np.zeros((n, 2)) for key in _FRICTION_KEYS})
 
 
-def _model_error(section: dict | None) -> ModelError | None:
+def _model_error(section: dict | None) -> ModelUncertainty | None:
     """``[disturbance.model]`` (None when absent)."""
     if section is None:
         return None
@@ -411,7 +411,7 @@ def _model_error(section: dict | None) -> ModelError | None:
         if not (np.isfinite(value) and value >= 0):
             raise ProblemError(f"disturbance.model.{key} must be a finite number >= 0, got {value!r}")
         values[key] = float(value)
-    return ModelError(**values)
+    return ModelUncertainty(**values)
 
 
 def _tracking(section: dict, n: int) -> Tracking:

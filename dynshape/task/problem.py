@@ -23,7 +23,7 @@ from dynshape.task.cell import Cell
 from dynshape.task.path import Path
 from dynshape.task.timelaw import ConstantSpeed, TimeLaw
 
-__all__ = ["Problem", "Disturbance", "Friction", "ModelError"]
+__all__ = ["Problem", "Disturbance", "Friction", "ModelUncertainty"]
 
 
 def _ranges(value) -> np.ndarray:
@@ -60,7 +60,7 @@ class Friction:
 
 
 @dataclass(frozen=True, eq=False)
-class ModelError:
+class ModelUncertainty:
     """Errors of the planning model the controller's feedforward uses (``[disturbance.model]``).
 
     Attributes
@@ -95,7 +95,7 @@ class Disturbance:
         Default number of Monte Carlo trials.
     friction : Friction or None
         Unmodelled joint friction drawn per trial (None: none).
-    model : ModelError or None
+    model : ModelUncertainty or None
         Errors of the planning model drawn per trial (None: the plant is the planning model).
     """
 
@@ -103,7 +103,7 @@ class Disturbance:
     period: float = 1e-3
     trials: int = 50
     friction: Friction | None = None
-    model: ModelError | None = None
+    model: ModelUncertainty | None = None
 
     @property
     def std(self) -> np.ndarray:

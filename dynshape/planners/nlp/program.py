@@ -65,7 +65,7 @@ from dynshape.planners.nlp.transcription import Transcription, large_arm
 from dynshape.planners.result import GlobalStart, Knot, PlanResult, Status
 from dynshape.task.options import NLP_WEIGHTS, check_options, default_options
 from dynshape.task.problem import Problem
-from dynshape.trajectory import Samples, Trajectory
+from dynshape.trajectory import Trajectory
 
 __all__ = ["NLPPlanner", "NLPResult", "WarmStart", "QuinticMotion", "program_key", "DEFAULT_WEIGHTS",
            "DEFAULT_STARTS"]
@@ -412,10 +412,6 @@ class NLPPlanner:
         record = {"status": status, "success": ok, "f": f, "iterations": int(stats.get("iter_count", 0)),
                   "max_violation": viol, "warm": warm is not None}
         return IpoptRun(record, ok=ok, x=xs, f=f, violation=viol, lam_x=lam_x, lam_g=lam_g, status=status)
-
-    def dense_samples(self, xs: np.ndarray) -> Samples:
-        """The motion of ``xs`` on the post-check's dense grid (:meth:`.DenseLimits.samples`)."""
-        return self.limits.samples(xs)
 
     def _knots(self, q: np.ndarray) -> list[Knot]:
         """The plan's postures at the path points with their measure (:class:`PostureMeasure`:
