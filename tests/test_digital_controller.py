@@ -14,7 +14,7 @@ from scipy.optimize import minimize
 
 import dynshape
 from dynshape.errors import DynshapeError
-from dynshape.evaluate.draws import link_parameters, plant_parameters, trial_draws
+from dynshape.evaluate.draws import plant_parameters, trial_draws
 from dynshape.evaluate.stability import sampled_spectral_radius
 from dynshape.measure.closed_loop import (sampled_stationary_covariance, sampled_transition,
                                           stationary_covariance)
@@ -150,7 +150,7 @@ def test_parametric_plant_is_the_planning_model_at_its_parameters_and_carries_th
     acc = _acceleration(robot, friction=False, parametric=True)
     rng = np.random.default_rng(1)
     q, qd, tau = rng.uniform(-1, 1, robot.n), rng.normal(size=robot.n), rng.normal(size=robot.n)
-    pi = link_parameters(robot).ravel()
+    pi = robot.link_parameters().ravel()
     np.testing.assert_allclose(np.asarray(acc(q, qd, tau, pi)).ravel(), robot.forward_dynamics(q, qd, tau),
                                rtol=1e-10, atol=1e-10)
     # a payload at the TCP: the torque holding the arm still grows by m J_tcp^T g

@@ -11,7 +11,7 @@ import pytest
 
 import dynshape
 from dynshape.errors import DynshapeError, ProblemError
-from dynshape.evaluate.draws import MASS_SCALE_MIN, link_parameters, plant_parameters, trial_draws
+from dynshape.evaluate.draws import MASS_SCALE_MIN, plant_parameters, trial_draws
 from dynshape.evaluate.noise import noise_samples
 from dynshape.task.loader import problem_from_dict
 
@@ -142,7 +142,7 @@ def test_plant_parameters_scale_links_and_add_the_payload_at_the_tool():
     robot = p.robot
     d = trial_draws(p, 3, seed=1)
     pi = plant_parameters(robot, d).reshape(3, -1, 10)
-    base = link_parameters(robot)
+    base = robot.link_parameters()
     frame = robot.model.frames[robot.frame_id]
     last = frame.parentJoint - 1
     for i in range(3):

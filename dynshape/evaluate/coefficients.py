@@ -13,7 +13,7 @@ import numpy as np
 import pinocchio as pin
 
 from dynshape.errors import DynshapeError
-from dynshape.evaluate.draws import MASS_SCALE_MIN, link_parameters
+from dynshape.evaluate.draws import MASS_SCALE_MIN
 from dynshape.model.control import FRICTION_IMPEDANCE, FRICTION_IMPEDANCE_MAX, FRICTION_TIMECONST
 from dynshape.task.problem import Problem
 
@@ -110,7 +110,7 @@ def coefficient_inputs(problem: Problem, ref: np.ndarray, dry_shape: np.ndarray 
         for i in range(T):
             Y[i] = pin.computeJointTorqueRegressor(model, data, q[i], qd[i], qdd[i])
         if me.mass > 0:
-            pi = link_parameters(robot)
+            pi = robot.link_parameters()
             for link in range(pi.shape[0]):
                 cols.append(-Y[:, :, 10 * link:10 * link + 10] @ pi[link])
                 names.append(f"mass:{model.names[link + 1]}")

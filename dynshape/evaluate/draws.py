@@ -18,7 +18,7 @@ from dynshape.evaluate.noise import check_trials, seed_sequence
 from dynshape.model.robot import Robot
 from dynshape.task.problem import Problem
 
-__all__ = ["TrialDraws", "trial_draws", "link_parameters", "plant_parameters", "MASS_SCALE_MIN"]
+__all__ = ["TrialDraws", "trial_draws", "plant_parameters", "MASS_SCALE_MIN"]
 
 # A normal relative mass error is cut here: no link loses (or inverts) most of its mass.
 MASS_SCALE_MIN = 0.1
@@ -108,16 +108,6 @@ def trial_draws(problem: Problem, trials: int, seed=0) -> TrialDraws:
     return TrialDraws(viscous, coulomb, mass_scale, payload)
 
 
-def link_parameters(robot: Robot) -> np.ndarray:
-    """The planning model's dynamic parameters of every moving link, (n_links, 10).
-
-    Pinocchio's order ``[m, m c_x, m c_y, m c_z, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz]``, the
-    inertia about the body frame's origin, in the body frame.
-    """
-    model = robot.model
-    return np.array([model.inertias[j].toDynamicParameters() for j in range(1, model.njoints)])
-
-
 def plant_parameters(robot: Robot, draws: TrialDraws) -> np.ndarray:
     """Every trial's plant dynamic parameters, (trials, 10 n_links), kg, kg m, kg m^2.
 
@@ -125,7 +115,7 @@ def plant_parameters(robot: Robot, draws: TrialDraws) -> np.ndarray:
     inertia alike), plus the payload as a point mass at the tool frame on its parent body.
     Dynamic parameters are linear in both, so this is exact.
     """
-    base = link_parameters(robot)  # (L, 10)
+    base = robot.link_parameters()  # (L, 10)
     out = draws.mass_scale[:, :, None] * base[None]
     frame = robot.model.frames[robot.frame_id]
     point = pin.Inertia(1.0, np.asarray(frame.placement.translation), np.zeros((3, 3))).toDynamicParameters()

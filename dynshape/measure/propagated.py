@@ -54,12 +54,6 @@ __all__ = ["Coefficients", "PROPAGATED_PARTS", "propagated_function"]
 PROPAGATED_PARTS = ("noise", "friction_bias", "friction_spread", "model_bias", "model_spread", "cross")
 
 
-def _link_parameters(robot: Robot) -> np.ndarray:
-    """The planning model's dynamic parameters of every moving link, (n_links, 10) (Pinocchio's order)."""
-    model = robot.model
-    return np.array([model.inertias[j].toDynamicParameters() for j in range(1, model.njoints)])
-
-
 @dataclass(frozen=True)
 class Coefficients:
     """The drawn coefficients' statistics, as the propagation needs them.
@@ -135,7 +129,7 @@ def _inputs(robot: Robot, coef: Coefficients, q, v, a, minv, sigma):
             slope[j] = k * _held(k, c, v[j] + a[j] / beta, sigma[j])[1]
     if coef.mass_var > 0 or coef.payload_var > 0 or coef.payload_mean > 0:
         dyn = robot.symbolic.parametric_dynamics
-        base = _link_parameters(robot)
+        base = robot.link_parameters()
         L = base.shape[0]
 
         def torque(pi):
@@ -192,7 +186,7 @@ def propagated_function(robot: Robot, kind: str, kp: np.ndarray, kd: np.ndarray,
     n, m = robot.n, robot.m
     K = len(t)
     intensity = np.asarray(variance, float) * period
-    x, qm, vm, am = ca.SX.sym("x", 2 * n), ca.SX.sym("q", n), ca.SX.sym("v", n), ca.SX.sym("a", n)
+    qm, vm, am = ca.SX.sym("q", n), ca.SX.sym("v", n), ca.SX.sym("a", n)
     minv_fn = ca.Function("minv", [qm], [ca.inv(robot.symbolic.mass_matrix(qm))])
     Minv = minv_fn(qm)
     P = ca.SX.sym("P", 2 * n, 2 * n)

@@ -320,6 +320,15 @@ class Robot:
                                                pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
         return dJ.copy() if full else dJ[self.rows, :].copy()
 
+    def link_parameters(self) -> np.ndarray:
+        """The dynamic parameters of every moving link, (n_links, 10).
+
+        Pinocchio's order ``[m, m c_x, m c_y, m c_z, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz]`` (kg,
+        kg m, kg m^2), the inertia about the body frame's origin, in the body frame: what the
+        joint-torque regressor multiplies.
+        """
+        return np.array([self.model.inertias[j].toDynamicParameters() for j in range(1, self.model.njoints)])
+
     def mass_matrix(self, q) -> np.ndarray:
         """Joint-space inertia matrix ``M(q)``, shape (n, n)."""
         M = pin.crba(self.model, self.data, self._q(q))
