@@ -148,3 +148,53 @@ def test_held_frame_time_derivatives_match_differences():
     (_, Nm, N1m, _), (_, Np, N1p, _) = law.held_frames(t - dt, -1.0), law.held_frames(t + dt, -1.0)
     assert np.abs((Np - Nm) / (2 * dt) - N1).max() < 1e-4 * np.abs(N1).max()
     assert np.abs((N1p - N1m) / (2 * dt) - N2).max() < 2e-2 * np.abs(N2).max()
+
+
+def test_held_directions_are_the_normals_and_their_time_derivatives():
+    prob = load_problem(ROOT / "problems" / "ur5_saddle.toml")
+    law = prob.time_law
+    t = np.linspace(0.3 * law.duration, 0.7 * law.duration, 7)
+    d, d1, d2 = law.held_directions(t, -1.0)
+    assert np.abs(d + prob.path.normal_at(law.s(t))).max() < 1e-14
+    dt = 1e-4
+    (dm, d1m, _), (dp, d1p, _) = law.held_directions(t - dt, -1.0), law.held_directions(t + dt, -1.0)
+    assert np.abs((dp - dm) / (2 * dt) - d1).max() < 1e-5 * np.abs(d1).max()
+    assert np.abs((d1p - d1m) / (2 * dt) - d2).max() < 2e-2 * np.abs(d2).max()
+    held = law.held_orientations(t, prob.orientation)
+    assert all(np.allclose(o.direction, dk, atol=1e-15) and o.axis == "z" for o, dk in zip(held, d))
+    assert law.held_orientations(t, prob.orientation.__class__("z", [0, 0, -1]))[3].direction[2] == -1.0
+
+
+def test_following_axis_equations_use_each_target_normal():
+    from dynshape.model.free_joints import AxisEquations
+    from dynshape.model.orientation import Orientation
+    from dynshape.planners.randomized.following import FollowingAxisEquations, axis_equations
+    prob = load_problem(ROOT / "problems" / "ur5_saddle.toml")
+    eqs = axis_equations(prob.robot, prob)
+    assert isinstance(eqs, FollowingAxisEquations) and eqs.m == 5 and eqs.n_points == prob.path.n_points
+    q = prob.robot.mid_configuration()
+    s = prob.path.point_s()
+    for k in (0, 7, 15):
+        fixed = AxisEquations(prob.robot, prob.path.points, Orientation("z", -prob.path.normal_at(s[k])))
+        e, J = eqs(q, k)
+        e0, J0 = fixed(q, k)
+        assert np.array_equal(e, e0) and np.array_equal(J, J0)
+    # A target between the points: the normal at its projection.
+    s_mid = 0.5 * (s[3] + s[4])
+    p = prob.path.point(s_mid)
+    e, _ = eqs.at(q, p)
+    e0, _ = AxisEquations(prob.robot, p[None], Orientation("z", -prob.path.normal_at(s_mid))).at(q, p)
+    assert np.abs(e - e0).max() < 1e-12
+    flat = load_problem(ROOT / "problems" / "ur5_s_curve.toml")
+    assert type(axis_equations(flat.robot, flat)) is AxisEquations
+
+
+@pytest.mark.parametrize("planner", ["quintic", "randomized"])
+def test_every_planner_follows_turning_normals(planner):
+    import dynshape as ds
+    prob = load_problem(ROOT / "problems" / "ur5_saddle.toml")
+    res = ds.plan(prob, planner=planner, seed=0, check_baseline=False)
+    assert res.success, res.message
+    assert res.check.passed, res.check.summary
+    # The normals turn by 15.5 deg along this seam; the axis stays on them.
+    assert res.check.figures["orientation_error_max_deg"] < 1e-4

@@ -43,7 +43,7 @@ class Orientation:
     follow : float
         0: one direction for the whole path. +1 or -1: the axis follows plus or minus the path's
         workpiece normal point by point (a seam whose normals turn); ``direction`` is then their
-        mean, which planners that hold one direction use (the NLP follows the normals).
+        mean, and the orientation at a time is ``TimeLaw.held_orientations``.
     """
 
     axis: str

@@ -35,9 +35,9 @@ def _reach_bound(robot: Robot) -> tuple[np.ndarray, float]:
 
 
 def check_reachable(robot: Robot, points: np.ndarray, seed: int = 0, starts: int = 8,
-                    tol: float = 1e-9, orientation: Orientation | None = None) -> list[int]:
+                    tol: float = 1e-9, orientation: Orientation | Sequence[Orientation] | None = None) -> list[int]:
     """Indices of the points (P, m) that no posture inside the joint limits reaches
-    (with the tool axis held, given ``orientation``).
+    (with the tool axis held, given ``orientation``: one for every point, or one per point).
 
     Points beyond the chain's total length are rejected at once; the others get multi-start full
     IK (damped least squares projected onto the joint limits): the previous point's solution
@@ -57,7 +57,8 @@ def check_reachable(robot: Robot, points: np.ndarray, seed: int = 0, starts: int
             continue
         seeds = ([] if last is None else [last]) + [robot.mid_configuration()] + list(randoms)
         for q0 in seeds[:starts]:
-            res = solve_ik(robot, p, q0, tol=tol, max_iter=100, orientation=orientation)
+            res = solve_ik(robot, p, q0, tol=tol, max_iter=100,
+                           orientation=orientation[i] if isinstance(orientation, Sequence) else orientation)
             if res.success:
                 last = res.q
                 break

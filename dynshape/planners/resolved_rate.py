@@ -18,6 +18,9 @@ program without the measure:
 
   (the first term is the minimum-norm acceleration; the second, zero for a square ``J``, is the
   null-space part that keeps ``qdd`` consistent with the velocity law on a redundant arm);
+* a held tool axis adds two task rows (:mod:`dynshape.model.task_space`); an axis following a
+  seam's turning normals (``orientation.follow``) holds the normal at each grid time, the rows'
+  rate and acceleration being the normal's (:class:`_TurningAxis`);
 * the motion is the quintic Hermite interpolant (:meth:`Trajectory.hermite`) of ``q, qd, qdd``
   on that grid; it starts and ends at rest because ``v_des`` and ``a_des`` vanish there.
 
@@ -35,7 +38,9 @@ import numpy as np
 from dynshape.errors import ProblemError
 from dynshape.measure.numeric import sensitivity
 from dynshape.model.ik import closest_ik, solve_ik
-from dynshape.model.task_space import pseudo_inverse_rates, task_jacobian, task_jacobian_derivative, task_rows
+from dynshape.model.orientation import Orientation
+from dynshape.model.task_space import (pseudo_inverse_rates, task_acceleration_rhs, task_jacobian,
+                                      task_jacobian_derivative, task_rows)
 from dynshape.model.limits import limit_violation, motion_violations
 from dynshape.model.reach import check_reachable, unreachable_message
 from dynshape.model.robot import Robot
@@ -66,6 +71,58 @@ def _resolve_options(robot: Robot, options: dict) -> dict:
     return {"dt": float(dt), "q_ref": q_ref}
 
 
+class _FixedAxis:
+    """No held axis, or one held along a fixed direction: the task rows' rates are the tool's."""
+
+    def __init__(self, orientation: Orientation | None):
+        self.orientation = orientation
+
+    def at(self, k: int) -> Orientation | None:
+        return self.orientation
+
+    def rates(self, robot: Robot, k: int, q: np.ndarray, v: np.ndarray, a: np.ndarray | None = None):
+        return pseudo_inverse_rates(robot, q, v, a, orientation=self.orientation)
+
+    def task_velocity(self, k: int, v: np.ndarray, extra: int) -> np.ndarray:
+        return np.concatenate([v, np.zeros(extra)])
+
+
+class _TurningAxis:
+    """A tool axis held along the path's workpiece normals as they turn, on a time grid ``t`` (T,).
+
+    At grid time ``k`` the axis rows are those of the direction ``d_k`` there
+    (:meth:`~dynshape.task.timelaw.TimeLaw.held_orientations`, basis ``Nd``); holding ``a = d(t)``
+    asks for the axis rate ``Nd^T a' = Nd^T d'`` and acceleration ``Nd^T a'' = Nd^T d''``
+    (:meth:`~dynshape.task.timelaw.TimeLaw.held_directions`), the rows' right-hand sides in
+    place of zeros. Differentiating ``qd = J^+ v`` with the basis turning adds ``Nd'^T`` terms to
+    ``Jdot``: the one along ``d`` is multiplied by ``d^T [a]_x = 0`` on the task (``a = d``), the
+    one turning within the plane by rows of ``J`` itself, which the null-space projector removes,
+    so the minimum-norm and null-space formulas hold unchanged on the task.
+    """
+
+    def __init__(self, law, orientation: Orientation, t: np.ndarray):
+        self.orients = law.held_orientations(t, orientation)
+        _, self.d_rate, self.d_acc = law.held_directions(t, orientation.follow)
+
+    def at(self, k: int) -> Orientation:
+        return self.orients[k]
+
+    def task_velocity(self, k: int, v: np.ndarray, extra: int) -> np.ndarray:
+        return np.concatenate([v, self.orients[k].normals().T @ self.d_rate[k]])
+
+    def rates(self, robot: Robot, k: int, q: np.ndarray, v: np.ndarray, a: np.ndarray | None = None):
+        """``(qd, qdd or None, J^+, sigma_min)`` as :func:`pseudo_inverse_rates`, the axis turning."""
+        o = self.orients[k]
+        J = task_jacobian(robot, q, o)
+        U, s, Vt = np.linalg.svd(J, full_matrices=False)
+        Jp = (Vt.T / s) @ U.T
+        Nt = o.normals().T
+        qd = Jp @ np.concatenate([v, Nt @ self.d_rate[k]])
+        qdd = None if a is None else Jp @ (task_acceleration_rhs(robot, q, qd, a, o)
+                                            + np.concatenate([np.zeros(robot.m), Nt @ self.d_acc[k]]))
+        return qd, qdd, Jp, float(s[-1])
+
+
 def plan_resolved_rate(problem: Problem, seed: int = 0, **options) -> PlanResult:
     """The comparison trajectory: min-norm resolved-rate IK along the path (module docstring).
 
@@ -94,11 +151,15 @@ def plan_resolved_rate(problem: Problem, seed: int = 0, **options) -> PlanResult
     info: dict = {"options": {"dt": opts["dt"], "q0_deg": np.rad2deg(opts["q_ref"]).tolist()}}
 
     orient = problem.orientation
-    bad = check_reachable(robot, points, seed=int(seed), orientation=orient)
+    follow = orient is not None and bool(orient.follow)
+    # A turning held axis: the orientation at each path point (one orientation otherwise).
+    reach_orient = law.held_orientations(problem.point_times(), orient) if follow else orient
+    bad = check_reachable(robot, points, seed=int(seed), orientation=reach_orient)
     if bad:
         return PlanResult(**record, status=Status.UNREACHABLE, message=unreachable_message(robot, points, bad),
                           solve_time_s=time.perf_counter() - t_start, info=info)
-    start = closest_ik(robot, points[0], opts["q_ref"], tol=_NEWTON_TOL, seed=int(seed), orientation=orient)
+    start = closest_ik(robot, points[0], opts["q_ref"], tol=_NEWTON_TOL, seed=int(seed),
+                       orientation=reach_orient[0] if follow else orient)
     if not start.success:
         return PlanResult(**record, status=Status.UNREACHABLE,
                           message=f"no start posture reaches path point 0: {start.message}",
@@ -111,6 +172,11 @@ def plan_resolved_rate(problem: Problem, seed: int = 0, **options) -> PlanResult
     t_half = t[:-1] + 0.5 * h
     P, V, A = law.position(t), law.velocity(t), law.acceleration(t)
     V_half = law.velocity(t_half)
+    if follow:
+        turning = _TurningAxis(law, orient, t)
+        turning_half = _TurningAxis(law, orient, t_half)
+    else:
+        turning = turning_half = _FixedAxis(orient)
 
     n = robot.n
     Q = np.empty((steps + 1, n))
@@ -122,23 +188,26 @@ def plan_resolved_rate(problem: Problem, seed: int = 0, **options) -> PlanResult
     for k in range(steps + 1):
         if k > 0:
             # RK4 on qd = J^+(q) v(t), then Newton back onto the path point p_des(t_k).
-            k1 = pseudo_inverse_rates(robot, q, V[k - 1], orientation=orient)[0]
-            k2 = pseudo_inverse_rates(robot, q + 0.5 * h * k1, V_half[k - 1], orientation=orient)[0]
-            k3 = pseudo_inverse_rates(robot, q + 0.5 * h * k2, V_half[k - 1], orientation=orient)[0]
-            k4 = pseudo_inverse_rates(robot, q + h * k3, V[k], orientation=orient)[0]
+            k1 = turning.rates(robot, k - 1, q, V[k - 1])[0]
+            k2 = turning_half.rates(robot, k - 1, q + 0.5 * h * k1, V_half[k - 1])[0]
+            k3 = turning_half.rates(robot, k - 1, q + 0.5 * h * k2, V_half[k - 1])[0]
+            k4 = turning.rates(robot, k, q + h * k3, V[k])[0]
             q = q + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         # Minimum-norm Newton steps back onto the path point (undamped: J has full rank here).
-        ik = solve_ik(robot, P[k], q, tol=_NEWTON_TOL, max_iter=20, limits=False, damping=0.0, orientation=orient)
+        ik = solve_ik(robot, P[k], q, tol=_NEWTON_TOL, max_iter=20, limits=False, damping=0.0,
+                      orientation=turning.at(k))
         q, corrections = ik.q, corrections + ik.iterations
-        qd, qdd, Jp, smin = pseudo_inverse_rates(robot, q, V[k], A[k], orientation=orient)
+        qd, qdd, Jp, smin = turning.rates(robot, k, q, V[k], A[k])
         if smin < _SINGULAR_SIGMA:
             failure = f"the arm reaches a singular posture at t = {t[k]:.3f} s (sigma_min(J) = {smin:.2g})"
             failure_code = Status.INFEASIBLE
             break
         if task_rows(robot, orient) < n:
-            # The null-space part of d/dt (J^+) v: qdd is then the exact derivative of the law.
-            J, dJ = task_jacobian(robot, q, orient), task_jacobian_derivative(robot, q, qd, orient)
-            v_task = np.concatenate([V[k], np.zeros(J.shape[0] - robot.m)])
+            # The null-space part of d/dt (J^+) v: qdd is then the exact derivative of the law
+            # (a turning axis adds terms that vanish on the task: see _TurningAxis).
+            o = turning.at(k)
+            J, dJ = task_jacobian(robot, q, o), task_jacobian_derivative(robot, q, qd, o)
+            v_task = turning.task_velocity(k, V[k], J.shape[0] - robot.m)
             qdd += (np.eye(n) - Jp @ J) @ (dJ.T @ np.linalg.solve(J @ J.T, v_task))
         Q[k], QD[k], QDD[k] = q, qd, qdd
         msg = limit_violation(robot, q)

@@ -25,6 +25,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from dynshape.errors import ProblemError
+from dynshape.model.orientation import Orientation
 from dynshape.task.path import Path
 
 __all__ = ["TimeLaw", "ConstantSpeed", "quintic_blend"]
@@ -195,6 +196,30 @@ class TimeLaw:
         N_s = (N_hi - N_lo) / (2 * h)
         N_ss = (N_hi - 2 * N_c + N_lo) / h ** 2
         return d, N, N_s * sd[:, None, None], N_ss * (sd ** 2)[:, None, None] + N_s * sdd[:, None, None]
+
+    def held_directions(self, t, sign: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The direction ``d`` a tool axis follows (``sign`` times the workpiece normal) at times
+        ``t`` (T,) and its first and second time derivatives along the law, each (T, 3).
+
+        From :meth:`held_frames`: ``d = N_1 x N_2`` (the basis' two columns), so ``d' = N_1' x N_2
+        + N_1 x N_2'`` and ``d'' = N_1'' x N_2 + 2 N_1' x N_2' + N_1 x N_2''``.
+        """
+        _, N, N1, N2 = self.held_frames(t, sign)
+        a, b = N[:, :, 0], N[:, :, 1]
+        a1, b1, a2, b2 = N1[:, :, 0], N1[:, :, 1], N2[:, :, 0], N2[:, :, 1]
+        d = np.cross(a, b)
+        return d, np.cross(a1, b) + np.cross(a, b1), np.cross(a2, b) + 2 * np.cross(a1, b1) + np.cross(a, b2)
+
+    def held_orientations(self, t, orientation: Orientation) -> list[Orientation]:
+        """The orientation held at times ``t`` (T,): ``orientation`` itself at every time, or for
+        an axis that follows the workpiece normals (``orientation.follow``) one
+        :class:`~dynshape.model.orientation.Orientation` per time along the normal there."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        if not orientation.follow:
+            return [orientation] * t.size
+        d = self.held_frames(t, orientation.follow)[0]
+        return [Orientation(axis=orientation.axis, direction=dk, tolerance_deg=orientation.tolerance_deg)
+                for dk in d]
 
     def time_at(self, s) -> np.ndarray:
         """Times at which the tool reaches arc lengths ``s`` (S,), s."""

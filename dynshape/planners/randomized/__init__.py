@@ -44,8 +44,9 @@ the points (``path_error_max_m``).
 so m + 2 joints are solved (:class:`dynshape.model.free_joints.AxisEquations`, every solution
 screened against the reversed axis) and r = n - m - 2 are free, chosen and branch-keyed on the
 augmented Jacobian; the measure stays on the position's m rows (the sensitivity output is the
-tool position). A cone (``tolerance_deg > 0``) is held as an equality at its axis (it is then
-met, its freedom unused). Phase 3 keeps the axis between the points too: on a 5 ms grid the
+tool position). An axis following a seam's turning normals solves the equations of the normal
+at each target (:mod:`dynshape.planners.randomized.following`). A cone (``tolerance_deg > 0``)
+is held as an equality at its axis (it is then met, its freedom unused). Phase 3 keeps the axis between the points too: on a 5 ms grid the
 postures that hold the task (tool on the path under the time law, axis along) nearest the
 paper's spline (:func:`dynshape.model.redundancy.held_motion`), joined by a cubic spline
 (the paper's spline alone tilts the axis between the knots); ``claims_path`` is then true.

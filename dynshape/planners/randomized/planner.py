@@ -15,13 +15,14 @@ import numpy as np
 
 from dynshape.errors import ProblemError
 from dynshape.measure.numeric import PostureMeasure
-from dynshape.model.free_joints import AxisEquations, FreeJointChoice, choose_free_joints
+from dynshape.model.free_joints import FreeJointChoice, choose_free_joints
 from dynshape.model.ik import solved_joints
 from dynshape.model.reach import check_reachable, unreachable_message
 from dynshape.model.redundancy import elbow_pair, one_turn_range, wide_joints
 from dynshape.model.robot import Robot
 from dynshape.planners.randomized.aligned_scan import scan_aligned
 from dynshape.planners.randomized.branches import branches_to_search
+from dynshape.planners.randomized.following import axis_equations
 from dynshape.planners.randomized.initial import initial_searches, least_deviation_starts, other_initial_starts
 from dynshape.planners.randomized.options import LIMIT_MARGIN, resolve_options
 from dynshape.planners.randomized.point_search import Key, Search, SearchContext, paper_choice
@@ -141,13 +142,14 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
     if orient is not None:
         info["orientation"] = {**orient.to_dict(),
                                "held_as": "equality" + ("" if orient.equality else " at the cone's axis")}
-    bad = check_reachable(robot, points, seed=int(seed), orientation=orient)
+    held = problem.time_law.held_orientations(t_pts, orient) if orient is not None and orient.follow else orient
+    bad = check_reachable(robot, points, seed=int(seed), orientation=held)
     if bad:
         return PlanResult(**record, status=Status.UNREACHABLE, message=unreachable_message(robot, points, bad),
                           solve_time_s=time.perf_counter() - t_start, info=info,
                           iterations={"unreachable_points": bad})
     t0 = time.perf_counter()  # the free joints: given, or chosen for a well-conditioned remainder
-    eqs = None if orient is None else AxisEquations(robot, points, orient)
+    eqs = axis_equations(robot, problem)
     choice = choose_free_joints(robot, points, seed=int(seed), equations=eqs, free=opts["free_joints"])
     free = choice.free
     info["free_joints_s"] = time.perf_counter() - t0
