@@ -2,7 +2,7 @@
 
 Run: ``python tests/bench_process.py [--trials 50] [--out DIR] [--skip-timing]``. For the shipped
 seams (``ur5_s_curve``, ``ur5_blended``, ``ur5_saddle``, ``panda_saddle``) and one seam no setting was tuned on
-(a wavy seam written by this script), it plans with the NLP and the quintic planner and reports:
+(a helical seam on a curved panel, written by this script), it plans with the NLP and the quintic planner and reports:
 
 * the tool speed on the 1 ms grid over the seam (leads excluded) against the set speed (worst
   relative error);
@@ -37,16 +37,29 @@ ROOT = Path(__file__).resolve().parent.parent / "problems"
 
 
 def _untuned(tmp: Path):
-    u = np.linspace(0.0, 1.0, 25)
-    rows = np.column_stack([0.40 + 0.03 * np.cos(3 * np.pi * u), -0.12 + 0.24 * u, np.full(u.size, 0.12),
-                            np.zeros(u.size), np.zeros(u.size), np.ones(u.size)])
-    csv = tmp / "wavy.csv"
+    """A seam no setting was tuned on: a helical seam on a curved panel (a cylinder of radius
+    0.25 m about an axis along y), its normals the cylinder's (they turn by 30 deg), for the UR5
+    with the saddle cell's torch, 40 mm/s."""
+    u = np.linspace(0.0, 1.0, 30)
+    th = np.radians(-15.0 + 30.0 * u)
+    R = 0.25
+    rows = np.column_stack([0.45 + R * np.sin(th), -0.10 + 0.20 * u, -0.15 + R * np.cos(th),
+                            np.sin(th), np.zeros(u.size), np.cos(th)])
+    csv = tmp / "panel.csv"
     csv.write_text("x, y, z, nx, ny, nz\n" + "\n".join(", ".join(f"{v:.9f}" for v in r) for r in rows) + "\n")
-    data = read_toml(ROOT / "ur5_s_curve.toml", "problem file", ProblemError)
-    data["name"] = "ur5_wavy_untuned"
+    data = read_toml(ROOT / "ur5_saddle.toml", "problem file", ProblemError)
+    data["name"] = "ur5_panel_untuned"
     data["path"] = {"kind": "points", "file": str(csv), "points": 16}
     data["timing"] = {"speed": 0.04, "lead_in": 0.008, "lead_out": 0.008, "accel_time": 0.4}
     return problem_from_dict(data, base_dir=ROOT)
+
+
+def _ratio_spread(nlp, quintic, draws: int = 2000) -> float:
+    """Standard deviation of the across RMS ratio NLP / quintic over a paired bootstrap of the
+    trials (both runs draw the same disturbances, trial by trial)."""
+    a, b = np.mean(nlp.across ** 2, axis=1), np.mean(quintic.across ** 2, axis=1)
+    idx = np.random.default_rng(0).integers(0, a.size, size=(draws, a.size))
+    return float(np.std(np.sqrt(a[idx].mean(axis=1) / b[idx].mean(axis=1))))
 
 
 def _figures(problem, plan) -> dict:
@@ -104,7 +117,7 @@ def main(argv=None) -> None:
         for problem in problems:
             entry = {"speed_m_s": problem.constant_speed.speed, "seam_length_m": float(np.diff(problem.path.seam_range)[0]),
                      "duration_s": problem.duration}
-            across = {}
+            across, sims = {}, {}
             for planner in ("nlp", "quintic"):
                 t0 = time.perf_counter()
                 plan = dynshape.plan(problem, planner=planner, seed=0)
@@ -114,7 +127,7 @@ def main(argv=None) -> None:
                     sim = dynshape.simulate(problem, plan.trajectory, trials=args.trials, seed=0)
                     fig.update(across_rms_m=sim.across_rms_m, across_normal_rms_m=sim.across_normal_rms_m,
                                across_lateral_rms_m=sim.across_lateral_rms_m, along_rms_m=sim.along_rms_m)
-                    across[planner] = sim.across_rms_m
+                    across[planner], sims[planner] = sim.across_rms_m, sim
                 entry[planner] = fig
                 rows.append([problem.name, planner, "yes" if plan.success else "NO",
                              f"{fig.get('speed_error_max_rel', np.nan) * 100:.3g}",
@@ -124,12 +137,14 @@ def main(argv=None) -> None:
                 print(" | ".join(rows[-1]), flush=True)
             if len(across) == 2:
                 entry["across_ratio_nlp_over_quintic"] = across["nlp"] / across["quintic"]
+                entry["across_ratio_bootstrap_std"] = _ratio_spread(sims["nlp"], sims["quintic"])
             record["problems"][problem.name] = entry
     heads = ["problem", "planner", "ok", "speed err %", "path err mm", "axis off deg", "across RMS um", "plan s"]
     print(format_table([dict(zip(heads, r)) for r in rows], [(h, h, "{}") for h in heads]))
     for name, e in record["problems"].items():
         if "across_ratio_nlp_over_quintic" in e:
-            print(f"{name}: across RMS NLP / quintic = {e['across_ratio_nlp_over_quintic']:.3f}")
+            print(f"{name}: across RMS NLP / quintic = {e['across_ratio_nlp_over_quintic']:.3f} "
+                  f"+- {e['across_ratio_bootstrap_std']:.3f} (paired bootstrap of the {args.trials} trials)")
     if not args.skip_timing:
         line = dynshape.load_problem(ROOT / "ur5_seam.toml")
         line = line.with_changes(path=dynshape.Path.line(line.path.start, line.path.end, 40, line.path.normal))

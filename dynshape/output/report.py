@@ -37,7 +37,14 @@ FIGURES = {
     "loci_3d.png": "3-D paths: the loci in space (deviations exaggerated) with the arm at the first, middle and "
                    "last path point",
     "cross_section.png": "3-D paths: the tool error in the plane normal to the path with its 1-sigma ellipse",
+    "seam.png": "seams from files and constant-speed paths: tool speed, path error, held axis and across-path RMS "
+                "(normal, lateral) along the seam's arc length",
 }
+
+
+def _along_seam(problem: Problem) -> bool:
+    """Whether the seam figure (``seam.png``) is drawn: a seam from a file or a constant travel speed."""
+    return problem.path.kind == "points" or problem.constant_speed is not None
 
 
 def result_record(problem: Problem, result: PlanResult, simulation: SimulationResult | None,
@@ -99,6 +106,8 @@ def solve_report(problem: Problem, result: PlanResult, simulation: SimulationRes
             save("cross_section.png", plot.cross_section(problem, simulation, label=result.planner))
     if result.knots:
         save("knot_measures.png", plot.knot_measures({result.planner: result}))
+    if result.trajectory is not None and _along_seam(problem):
+        save("seam.png", plot.along_seam(problem, {result.planner: result}, {result.planner: simulation}))
     return written
 
 
@@ -189,6 +198,8 @@ def compare_report(comparison, out_dir: str | os.PathLike, figures: bool = True)
     plans = {k: r for k, r in comparison.results.items() if r.knots}
     if plans:
         written.append(save_figure(plot.knot_measures(plans), out / "knot_measures.png"))
+    if _along_seam(problem) and any(r.trajectory is not None for r in comparison.results.values()):
+        written.append(save_figure(plot.along_seam(problem, comparison.results, sims), out / "seam.png"))
     trajs = {k: r for k, r in comparison.results.items() if r.trajectory is not None}
     if trajs:
         robot = problem.robot
