@@ -11,7 +11,7 @@ import pytest
 import dynshape
 from dynshape.cli import main
 from dynshape.errors import DynshapeError
-from dynshape.planners.export import UR_JOINTS, controller_times, render
+from dynshape.trajectory.export import UR_JOINTS, controller_times, render
 from dynshape.task import load_problem
 from dynshape.trajectory import Trajectory
 

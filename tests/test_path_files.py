@@ -198,3 +198,18 @@ def test_every_planner_follows_turning_normals(planner):
     assert res.check.passed, res.check.summary
     # The normals turn by 15.5 deg along this seam; the axis stays on them.
     assert res.check.figures["orientation_error_max_deg"] < 1e-4
+
+
+def test_across_error_splits_along_the_files_turning_normals():
+    from dynshape.evaluate.tracking_error import tracking_errors
+    prob = load_problem(ROOT / "problems" / "ur5_saddle.toml")
+    path, law = prob.path, prob.time_law
+    t = np.linspace(0.2 * prob.duration, 0.8 * prob.duration, 9)
+    s = law.s(t)
+    n = path.normal_at(s)
+    lat = np.cross(path.tangent(s), n)
+    # The normals turn along this seam: the split follows them, not their mean.
+    assert np.degrees(np.arccos(np.clip(n @ path.normal, -1, 1))).max() > 5.0
+    off = 1e-4 * n + 2e-4 * lat
+    err = tracking_errors(prob, t, law.position(t) + off)
+    assert np.abs(err.across_normal - 1e-4).max() < 1e-9 and np.abs(err.across_lateral - 2e-4).max() < 1e-9

@@ -1,7 +1,7 @@
 """``dynshape export RESULT.json --format csv|jointtrajectory|urscript --rate HZ --out FILE``.
 
 Rebuilds the planned motion from the knot data in ``result.json`` (no re-planning) and writes it
-for a robot controller (:mod:`dynshape.planners.export`). The robot (joint names, dynamics for the
+for a robot controller (:mod:`dynshape.trajectory.export`). The robot (joint names, dynamics for the
 torques) comes from the problem file the result names, or from ``--problem``.
 """
 
@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 
 from dynshape.errors import DynshapeError
-from dynshape.planners.export import FORMATS, export_trajectory
+from dynshape.trajectory.export import FORMATS, export_trajectory
 from dynshape.task import load_problem
 from dynshape.trajectory import Trajectory
 

@@ -15,7 +15,7 @@ from typing import Protocol, TypedDict
 import numpy as np
 
 from dynshape.errors import DynshapeError
-from dynshape.planners.export import export_trajectory
+from dynshape.trajectory.export import export_trajectory
 from dynshape.trajectory import Samples, Trajectory
 
 __all__ = ["Status", "Knot", "GlobalStart", "PlanResult", "PostCheck", "Iterations", "NLPIterations",
@@ -361,7 +361,7 @@ class PlanResult:
         return self.trajectory.sample(t)
 
     def export(self, path, format: str = "csv", rate: float = 500.0):
-        """Write the plan's motion for a robot controller (:mod:`dynshape.planners.export`):
+        """Write the plan's motion for a robot controller (:mod:`dynshape.trajectory.export`):
         ``format`` ``"csv"``, ``"jointtrajectory"`` or ``"urscript"``, sampled at ``rate`` Hz."""
         if self.trajectory is None:
             raise DynshapeError(f"plan '{self.planner}' has no trajectory to export ({self.status})")

@@ -4,7 +4,8 @@ Every planner returns its motion as a :class:`Trajectory`. The interpolant is an
 ``f(t, order) -> (T, n)``; the constructors wrap SciPy's splines (a clamped cubic spline for the
 paper's phase 3, quintic Hermite pieces for the NLP's knots, a polynomial time law for the
 comparison trajectory). Sampled torques come from Pinocchio's RNEA, never from the planner's own
-model, so they are an independent figure.
+model, so they are an independent figure. :mod:`dynshape.trajectory.export` renders a trajectory
+for a robot controller (CSV, ROS JointTrajectory, URScript).
 """
 
 from __future__ import annotations

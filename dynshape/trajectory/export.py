@@ -16,8 +16,9 @@ Pinocchio's RNEA.
   joints in the controller's order (base, shoulder, elbow, wrist 1-3). It assumes the URDF's joint
   angles are the controller's (true of ``ur_description``'s URDFs).
 
-This module sits with the planners (not with the report writers) because
-:meth:`~dynshape.planners.result.PlanResult.export` uses it.
+It renders a :class:`~dynshape.trajectory.Trajectory` and nothing else, so it sits with the
+trajectories, before the planners (:meth:`~dynshape.planners.result.PlanResult.export`) and the
+command line (``dynshape export``) that use it.
 """
 
 from __future__ import annotations
