@@ -30,6 +30,7 @@ import numpy as np
 import dynshape
 from dynshape.errors import ProblemError
 from dynshape.output.files import write_json_atomic
+from dynshape.output.plot.seam import seam_profile
 from dynshape.tables import format_table
 from dynshape.task.loader import problem_from_dict, read_toml
 
@@ -63,24 +64,12 @@ def _ratio_spread(nlp, quintic, draws: int = 2000) -> float:
 
 
 def _figures(problem, plan) -> dict:
-    robot, path, law = problem.robot, problem.path, problem.time_law
-    traj = plan.trajectory
-    t = traj.grid(1e-3)
-    q, qd = traj(t), traj(t, 1)
-    tool = traj.tool_positions(t)
-    speed = np.array([np.linalg.norm(robot.jacobian(qi) @ vi) for qi, vi in zip(q, qd)])
-    lo, hi = path.seam_range
-    s_des = law.s(t)
-    on = (s_des >= lo) & (s_des <= hi)
-    s_proj, dist = path.project(tool)
-    out = {"speed_error_max_rel": float(np.abs(speed[on] / problem.constant_speed.speed - 1).max()),
-           "path_error_max_m": float(dist.max())}
-    if problem.orientation is not None:
-        axis = np.array([problem.orientation.tool_axis(robot.tool_rotation(qi)) for qi in q])
-        # Against the file's normals (the examples hold the torch against them).
-        target = -path.normal_at(np.clip(s_proj, 0.0, path.length))
-        out["axis_off_file_normals_max_deg"] = float(np.degrees(np.arccos(np.clip(np.sum(axis * target, axis=1),
-                                                                                  -1, 1))).max())
+    prof = seam_profile(problem, plan, 1e-3)
+    on = (prof["s"] >= 0.0) & (prof["s"] <= float(np.diff(problem.path.seam_range)[0]))
+    out = {"speed_error_max_rel": float(np.abs(prof["speed"][on] / problem.constant_speed.speed - 1).max()),
+           "path_error_max_m": float(prof["path_error"].max())}
+    if "axis_error" in prof:  # against the held direction: the file's normals where the axis follows them
+        out["axis_off_file_normals_max_deg"] = float(prof["axis_error"].max())
     return out
 
 
