@@ -213,3 +213,22 @@ def test_across_error_splits_along_the_files_turning_normals():
     off = 1e-4 * n + 2e-4 * lat
     err = tracking_errors(prob, t, law.position(t) + off)
     assert np.abs(err.across_normal - 1e-4).max() < 1e-9 and np.abs(err.across_lateral - 2e-4).max() < 1e-9
+
+
+def test_reachability_with_one_orientation_per_point(monkeypatch):
+    import dynshape.model.reach as reach
+    prob = load_problem(ROOT / "problems" / "ur5_saddle.toml")
+    pts = prob.path.points[:4]
+    held = prob.time_law.held_orientations(prob.point_times()[:4], prob.orientation)
+    assert reach.check_reachable(prob.robot, pts, orientation=held) == []
+    seen = []
+    solve = reach.solve_ik
+
+    def spy(robot, p, q0, orientation=None, **kw):
+        seen.append((p.tobytes(), orientation))
+        return solve(robot, p, q0, orientation=orientation, **kw)
+
+    monkeypatch.setattr(reach, "solve_ik", spy)
+    reach.check_reachable(prob.robot, pts, orientation=held)
+    by_point = {p.tobytes(): o for p, o in zip(pts, held)}
+    assert len(seen) >= 4 and all(o is by_point[p] for p, o in seen)
