@@ -203,7 +203,6 @@ class PostureMeasure:
     def __init__(self, robot: Robot):
         self.robot = robot
         self.gravity = gravity_acts(robot)
-        self._lower = np.tril_indices(robot.n, -1)
         self._eye = np.eye(robot.n)
 
     def __call__(self, q: np.ndarray, u_t: np.ndarray, J: np.ndarray | None = None) -> tuple[float, float]:
@@ -226,8 +225,9 @@ class PostureMeasure:
         robot = self.robot
         if J is None:
             J = robot.jacobian(q)
-        M = pin.crba(robot.model, robot.data, q).copy()
-        M[self._lower] = M.T[self._lower]  # CRBA guarantees the upper triangle only
+        # CRBA fills the upper triangle only, and that is all LAPACK's Cholesky routines below read
+        # (lower=0; they copy M, so Pinocchio's buffer is not overwritten).
+        M = pin.crba(robot.model, robot.data, q)
         if self.gravity:
             s_u = self._with_gravity(q, M, J)
         else:

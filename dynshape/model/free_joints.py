@@ -76,8 +76,11 @@ class PositionEquations(TaskEquations):
     def at(self, q: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(residual (m,), J (m, n))`` at ``q`` for the target ``p`` (m,)."""
         robot = self.robot
-        J = pin.computeFrameJacobian(robot.model, robot.data, q, robot.frame_id, _LWA)[robot.rows]
-        return p - robot.data.oMf[robot.frame_id].translation[robot.rows], J
+        model, data, fid = robot.model, robot.data, robot.frame_id
+        J = pin.computeFrameJacobian(model, data, q, fid, _LWA)[robot.rows]
+        # updateFramePlacement: the placement computeFrameJacobian stored, recomputed (the same
+        # bits), for less than reading data.oMf[fid].
+        return p - pin.updateFramePlacement(model, data, fid).translation[robot.rows], J
 
 
 class AxisEquations(TaskEquations):

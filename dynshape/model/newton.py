@@ -131,9 +131,13 @@ def solve_square(A: np.ndarray, b: np.ndarray, strict: bool = False) -> np.ndarr
             return x
         raise np.linalg.LinAlgError(f"singular {A.shape[0]} x {A.shape[0]} system (LAPACK gesv info {info})")
     if A.shape == (2, 2):
-        det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
-        if abs(det) > 1e-14 * max(float(np.abs(A).max()) ** 2, 1e-300):
-            return np.array([A[1, 1] * b[0] - A[0, 1] * b[1], A[0, 0] * b[1] - A[1, 0] * b[0]]) / det
+        # On Python floats: the same IEEE operations as on NumPy scalars (the same bits) at a
+        # fraction of their cost.
+        (a00, a01), (a10, a11) = A.tolist()
+        det = a00 * a11 - a01 * a10
+        if abs(det) > 1e-14 * max(max(abs(a00), abs(a01), abs(a10), abs(a11)) ** 2, 1e-300):
+            b0, b1 = b.tolist()
+            return np.array([(a11 * b0 - a01 * b1) / det, (a00 * b1 - a10 * b0) / det])
     else:
         _, _, x, info = dgesv(A, b)
         if info == 0 and math.isfinite(float(x.sum())):
@@ -210,7 +214,7 @@ class LevenbergMarquardt(StepRule):
 
     def __call__(self, Js: np.ndarray, e: np.ndarray) -> np.ndarray:
         JJ = Js @ Js.T
-        scale = max(float(np.trace(JJ)), 1e-300)
+        scale = max(float(JJ.trace()), 1e-300)
         return Js.T @ solve_square(JJ + self.lam * scale * np.eye(len(e)), e, strict=True)
 
     def retry(self) -> bool:
@@ -263,7 +267,9 @@ def newton(task: Task, q: np.ndarray, step: StepRule, solved: Sequence[int] | sl
         lo, hi = limits
         q[sel] = np.clip(q[sel], lo, hi)
     e, J = task(q)
-    err = math.sqrt(float(e @ e))
+    # ``e.dot(e)``: the BLAS dot product ``e @ e`` calls, without the matmul dispatch (a third of the cost).
+    err = math.sqrt(e.dot(e))
+    adapts = type(step).accepted is not StepRule.accepted
     max_step, halvings, stalls_max, crawl = guard.max_step, guard.halvings, guard.stalls, guard.crawl
     trials = 1 if halvings is None else halvings + 1
     it = stalls = 0
@@ -285,11 +291,14 @@ def newton(task: Task, q: np.ndarray, step: StepRule, solved: Sequence[int] | sl
         for _ in range(trials):
             q_try = q.copy()
             if limits is None:
-                q_try[sel] += dq
+                moved = q_try[sel]  # a view for a slice: the sum lands in q_try; a copy for a list
+                moved += dq
+                if not isinstance(sel, slice):
+                    q_try[sel] = moved
             else:
                 q_try[sel] = np.clip(q_try[sel] + dq, lo, hi)
             e_try, J_try = task(q_try)
-            err_try = math.sqrt(float(e_try @ e_try))
+            err_try = math.sqrt(e_try.dot(e_try))
             if halvings is None or err_try < err:
                 break
             dq = dq * 0.5
@@ -297,7 +306,8 @@ def newton(task: Task, q: np.ndarray, step: StepRule, solved: Sequence[int] | sl
             if step.retry():
                 continue
             return NewtonResult(q, e, J, err, it, NO_DESCENT)
-        step.accepted()
+        if adapts:
+            step.accepted()
         slow = err_try > crawl * err
         q, e, J, err = q_try, e_try, J_try, err_try
         if err <= tol:

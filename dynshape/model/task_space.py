@@ -56,7 +56,9 @@ def task_at(robot: Robot, p: np.ndarray, orientation: Orientation | None = None)
 
     def position(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         J = pin.computeFrameJacobian(model, data, q, fid, _LWA)[rows]
-        return p - data.oMf[fid].translation[rows], J
+        # updateFramePlacement recomputes the placement computeFrameJacobian stored (the same
+        # product, the same bits) and hands it back for less than reading data.oMf[fid].
+        return p - pin.updateFramePlacement(model, data, fid).translation[rows], J
 
     return position
 

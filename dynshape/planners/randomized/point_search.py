@@ -44,6 +44,7 @@ from scipy.linalg.lapack import dgesv
 from dynshape.measure.numeric import PostureMeasure, normal_basis
 from dynshape.model.free_joints import AxisEquations, PositionEquations, newton_on
 from dynshape.model.ik import newton_ik
+from dynshape.model.newton import as_index
 from dynshape.model.limits import POSITION_TOL
 from dynshape.model.redundancy import det_sign, elbow_sign, nearest_on_task, nearest_turn, self_motion_descent
 from dynshape.model.robot import Robot
@@ -71,9 +72,24 @@ _POLISH_GAIN, _POLISH_MAX, _POLISH_MAX_STEP = 1e-11, 600, 0.05
 _ALIGN_ITERS, _ALIGN_FD, _ALIGN_MAX_STEP, _ALIGN_HALVINGS = 30, 1e-7, 0.2, 12
 
 
-def _as_slice(idx: list[int]) -> slice | list[int]:
-    """``idx`` as a slice when its indices are contiguous (a view, not a copy, when indexing)."""
-    return slice(idx[0], idx[-1] + 1) if idx and idx == list(range(idx[0], idx[-1] + 1)) else idx
+def _outside(q: list[float], lo: list[float], hi: list[float]) -> bool:
+    """Whether a joint value of ``q`` lies below ``lo`` or above ``hi``.
+
+    On Python floats: at the inner loop's three to seven joints a fraction of NumPy's per-call cost
+    (the same comparisons).
+    """
+    for x, a, b in zip(q, lo, hi):
+        if x < a or x > b:
+            return True
+    return False
+
+
+def _beyond(q: list[float], bound: tuple[np.ndarray, np.ndarray]) -> bool:
+    """Whether ``q`` moves a joint further from ``bound[0]`` than ``bound[1]`` (as :func:`_outside`)."""
+    for x, c, w in zip(q, bound[0].tolist(), bound[1].tolist()):
+        if abs(x - c) > w:
+            return True
+    return False
 
 
 @dataclass(slots=True)
@@ -131,7 +147,8 @@ class SearchContext:
         self.lo += self.limit_margin - POSITION_TOL  # less the rounding slack of model.limits
         self.hi -= self.limit_margin - POSITION_TOL
         # The joint index lists as slices when contiguous: views instead of copies in the inner loop.
-        self._solved, self._free = _as_slice(self.solved), _as_slice(self.free)
+        self._solved, self._free = as_index(self.solved), as_index(self.free)
+        self._lo_list, self._hi_list = self.lo.tolist(), self.hi.tolist()
         self._eqs = self.equations or PositionEquations(self.robot, np.zeros((1, self.robot.m)))
 
     def key(self, q: np.ndarray, J: np.ndarray) -> Key:
@@ -154,7 +171,7 @@ class SearchContext:
         q0[self._free] = z
         eqs = self.equations
         if eqs is None:
-            q, err, _, J, _ = newton_ik(self.robot, p, q0, self.solved)
+            q, err, _, J, _ = newton_ik(self.robot, p, q0, self._solved)
         else:
             if J_seed is not None:
                 _, _, dq, info = dgesv(J_seed[:, self._solved], J_seed[:, self.free] @ (z - seed_q[self.free]))
@@ -164,11 +181,12 @@ class SearchContext:
             (q, J), err = (sol, 0.0) if sol is not None else ((q0, None), np.inf)
         if self.wide:
             q = nearest_turn(q, seed_q if ref is None else ref, self.wide)
-        if err > 1e-10 or ((q < self.lo) | (q > self.hi)).any():
+        q_list = q.tolist()
+        if err > 1e-10 or _outside(q_list, self._lo_list, self._hi_list):
             self.ik_failures += 1
             return None
         bound = self.step_bound  # _beyond_step, inline: this is the search's inner loop
-        if bound is not None and (np.abs(q - bound[0]) > bound[1]).any():
+        if bound is not None and _beyond(q_list, bound):
             self.step_rejections += 1
             return None
         if (det_sign(J[:, self._solved]) != key[0]) if self.det_only else (self.key(q, J) != key):
@@ -183,7 +201,7 @@ class SearchContext:
     def _beyond_step(self, q: np.ndarray) -> bool:
         """Whether ``q`` moves a joint beyond ``step_bound`` (counted as a step rejection)."""
         bound = self.step_bound
-        if bound is None or not (np.abs(q - bound[0]) > bound[1]).any():
+        if bound is None or not _beyond(q.tolist(), bound):
             return False
         self.step_rejections += 1
         return True
