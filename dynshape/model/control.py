@@ -276,6 +276,17 @@ FRICTION_TIMECONST = 0.02  # s
 FRICTION_SWEEPS = 4
 
 
+def reference_inverse_inertia(robot: Robot) -> np.ndarray:
+    """``diag(M^-1)`` (n,) of the planning model at the zero posture: MuJoCo's ``dof_invweight0``.
+
+    MuJoCo scales a dry-friction constraint's regularization with this constant (computed once,
+    at ``qpos0``, and not updated when a trial changes the masses), not with the current posture's
+    inertia.
+    """
+    return robot.cached(("reference_inverse_inertia",),
+                        lambda: np.diag(np.linalg.inv(robot.mass_matrix(np.zeros(robot.n)))).copy())
+
+
 class Plant:
     """The arm a simulation drives: the planning model, or one with friction and other inertias.
 
@@ -290,8 +301,8 @@ class Plant:
     integrator to resolve (its fastest mode is ``beta``, 105/s), and it agrees with MuJoCo by
     construction. The box QP is solved by the exact unconstrained solution, clipped, then
     ``FRICTION_SWEEPS`` projected Gauss-Seidel sweeps (exact when no joint or every joint
-    slides; a few 1e-3 of ``c`` otherwise). MuJoCo takes ``R`` from the diagonal at the model's
-    reference posture; here it is the current one.
+    slides; a few 1e-3 of ``c`` otherwise). ``diag(A)`` in ``R`` is taken, as MuJoCo takes it, at
+    the planning model's zero posture (:func:`reference_inverse_inertia`).
 
     ``parametric`` adds a per-trial input ``pi`` (10 per moving link): the plant's dynamic
     parameters (:meth:`dynshape.model.casadi_robot.SymbolicRobot.parametric_dynamics`).
@@ -340,7 +351,7 @@ class Plant:
         Minv = cholesky_solve(M, ca.SX.eye(n))
         a_u = Minv @ (tau - bias - self.b * qd)
         d = FRICTION_IMPEDANCE
-        G = Minv + ca.diag((1.0 - d) / d * ca.diag(Minv))
+        G = Minv + ca.diag((1.0 - d) / d * ca.DM(reference_inverse_inertia(self.robot)))
         rhs = a_u + 2.0 / (FRICTION_IMPEDANCE_MAX * FRICTION_TIMECONST) * qd
         f = ca.fmin(ca.fmax(cholesky_solve(G, -rhs), -self.c), self.c)
         f = [f[j] for j in range(n)]
