@@ -115,7 +115,10 @@ class SplinePiece:
         self.c1 = self.c.derivative(1)
         self.c2 = self.c.derivative(2)
         # Clamped (zero end slope): with the zero end curvature the normal then stops turning at
-        # both ends, so a held axis turns smoothly from the straight leads onto the seam.
+        # both ends, so a held axis turns smoothly from the straight leads onto the seam. Where
+        # the file's normals still turn at an end (a helical seam), the spline bends them to rest
+        # within the first or last sample interval: d^2 n / ds^2 reaches ~3 (dn/ds) / spacing
+        # there and jumps to 0 on the lead, which a plan's knots follow less closely.
         self.n_spline = None if normals is None else CubicSpline(self.u, normals, axis=0, bc_type="clamped")
         a, b = self.u[:-1], self.u[1:]
         nodes = (a + b)[:, None] / 2 + (b - a)[:, None] / 2 * _GL_X
