@@ -30,7 +30,7 @@ import numpy as np
 
 from dynshape.cache import code_version, compiled_function, compiler, content_key, is_compiled
 from dynshape.errors import DynshapeError
-from dynshape.evaluate.vector_kernel import is_kernel_compiled, vector_kernel
+from dynshape.evaluate.vector_kernel import is_kernel_compiled, run_kernel
 from dynshape.model.control import ControlLaw, Plant, closed_loop_field, saturated_control
 from dynshape.model.robot import Robot
 
@@ -135,31 +135,19 @@ def _plant_step(robot: Robot, jit: bool, plant: tuple) -> ca.Function:
     return robot.cached(("plant_step", bool(jit)) + plant, build)
 
 
-def _kernel_mapped(digital: bool, plant: tuple) -> list[bool]:
-    """Which arguments of the step differ between trials (the rest is shared by the batch)."""
-    n_plant = (2 if plant[0] else 0) + (1 if plant[1] else 0)
-    head = [True, True, True, False] if digital else [True, False, False, False, True, False, False, False, False]
-    return head + [True] * n_plant
-
-
 def _kernel_key(robot: Robot, kind: str, digital: bool, plant: tuple) -> str:
-    return content_key("step-kernel", robot.fingerprint, "plant" if digital else kind, tuple(plant),
-                       _kernel_mapped(digital, plant), code_version(*_STEP_CODE))
+    return content_key("run-kernel", robot.fingerprint, kind, digital, tuple(plant), code_version(*_STEP_CODE))
 
 
-def _step_kernel(robot: Robot, kind: str, digital: bool, plant: tuple):
-    """The SIMD batch kernel of the RK4 step (continuous) or the plant step (digital), or None."""
-    def build() -> ca.Function:
-        return _plant_step(robot, False, plant) if digital else _rk4_step(robot, kind, False, plant)
+def _run_kernel(robot: Robot, kind: str, digital: bool, plant: tuple):
+    """The SIMD run kernel of the RK4 step (continuous) or the controller and plant step
+    (digital), or None."""
+    def build() -> tuple[ca.Function, ca.Function | None]:
+        if digital:
+            return _plant_step(robot, False, plant), _controller(robot, kind)
+        return _rk4_step(robot, kind, False, plant), None
 
-    return vector_kernel(build, _kernel_mapped(digital, plant), _kernel_key(robot, kind, digital, plant))
-
-
-def _controller_kernel(robot: Robot, kind: str):
-    """The SIMD batch kernel of :func:`_controller` (state mapped, the rest shared), or None."""
-    mapped = [True, False, False, False, False]
-    key = content_key("controller-kernel", robot.fingerprint, kind, mapped, code_version(*_STEP_CODE))
-    return vector_kernel(lambda: _controller(robot, kind), mapped, key)
+    return run_kernel(build, _kernel_key(robot, kind, digital, plant))
 
 
 def _controller(robot: Robot, kind: str) -> ca.Function:
@@ -270,9 +258,12 @@ def _buffers(fn: ca.Function, B: int, shared: list[int]):
     return batch.buffer()
 
 
+BACKENDS = ("simd", "casadi-jit", "casadi")
+
+
 def integrate(robot: Robot, law: ControlLaw, x0: np.ndarray, t: np.ndarray, stage_ref: np.ndarray,
               noise: np.ndarray, progress=None, jit: bool | None = None, desc: str = "simulate",
-              plant: PlantInputs | None = None, digital: Digital | None = None) -> Run:
+              plant: PlantInputs | None = None, digital: Digital | None = None, backend: str | None = None) -> Run:
     """RK4 over all trials at once, the controller inside the step (or sampled and held).
 
     Parameters
@@ -292,37 +283,101 @@ def integrate(robot: Robot, law: ControlLaw, x0: np.ndarray, t: np.ndarray, stag
         Every trial's plant (default: the planning model for all).
     digital : Digital, optional
         Sample and hold the controller (default: continuous, inside every RK4 stage).
+    backend : {"simd", "casadi-jit", "casadi"}, optional
+        Force an evaluation (default: the SIMD run kernel when compiling, else CasADi's
+        virtual machine; ``jit`` decides). ``"casadi-jit"`` is the reference loop over
+        CasADi's compiled step; all three give the same numbers.
     """
     B, K, n = noise.shape
     S = stage_ref.shape[1]
     work = B * K * S
     plant = PlantInputs() if plant is None else plant
     flags = plant.flags
-    use_jit = _use_jit(jit, work, robot, law.kind, flags, digital is not None)
-    # Compiled runs evaluate the batch in SIMD lanes (bit-identical to the CasADi step); CasADi's
-    # compiled step serves where no kernel can be built, its virtual machine when not compiling.
+    if backend is not None and backend not in BACKENDS:
+        raise DynshapeError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if backend is None:
+        use_jit = _use_jit(jit, work, robot, law.kind, flags, digital is not None)
+    else:
+        use_jit = backend != "casadi"
     kernel = None
-    if use_jit:
+    if use_jit and backend != "casadi-jit":
         try:
-            kernel = _step_kernel(robot, law.kind, digital is not None, flags)
+            kernel = _run_kernel(robot, law.kind, digital is not None, flags)
         except Exception:  # noqa: BLE001 - a broken compiler set-up only costs speed
-            if jit:
+            if jit or backend == "simd":
                 raise
-    step = None
-    if kernel is None:
-        def make(jit_: bool) -> ca.Function:
-            return _plant_step(robot, jit_, flags) if digital is not None else _rk4_step(robot, law.kind, jit_, flags)
-
-        try:
-            step = make(use_jit)
-        except Exception:  # noqa: BLE001 - a broken compiler set-up only costs speed
-            if jit:
-                raise
-            use_jit, step = False, make(False)
+        if kernel is None and backend == "simd":
+            raise DynshapeError("backend 'simd' needs a C compiler and a private cache directory")
     extra = [np.ascontiguousarray(a, dtype=float) for a in plant.arrays()]
     lim = robot.torque_limits if law.saturate else np.full(n, np.inf)
     fixed = [np.array(law.kp, dtype=float), np.array(law.kd, dtype=float),
              np.where(np.isfinite(lim), lim, 1e300).astype(float)]
+    x0 = np.ascontiguousarray(x0, dtype=float)
+    h_all = np.diff(t) / S
+    if kernel is not None:
+        states, positions, saturated = _run_simd(kernel, robot, x0, noise, stage_ref, h_all, fixed, extra, digital,
+                                                 _show_progress(progress, work), desc)
+        backend = "simd"
+    else:
+        states, positions, saturated, use_jit = _run_casadi(robot, law, flags, use_jit,
+                                                            bool(jit) or backend == "casadi-jit", x0, noise,
+                                                            stage_ref, h_all, fixed, extra, digital,
+                                                            _show_progress(progress, work), desc)
+        backend = "casadi-jit" if use_jit else "casadi"
+    finite = np.all(np.isfinite(states[:, -1]), axis=1)
+    if not np.all(finite):
+        raise DynshapeError(f"numerical failure: the simulation diverged (non-finite state) in trial "
+                            f"{int(np.flatnonzero(~finite)[0])}")
+    samples = -(-K * S // digital.every) if digital is not None else 0  # the controller's samples
+    fraction = saturated / (4.0 * K * S) if digital is None else saturated / max(samples, 1)
+    return Run(q=states[..., :n], v=states[..., n:], p=positions, saturated=fraction, backend=backend)
+
+
+# Trials per call of the run kernel when a progress bar is shown.
+_PROGRESS_TRIALS = 64
+
+
+def _run_simd(kernel, robot: Robot, x0: np.ndarray, noise: np.ndarray, stage_ref: np.ndarray, h_all: np.ndarray,
+              fixed: list[np.ndarray], extra: list[np.ndarray], digital: Digital | None, progress: bool, desc: str):
+    """The run in the SIMD kernel: states (B, K + 1, 2n), positions (B, K + 1, m), saturation sums (B, n)."""
+    B, K, n = noise.shape
+    states = np.empty((B, K + 1, 2 * n))
+    positions = np.empty((B, K + 1, robot.m))
+    saturated = np.empty((B, n))
+    states[:, 0] = x0
+    positions[:, 0] = tool_positions(robot, x0[None, :n])[0]
+    noise = np.ascontiguousarray(noise, dtype=float)
+    stage_ref = np.ascontiguousarray(stage_ref, dtype=float)
+    every, delay = (1, 0) if digital is None else (digital.every, digital.delay)
+    chunks = [range(0, B)]
+    if progress:
+        from tqdm.auto import tqdm
+
+        chunks = tqdm([range(b, min(b + _PROGRESS_TRIALS, B)) for b in range(0, B, _PROGRESS_TRIALS)],
+                      desc=desc, unit="block", leave=False, file=sys.stderr)
+    for trials in chunks:
+        kernel(trials, x0, noise, stage_ref, h_all, *fixed, extra, every, delay, states, positions, saturated)
+    return states, positions, saturated
+
+
+def _run_casadi(robot: Robot, law: ControlLaw, flags: tuple, use_jit: bool, strict: bool, x0: np.ndarray,
+                noise: np.ndarray,
+                stage_ref: np.ndarray, h_all: np.ndarray, fixed: list[np.ndarray], extra: list[np.ndarray],
+                digital: Digital | None, progress: bool, desc: str):
+    """The reference: a Python loop over the periods, one call of the CasADi step (mapped over
+    the batch) per RK4 step. Returns as :func:`_run_simd`, and whether the step is compiled."""
+    B, K, n = noise.shape
+    S = stage_ref.shape[1]
+
+    def make(jit_: bool) -> ca.Function:
+        return _plant_step(robot, jit_, flags) if digital is not None else _rk4_step(robot, law.kind, jit_, flags)
+
+    try:
+        step = make(use_jit)
+    except Exception:  # noqa: BLE001 - a broken compiler set-up only costs speed
+        if strict:
+            raise
+        use_jit, step = False, make(False)
     # CasADi matrices are column-major: a C-ordered (B, k) array is the (k, B) matrix it expects.
     # The buffers pass raw bytes: every array must be float64 and C-contiguous.
     X = np.empty((B, 2 * n))
@@ -332,45 +387,34 @@ def integrate(robot: Robot, law: ControlLaw, x0: np.ndarray, t: np.ndarray, stag
     D = np.empty((B, n))
     h = np.empty(1)
     ref = [np.empty(4 * n) for _ in range(3)]
+    SAT = np.empty((B, n))
     if digital is None:
-        SAT = np.empty((B, n))
         args, results = [X, *ref, D, h, *fixed, *extra], (X_next, P, SAT)
     else:
-        U = np.empty((B, n))
+        U, U_new = np.empty((B, n)), np.empty((B, n))
         args, results = [X, U, D, h, *extra], (X_next, P)
-        U_new, SAT = np.empty((B, n)), np.empty((B, n))
-        ckernel = _controller_kernel(robot, law.kind) if kernel is not None else None
-        if ckernel is not None:
-            # Without delay the sampled torque is the applied one: written in place.
-            control = ckernel.bind(B, [X, ref[0], *fixed], [U if digital.delay == 0 else U_new, SAT])
-        else:
-            cbuf, control = _buffers(_controller(robot, law.kind), B, [1, 2, 3, 4])
-            for i, arg in enumerate([X, ref[0], *fixed]):
-                cbuf.set_arg(i, memoryview(arg))
-            for i, res in enumerate((U_new, SAT)):
-                cbuf.set_res(i, memoryview(res))
+        cbuf, control = _buffers(_controller(robot, law.kind), B, [1, 2, 3, 4])
+        for i, arg in enumerate([X, ref[0], *fixed]):
+            cbuf.set_arg(i, memoryview(arg))
+        for i, res in enumerate((U_new, SAT)):
+            cbuf.set_res(i, memoryview(res))
         pending: list[np.ndarray] = []
-    if kernel is not None:
-        evaluate = kernel.bind(B, args, list(results))
-    else:
-        # Reference, step length, gains and limits are shared by the whole batch (not mapped).
-        buf, evaluate = _buffers(step, B, [1, 2, 3, 5, 6, 7, 8] if digital is None else [3])
-        for i, arg in enumerate(args):
-            buf.set_arg(i, memoryview(arg))
-        for i, res in enumerate(results):
-            buf.set_res(i, memoryview(res))
+    # Reference, step length, gains and limits are shared by the whole batch (not mapped).
+    buf, evaluate = _buffers(step, B, [1, 2, 3, 5, 6, 7, 8] if digital is None else [3])
+    for i, arg in enumerate(args):
+        buf.set_arg(i, memoryview(arg))
+    for i, res in enumerate(results):
+        buf.set_res(i, memoryview(res))
 
     # Time-major buffers: each period writes one contiguous block (trial-major strides would
     # touch one cache line per trial per period); returned as transposed views.
     states = np.empty((K + 1, B, 2 * n))
     positions = np.empty((K + 1, B, robot.m))
     saturated = np.zeros((B, n))
-    samples = 0
     states[0] = X
     positions[0] = tool_positions(robot, x0[None, :n])[0]
-    h_all = np.diff(t) / S
     steps = range(K)
-    if _show_progress(progress, work):
+    if progress:
         from tqdm.auto import tqdm
 
         steps = tqdm(steps, desc=desc, unit="period", leave=False, file=sys.stderr)
@@ -385,25 +429,16 @@ def integrate(robot: Robot, law: ControlLaw, x0: np.ndarray, t: np.ndarray, stag
                 ref[0][:] = stage_ref[k, s, 0]
                 control()
                 saturated += SAT
-                samples += 1
-                if ckernel is None or digital.delay:
-                    pending.append(U_new.copy())
-                    # The torque sampled `delay` periods ago is applied now; until then the first one.
-                    U[:] = pending.pop(0) if len(pending) > digital.delay else pending[0]
+                pending.append(U_new.copy())
+                # The torque sampled `delay` periods ago is applied now; until then the first one.
+                U[:] = pending.pop(0) if len(pending) > digital.delay else pending[0]
             evaluate()
             X[:] = X_next
             if digital is None:
                 saturated += SAT
         states[k + 1] = X
         positions[k + 1] = P
-    states, positions = states.transpose(1, 0, 2), np.ascontiguousarray(positions.transpose(1, 0, 2))
-    finite = np.all(np.isfinite(states[:, -1]), axis=1)
-    if not np.all(finite):
-        raise DynshapeError(f"numerical failure: the simulation diverged (non-finite state) in trial "
-                            f"{int(np.flatnonzero(~finite)[0])}")
-    fraction = saturated / (4.0 * K * S) if digital is None else saturated / max(samples, 1)
-    return Run(q=states[..., :n], v=states[..., n:], p=positions, saturated=fraction,
-               backend="simd" if kernel is not None else "casadi-jit" if use_jit else "casadi")
+    return states.transpose(1, 0, 2), np.ascontiguousarray(positions.transpose(1, 0, 2)), saturated, use_jit
 
 
 def tool_positions(robot: Robot, q: np.ndarray) -> np.ndarray:

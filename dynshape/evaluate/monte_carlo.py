@@ -226,7 +226,7 @@ class SimulationResult:
 
 def simulate(problem: Problem, trajectory: Trajectory, trials: int | None = None, seed=0,
              progress: bool | None = None, substeps: int | None = None, jit: bool | None = None,
-             tracking: Tracking | None = None) -> SimulationResult:
+             tracking: Tracking | None = None, backend: str | None = None) -> SimulationResult:
     """Run ``trajectory`` under the problem's disturbances and controller.
 
     The arm follows the trajectory with ``tracking`` (default: the problem's ``[tracking]``
@@ -267,6 +267,10 @@ def simulate(problem: Problem, trajectory: Trajectory, trials: int | None = None
         long runs when a compiler is found. Both evaluate the same expression graph.
     tracking : Tracking, optional
         Overrides the problem's controller.
+    backend : {"simd", "casadi-jit", "casadi"}, optional
+        Forces an evaluation of the same arithmetic (``jit`` is then ignored): the SIMD run
+        kernel, the reference loop over CasADi's compiled step, or CasADi's virtual machine;
+        default: the SIMD kernel when compiling, else the virtual machine.
 
     Raises
     ------
@@ -299,7 +303,7 @@ def simulate(problem: Problem, trajectory: Trajectory, trials: int | None = None
     batch = np.concatenate([noise, np.zeros((1, K, robot.n))], axis=0)
     plant = None if draws is None else plant_inputs(problem, draws.stacked(draws.nominal()))
     run = integrate(robot, law, x0, t, ref.reshape(K, substeps, 3, 4 * robot.n), batch, progress, jit,
-                    plant=plant, digital=digital)
+                    plant=plant, digital=digital, backend=backend)
     err = tracking_errors(problem, t, run.p)
     torque = ref.reshape(K, substeps, 3, 4 * robot.n)[..., 3 * robot.n:]
     torque = np.concatenate([torque[:, 0, 0], torque[-1:, -1, 2]], axis=0)

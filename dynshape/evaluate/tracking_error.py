@@ -59,7 +59,10 @@ def tracking_errors(problem: Problem, t: np.ndarray, p: np.ndarray) -> TrackingE
     along = np.einsum("...tm,tm->...t", p - law.position(t), path.tangent(law.s(t)))
     parts = {}
     if path.m == 3:
-        normal, lateral = path.across_axes(np.clip(s, 0.0, path.length))
+        # On a straight line the axes are one pair for all points: evaluated once, broadcast.
+        straight = path.kind == "line" and not path.pieces
+        normal, lateral = path.across_axes(np.clip(s[:1] if straight else s, 0.0, path.length))
+        normal, lateral = np.broadcast_to(normal, offset.shape), np.broadcast_to(lateral, offset.shape)
         parts = {"across_normal": np.einsum("ij,ij->i", offset, normal).reshape(shape),
                  "across_lateral": np.einsum("ij,ij->i", offset, lateral).reshape(shape)}
     return TrackingErrors(across=across.reshape(shape), along=along, distance=distance.reshape(shape), **parts)
