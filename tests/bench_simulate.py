@@ -7,15 +7,28 @@ largest difference of one open-loop noisy trial from an RK4 loop written with Pi
 with ``--out`` it writes the table to ``bench_simulate.json``. Everything in one run: compare
 ratios, the machines are shared.
 
-``python tests/bench_simulate.py --throughput [--out DIR]``: 1,000 compiled trials of the quintic
-plan on the paper task and the UR5 seam as shipped (digital controller), without the rate, and
-with friction drawn per trial (``*_friction.toml``), against the targets (0.5 s and 3 s of one
-core); writes ``bench_throughput.json``.
+``python tests/bench_simulate.py --throughput [--repeats R] [--out DIR]``: 1,000 trials of the
+quintic plan on the paper task and the UR5 seam as shipped (digital controller), without the rate,
+and with friction drawn per trial (``*_friction.toml``), on one core (the process pinned to one
+CPU, BLAS and OpenMP at one thread), cache warm: before (``backend="casadi-jit"``, the reference
+loop over CasADi's compiled RK4 step) and after (the SIMD run kernel) interleaved, ``R`` times
+each, the fastest CPU time of each against the targets (0.5 s and 3 s); both give the same
+numbers (checked). The kernels' compile time is measured apart, in an empty cache directory.
+Writes ``bench_throughput.json``.
 """
 
 from __future__ import annotations
 
+import os
+
+# One core: set before numpy loads its BLAS.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 import argparse
+import platform
+import statistics
+import tempfile
 import time
 from pathlib import Path
 
@@ -52,33 +65,101 @@ def _aba_error(problem: dynshape.Problem, traj) -> float:
 
 PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
 TARGETS_S = {"paper_3r": 0.5, "ur5_seam": 3.0}
+_TRIALS = 1000
 
 
-def throughput(out: str | None) -> None:
-    """1,000 trials per cell and variant, CPU and wall time against the targets."""
+def _one_core() -> str:
+    """Pin this process to one CPU (where the OS allows it); a description of the condition."""
+    threads = ", ".join(f"{v}={os.environ.get(v)}" for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+                                                            "MKL_NUM_THREADS"))
+    if hasattr(os, "sched_setaffinity"):
+        cpu = max(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {cpu})
+        return f"pinned to CPU {cpu} of {os.cpu_count()}; {threads}"
+    return f"not pinned (no sched_setaffinity); {threads}"
+
+
+def _timed(problem, traj, backend: str):
+    w0, c0 = time.perf_counter(), time.process_time()
+    res = dynshape.simulate(problem, traj, trials=_TRIALS, seed=0, progress=False, backend=backend)
+    return res, time.perf_counter() - w0, time.process_time() - c0
+
+
+def _compile_time(path: Path, tracking) -> float:
+    """Wall time of a first SIMD run (building the CasADi step and compiling its kernel) in an
+    empty cache directory, on a freshly loaded robot."""
+    saved = os.environ.get("DYNSHAPE_CACHE_DIR")
+    with tempfile.TemporaryDirectory() as tmp:
+        os.environ["DYNSHAPE_CACHE_DIR"] = tmp
+        try:
+            problem = dynshape.load_problem(path)
+            problem = problem.with_changes(tracking=tracking)
+            traj = dynshape.plan(problem, planner="quintic", check=False).trajectory
+            w0 = time.perf_counter()
+            dynshape.simulate(problem, traj, trials=2, seed=0, progress=False, backend="simd")
+            return time.perf_counter() - w0
+        finally:
+            if saved is None:
+                os.environ.pop("DYNSHAPE_CACHE_DIR", None)
+            else:
+                os.environ["DYNSHAPE_CACHE_DIR"] = saved
+
+
+def throughput(out: str | None, repeats: int = 3) -> None:
+    """1,000 trials per cell and variant, before and after, CPU and wall time against the targets."""
     from dataclasses import replace
 
+    condition = _one_core()
+    load = os.getloadavg() if hasattr(os, "getloadavg") else None
+    print(f"{condition}; load average {load}")
     rows = []
     for base, cells in (("paper_3r", ("paper_3r_pd", "paper_3r_friction")), ("ur5_seam", ("ur5_seam", "ur5_seam_friction"))):
         for cell in cells:
-            problem = dynshape.load_problem(PROBLEMS / f"{cell}.toml")
+            path = PROBLEMS / f"{cell}.toml"
+            problem = dynshape.load_problem(path)
             traj = dynshape.plan(problem, planner="quintic", check=False).trajectory
             variants = {f"{cell}, {problem.tracking.rate_hz:g} Hz": problem}
             if cell == cells[0]:
                 variants[f"{cell}, continuous"] = problem.with_changes(tracking=replace(problem.tracking, rate_hz=None))
             for label, prob in variants.items():
-                dynshape.simulate(prob, traj, trials=2, seed=0, progress=False)  # build / compile / load
-                w0, c0 = time.perf_counter(), time.process_time()
-                res = dynshape.simulate(prob, traj, trials=1000, seed=0, progress=False)
-                rows.append({"what": label, "backend": res.backend, "substeps": res.substeps,
-                             "wall_s": time.perf_counter() - w0, "cpu_s": time.process_time() - c0,
-                             "target_s": TARGETS_S[base], "across_mm": res.across_rms_m * 1e3})
-    print(format_table(rows, [("what", "what", "{}"), ("backend", "backend", "{}"), ("substeps", "substeps", "{}"),
-                              ("wall_s", "wall s", "{:.2f}"), ("cpu_s", "CPU s", "{:.2f}"),
-                              ("target_s", "target s", "{:.1f}"), ("across_mm", "across rms mm", "{:.3f}")]))
+                compile_s = _compile_time(path, prob.tracking)
+                for backend in ("casadi-jit", "simd"):  # build / compile / load
+                    dynshape.simulate(prob, traj, trials=2, seed=0, progress=False, backend=backend)
+                samples = {"casadi-jit": [], "simd": []}
+                results = {}
+                for _ in range(repeats):  # interleaved: both sides meet the same load
+                    for backend in samples:
+                        res, wall, cpu = _timed(prob, traj, backend)
+                        samples[backend].append((cpu, wall))
+                        results[backend] = res
+                a, b = results["casadi-jit"], results["simd"]
+                same = all(np.array_equal(getattr(a, f), getattr(b, f)) for f in
+                           ("q", "positions", "nominal", "across", "along", "saturated_fraction"))
+                before = min(c for c, _ in samples["casadi-jit"])
+                after = min(c for c, _ in samples["simd"])
+                rows.append({"what": label, "substeps": b.substeps, "compile_s": compile_s,
+                             "before_cpu_s": before, "after_cpu_s": after,
+                             "before_cpu_samples_s": [c for c, _ in samples["casadi-jit"]],
+                             "after_cpu_samples_s": [c for c, _ in samples["simd"]],
+                             "after_wall_median_s": statistics.median(w for _, w in samples["simd"]),
+                             "before_trials_per_s": _TRIALS / before, "after_trials_per_s": _TRIALS / after,
+                             "speedup": before / after, "target_s": TARGETS_S[base],
+                             "met": after <= TARGETS_S[base], "identical": same, "across_mm": b.across_rms_m * 1e3})
+    print(format_table(rows, [("what", "what", "{}"), ("substeps", "substeps", "{}"),
+                              ("before_cpu_s", "before CPU s", "{:.3f}"), ("after_cpu_s", "after CPU s", "{:.3f}"),
+                              ("before_trials_per_s", "before trials/s", "{:.0f}"),
+                              ("after_trials_per_s", "after trials/s", "{:.0f}"), ("speedup", "x", "{:.1f}"),
+                              ("target_s", "target s", "{:.1f}"), ("met", "met", "{}"),
+                              ("compile_s", "compile s", "{:.2f}"), ("identical", "identical", "{}"),
+                              ("across_mm", "across rms mm", "{:.4f}")]))
+    print(f"before: backend 'casadi-jit' (the loop over CasADi's compiled step); after: the SIMD run kernel; "
+          f"fastest CPU time of {repeats}, {_TRIALS} trials, cache warm; compile apart (empty cache)")
     if out:
         Path(out).mkdir(parents=True, exist_ok=True)
-        print(f"wrote {write_json_atomic(Path(out) / 'bench_throughput.json', {'trials': 1000, 'rows': rows})}")
+        meta = {"trials": _TRIALS, "repeats": repeats, "condition": condition, "load_average_start": load,
+                "load_average_end": os.getloadavg() if hasattr(os, "getloadavg") else None,
+                "machine": platform.processor() or platform.machine(), "rows": rows}
+        print(f"wrote {write_json_atomic(Path(out) / 'bench_throughput.json', meta)}")
 
 
 def main(argv=None) -> None:
@@ -86,9 +167,10 @@ def main(argv=None) -> None:
     ap.add_argument("problem", nargs="?", default=None)
     ap.add_argument("--out", default=None)
     ap.add_argument("--throughput", action="store_true", help="1,000 trials of the shipped cells against the targets")
+    ap.add_argument("--repeats", type=int, default=3, help="--throughput: runs of each side (the fastest counts)")
     args = ap.parse_args(argv)
     if args.throughput:
-        throughput(args.out)
+        throughput(args.out, args.repeats)
         return
     problem = dynshape.load_problem(args.problem or dynshape.default_problem_path())
     traj = dynshape.plan(problem, planner="nlp", check=False).trajectory

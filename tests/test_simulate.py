@@ -284,3 +284,77 @@ def test_same_urdf_loaded_twice_is_the_same_robot(paper_problem, paper_trajector
     ref = simulate(paper_problem, paper_trajectory, trials=2, seed=4)
     assert res.trials == 2 and np.array_equal(res.positions, ref.positions)
     assert np.array_equal(res.nominal, ref.nominal) and res.across_rms_m == ref.across_rms_m
+
+
+# --- the SIMD run kernel against the reference loop over CasADi's step -----------------------------
+
+needs_cc = pytest.mark.skipif(compiler() is None, reason="no C compiler")
+
+
+@needs_cc
+@pytest.mark.parametrize("trials", [1, 5, 12])  # batches of 2, 6, 13 runs: short last blocks of lanes
+def test_the_simd_run_is_the_reference_loop_to_the_last_bit(paper_problem, paper_trajectory, trials):
+    """Open loop, continuous and digital PD (with delay), per-trial friction and model errors, clipped
+    torques: the SIMD run kernel gives the numbers of the loop over CasADi's step (virtual machine
+    and compiled), bit for bit."""
+    from dataclasses import replace
+
+    from dynshape import Tracking
+    from dynshape.task.problem import Friction, ModelUncertainty
+
+    p, traj = paper_problem, paper_trajectory
+    n = p.robot.n
+    pd = Tracking("pd", 10.0)
+    drawn = replace(p.disturbance, friction=Friction(np.tile([0, .5], (n, 1)), np.tile([0, 1.], (n, 1))),
+                    model=ModelUncertainty(0.1, 0.5))
+    weak = p.robot.with_limits(torque=[0.5, 0.3, 0.05])  # the commands clip
+    cases = {"open loop": p.with_changes(tracking=Tracking()),
+             "pd clipped": p.with_changes(robot=weak, tracking=pd),
+             "pd 1 kHz, drawn arms": p.with_changes(disturbance=drawn, tracking=replace(pd, rate_hz=1000.0)),
+             "pd 500 Hz, delay 2, clipped": p.with_changes(robot=weak, tracking=replace(pd, rate_hz=500.0, delay=2)),
+             "pd 4 kHz, friction": p.with_changes(disturbance=replace(drawn, model=None),
+                                                  tracking=replace(pd, rate_hz=4000.0))}
+    clipped = 0.0
+    for name, prob in cases.items():
+        a = simulate(prob, traj, trials=trials, seed=2, backend="casadi", progress=False)
+        b = simulate(prob, traj, trials=trials, seed=2, backend="simd", progress=False)
+        assert (a.backend, b.backend) == ("casadi", "simd")
+        for f in ("q", "positions", "nominal", "nominal_q", "across", "along", "saturated_fraction",
+                  "saturated_trials"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f"{name}: {f}")
+        clipped = max(clipped, float(b.saturated_fraction.max()))
+        if "delay" in name:  # the reference loop over CasADi's compiled step, too
+            c = simulate(prob, traj, trials=trials, seed=2, backend="casadi-jit", progress=False)
+            assert c.backend == "casadi-jit"
+            np.testing.assert_array_equal(c.q, b.q)
+            np.testing.assert_array_equal(c.saturated_fraction, b.saturated_fraction)
+    assert clipped > 0.01  # the saturation counts were compared where they are not all zero
+
+
+def test_an_unknown_backend_is_named(paper_problem, paper_trajectory):
+    with pytest.raises(DynshapeError, match="backend"):
+        simulate(paper_problem, paper_trajectory, trials=1, backend="gpu")
+
+
+@needs_cc
+def test_the_lanes_min_max_and_sincos_are_libms_on_every_special_value(tmp_cache):
+    """fmin/fmax as selects (signed zeros, NaNs, infinities) and sin/cos pairs as sincos give what
+    CasADi's virtual machine gives, bit for bit."""
+    import casadi as ca
+
+    from dynshape.evaluate.vector_kernel import vector_kernel
+
+    x, y = ca.SX.sym("x"), ca.SX.sym("y")
+    fn = ca.Function("special", [x, y], [ca.vertcat(ca.fmin(x, y), ca.fmax(x, y), ca.sin(x), ca.cos(x),
+                                                    ca.sin(x + y) * ca.cos(x + y))])
+    specials = np.array([0.0, -0.0, 1.0, -1.0, np.inf, -np.inf, np.nan, 1e-310, 3.0, 1e22])
+    X, Y = (a.reshape(-1).copy() for a in np.meshgrid(specials, specials))
+    rng = np.random.default_rng(0)
+    X, Y = np.concatenate([X, rng.uniform(-1e3, 1e3, 300)]), np.concatenate([Y, rng.uniform(-1e3, 1e3, 300)])
+    kernel = vector_kernel(lambda: fn, [True, True], "test-special-" + str(X.size))
+    assert kernel is not None
+    out = np.empty((X.size, 5))
+    kernel.bind(X.size, [X[:, None].copy(), Y[:, None].copy()], [out])()
+    want = np.asarray(fn.map(X.size)(X[None], Y[None])).T
+    assert want.shape == out.shape
+    assert np.array_equal(want.view(np.int64), out.view(np.int64))  # NaN payloads and zero signs too

@@ -193,8 +193,8 @@ class Run:
     """Integrated states and tool positions at the period boundaries."""
 
     q: np.ndarray  # (B, K + 1, n) rad
-    v: np.ndarray  # (B, K + 1, n) rad/s
     p: np.ndarray  # (B, K + 1, m) m
+    x_end: np.ndarray  # (B, 2n) the final states [q; v], rad, rad/s
     saturated: np.ndarray  # (B, n): fraction of RK4 stages at which each joint's command was clipped
     backend: str
 
@@ -315,22 +315,22 @@ def integrate(robot: Robot, law: ControlLaw, x0: np.ndarray, t: np.ndarray, stag
     x0 = np.ascontiguousarray(x0, dtype=float)
     h_all = np.diff(t) / S
     if kernel is not None:
-        states, positions, saturated = _run_simd(kernel, robot, x0, noise, stage_ref, h_all, fixed, extra, digital,
-                                                 _show_progress(progress, work), desc)
+        q, positions, x_end, saturated = _run_simd(kernel, robot, x0, noise, stage_ref, h_all, fixed, extra,
+                                                   digital, _show_progress(progress, work), desc)
         backend = "simd"
     else:
-        states, positions, saturated, use_jit = _run_casadi(robot, law, flags, use_jit,
+        q, positions, x_end, saturated, use_jit = _run_casadi(robot, law, flags, use_jit,
                                                             bool(jit) or backend == "casadi-jit", x0, noise,
                                                             stage_ref, h_all, fixed, extra, digital,
                                                             _show_progress(progress, work), desc)
         backend = "casadi-jit" if use_jit else "casadi"
-    finite = np.all(np.isfinite(states[:, -1]), axis=1)
+    finite = np.all(np.isfinite(x_end), axis=1)
     if not np.all(finite):
         raise DynshapeError(f"numerical failure: the simulation diverged (non-finite state) in trial "
                             f"{int(np.flatnonzero(~finite)[0])}")
     samples = -(-K * S // digital.every) if digital is not None else 0  # the controller's samples
     fraction = saturated / (4.0 * K * S) if digital is None else saturated / max(samples, 1)
-    return Run(q=states[..., :n], v=states[..., n:], p=positions, saturated=fraction, backend=backend)
+    return Run(q=q, p=positions, x_end=x_end, saturated=fraction, backend=backend)
 
 
 # Trials per call of the run kernel when a progress bar is shown.
@@ -339,12 +339,13 @@ _PROGRESS_TRIALS = 64
 
 def _run_simd(kernel, robot: Robot, x0: np.ndarray, noise: np.ndarray, stage_ref: np.ndarray, h_all: np.ndarray,
               fixed: list[np.ndarray], extra: list[np.ndarray], digital: Digital | None, progress: bool, desc: str):
-    """The run in the SIMD kernel: states (B, K + 1, 2n), positions (B, K + 1, m), saturation sums (B, n)."""
+    """The run in the SIMD kernel: joint positions (B, K + 1, n), tool positions (B, K + 1, m),
+    final states (B, 2n), saturation sums (B, n)."""
     B, K, n = noise.shape
-    states = np.empty((B, K + 1, 2 * n))
+    q = np.empty((B, K + 1, n))
     positions = np.empty((B, K + 1, robot.m))
-    saturated = np.empty((B, n))
-    states[:, 0] = x0
+    x_end, saturated = np.empty((B, 2 * n)), np.empty((B, n))
+    q[:, 0] = x0[:n]
     positions[:, 0] = tool_positions(robot, x0[None, :n])[0]
     noise = np.ascontiguousarray(noise, dtype=float)
     stage_ref = np.ascontiguousarray(stage_ref, dtype=float)
@@ -356,8 +357,8 @@ def _run_simd(kernel, robot: Robot, x0: np.ndarray, noise: np.ndarray, stage_ref
         chunks = tqdm([range(b, min(b + _PROGRESS_TRIALS, B)) for b in range(0, B, _PROGRESS_TRIALS)],
                       desc=desc, unit="block", leave=False, file=sys.stderr)
     for trials in chunks:
-        kernel(trials, x0, noise, stage_ref, h_all, *fixed, extra, every, delay, states, positions, saturated)
-    return states, positions, saturated
+        kernel(trials, x0, noise, stage_ref, h_all, *fixed, extra, every, delay, q, positions, x_end, saturated)
+    return q, positions, x_end, saturated
 
 
 def _run_casadi(robot: Robot, law: ControlLaw, flags: tuple, use_jit: bool, strict: bool, x0: np.ndarray,
@@ -438,7 +439,8 @@ def _run_casadi(robot: Robot, law: ControlLaw, flags: tuple, use_jit: bool, stri
                 saturated += SAT
         states[k + 1] = X
         positions[k + 1] = P
-    return states.transpose(1, 0, 2), np.ascontiguousarray(positions.transpose(1, 0, 2)), saturated, use_jit
+    return (states[..., :n].transpose(1, 0, 2), np.ascontiguousarray(positions.transpose(1, 0, 2)), states[-1].copy(),
+            saturated, use_jit)
 
 
 def tool_positions(robot: Robot, q: np.ndarray) -> np.ndarray:

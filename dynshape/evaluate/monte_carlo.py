@@ -296,11 +296,13 @@ def simulate(problem: Problem, trajectory: Trajectory, trials: int | None = None
     ref = reference_samples(robot, trajectory(st, 0), trajectory(st, 1), trajectory(st, 2))
     # One root for the noise and the draws: a Generator seed is drawn from once.
     root = seed_sequence(seed)
-    noise = noise_samples(variance, K, trials, root)
+    # The noise-free run is one more trial of the same batch, on the planning model's arm. Trial
+    # i's samples depend on i alone: drawn for one trial more, that trial's then zeroed (no copy).
+    batch = noise_samples(variance, K, trials + 1, root)
+    batch[-1] = 0.0
+    noise = batch[:-1]
     draws = None if dist.friction is None and dist.model is None else trial_draws(problem, trials, root)
     x0 = np.concatenate([trajectory(0.0, 0), trajectory(0.0, 1)])
-    # The noise-free run is one more column of the same batch, on the planning model's arm.
-    batch = np.concatenate([noise, np.zeros((1, K, robot.n))], axis=0)
     plant = None if draws is None else plant_inputs(problem, draws.stacked(draws.nominal()))
     run = integrate(robot, law, x0, t, ref.reshape(K, substeps, 3, 4 * robot.n), batch, progress, jit,
                     plant=plant, digital=digital, backend=backend)

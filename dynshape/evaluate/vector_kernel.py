@@ -12,8 +12,9 @@ CasADi's own code generation). The arithmetic is the same IEEE operations in the
   the same libm calls CasADi's generated code makes. A sine and a cosine of the same value are
   one ``sincos`` call (what GCC itself makes of such a pair: glibc's ``sincos`` returns the
   values ``sin`` and ``cos`` return);
-* ``fmin``/``fmax`` are vector selects with glibc's rule (ordered: ``a < b ? a : b``, so of two
-  equal zeros the second; a NaN argument yields the other argument, two NaNs ``a + b``).
+* ``fmin``/``fmax`` are vector selects with the rule of CasADi's virtual machine: of two equal
+  values the first (``fmin(-0., 0.)`` is ``-0.``; the x86-64 glibc ``fmin`` gives ``0.``), a NaN
+  argument yields the other argument (quiet NaNs).
 
 Two kinds of library come out of this:
 
@@ -98,11 +99,11 @@ MAP2(vpow, pow) MAP2(vatan2, atan2) MAP2(vcopysign, copysign)
 static inline void vsincos(v a, v* s, v* c) {{
   for (int l = 0; l < W; l++) {{ double x, y; sincos(a[l], &x, &y); (*s)[l] = x; (*c)[l] = y; }}
 }}
-/* glibc's fmin/fmax, lane-wise selects: ordered -> a < b ? a : b (a > b for fmax); one NaN -> the
-   other argument; two NaNs -> a + b */
+/* CasADi's fmin/fmax as lane-wise selects: a <= b -> a, a > b -> b (fmax: a >= b -> a, a < b -> b),
+   unordered -> a if b is NaN, else b */
 #define SEL(m, x, y) ((v)((((vi)(x)) & (m)) | (((vi)(y)) & ~(m))))
-static inline v vmin(v a, v b) {{ return SEL(b != b, SEL(a != a, a + b, a), SEL(a < b, a, b)); }}
-static inline v vmax(v a, v b) {{ return SEL(b != b, SEL(a != a, a + b, a), SEL(a > b, a, b)); }}
+static inline v vmin(v a, v b) {{ return SEL(a <= b, a, SEL(a > b, b, SEL(b != b, a, b))); }}
+static inline v vmax(v a, v b) {{ return SEL(a >= b, a, SEL(a < b, b, SEL(b != b, a, b))); }}
 /* comparisons give -1 (true) or 0 per lane: as doubles, 1 or 0 like CasADi's */
 #define vcmp(c) (-__builtin_convertvector((c), v))
 static inline v vifz(v c, v x) {{ v r; for (int l = 0; l < W; l++) r[l] = c[l] ? x[l] : 0.; return r; }}
@@ -136,29 +137,81 @@ def _head() -> str:
     return _HEAD.format(bytes=8 * LANES, lanes=LANES, bcast=", ".join(["(s)"] * LANES))
 
 
-def _function(fn: ca.Function, name: str, mapped: list[bool]) -> str | None:
+def _carried_trig(fn: ca.Function) -> list[tuple[int, int]]:
+    """The sines and cosines of the state a step shares with the next step: ``(j, op)`` where
+    ``fn`` takes ``op`` (sin or cos) of both its input 0's element ``j`` and the value it writes
+    to output 0's element ``j`` (the next step's input ``j``: e.g. the tool position at the new
+    state and the dynamics at the start of the next step)."""
+    version = collections.defaultdict(int)
+    loaded: dict[tuple[int, int], int] = {}  # (slot, version) -> element of input 0
+    trig_in, trig_at = set(), collections.defaultdict(set)
+    written: dict[tuple[int, int], int] = {}  # (slot, version) -> element of output 0
+    for k in range(fn.n_instructions()):
+        op, i, o = fn.instruction_id(k), fn.instruction_input(k), fn.instruction_output(k)
+        if op == ca.OP_OUTPUT:
+            if o[0] == 0:
+                written[(i[0], version[i[0]])] = o[1]
+            continue
+        if op in (ca.OP_SIN, ca.OP_COS):
+            key = (i[0], version[i[0]])
+            if key in loaded:
+                trig_in.add((loaded[key], op))
+            trig_at[key].add(op)
+        version[o[0]] += 1
+        if op == ca.OP_INPUT and i[0] == 0:
+            loaded[(o[0], version[o[0]])] = i[1]
+    trig_out = {(j, op) for key, j in written.items() for op in trig_at.get(key, ())}
+    return sorted(trig_in & trig_out)
+
+
+def _function(fn: ca.Function, name: str, mapped: list[bool], carried: list[tuple[int, int]] = ()) -> str | None:
     """C of ``static inline void name(a0, ..., r0, ...)`` evaluating ``fn`` in lanes, or None
     when an instruction is not supported.
 
     Argument ``i`` is ``const v*`` (one vector per nonzero) where ``mapped[i]``, else
-    ``const double*`` (shared by the lanes); results are ``v*``.
+    ``const double*`` (shared by the lanes); results are ``v*``. With ``carried``
+    (:func:`_carried_trig`) two more arguments ``ci``, ``co`` follow: the carried sines and
+    cosines of the input state (read instead of computed) and of the output state (written).
     """
-    # A sine and a cosine of one work value (same slot, not written in between) are one sincos.
+    carried = list(carried)
+    index = {jo: c for c, jo in enumerate(carried)}
     version = collections.defaultdict(int)
+    loaded: dict[tuple[int, int], int] = {}
+    written: dict[tuple[int, int], int] = {}
+    for k in range(fn.n_instructions()):  # the values written to output 0, by (slot, version)
+        op, i, o = fn.instruction_id(k), fn.instruction_input(k), fn.instruction_output(k)
+        if op == ca.OP_OUTPUT:
+            if o[0] == 0:
+                written[(i[0], version[i[0]])] = o[1]
+        else:
+            version[o[0]] += 1
+    read, store = {}, {}  # instruction -> carried index
+    version.clear()
     trig: dict[tuple[int, int], dict[int, int]] = {}
     for k in range(fn.n_instructions()):
         op, i, o = fn.instruction_id(k), fn.instruction_input(k), fn.instruction_output(k)
         if op in (ca.OP_SIN, ca.OP_COS):
-            trig.setdefault((i[0], version[i[0]]), {})[op] = k
+            key = (i[0], version[i[0]])
+            if key in written and (written[key], op) in index:
+                store[k] = index[(written[key], op)]
+            if key in loaded and (loaded[key], op) in index:
+                read[k] = index[(loaded[key], op)]
+            else:
+                # A sine and a cosine of one work value (same slot, not written in between): one sincos.
+                trig.setdefault(key, {})[op] = k
         if op != ca.OP_OUTPUT:
             version[o[0]] += 1
+            if op == ca.OP_INPUT and i[0] == 0:
+                loaded[(o[0], version[o[0]])] = i[1]
     first = {min(d.values()): d for d in trig.values() if len(d) == 2}
     second: dict[int, str] = {}
     temps: list[str] = []
     body = []
     for k in range(fn.n_instructions()):
         op, i, o = fn.instruction_id(k), fn.instruction_input(k), fn.instruction_output(k)
-        if k in second:
+        if k in read:
+            body.append(f"w{o[0]} = ci[{read[k]}];")
+        elif k in second:
             body.append(f"w{o[0]} = {second[k]};")
         elif k in first:
             pair = first[k]
@@ -178,8 +231,12 @@ def _function(fn: ca.Function, name: str, mapped: list[bool]) -> str | None:
             body.append(f"w{o[0]} = " + _UNARY[op].format(a=f"w{i[0]}") + ";")
         else:
             return None
+        if k in store:
+            body.append(f"co[{store[k]}] = w{o[0]};")
     params = [f"const v* restrict a{i}" if mapped[i] else f"const double* restrict a{i}" for i in range(fn.n_in())]
     params += [f"v* restrict r{o}" for o in range(fn.n_out())]
+    if carried:
+        params += ["const v* restrict ci", "v* restrict co"]
     decl = "v " + ", ".join([f"w{j}" for j in range(max(fn.sz_w(), 1))] + temps) + ";"
     return (f"static inline __attribute__((always_inline)) void {name}({', '.join(params)}) {{\n  {decl}\n  "
             + "\n  ".join(body) + "\n}\n")
@@ -225,9 +282,10 @@ _RUN = """
 #define NX (2 * N)
 #define NR (4 * N)
 #define DIGITAL {digital}
+#define NC {nc}  /* sines and cosines of the state carried from one step to the next (at least 1) */
 int run(int b_begin, int b_end, int K, int S, const double* x0, const double* noise, const double* ref,
         const double* hs, const double* kp, const double* kd, const double* lim, const double* const* plant,
-        int every, int delay, double* states, double* positions, double* saturated) {{
+        int every, int delay, double* qs, double* positions, double* x_end, double* saturated) {{
   int j, l, t[W];
 #if DIGITAL
   v* ring = aligned_alloc(sizeof(v), sizeof(v) * N * (size_t)(delay + 1));
@@ -237,9 +295,10 @@ int run(int b_begin, int b_end, int K, int S, const double* x0, const double* no
     int nl = b_end - b0 < W ? b_end - b0 : W;
     /* Short last block: the spare lanes repeat the block's first trial and are not stored. */
     for (l = 0; l < W; l++) t[l] = l < nl ? b0 + l : b0;
-    v x[NX], xn[NX], p[M], sat[N], acc[N], d[N];
+    v x[NX], xn[NX], p[M], sat[N], acc[N], d[N], ci[NC], co[NC];
 {plant_decl}
     for (j = 0; j < NX; j++) x[j] = BCAST(x0[j]);
+{carry_init}
     for (j = 0; j < N; j++) acc[j] = BCAST(0.0);
 #if DIGITAL
     v u[N];
@@ -260,21 +319,25 @@ int run(int b_begin, int b_end, int K, int S, const double* x0, const double* no
           for (j = 0; j < N; j++) u[j] = ua[j];
           i++;
         }}
-        step(x, u, d, h{plant_args}, xn, p);
+        step(x, u, d, h{plant_args}, xn, p{carry_args});
 #else
-        step(x, r, r + NR, r + 2 * NR, d, h, kp, kd, lim{plant_args}, xn, p, sat);
+        step(x, r, r + NR, r + 2 * NR, d, h, kp, kd, lim{plant_args}, xn, p, sat{carry_args});
         for (j = 0; j < N; j++) acc[j] += sat[j];
 #endif
         for (j = 0; j < NX; j++) x[j] = xn[j];
+        for (j = 0; j < NC; j++) ci[j] = co[j];
       }}
       for (l = 0; l < nl; l++) {{
-        double* so = states + ((long)t[l] * (K + 1) + k + 1) * NX;
+        double* qo = qs + ((long)t[l] * (K + 1) + k + 1) * N;
         double* po = positions + ((long)t[l] * (K + 1) + k + 1) * M;
-        for (j = 0; j < NX; j++) so[j] = x[j][l];
+        for (j = 0; j < N; j++) qo[j] = x[j][l];
         for (j = 0; j < M; j++) po[j] = p[j][l];
       }}
     }}
-    for (l = 0; l < nl; l++) for (j = 0; j < N; j++) saturated[(long)t[l] * N + j] = acc[j][l];
+    for (l = 0; l < nl; l++) {{
+      for (j = 0; j < NX; j++) x_end[(long)t[l] * NX + j] = x[j][l];
+      for (j = 0; j < N; j++) saturated[(long)t[l] * N + j] = acc[j][l];
+    }}
   }}
 #if DIGITAL
   free(ring);
@@ -291,15 +354,18 @@ def _run_source(step: ca.Function, controller: ca.Function | None) -> str | None
     digital = controller is not None
     mapped = ([True, True, True, False] if digital else [True] + [False] * 3 + [True] + [False] * 4)
     plant_sizes = [step.nnz_in(i) for i in range(len(mapped), step.n_in())]
-    f = _function(step, "step", mapped + [True] * len(plant_sizes))
+    carried = _carried_trig(step)
+    f = _function(step, "step", mapped + [True] * len(plant_sizes), carried)
     g = _function(controller, "controller", [True] + [False] * 4) if digital else ""
     if f is None or g is None:
         return None
     decl = "\n".join(f"    v pl{i}[{max(sz, 1)}];\n    for (j = 0; j < {sz}; j++) for (l = 0; l < W; l++) "
                      f"pl{i}[j][l] = plant[{i}][(long)t[l] * {sz} + j];" for i, sz in enumerate(plant_sizes))
     args = "".join(f", pl{i}" for i in range(len(plant_sizes)))
+    init = "\n".join(f"    ci[{c}] = {'vsin' if op == ca.OP_SIN else 'vcos'}(x[{j}]);" for c, (j, op) in enumerate(carried))
     return (_head() + f + g
-            + _RUN.format(n=n, m=m, digital=int(digital), plant_decl=decl, plant_args=args))
+            + _RUN.format(n=n, m=m, digital=int(digital), nc=max(len(carried), 1), plant_decl=decl, plant_args=args,
+                          carry_init=init, carry_args=", ci, co" if carried else ""))
 
 
 def _library(key: str, source: Callable[[], tuple[str, str] | None], load: Callable[[Path], object]):
@@ -381,12 +447,12 @@ class RunKernel:
     def __init__(self, library: Path):
         self._lib = ctypes.CDLL(str(library))
         p, i = ctypes.c_void_p, ctypes.c_int
-        self._lib.run.argtypes = [i, i, i, i, p, p, p, p, p, p, p, p, i, i, p, p, p]
+        self._lib.run.argtypes = [i, i, i, i, p, p, p, p, p, p, p, p, i, i, p, p, p, p]
         self._lib.run.restype = ctypes.c_int
 
     def __call__(self, trials: range, x0: np.ndarray, noise: np.ndarray, ref: np.ndarray, h: np.ndarray,
                  kp: np.ndarray, kd: np.ndarray, lim: np.ndarray, plant: list[np.ndarray], every: int, delay: int,
-                 states: np.ndarray, positions: np.ndarray, saturated: np.ndarray) -> None:
+                 q: np.ndarray, positions: np.ndarray, x_end: np.ndarray, saturated: np.ndarray) -> None:
         """Integrate trials ``trials`` (a step-1 range of batch rows) over all periods.
 
         Parameters
@@ -405,19 +471,22 @@ class RunKernel:
             Per-trial plant inputs of the step.
         every, delay : int
             Digital controller: substeps per sample and samples of delay (ignored continuous).
-        states : (B, K + 1, 2n), positions : (B, K + 1, m)
-            Written at rows 1..K of the run's trials (row 0 is the caller's).
+        q : (B, K + 1, n), positions : (B, K + 1, m)
+            Joint positions and tool positions at the period boundaries, written at rows 1..K
+            of the run's trials (row 0 is the caller's).
+        x_end : (B, 2n)
+            The final states.
         saturated : (B, n)
             Per trial, the summed saturation counts of the steps (continuous) or samples.
         """
-        arrays = [x0, noise, ref, h, kp, kd, lim, *plant, states, positions, saturated]
+        arrays = [x0, noise, ref, h, kp, kd, lim, *plant, q, positions, x_end, saturated]
         for a in arrays:
             _check_array(a)
         K, S = ref.shape[0], ref.shape[1]
         plant_ptrs = (ctypes.c_void_p * max(len(plant), 1))(*[a.ctypes.data for a in plant])
         status = self._lib.run(trials.start, trials.stop, K, S, x0.ctypes.data, noise.ctypes.data, ref.ctypes.data,
                                h.ctypes.data, kp.ctypes.data, kd.ctypes.data, lim.ctypes.data, plant_ptrs,
-                               int(every), int(delay), states.ctypes.data, positions.ctypes.data,
+                               int(every), int(delay), q.ctypes.data, positions.ctypes.data, x_end.ctypes.data,
                                saturated.ctypes.data)
         if status != 0:
             raise MemoryError("run kernel: no memory for the controller's delay line")
