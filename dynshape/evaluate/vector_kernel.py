@@ -8,7 +8,8 @@ instructions for it, and the generated code stays straight-line (it compiles abo
 CasADi's own code generation). The arithmetic is the same IEEE operations in the same order
 (floating-point contraction off), so every result is bit-identical to the CasADi function's:
 
-* elementwise library functions (``sin``, ``cos``, ``tan``, ``exp``...) are called lane by lane:
+* square roots are the vector instruction (IEEE: correctly rounded, as libm's);
+* other elementwise library functions (``sin``, ``cos``, ``tan``, ``exp``...) are called lane by lane:
   the same libm calls CasADi's generated code makes. A sine and a cosine of the same value are
   one ``sincos`` call (what GCC itself makes of such a pair: glibc's ``sincos`` returns the
   values ``sin`` and ``cos`` return);
@@ -93,8 +94,18 @@ typedef long long vi __attribute__((vector_size({bytes})));
 #define BCAST(s) ((v){{{bcast}}})
 #define MAP1(name, f) static inline v name(v a) {{ v r; for (int l = 0; l < W; l++) r[l] = f(a[l]); return r; }}
 #define MAP2(name, f) static inline v name(v a, v b) {{ v r; for (int l = 0; l < W; l++) r[l] = f(a[l], b[l]); return r; }}
-MAP1(vsin, sin) MAP1(vcos, cos) MAP1(vtan, tan) MAP1(vexp, exp) MAP1(vlog, log) MAP1(vsqrt, sqrt)
+MAP1(vsin, sin) MAP1(vcos, cos) MAP1(vtan, tan) MAP1(vexp, exp) MAP1(vlog, log)
 MAP1(vfabs, fabs) MAP1(vtanh, tanh)
+/* IEEE square roots are correctly rounded: the vector instruction gives libm's values */
+#if defined(__AVX512F__) && W == 8
+#include <immintrin.h>
+static inline v vsqrt(v a) {{ return (v)_mm512_sqrt_pd((__m512d)a); }}
+#elif defined(__AVX__) && W == 4
+#include <immintrin.h>
+static inline v vsqrt(v a) {{ return (v)_mm256_sqrt_pd((__m256d)a); }}
+#else
+MAP1(vsqrt, sqrt)
+#endif
 MAP2(vpow, pow) MAP2(vatan2, atan2) MAP2(vcopysign, copysign)
 static inline void vsincos(v a, v* s, v* c) {{
   for (int l = 0; l < W; l++) {{ double x, y; sincos(a[l], &x, &y); (*s)[l] = x; (*c)[l] = y; }}
