@@ -37,6 +37,7 @@ import pinocchio as pin
 
 import dynshape
 from dynshape import Tracking
+from dynshape.task.problem import ModelUncertainty
 from dynshape.output.files import write_json_atomic
 from dynshape.tables import format_table
 
@@ -85,15 +86,15 @@ def _timed(problem, traj, backend: str):
     return res, time.perf_counter() - w0, time.process_time() - c0
 
 
-def _compile_time(path: Path, tracking) -> float:
-    """Wall time of a first SIMD run (building the CasADi step and compiling its kernel) in an
-    empty cache directory, on a freshly loaded robot."""
+def _compile_time(path: Path, like: dynshape.Problem) -> float:
+    """Wall time of a first SIMD run of ``like`` (building the CasADi step and compiling its
+    kernel) in an empty cache directory, on a freshly loaded robot."""
     saved = os.environ.get("DYNSHAPE_CACHE_DIR")
     with tempfile.TemporaryDirectory() as tmp:
         os.environ["DYNSHAPE_CACHE_DIR"] = tmp
         try:
             problem = dynshape.load_problem(path)
-            problem = problem.with_changes(tracking=tracking)
+            problem = problem.with_changes(tracking=like.tracking, disturbance=like.disturbance)
             traj = dynshape.plan(problem, planner="quintic", check=False).trajectory
             w0 = time.perf_counter()
             dynshape.simulate(problem, traj, trials=2, seed=0, progress=False, backend="simd")
@@ -121,8 +122,11 @@ def throughput(out: str | None, repeats: int = 3) -> None:
             variants = {f"{cell}, {problem.tracking.rate_hz:g} Hz": problem}
             if cell == cells[0]:
                 variants[f"{cell}, continuous"] = problem.with_changes(tracking=replace(problem.tracking, rate_hz=None))
+            if cell == "paper_3r_friction":  # link masses and a payload drawn per trial too
+                model = replace(problem.disturbance, model=ModelUncertainty(mass=0.1, payload=0.5))
+                variants[f"{cell} + model, {problem.tracking.rate_hz:g} Hz"] = problem.with_changes(disturbance=model)
             for label, prob in variants.items():
-                compile_s = _compile_time(path, prob.tracking)
+                compile_s = _compile_time(path, prob)
                 for backend in ("casadi-jit", "simd"):  # build / compile / load
                     dynshape.simulate(prob, traj, trials=2, seed=0, progress=False, backend=backend)
                 samples = {"casadi-jit": [], "simd": []}

@@ -96,15 +96,21 @@ def trial_draws(problem: Problem, trials: int, seed=0) -> TrialDraws:
         return TrialDraws(viscous, coulomb, mass_scale, payload)
     root = seed_sequence(seed)
     fr, me = dist.friction, dist.model
-    for i in range(trials):
-        if fr is not None:
-            u = _stream(root, i, _FRICTION_STREAM).random((2, n))
-            viscous[i] = fr.viscous[:, 0] + u[0] * (fr.viscous[:, 1] - fr.viscous[:, 0])
-            coulomb[i] = fr.coulomb[:, 0] + u[1] * (fr.coulomb[:, 1] - fr.coulomb[:, 0])
-        if me is not None:
+    # Every trial's samples from its own streams, then the same arithmetic for all trials at once.
+    if fr is not None:
+        u = np.empty((trials, 2, n))
+        for i in range(trials):
+            _stream(root, i, _FRICTION_STREAM).random(out=u[i])
+        viscous = fr.viscous[:, 0] + u[:, 0] * (fr.viscous[:, 1] - fr.viscous[:, 0])
+        coulomb = fr.coulomb[:, 0] + u[:, 1] * (fr.coulomb[:, 1] - fr.coulomb[:, 0])
+    if me is not None:
+        z, w = np.empty((trials, links)), np.empty(trials)
+        for i in range(trials):
             g = _stream(root, i, _MODEL_STREAM)
-            mass_scale[i] = np.maximum(1.0 + me.mass * g.standard_normal(links), MASS_SCALE_MIN)
-            payload[i] = me.payload * g.random()
+            g.standard_normal(out=z[i])
+            w[i] = g.random()
+        mass_scale = np.maximum(1.0 + me.mass * z, MASS_SCALE_MIN)
+        payload = me.payload * w
     return TrialDraws(viscous, coulomb, mass_scale, payload)
 
 
