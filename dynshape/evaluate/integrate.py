@@ -9,10 +9,13 @@ When the duration is not a multiple of ``h`` the last period is shortened to end
 The forward dynamics are the CasADi mirror ``robot.symbolic.forward_dynamics`` (checked against
 Pinocchio's ABA to 1e-12) driven by the controller's torque (:mod:`dynshape.model.control`,
 saturated at the torque limits; open loop is the controller ``"none"``): one RK4 step is a
-``casadi.Function`` mapped over all trials, so each time step costs one call for the whole
-batch. Long runs compile the step to C, once per machine, into the per-user cache directory
-(:mod:`dynshape.cache`), from where every later process loads it in milliseconds; compiled, the
-batch runs in SIMD lanes (:mod:`.vector_kernel`, bit-identical to the CasADi step).
+``casadi.Function``. The reference evaluation is a loop over the periods, one call of the step
+mapped over all trials per time step (CasADi's virtual machine, or its compiled C). Long runs
+compile instead, once per machine, into the per-user cache directory (:mod:`dynshape.cache`,
+from where every later process loads it in milliseconds), the whole run to C
+(:func:`dynshape.evaluate.vector_kernel.run_kernel`): every block of trials in SIMD lanes,
+integrated over all periods with the same operations in the same order, so bit-identical to the
+reference loop.
 
 The plant (:class:`dynshape.model.control.Plant`) may differ per trial: friction coefficients
 and link dynamic parameters are mapped inputs of the step (:class:`PlantInputs`). A digital
