@@ -226,7 +226,7 @@ class SimulationResult:
 
 def simulate(problem: Problem, trajectory: Trajectory, trials: int | None = None, seed=0,
              progress: bool | None = None, substeps: int | None = None, jit: bool | None = None,
-             tracking: Tracking | None = None) -> SimulationResult:
+             tracking: Tracking | None = None, backend: str | None = None) -> SimulationResult:
     """Run ``trajectory`` under the problem's disturbances and controller.
 
     The arm follows the trajectory with ``tracking`` (default: the problem's ``[tracking]``
@@ -267,6 +267,10 @@ def simulate(problem: Problem, trajectory: Trajectory, trials: int | None = None
         long runs when a compiler is found. Both evaluate the same expression graph.
     tracking : Tracking, optional
         Overrides the problem's controller.
+    backend : {"simd", "casadi-jit", "casadi"}, optional
+        Forces an evaluation of the same arithmetic (``jit`` is then ignored): the SIMD run
+        kernel, the reference loop over CasADi's compiled step, or CasADi's virtual machine;
+        default: the SIMD kernel when compiling, else the virtual machine.
 
     Raises
     ------
@@ -292,14 +296,16 @@ def simulate(problem: Problem, trajectory: Trajectory, trials: int | None = None
     ref = reference_samples(robot, trajectory(st, 0), trajectory(st, 1), trajectory(st, 2))
     # One root for the noise and the draws: a Generator seed is drawn from once.
     root = seed_sequence(seed)
-    noise = noise_samples(variance, K, trials, root)
+    # The noise-free run is one more trial of the same batch, on the planning model's arm. Trial
+    # i's samples depend on i alone: drawn for one trial more, that trial's then zeroed (no copy).
+    batch = noise_samples(variance, K, trials + 1, root)
+    batch[-1] = 0.0
+    noise = batch[:-1]
     draws = None if dist.friction is None and dist.model is None else trial_draws(problem, trials, root)
     x0 = np.concatenate([trajectory(0.0, 0), trajectory(0.0, 1)])
-    # The noise-free run is one more column of the same batch, on the planning model's arm.
-    batch = np.concatenate([noise, np.zeros((1, K, robot.n))], axis=0)
     plant = None if draws is None else plant_inputs(problem, draws.stacked(draws.nominal()))
     run = integrate(robot, law, x0, t, ref.reshape(K, substeps, 3, 4 * robot.n), batch, progress, jit,
-                    plant=plant, digital=digital)
+                    plant=plant, digital=digital, backend=backend)
     err = tracking_errors(problem, t, run.p)
     torque = ref.reshape(K, substeps, 3, 4 * robot.n)[..., 3 * robot.n:]
     torque = np.concatenate([torque[:, 0, 0], torque[-1:, -1, 2]], axis=0)
