@@ -17,71 +17,57 @@ from dynshape.evaluate.draws import MASS_SCALE_MIN
 from dynshape.model.control import FRICTION_IMPEDANCE, FRICTION_IMPEDANCE_MAX, FRICTION_TIMECONST
 from dynshape.task.problem import Problem
 
-__all__ = ["PART_NAMES", "dry_friction", "coefficient_inputs", "forced_response", "error_parts"]
+__all__ = ["PART_NAMES", "dry_friction", "coefficient_inputs", "propagate", "error_parts"]
+
 
 #: The parts of the predicted mean-square error, in the order they are reported.
 PART_NAMES = ("noise", "friction_bias", "friction_spread", "model_bias", "model_spread", "cross")
 
 
-def dry_friction(qd: np.ndarray, qdd: np.ndarray, sigma: np.ndarray, minv: np.ndarray,
-                  level: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The plant's dry friction along the reference, per unit level, and its mean slope.
+def dry_friction(mu: np.ndarray, sigma: np.ndarray, gain: np.ndarray,
+                 level: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The plant's dry friction on a joint, averaged over the joint's state: ``(torque, held)``.
 
-    The plant's dry friction (:class:`dynshape.model.control.Plant`, MuJoCo's friction loss) is
-    the torque ``-(a + beta qd) / G_jj`` that would hold the joint (``a`` its acceleration
-    without it, ``G_jj = (M^-1)_jj / d``), clipped at ``+-c``: a joint slides against ``c``
-    above the velocity ``c G_jj / beta`` and is held, heavily damped, below it. With the noise
-    the joint velocity is ``qd_ref + v``, ``v ~ N(0, sigma^2)`` (the linearized covariance),
-    so the torque's mean is ``-c E[clip(k w / c, -1, 1)]`` with ``w = qd_ref + qdd_ref / beta +
-    v`` and ``k = beta / G_jj`` (``sigma`` includes the held noise sample's acceleration over
-    ``beta``) (statistical linearization; evaluated at the mean level
-    ``level``), and its mean slope ``k P(|w| < c / k)`` an extra damping. Returns ``(shape,
-    slope)`` (T, n) each: ``shape`` = the expectation (the torque per unit level, sign
-    included), ``slope`` in N m s/rad.
+    The plant's dry friction (:class:`dynshape.model.control.Plant`, MuJoCo's friction loss) on a
+    joint is the torque ``-gain w`` that would hold it, clipped at ``+-level``: ``w = (a + beta
+    qd) / beta`` (rad/s; ``a`` the joint's acceleration without it, the other joints' friction
+    included, ``qd`` its velocity) and ``gain = beta / G_jj`` (N m s/rad, ``G`` the soft
+    constraint's matrix). With ``w ~ N(mu, sigma^2)`` (the state's noise spread) it returns the
+    mean torque ``E[clip(-gain w, -level, level)]`` (N m) and the fraction of the time the joint
+    is held, ``P(gain |w| < level)`` (the torque's slope in ``mu`` is ``-gain`` times it). All
+    arrays broadcast; a zero level gives no torque and no holding.
     """
     from scipy.special import ndtr
 
-    beta = 2.0 / (FRICTION_IMPEDANCE_MAX * FRICTION_TIMECONST)
-    d = FRICTION_IMPEDANCE
-    # A held joint keeps the fraction 1 - d of its other acceleration a_u: to follow the
-    # reference (qdd_ref = (1 - d) a_u - d beta qd_ref) the controller raises a_u, and the holding
-    # torque with it, by 1 / (1 - d); its fluctuations (the slope) see k.
-    k = beta * d / minv
-    k_ref = k / (1.0 - d)
-    mu = qd + qdd / beta
-    level = np.broadcast_to(level, mu.shape)
-    def pdf(z):
-        return np.exp(-0.5 * z * z) / np.sqrt(2.0 * np.pi)
-
-    def held(k):
-        """E[clip(k w / c)] and P(|w| < c / k) for w ~ N(mu, sigma^2)."""
-        with np.errstate(divide="ignore", invalid="ignore"):
-            edge = np.where(level > 0, level / k, 0.0)  # |w| below which the joint is held
-            sig = np.maximum(sigma, 1e-12 * np.maximum(edge, 1e-12))
-            lo, hi = (-edge - mu) / sig, (edge - mu) / sig
-            inside = ndtr(hi) - ndtr(lo)
-            w_in = mu * inside - sig * (pdf(hi) - pdf(lo))  # E[w; |w| < edge]
-            shape = np.where(level > 0, (k / np.where(level > 0, level, 1.0)) * w_in + (1.0 - ndtr(hi)) - ndtr(lo),
-                             np.sign(mu))
-        return shape, np.where(level > 0, inside, 0.0)
-
-    shape, _ = held(k_ref)
-    _, inside = held(k)
-    return shape, k * inside
+    mu, sigma, level = np.asarray(mu, float), np.asarray(sigma, float), np.asarray(level, float)
+    edge = np.where(level > 0, level / gain, 0.0)  # |w| below which the joint is held
+    sig = np.maximum(sigma, 1e-9 * np.maximum(edge, 1e-12))
+    lo_z, hi_z = (-edge - mu) / sig, (edge - mu) / sig
+    below, above = ndtr(lo_z), 1.0 - ndtr(hi_z)
+    held = np.where(level > 0, 1.0 - below - above, 0.0)
+    w_in = mu * held - sig * (_pdf(hi_z) - _pdf(lo_z))  # E[w; |w| < edge]
+    torque = np.where(level > 0, -gain * w_in + level * (below - above), 0.0)
+    return torque, held
 
 
-def coefficient_inputs(problem: Problem, ref: np.ndarray, dry_shape: np.ndarray | None = None):
+def _pdf(z):
+    return np.exp(-0.5 * z * z) / np.sqrt(2.0 * np.pi)
+
+
+def coefficient_inputs(problem: Problem, ref: np.ndarray):
     """Torque input per unit of every drawn coefficient along the reference.
 
     Returns ``(names, G, mean, var, group)``: ``G`` (T, n, p) the joint torque the plant sees
     per unit of coefficient ``i`` at each reference sample of ``ref`` (T, 4n); ``mean``, ``var``
     (p,) the draws' mean and variance of each coefficient; ``group`` (p,) ``"friction"`` or
-    ``"model"``. Friction ``-b qd - c sign(qd)`` is linear in ``b, c``; a link's mass factor
-    ``s`` changes its ten dynamic parameters by ``(s - 1) pi_l`` and the payload adds a point
-    mass at the tool frame, so the plant's extra torque is ``-Y(q, qd, qdd) dpi`` (the
-    feedforward keeps the planning model), ``Y`` Pinocchio's joint-torque regressor.
-    ``dry_shape`` (T, n): the dry friction's torque per unit level along the reference
-    (:func:`dry_friction`; default ``sign(qd)``).
+    ``"model"``. The coefficients are ordered: every joint's viscous coefficient, every joint's
+    dry-friction level, every link's mass factor, the payload. Viscous friction ``-b qd`` is
+    linear in ``b`` (its column here at the reference velocity); the dry friction is not linear
+    in its level (a held joint's torque is what holds it): its columns are zero here and
+    :func:`propagate` fills them. A link's mass factor ``s`` changes its ten dynamic parameters
+    by ``(s - 1) pi_l`` and the payload adds a point mass at the tool frame, so the plant's extra
+    torque is ``-Y(q, qd, qdd) dpi`` (the feedforward keeps the planning model), ``Y``
+    Pinocchio's joint-torque regressor.
     """
     robot = problem.robot
     n = robot.n
@@ -91,8 +77,7 @@ def coefficient_inputs(problem: Problem, ref: np.ndarray, dry_shape: np.ndarray 
     cols, names, mean, var, group = [], [], [], [], []
     if dist.friction is not None:
         for kind, ranges, column in (("viscous", dist.friction.viscous, -qd),
-                                     ("coulomb", dist.friction.coulomb,
-                                      -(np.sign(qd) if dry_shape is None else dry_shape))):
+                                     ("coulomb", dist.friction.coulomb, np.zeros_like(qd))):
             for j in range(n):
                 lo, hi = ranges[j]
                 g = np.zeros((T, n))
@@ -137,61 +122,37 @@ def coefficient_inputs(problem: Problem, ref: np.ndarray, dry_shape: np.ndarray 
     return tuple(names), np.stack(cols, axis=-1), mean, np.array(var), np.array(group)
 
 
-def forced_response(Phi_s: np.ndarray, A3: np.ndarray, B3: np.ndarray, G3: np.ndarray, h: np.ndarray,
-                     S: int) -> np.ndarray:
-    """Joint-state response to unit coefficients, ``Z`` (K + 1, 2n, p), ``Z_0 = 0``.
-
-    The RK4 step of ``dx' = A dx + B g(t)`` with ``g`` evaluated at the stage times (``G3``
-    (3, N, n, p): start, midpoint, end of each of the N substeps) is ``dx_next = Phi dx + F``;
-    ``F`` is the step from ``dx = 0``. ``Phi_s`` (N, 2n, 2n) the substeps' transitions, the
-    response recorded every ``S`` substeps (the noise-period boundaries).
-    """
-    hh = h[:, None, None]
-    k1 = B3[0] @ G3[0]
-    k2 = B3[1] @ G3[1] + 0.5 * hh * (A3[1] @ k1)
-    k3 = B3[1] @ G3[1] + 0.5 * hh * (A3[1] @ k2)
-    k4 = B3[2] @ G3[2] + hh * (A3[2] @ k3)
-    F = (hh / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    N = F.shape[0]
-    Z = np.zeros((N // S + 1,) + F.shape[1:])
-    z = Z[0].copy()
-    for i in range(N):
-        z = Phi_s[i] @ z + F[i]
-        if (i + 1) % S == 0:
-            Z[(i + 1) // S] = z
-    return Z
-
-
-def error_parts(proj, u_des, offset, along_ref, E, mean, var, group, across_noise, along_noise) -> dict:
+def error_parts(proj, u_des, offset, along_ref, d_total, d_model, spread, group, across_noise, along_noise) -> dict:
     """The across and along mean-square errors split into parts (:data:`PART_NAMES`), (T,) each.
 
-    The error at a time is ``e_ref + e_noise + E theta`` (the reference's own error, the
-    white-noise response, the coefficients' first-order response; noise and coefficients
-    independent), so its mean square is ``|e_ref + E mu|^2 + var_noise + tr(E diag(var) E^T)``
-    projected on the across plane and on the path tangent.
+    The tool's error at a time is ``e_ref + d + e_noise + sum_i s_i xi_i`` (the reference's own
+    error, the mean joint error's tool displacement ``d_total`` (T, m), the white-noise response,
+    and each coefficient's displacement per standard deviation ``spread`` (T, m, p) times its
+    standardized draw; noise and draws independent), so its mean square is
+    ``|e_ref + d|^2 + var_noise + sum_i |s_i|^2``, projected on the across plane (``proj``
+    (T, m, m)) and on the path tangent (``u_des`` (T, m)). ``d_model`` (T, m): the displacement
+    of the model error's mean alone; the friction's bias is the rest of ``d_total``.
+    ``across_noise``, ``along_noise`` (T,): the reference's own error squared plus the noise
+    variance. ``group`` (p,): ``"friction"`` or ``"model"`` per coefficient.
     """
+    bias = {"friction": d_total - d_model, "model": d_model}
     out_across, out_along = {}, {}
-    bias = {}
     for g in ("friction", "model"):
-        sel = group == g
-        Eg = E[:, :, sel]
-        b = Eg @ mean[sel]  # (T, m)
-        b_across = np.einsum("tij,tj->ti", proj, b)
-        b_along = np.einsum("ti,ti->t", u_des, b)
-        bias[g] = (b_across, b_along)
-        PE = proj @ Eg
+        b_across = np.einsum("tij,tj->ti", proj, bias[g])
         out_across[f"{g}_bias"] = np.einsum("ti,ti->t", b_across, b_across)
-        out_across[f"{g}_spread"] = np.einsum("tip,tip,p->t", PE, PE, var[sel])
-        uE = np.einsum("ti,tip->tp", u_des, Eg)
-        out_along[f"{g}_bias"] = b_along ** 2
-        out_along[f"{g}_spread"] = np.einsum("tp,tp,p->t", uE, uE, var[sel])
-    mean_across = offset + bias["friction"][0] + bias["model"][0]
-    mean_along = np.einsum("ti,ti->t", u_des, along_ref) + bias["friction"][1] + bias["model"][1]
+        out_along[f"{g}_bias"] = np.einsum("ti,ti->t", u_des, bias[g]) ** 2
+        s = spread[:, :, group == g]
+        ps = proj @ s
+        out_across[f"{g}_spread"] = np.einsum("tip,tip->t", ps, ps)
+        out_along[f"{g}_spread"] = np.sum(np.einsum("ti,tip->tp", u_des, s) ** 2, axis=1)
+    mean_across = offset + np.einsum("tij,tj->ti", proj, d_total)
+    ref_along = np.einsum("ti,ti->t", u_des, along_ref)
+    mean_along = ref_along + np.einsum("ti,ti->t", u_des, d_total)
     spread_across = out_across["friction_spread"] + out_across["model_spread"]
     spread_along = out_along["friction_spread"] + out_along["model_spread"]
     total_across = (np.einsum("ti,ti->t", mean_across, mean_across) + spread_across
                     + (across_noise - np.einsum("ti,ti->t", offset, offset)))
-    total_along = mean_along ** 2 + spread_along + (along_noise - np.einsum("ti,ti->t", u_des, along_ref) ** 2)
+    total_along = mean_along ** 2 + spread_along + (along_noise - ref_along ** 2)
     result = {}
     for key, noise, parts, total in (("across_parts", across_noise, out_across, total_across),
                                      ("along_parts", along_noise, out_along, total_along)):
@@ -199,3 +160,18 @@ def error_parts(proj, u_des, offset, along_ref, E, mean, var, group, across_nois
         d["cross"] = total - sum(d.values())
         result[key] = d
     return result
+
+
+def quadrature(names: tuple, var: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Three-point Gauss rule of every coefficient's draw about its mean.
+
+    Link mass factors are normal (Gauss-Hermite: offsets ``+-sqrt(3) sigma``, weights 1/6 each,
+    2/3 at the mean), the others uniform (Gauss-Legendre: ``+-sqrt(3/5)`` half-widths, 5/18
+    each, 8/18 at the mean); both integrate polynomials up to degree five in the coefficient
+    exactly. Returns ``(offset, w_side, w_mean)``, (p,) each.
+    """
+    var = np.asarray(var, float)
+    normal = np.array([name.startswith("mass:") for name in names], dtype=bool)
+    offset = np.where(normal, np.sqrt(3.0 * var), np.sqrt(3.0 / 5.0) * np.sqrt(3.0 * var))
+    w_side = np.where(normal, 1.0 / 6.0, 5.0 / 18.0)
+    return offset, w_side, 1.0 - 2.0 * w_side

@@ -35,22 +35,23 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dynshape.evaluate.coefficients import PART_NAMES, coefficient_inputs, dry_friction, error_parts, forced_response
+from dynshape.evaluate.coefficients import PART_NAMES, coefficient_inputs, dry_friction, error_parts, quadrature
 from dynshape.evaluate.integrate import reference_samples, stage_times
 from dynshape.evaluate.monte_carlo import check_trajectory
 from dynshape.evaluate.stability import stable_substeps
 from dynshape.evaluate.noise import check_substeps, time_grid, variance_vector
-from dynshape.model.control import FRICTION_IMPEDANCE_MAX, FRICTION_TIMECONST, Tracking, linearization
+from dynshape.model.control import (FRICTION_IMPEDANCE, FRICTION_IMPEDANCE_MAX, FRICTION_TIMECONST, Tracking,
+                                    linearization)
 from dynshape.task.problem import Problem
 from dynshape.trajectory import Trajectory
 
 __all__ = ["Prediction", "predict", "lyapunov_recursion", "PART_NAMES"]
 
+# Gauss-Seidel sweeps of the dry friction's box QP per noise period (warm-started).
+_SWEEPS = 2
 # Joint-angle standard deviation (rad) above which the linearization is not to be trusted: at
 # ~0.1 rad (6 deg) second-order terms reach several percent of the first-order ones.
 _LINEAR_STD_RAD = 0.1
-# Passes of the dry friction's statistical linearization (its slope depends on the covariance).
-_DRY_ITERATIONS = 2
 
 
 @dataclass(eq=False)
@@ -217,6 +218,102 @@ def lyapunov_recursion(Phi: np.ndarray, Q: np.ndarray) -> np.ndarray:
     return 0.5 * (P + np.swapaxes(P, 1, 2))
 
 
+def _forced_step(A3: np.ndarray, U3: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """RK4 step of ``x' = A(t) x + u(t)`` from ``x = 0``, batched: ``A3`` (3, S, k, k), ``U3``
+    (3, S, k, c) at each step's start, midpoint and end, ``h`` (S,); shape (S, k, c)."""
+    hh = h[:, None, None]
+    k1 = U3[0]
+    k2 = U3[1] + 0.5 * hh * (A3[1] @ k1)
+    k3 = U3[1] + 0.5 * hh * (A3[1] @ k2)
+    k4 = U3[2] + hh * (A3[2] @ k3)
+    return (hh / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def _propagate(A3, B3, h, S, ref0, G3, theta, viscous, coulomb, variance):
+    """Mean errors and noise covariances along the plan, one run per coefficient vector.
+
+    The error ``dx`` about the reference obeys ``dx' = A dx + B (tau + f)``: ``tau`` the torques
+    linear in the coefficients (``G3`` (3, N, n, p) per unit at the substeps' stages; the
+    viscous torque ``-b qd`` taken at the joint's mean velocity, not the reference's) and the
+    noise, ``f`` the dry friction, which is not linear: a joint is held (its friction is the
+    torque that holds it, whatever the level) or slides (the friction is the level). For each
+    run's coefficients ``theta`` (R, p) the dry friction is statistically linearized about the
+    run's *mean* motion, not the reference: at each noise period's start, for the joint state's
+    noise spread there (:func:`dry_friction`), its mean torque and its held fraction, whose
+    slope acts through the joint's velocity and through the acceleration the other torques give
+    it (a held joint absorbs the fraction ``d`` of them, the noise's too); the period is then
+    stepped with that law frozen. So a joint the reference barely moves sticks, as in the
+    plant, where a linearization about the reference slides it against its full level.
+    ``ref0`` (K, 4n): the reference at each period's start; ``viscous``, ``coulomb`` (n,) the
+    indices of each joint's coefficients in ``theta`` (or None without friction).
+
+    Returns ``(m, P)``: (R, K + 1, 2n) and (R, K + 1, 2n, 2n) at the period boundaries.
+    """
+    N, k2, n = B3.shape[1], B3.shape[2], B3.shape[3]
+    K, R = N // S, theta.shape[0]
+    beta = 2.0 / (FRICTION_IMPEDANCE_MAX * FRICTION_TIMECONST)
+    m, P = np.zeros((R, k2)), np.zeros((R, k2, k2))
+    ms, Ps = [m], [P]
+    eye = np.eye(n)
+    d = FRICTION_IMPEDANCE
+    hS = np.tile(h[:S], R)
+    f, held = np.zeros((R, n)), np.zeros((R, n))
+    for k in range(K):
+        sl = slice(k * S, (k + 1) * S)
+        A, Bk = A3[:, sl], B3[:, sl]
+        Minv, Av = Bk[0, 0, n:], A[0, 0, n:]
+        tau = theta @ G3[0, k * S].T  # (R, n): the coefficients' torque at the reference
+        L = np.zeros((R, n, k2))
+        if viscous is not None:
+            b = theta[:, viscous]
+            tau = tau - b * m[:, n:]
+            # The soft constraint's matrix (Plant): the joints' frictions are coupled through M^-1.
+            Gc = Minv + np.diag((1.0 - d) / d * np.diag(Minv))
+            gain = beta / np.diag(Gc)
+            Rw = Av / beta
+            Rw[:, n:] += eye
+            mu = (ref0[k, 2 * n:3 * n] + m @ Av.T + tau @ Minv.T) / beta + ref0[k, n:2 * n] + m[:, n:]
+            sig = np.sqrt(np.maximum(np.einsum("ij,rjk,ik->ri", Rw, P, Rw)
+                                     + (Minv * Minv) @ variance / beta ** 2, 0.0))
+            c = theta[:, coulomb]
+            # Gauss-Seidel sweeps of the box QP, in the mean, from the last period's frictions.
+            for _ in range(_SWEEPS):
+                for j in range(n):
+                    w = mu[:, j] + (f @ Gc[j] - f[:, j] * Gc[j, j]) / beta
+                    f[:, j], held[:, j] = dry_friction(w, sig[:, j], gain[j], c[:, j])
+            # The QP solution's slope: -G_HH^-1 on the held joints H, none on the sliding ones,
+            # with the held fractions between (the square roots keep a lone joint's slope linear
+            # in its fraction).
+            r = np.sqrt(held)
+            system = r[:, :, None] * Gc * r[:, None, :] + (1.0 - held)[:, :, None] * np.diag(np.diag(Gc))
+            Dm = -r[:, :, None] * np.linalg.solve(system, np.broadcast_to(eye, system.shape)) * r[:, None, :]
+            C = eye + Dm @ Minv  # (R, n, n): how the torques reach the arm through the friction
+            L = beta * Dm @ Rw
+            L[:, :, n:] -= C * b[:, None, :]
+            tau = tau + f
+        else:
+            C = np.broadcast_to(eye, (R, n, n))
+        u0 = tau - np.einsum("rij,rj->ri", L, m)
+        Aeff = A[None] + Bk[None] @ L[:, None, None]  # (R, 3, S, 2n, 2n)
+        Beff = Bk[None] @ C[:, None, None]
+        U = (Bk[None] @ u0[:, None, None, :, None])  # (R, 3, S, 2n, 1)
+        flat = lambda X: np.swapaxes(X, 0, 1).reshape((3, R * S) + X.shape[3:])
+        Phi_sub, Gam_sub = _rk4_transition(flat(Aeff), flat(Beff), hS)
+        F = _forced_step(flat(Aeff), flat(U), hS)
+        Phi_sub, Gam_sub = Phi_sub.reshape(R, S, k2, k2), Gam_sub.reshape(R, S, k2, n)
+        F = F.reshape(R, S, k2)
+        Phi, Gam = Phi_sub[:, 0], Gam_sub[:, 0]
+        x = np.einsum("rij,rj->ri", Phi, m) + F[:, 0]
+        for s_ in range(1, S):
+            x = np.einsum("rij,rj->ri", Phi_sub[:, s_], x) + F[:, s_]
+            Phi, Gam = Phi_sub[:, s_] @ Phi, Phi_sub[:, s_] @ Gam + Gam_sub[:, s_]
+        P = Phi @ P @ np.swapaxes(Phi, 1, 2) + (Gam * variance) @ np.swapaxes(Gam, 1, 2)
+        P = 0.5 * (P + np.swapaxes(P, 1, 2))
+        m = x
+        ms.append(m), Ps.append(P)
+    return np.stack(ms, axis=1), np.stack(Ps, axis=1)
+
+
 def _mapped_linearization(problem: Problem, kind: str, count: int):
     robot = problem.robot
     return robot.cached(("linearization_map", kind, count),
@@ -278,36 +375,37 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
             Phi, Gam = Phi_s[:, s] @ Phi, Phi_s[:, s] @ Gam + Gam_s[:, s]
         return Phi_sub, lyapunov_recursion(Phi, (Gam * variance) @ np.swapaxes(Gam, 1, 2))
 
-    friction = problem.disturbance.friction
-    dry = None
-    if friction is None:
+    dist = problem.disturbance
+    names, G, mean, var, group = coefficient_inputs(problem, ref)
+    if not names:
         Phi_sub, P = covariance(A3)
     else:
-        # Linearize about the mean arm: its mean viscous friction damps the loop (-M^-1 diag(b)
-        # in the velocity columns) and so, statistically linearized, does its dry friction
-        # (:func:`dry_friction`): the noise and every coefficient's response feel both.
-        base = A3.copy()
-        base[..., n:] -= B3 * friction.viscous.mean(axis=1)
-        Phi_sub, P = covariance(base)
-        minv = np.diagonal(B_all[:, n:, :], axis1=1, axis2=2)  # (M^-1)_jj at the samples
-        noise_acc = np.einsum("tij,j,tij->ti", B_all[:, n:, :], variance, B_all[:, n:, :])
-        beta = 2.0 / (FRICTION_IMPEDANCE_MAX * FRICTION_TIMECONST)
-        for _ in range(_DRY_ITERATIONS):
-            sigma = np.sqrt(np.maximum(np.diagonal(P[:, n:, n:], axis1=1, axis2=2), 0.0))
-            sigma = np.stack([np.interp(times, t, sigma[:, j]) for j in range(n)], axis=1)
-            # The held noise sample's own acceleration enters the holding torque directly.
-            sigma = np.sqrt(sigma ** 2 + noise_acc / beta ** 2)
-            dry = dry_friction(ref[:, n:2 * n], ref[:, 2 * n:3 * n], sigma, minv, friction.coulomb.mean(axis=1))
-            slope = dry[1]
-            A3 = base.copy()
-            A3[..., n:] -= B3 * np.stack([slope[:N], slope[N + 1:], slope[1:N + 1]])[:, :, None, :]
-            Phi_sub, P = covariance(A3)
+        viscous = coulomb = None
+        if dist.friction is not None:
+            viscous, coulomb = np.arange(n), np.arange(n, 2 * n)
+        # One run at the mean coefficients, one with the model error's mean alone (its bias), and
+        # two per drawn coefficient at its quadrature nodes (the other coefficients at their means):
+        # the error taken as a sum of one-coefficient functions, each integrated exactly to degree
+        # five, so a joint's stick-or-slide dependence on its level is followed, not linearized.
+        model = group == "model"
+        split = bool(model.any() and not model.all())
+        offset, w_side, w_mean = quadrature(names, var)
+        drawn = np.flatnonzero(var > 0)
+        runs = [mean] + ([np.where(model, mean, 0.0)] if split else [])
+        for i in drawn:
+            for sgn in (-1.0, 1.0):
+                th = mean.copy()
+                th[i] += sgn * offset[i]
+                runs.append(th)
+        G3 = np.stack([G[:N], G[N + 1:], G[1:N + 1]])
+        m_runs, P_runs = _propagate(A3, B3, h_sub, S, ref[:N:S], G3, np.array(runs), viscous, coulomb, variance)
+        P = P_runs[0]
 
     q_ref = trajectory(t, 0)
     J = np.asarray(robot.mapped("jacobian", t.size)(q_ref.T)).reshape(m, t.size, n).transpose(1, 0, 2)
     C = J @ P[:, :n, :n] @ np.swapaxes(J, 1, 2)
     p_ref = np.asarray(robot.mapped("position", t.size)(q_ref.T)).T
-    s_foot, offset = problem.path.project_extended(p_ref)
+    s_foot, offset_ref = problem.path.project_extended(p_ref)
     u_foot = problem.path.tangent(np.clip(s_foot, 0.0, problem.path.length))
     time_law = problem.time_law
     u_des = problem.path.tangent(time_law.s(t))
@@ -319,18 +417,33 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
                  "lateral_var": np.einsum("ti,tij,tj->t", lateral, C, lateral)}
     across_var = np.einsum("tij,tji->t", proj, C)
     along_var = np.einsum("ti,tij,tj->t", u_des, C, u_des)
-    across_mean = np.linalg.norm(offset, axis=1)
+    across_mean = np.linalg.norm(offset_ref, axis=1)
     along_mean = np.einsum("tm,tm->t", p_ref - time_law.position(t), u_des)
-    names, G, mean, var, group = coefficient_inputs(problem, ref, None if dry is None else dry[0])
     if names:
-        G3 = np.stack([G[:N], G[N + 1:], G[1:N + 1]])
-        Z = forced_response(Phi_sub, A3, B3, G3, h_sub, S)
-        E = J @ Z[:, :n]  # (T, m, p): tool error per unit coefficient
-        # Along-path error of the reference: its tangential offset from the prescribed point.
+        # Each run's mean error through the tool's own kinematics: friction's joint errors
+        # (0.01-0.1 rad under weak gains) along directions the Jacobian barely sees move the tool
+        # at second order.
+        T, p, R = t.size, len(names), m_runs.shape[0]
+        configs = (q_ref[None] + m_runs[:, :, :n]).reshape(R * T, n)
+        disp = np.asarray(robot.mapped("position", R * T)(configs.T)).T.reshape(R, T, m) - p_ref
+        e0 = disp[0]
+        d_model = disp[1] if split else (e0 if model.all() else np.zeros_like(e0))
+        d_total = e0.copy()
+        spread, spread_group = [], []
+        E = np.zeros((T, m, p))  # tool error per unit coefficient (central difference)
+        for r, i in zip(range(2 if split else 1, R, 2), drawn):
+            lo_, hi_ = disp[r], disp[r + 1]
+            Ei = w_mean[i] * e0 + w_side[i] * (lo_ + hi_)
+            d_total += Ei - e0
+            spread += [np.sqrt(w_side[i]) * (lo_ - Ei), np.sqrt(w_mean[i]) * (e0 - Ei), np.sqrt(w_side[i]) * (hi_ - Ei)]
+            spread_group += [group[i]] * 3
+            E[:, :, i] = (hi_ - lo_) / (2.0 * offset[i])
+        spread = np.stack(spread, axis=-1) if spread else np.zeros((T, m, 0))
         along_ref = p_ref - time_law.position(t)
         parts.update(tool_sensitivity=E, coefficients=names,
-                     **error_parts(proj, u_des, offset, along_ref, E, mean, var, group,
-                                    across_mean ** 2 + across_var, along_mean ** 2 + along_var))
+                     **error_parts(proj, u_des, offset_ref, along_ref, d_total, d_model, spread,
+                                   np.array(spread_group, dtype=str), across_mean ** 2 + across_var,
+                                   along_mean ** 2 + along_var))
     return Prediction(**parts,
         t=t, P=P, tool_cov=C, across_var=across_var, along_var=along_var,
         across_mean=across_mean, along_mean=along_mean,
