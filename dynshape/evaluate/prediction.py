@@ -247,16 +247,18 @@ def _propagate(A3, B3, h, S, ref0, G3, theta, viscous, coulomb, variance):
     ``ref0`` (K, 4n): the reference at each period's start; ``viscous``, ``coulomb`` (n,) the
     indices of each joint's coefficients in ``theta`` (or None without friction).
 
-    Returns ``(m, P)``: (R, K + 1, 2n) and (R, K + 1, 2n, 2n) at the period boundaries.
+    The noise covariance ``P`` is the mean coefficients' run's (the first), and its spread
+    dithers every run's friction.
+
+    Returns ``(m, P)``: (R, K + 1, 2n) and (K + 1, 2n, 2n) at the period boundaries.
     """
     N, k2, n = B3.shape[1], B3.shape[2], B3.shape[3]
     K, R = N // S, theta.shape[0]
     beta = 2.0 / (FRICTION_IMPEDANCE_MAX * FRICTION_TIMECONST)
-    m, P = np.zeros((R, k2)), np.zeros((R, k2, k2))
+    m, P = np.zeros((R, k2)), np.zeros((k2, k2))
     ms, Ps = [m], [P]
     eye = np.eye(n)
     d = FRICTION_IMPEDANCE
-    hS = np.tile(h[:S], R)
     f, held = np.zeros((R, n)), np.zeros((R, n))
     for k in range(K):
         sl = slice(k * S, (k + 1) * S)
@@ -273,8 +275,8 @@ def _propagate(A3, B3, h, S, ref0, G3, theta, viscous, coulomb, variance):
             Rw = Av / beta
             Rw[:, n:] += eye
             mu = (ref0[k, 2 * n:3 * n] + m @ Av.T + tau @ Minv.T) / beta + ref0[k, n:2 * n] + m[:, n:]
-            sig = np.sqrt(np.maximum(np.einsum("ij,rjk,ik->ri", Rw, P, Rw)
-                                     + (Minv * Minv) @ variance / beta ** 2, 0.0))
+            sig = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", Rw, P, Rw)
+                                     + (Minv * Minv) @ variance / beta ** 2, 0.0))[None]
             c = theta[:, coulomb]
             # Gauss-Seidel sweeps of the box QP, in the mean, from the last period's frictions.
             for _ in range(_SWEEPS):
@@ -293,25 +295,30 @@ def _propagate(A3, B3, h, S, ref0, G3, theta, viscous, coulomb, variance):
             tau = tau + f
         else:
             C = np.broadcast_to(eye, (R, n, n))
-        u0 = tau - np.einsum("rij,rj->ri", L, m)
-        Aeff = A[None] + Bk[None] @ L[:, None, None]  # (R, 3, S, 2n, 2n)
-        Beff = Bk[None] @ C[:, None, None]
-        U = (Bk[None] @ u0[:, None, None, :, None])  # (R, 3, S, 2n, 1)
-        flat = lambda X: np.swapaxes(X, 0, 1).reshape((3, R * S) + X.shape[3:])
-        Phi_sub, Gam_sub = _rk4_transition(flat(Aeff), flat(Beff), hS)
-        F = _forced_step(flat(Aeff), flat(U), hS)
-        Phi_sub, Gam_sub = Phi_sub.reshape(R, S, k2, k2), Gam_sub.reshape(R, S, k2, n)
-        F = F.reshape(R, S, k2)
-        Phi, Gam = Phi_sub[:, 0], Gam_sub[:, 0]
-        x = np.einsum("rij,rj->ri", Phi, m) + F[:, 0]
+        # The noise covariance on the mean coefficients' run: its transitions with the friction's
+        # slope frozen over the period.
+        Aeff = A + Bk @ L[0]
+        Phi_sub, Gam_sub = _rk4_transition(Aeff, Bk @ C[0], h[sl])
+        Phi, Gam = Phi_sub[0], Gam_sub[0]
         for s_ in range(1, S):
-            x = np.einsum("rij,rj->ri", Phi_sub[:, s_], x) + F[:, s_]
-            Phi, Gam = Phi_sub[:, s_] @ Phi, Phi_sub[:, s_] @ Gam + Gam_sub[:, s_]
-        P = Phi @ P @ np.swapaxes(Phi, 1, 2) + (Gam * variance) @ np.swapaxes(Gam, 1, 2)
-        P = 0.5 * (P + np.swapaxes(P, 1, 2))
+            Phi, Gam = Phi_sub[s_] @ Phi, Phi_sub[s_] @ Gam + Gam_sub[s_]
+        P = Phi @ P @ Phi.T + (Gam * variance) @ Gam.T
+        P = 0.5 * (P + P.T)
+        # Every run's mean: RK4 of dx' = A dx + B (tau + L (dx - m)), the period's law frozen.
+        x = m
+        for s_ in range(S):
+            hs = h[k * S + s_]
+
+            def rate(st, y):
+                return y @ A[st, s_].T + (tau + np.einsum("rij,rj->ri", L, y - m)) @ Bk[st, s_].T
+
+            r1 = rate(0, x)
+            r2 = rate(1, x + 0.5 * hs * r1)
+            r3 = rate(1, x + 0.5 * hs * r2)
+            x = x + (hs / 6.0) * (r1 + 2.0 * r2 + 2.0 * r3 + rate(2, x + hs * r3))
         m = x
         ms.append(m), Ps.append(P)
-    return np.stack(ms, axis=1), np.stack(Ps, axis=1)
+    return np.stack(ms, axis=1), np.stack(Ps)
 
 
 def _mapped_linearization(problem: Problem, kind: str, count: int):
@@ -398,8 +405,7 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
                 th[i] += sgn * offset[i]
                 runs.append(th)
         G3 = np.stack([G[:N], G[N + 1:], G[1:N + 1]])
-        m_runs, P_runs = _propagate(A3, B3, h_sub, S, ref[:N:S], G3, np.array(runs), viscous, coulomb, variance)
-        P = P_runs[0]
+        m_runs, P = _propagate(A3, B3, h_sub, S, ref[:N:S], G3, np.array(runs), viscous, coulomb, variance)
 
     q_ref = trajectory(t, 0)
     J = np.asarray(robot.mapped("jacobian", t.size)(q_ref.T)).reshape(m, t.size, n).transpose(1, 0, 2)
