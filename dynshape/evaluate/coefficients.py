@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
+from scipy.special import ndtr
 
 from dynshape.errors import DynshapeError
 from dynshape.evaluate.draws import MASS_SCALE_MIN
@@ -37,8 +38,6 @@ def dry_friction(mu: np.ndarray, sigma: np.ndarray, gain: np.ndarray,
     is held, ``P(gain |w| < level)`` (the torque's slope in ``mu`` is ``-gain`` times it). All
     arrays broadcast; a zero level gives no torque and no holding.
     """
-    from scipy.special import ndtr
-
     mu, sigma, level = np.asarray(mu, float), np.asarray(sigma, float), np.asarray(level, float)
     edge = np.where(level > 0, level / gain, 0.0)  # |w| below which the joint is held
     sig = np.maximum(sigma, 1e-9 * np.maximum(edge, 1e-12))

@@ -37,18 +37,19 @@ import numpy as np
 
 from dynshape.evaluate.coefficients import PART_NAMES, coefficient_inputs, dry_friction, error_parts, quadrature
 from dynshape.evaluate.integrate import reference_samples, stage_times
-from dynshape.evaluate.monte_carlo import check_trajectory
+from dynshape.evaluate.monte_carlo import check_trajectory, digital_schedule
 from dynshape.evaluate.stability import stable_substeps
 from dynshape.evaluate.noise import check_substeps, time_grid, variance_vector
 from dynshape.model.control import (FRICTION_IMPEDANCE, FRICTION_IMPEDANCE_MAX, FRICTION_TIMECONST, Tracking,
                                     linearization)
+from dynshape.measure.closed_loop import feedback_gain
 from dynshape.task.problem import Problem
 from dynshape.trajectory import Trajectory
 
 __all__ = ["Prediction", "predict", "lyapunov_recursion", "PART_NAMES"]
 
 # Gauss-Seidel sweeps of the dry friction's box QP per noise period (warm-started).
-_SWEEPS = 2
+_SWEEPS = 1
 # Joint-angle standard deviation (rad) above which the linearization is not to be trusted: at
 # ~0.1 rad (6 deg) second-order terms reach several percent of the first-order ones.
 _LINEAR_STD_RAD = 0.1
@@ -229,7 +230,40 @@ def _forced_step(A3: np.ndarray, U3: np.ndarray, h: np.ndarray) -> np.ndarray:
     return (hh / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
-def _propagate(A3, B3, h, S, ref0, G3, theta, viscous, coulomb, variance):
+@dataclass(frozen=True)
+class _Hold:
+    """A digital controller on the prediction's substep grid.
+
+    ``gain`` (N, n, 2n): the command's feedback gain at every substep's start
+    (:func:`dynshape.measure.closed_loop.feedback_gain`); ``tau`` (3, N, n) the reference's
+    torque at the substeps' stages; ``every`` substeps per controller period; ``delay``
+    controller periods between sampling and applying a command.
+    """
+
+    gain: np.ndarray
+    tau: np.ndarray
+    every: int
+    delay: int
+
+
+def _sample_map(hold: _Hold, i: int, k2: int, n: int, ny: int) -> np.ndarray:
+    """The controller's sample at substep ``i`` on ``[dx; applied; pipeline oldest..newest]``:
+    the command computed now (``K dx``) enters the pipeline, its oldest is applied."""
+    S = np.eye(ny)
+    K = hold.gain[i]
+    if hold.delay == 0:
+        S[k2:k2 + n] = 0.0
+        S[k2:k2 + n, :k2] = K
+        return S
+    S[k2:] = 0.0
+    S[k2:k2 + n, k2 + n:k2 + 2 * n] = np.eye(n)  # applied <- oldest
+    for j in range(1, hold.delay):
+        S[k2 + j * n:k2 + (j + 1) * n, k2 + (j + 1) * n:k2 + (j + 2) * n] = np.eye(n)
+    S[ny - n:, :k2] = K
+    return S
+
+
+def _propagate(A3, B3, h, S, ref0, G3, theta, viscous, coulomb, variance, hold: _Hold | None = None):
     """Mean errors and noise covariances along the plan, one run per coefficient vector.
 
     The error ``dx`` about the reference obeys ``dx' = A dx + B (tau + f)``: ``tau`` the torques
@@ -247,6 +281,13 @@ def _propagate(A3, B3, h, S, ref0, G3, theta, viscous, coulomb, variance):
     ``ref0`` (K, 4n): the reference at each period's start; ``viscous``, ``coulomb`` (n,) the
     indices of each joint's coefficients in ``theta`` (or None without friction).
 
+    With ``hold`` (a digital controller) ``A3`` is the plant's linearization with the torque
+    held (the closed loop's minus ``B K``) and the command is a state: sampled every
+    ``hold.every`` substeps (the feedback of the sampled error and the reference torque at the
+    sample, ``hold.delay`` periods late; before the first delayed command, the one of ``t = 0``)
+    and held, so the mean carries the hold's own lag; the state ``[dx; command; pipeline]`` is
+    the one :func:`dynshape.measure.closed_loop.sampled_transition` steps per controller period.
+
     The noise covariance ``P`` is the mean coefficients' run's (the first), and its spread
     dithers every run's friction.
 
@@ -255,8 +296,10 @@ def _propagate(A3, B3, h, S, ref0, G3, theta, viscous, coulomb, variance):
     N, k2, n = B3.shape[1], B3.shape[2], B3.shape[3]
     K, R = N // S, theta.shape[0]
     beta = 2.0 / (FRICTION_IMPEDANCE_MAX * FRICTION_TIMECONST)
-    m, P = np.zeros((R, k2)), np.zeros((k2, k2))
-    ms, Ps = [m], [P]
+    ny = k2 + (0 if hold is None else n * (1 + hold.delay))  # [dx; applied command; pipeline]
+    m, P = np.zeros((R, k2)), np.zeros((ny, ny))
+    ms, Ps = [m], [P[:k2, :k2]]
+    u_app, t_app, pending = np.zeros((R, n)), 0, []
     eye = np.eye(n)
     d = FRICTION_IMPEDANCE
     f, held = np.zeros((R, n)), np.zeros((R, n))
@@ -265,6 +308,10 @@ def _propagate(A3, B3, h, S, ref0, G3, theta, viscous, coulomb, variance):
         A, Bk = A3[:, sl], B3[:, sl]
         Minv, Av = Bk[0, 0, n:], A[0, 0, n:]
         tau = theta @ G3[0, k * S].T  # (R, n): the coefficients' torque at the reference
+        if hold is not None:
+            # The held command's error: its feedback and its reference torque's age.
+            u_base, t_base = u_app, t_app
+            tau = tau + u_app + (hold.tau[0, t_app] - hold.tau[0, k * S])
         L = np.zeros((R, n, k2))
         if viscous is not None:
             b = theta[:, viscous]
@@ -275,7 +322,7 @@ def _propagate(A3, B3, h, S, ref0, G3, theta, viscous, coulomb, variance):
             Rw = Av / beta
             Rw[:, n:] += eye
             mu = (ref0[k, 2 * n:3 * n] + m @ Av.T + tau @ Minv.T) / beta + ref0[k, n:2 * n] + m[:, n:]
-            sig = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", Rw, P, Rw)
+            sig = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", Rw, P[:k2, :k2], Rw)
                                      + (Minv * Minv) @ variance / beta ** 2, 0.0))[None]
             c = theta[:, coulomb]
             # Gauss-Seidel sweeps of the box QP, in the mean, from the last period's frictions.
@@ -297,27 +344,56 @@ def _propagate(A3, B3, h, S, ref0, G3, theta, viscous, coulomb, variance):
             C = np.broadcast_to(eye, (R, n, n))
         # The noise covariance on the mean coefficients' run: its transitions with the friction's
         # slope frozen over the period.
-        Aeff = A + Bk @ L[0]
-        Phi_sub, Gam_sub = _rk4_transition(Aeff, Bk @ C[0], h[sl])
-        Phi, Gam = Phi_sub[0], Gam_sub[0]
-        for s_ in range(1, S):
-            Phi, Gam = Phi_sub[s_] @ Phi, Phi_sub[s_] @ Gam + Gam_sub[s_]
+        Phi_sub, Gam_sub = _rk4_transition(A + Bk @ L[0], Bk @ C[0], h[sl])
+        if hold is None:
+            Phi, Gam = Phi_sub[0], Gam_sub[0]
+            for s_ in range(1, S):
+                Phi, Gam = Phi_sub[s_] @ Phi, Phi_sub[s_] @ Gam + Gam_sub[s_]
+        else:
+            # Each substep holds the command and the noise sample: RK4 with both held, as the
+            # simulation integrates the plant (sampled_transition's exponential is its exact
+            # counterpart; the substeps are far inside RK4's accuracy, the plant being slow).
+            Phi, Gam = np.eye(ny), np.zeros((ny, n))
+            for s_ in range(S):
+                i = k * S + s_
+                if i % hold.every == 0:
+                    sample = _sample_map(hold, i, k2, n, ny)
+                    Phi, Gam = sample @ Phi, sample @ Gam
+                step = np.eye(ny)
+                step[:k2, :k2], step[:k2, k2:k2 + n] = Phi_sub[s_], Gam_sub[s_]
+                Phi, Gam = step @ Phi, step @ Gam
+                Gam[:k2] += Gam_sub[s_]
         P = Phi @ P @ Phi.T + (Gam * variance) @ Gam.T
         P = 0.5 * (P + P.T)
-        # Every run's mean: RK4 of dx' = A dx + B (tau + L (dx - m)), the period's law frozen.
+        # Every run's mean: RK4 of dx' = A dx + B (tau + L (dx - m)), the period's law frozen
+        # (torques other than the friction reach the arm through C: a held joint absorbs them).
         x = m
         for s_ in range(S):
-            hs = h[k * S + s_]
-
+            i = k * S + s_
+            hs = h[i]
+            if hold is not None:
+                if i % hold.every == 0:
+                    cmd = x @ hold.gain[i].T
+                    if hold.delay == 0:
+                        u_app, t_app = cmd, i
+                    else:
+                        pending.append((cmd, i))
+                        u_app, t_app = pending.pop(0) if len(pending) > hold.delay else pending[0]
+                # The command's change since the period's start, and the reference torque moving
+                # on while the command holds its sample's.
+                change = ((u_app - u_base) + (hold.tau[0, t_app] - hold.tau[0, t_base]))[None] \
+                    - (hold.tau[:, i] - hold.tau[0, k * S])[:, None, :]
+                held_in = np.einsum("rij,srj->sri", C, change)
             def rate(st, y):
-                return y @ A[st, s_].T + (tau + np.einsum("rij,rj->ri", L, y - m)) @ Bk[st, s_].T
+                extra = held_in[st] if hold is not None else 0.0
+                return y @ A[st, s_].T + (tau + extra + np.einsum("rij,rj->ri", L, y - m)) @ Bk[st, s_].T
 
             r1 = rate(0, x)
             r2 = rate(1, x + 0.5 * hs * r1)
             r3 = rate(1, x + 0.5 * hs * r2)
             x = x + (hs / 6.0) * (r1 + 2.0 * r2 + 2.0 * r3 + rate(2, x + hs * r3))
         m = x
-        ms.append(m), Ps.append(P)
+        ms.append(m), Ps.append(P[:k2, :k2])
     return np.stack(ms, axis=1), np.stack(Ps)
 
 
@@ -353,8 +429,15 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
     n, m = robot.n, robot.m
     tracking = problem.tracking if tracking is None else tracking
     law = tracking.law(robot)
-    substeps = check_substeps(stable_substeps(robot, law, trajectory, problem.disturbance.period)
-                              if substeps is None else substeps)
+    if tracking.digital:
+        # As the simulation: the plant alone is not stiff, one substep per controller period or
+        # noise period, whichever is shorter.
+        substeps, digital = digital_schedule(tracking, problem.disturbance.period,
+                                             check_substeps(1 if substeps is None else substeps))
+    else:
+        digital = None
+        substeps = check_substeps(stable_substeps(robot, law, trajectory, problem.disturbance.period)
+                                  if substeps is None else substeps)
     variance = variance_vector(problem.disturbance.variance, n)
     t = time_grid(problem.duration, problem.disturbance.period)
     K, S = t.size - 1, substeps
@@ -384,8 +467,24 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
 
     dist = problem.disturbance
     names, G, mean, var, group = coefficient_inputs(problem, ref)
-    if not names:
+    hold = None
+    if digital is not None:
+        # The plant with its torque held: the closed loop's linearization less the feedback.
+        if law.kind == "pd":
+            gain = np.broadcast_to(feedback_gain(robot, None, None, None, law), (times.size, n, 2 * n))
+        else:
+            gain = np.stack([feedback_gain(robot, r[:n], r[n:2 * n], r[2 * n:3 * n], law) for r in ref])
+        gain3 = np.stack([gain[:N], gain[N + 1:], gain[1:N + 1]])
+        A3 = A3 - B3 @ gain3
+        tau_ff = ref[:, 3 * n:]
+        hold = _Hold(gain=gain[:N], tau=np.stack([tau_ff[:N], tau_ff[N + 1:], tau_ff[1:N + 1]]),
+                     every=digital.every, delay=digital.delay)
+    if not names and hold is None:
         Phi_sub, P = covariance(A3)
+    elif not names:
+        # The noise-free run's own error under the hold (its lag) and the noise covariance.
+        lag_runs, P = _propagate(A3, B3, h_sub, S, ref[:N:S], np.zeros((3, N, n, 0)), np.zeros((1, 0)),
+                                 None, None, variance, hold)
     else:
         viscous = coulomb = None
         if dist.friction is not None:
@@ -398,14 +497,14 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
         split = bool(model.any() and not model.all())
         offset, w_side, w_mean = quadrature(names, var)
         drawn = np.flatnonzero(var > 0)
-        runs = [mean] + ([np.where(model, mean, 0.0)] if split else [])
+        runs = [mean] + ([np.where(model, mean, 0.0)] if split else []) + ([np.zeros_like(mean)] if hold else [])
         for i in drawn:
             for sgn in (-1.0, 1.0):
                 th = mean.copy()
                 th[i] += sgn * offset[i]
                 runs.append(th)
         G3 = np.stack([G[:N], G[N + 1:], G[1:N + 1]])
-        m_runs, P = _propagate(A3, B3, h_sub, S, ref[:N:S], G3, np.array(runs), viscous, coulomb, variance)
+        m_runs, P = _propagate(A3, B3, h_sub, S, ref[:N:S], G3, np.array(runs), viscous, coulomb, variance, hold)
 
     q_ref = trajectory(t, 0)
     J = np.asarray(robot.mapped("jacobian", t.size)(q_ref.T)).reshape(m, t.size, n).transpose(1, 0, 2)
@@ -423,8 +522,15 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
                  "lateral_var": np.einsum("ti,tij,tj->t", lateral, C, lateral)}
     across_var = np.einsum("tij,tji->t", proj, C)
     along_var = np.einsum("ti,tij,tj->t", u_des, C, u_des)
+    along_ref = p_ref - time_law.position(t)
+    if hold is not None:
+        # The hold's lag belongs to the noise-free run: the reference's own error.
+        lag = lag_runs[0] if not names else m_runs[len(runs) - 1 - 2 * drawn.size]
+        d_lag = np.asarray(robot.mapped("position", t.size)((q_ref + lag[:, :n]).T)).T - p_ref
+        offset_ref = offset_ref + np.einsum("tij,tj->ti", proj, d_lag)
+        along_ref = along_ref + d_lag
     across_mean = np.linalg.norm(offset_ref, axis=1)
-    along_mean = np.einsum("tm,tm->t", p_ref - time_law.position(t), u_des)
+    along_mean = np.einsum("tm,tm->t", along_ref, u_des)
     if names:
         # Each run's mean error through the tool's own kinematics: friction's joint errors
         # (0.01-0.1 rad under weak gains) along directions the Jacobian barely sees move the tool
@@ -432,12 +538,14 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
         T, p, R = t.size, len(names), m_runs.shape[0]
         configs = (q_ref[None] + m_runs[:, :, :n]).reshape(R * T, n)
         disp = np.asarray(robot.mapped("position", R * T)(configs.T)).T.reshape(R, T, m) - p_ref
+        if hold is not None:
+            disp = disp - disp[len(runs) - 1 - 2 * drawn.size]  # about the noise-free run's lag
         e0 = disp[0]
         d_model = disp[1] if split else (e0 if model.all() else np.zeros_like(e0))
         d_total = e0.copy()
         spread, spread_group = [], []
         E = np.zeros((T, m, p))  # tool error per unit coefficient (central difference)
-        for r, i in zip(range(2 if split else 1, R, 2), drawn):
+        for r, i in zip(range(R - 2 * drawn.size, R, 2), drawn):
             lo_, hi_ = disp[r], disp[r + 1]
             Ei = w_mean[i] * e0 + w_side[i] * (lo_ + hi_)
             d_total += Ei - e0
@@ -445,7 +553,6 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
             spread_group += [group[i]] * 3
             E[:, :, i] = (hi_ - lo_) / (2.0 * offset[i])
         spread = np.stack(spread, axis=-1) if spread else np.zeros((T, m, 0))
-        along_ref = p_ref - time_law.position(t)
         parts.update(tool_sensitivity=E, coefficients=names,
                      **error_parts(proj, u_des, offset_ref, along_ref, d_total, d_model, spread,
                                    np.array(spread_group, dtype=str), across_mean ** 2 + across_var,
