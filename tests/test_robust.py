@@ -50,12 +50,21 @@ def _parts(problem, traj, knots=None, kinematic=False):
 @pytest.mark.parametrize("case", ["noise", "friction", "model"])
 def test_value_is_the_predicted_time_averaged_mean_square(paper, case):
     problem, traj = paper
+    # Where the two mechanisms coincide: ds.predict follows the dry friction's stick and slip and
+    # each coefficient's own nonlinearity (a drawn viscous coefficient also changes the loop's
+    # damping), the objective linearizes about the reference; with small viscous and model
+    # errors both are the same linear loop.
+    n = problem.robot.n
+    viscous = _with(problem, friction=Friction(0.1 * problem.disturbance.friction.viscous, np.zeros((n, 2))))
     if case == "noise":
         problem = _with(problem, friction=None)
+    elif case == "friction":
+        problem = viscous
     elif case == "model":
-        problem = _with(problem, model=ModelUncertainty(mass=0.1, payload=0.5))
+        problem = _with(viscous, model=ModelUncertainty(mass=0.02, payload=0.05))
     ours = _parts(problem, traj)
-    pred = ds.predict(problem, traj)
+    # The propagation is continuous (no zero-order hold): compared with the continuous prediction.
+    pred = ds.predict(problem, traj, tracking=replace(problem.tracking, rate_hz=None))
     assert ours.sum() == pytest.approx(pred.across_rms_m ** 2, rel=0.02)
     if case == "noise":
         assert pred.across_parts is None and np.all(ours[1:] == 0.0)

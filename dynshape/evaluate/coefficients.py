@@ -121,20 +121,22 @@ def coefficient_inputs(problem: Problem, ref: np.ndarray):
     return tuple(names), np.stack(cols, axis=-1), mean, np.array(var), np.array(group)
 
 
-def error_parts(proj, u_des, offset, along_ref, d_total, d_model, spread, group, across_noise, along_noise) -> dict:
+def error_parts(proj, u_des, offset, along_ref, d_friction, d_model, spread, group, across_noise,
+                along_noise) -> dict:
     """The across and along mean-square errors split into parts (:data:`PART_NAMES`), (T,) each.
 
-    The tool's error at a time is ``e_ref + d + e_noise + sum_i s_i xi_i`` (the reference's own
-    error, the mean joint error's tool displacement ``d_total`` (T, m), the white-noise response,
-    and each coefficient's displacement per standard deviation ``spread`` (T, m, p) times its
-    standardized draw; noise and draws independent), so its mean square is
-    ``|e_ref + d|^2 + var_noise + sum_i |s_i|^2``, projected on the across plane (``proj``
-    (T, m, m)) and on the path tangent (``u_des`` (T, m)). ``d_model`` (T, m): the displacement
-    of the model error's mean alone; the friction's bias is the rest of ``d_total``.
-    ``across_noise``, ``along_noise`` (T,): the reference's own error squared plus the noise
-    variance. ``group`` (p,): ``"friction"`` or ``"model"`` per coefficient.
+    The tool's error at a time is ``e_ref + d + e_noise + sum_i s_i xi_i``: the reference's own
+    error, the mean error's tool displacement ``d = d_friction + d_model`` ((T, m) each: the
+    friction's bias and the model error's), the white-noise response, and each coefficient's
+    displacements ``spread`` (T, m, q) times standardized independent draws (noise and draws
+    independent). So its mean square is ``|e_ref + d|^2 + var_noise + sum |s|^2``, projected on
+    the across plane (``proj`` (T, m, m)) and on the path tangent (``u_des`` (T, m)); the cross
+    part is what ``|e_ref + d|^2`` has beyond the biases' squares. ``across_noise``,
+    ``along_noise`` (T,): the reference's own error squared plus the noise variance; ``group``
+    (q,): ``"friction"`` or ``"model"`` per column of ``spread``.
     """
-    bias = {"friction": d_total - d_model, "model": d_model}
+    bias = {"friction": d_friction, "model": d_model}
+    d_total = d_friction + d_model
     out_across, out_along = {}, {}
     for g in ("friction", "model"):
         b_across = np.einsum("tij,tj->ti", proj, bias[g])

@@ -489,7 +489,8 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
         viscous = coulomb = None
         if dist.friction is not None:
             viscous, coulomb = np.arange(n), np.arange(n, 2 * n)
-        # One run at the mean coefficients, one with the model error's mean alone (its bias), and
+        # One run at the mean coefficients, one with the friction's means alone (the model error's
+        # bias is the difference), one without any (a digital controller's lag), and
         # two per drawn coefficient at its quadrature nodes (the other coefficients at their means):
         # the error taken as a sum of one-coefficient functions, each integrated exactly to degree
         # five, so a joint's stick-or-slide dependence on its level is followed, not linearized.
@@ -497,7 +498,7 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
         split = bool(model.any() and not model.all())
         offset, w_side, w_mean = quadrature(names, var)
         drawn = np.flatnonzero(var > 0)
-        runs = [mean] + ([np.where(model, mean, 0.0)] if split else []) + ([np.zeros_like(mean)] if hold else [])
+        runs = [mean] + ([np.where(model, 0.0, mean)] if split else []) + ([np.zeros_like(mean)] if hold else [])
         for i in drawn:
             for sgn in (-1.0, 1.0):
                 th = mean.copy()
@@ -541,20 +542,22 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
         if hold is not None:
             disp = disp - disp[len(runs) - 1 - 2 * drawn.size]  # about the noise-free run's lag
         e0 = disp[0]
-        d_model = disp[1] if split else (e0 if model.all() else np.zeros_like(e0))
-        d_total = e0.copy()
+        # The biases by group: the model error's is what its mean adds to the friction's (their
+        # interaction included); each coefficient's quadrature correction goes to its group.
+        e_fric = disp[1] if split else (np.zeros_like(e0) if model.all() else e0)
+        bias = {"friction": e_fric.copy(), "model": e0 - e_fric}
         spread, spread_group = [], []
         E = np.zeros((T, m, p))  # tool error per unit coefficient (central difference)
         for r, i in zip(range(R - 2 * drawn.size, R, 2), drawn):
             lo_, hi_ = disp[r], disp[r + 1]
             Ei = w_mean[i] * e0 + w_side[i] * (lo_ + hi_)
-            d_total += Ei - e0
+            bias[group[i]] += Ei - e0
             spread += [np.sqrt(w_side[i]) * (lo_ - Ei), np.sqrt(w_mean[i]) * (e0 - Ei), np.sqrt(w_side[i]) * (hi_ - Ei)]
             spread_group += [group[i]] * 3
             E[:, :, i] = (hi_ - lo_) / (2.0 * offset[i])
         spread = np.stack(spread, axis=-1) if spread else np.zeros((T, m, 0))
         parts.update(tool_sensitivity=E, coefficients=names,
-                     **error_parts(proj, u_des, offset_ref, along_ref, d_total, d_model, spread,
+                     **error_parts(proj, u_des, offset_ref, along_ref, bias["friction"], bias["model"], spread,
                                    np.array(spread_group, dtype=str), across_mean ** 2 + across_var,
                                    along_mean ** 2 + along_var))
     return Prediction(**parts,
