@@ -141,6 +141,22 @@ class Prediction:
             out[name] = float(np.copysign(np.sqrt(abs(ms)), ms))
         return out
 
+    def disturbance_rms_m(self, which: str = "across") -> dict[str, float] | None:
+        """The predicted RMS by disturbance, m: ``noise`` (the white noise with the reference's own
+        error), ``friction`` (its bias and spread), ``model`` (the model error's) and ``cross``
+        (signed, as in :meth:`parts_rms_m`); their squares sum to the total's square. None
+        without friction or model error."""
+        parts = self.across_parts if which == "across" else self.along_parts
+        if parts is None:
+            return None
+        groups = {"noise": ("noise",), "friction": ("friction_bias", "friction_spread"),
+                  "model": ("model_bias", "model_spread"), "cross": ("cross",)}
+        out = {}
+        for name, keys in groups.items():
+            ms = float(np.mean(sum(parts[k] for k in keys)))
+            out[name] = float(np.copysign(np.sqrt(abs(ms)), ms))
+        return out
+
     @property
     def across_normal_rms_m(self) -> float | None:
         """Predicted RMS of the across error along the workpiece normal (3-D paths), m."""
@@ -179,7 +195,9 @@ class Prediction:
              "joint_std_max_rad": self.joint_std_max_rad, "linear": self.linear,
              "tracking": {**self.tracking.to_dict(), **self.gains}, "elapsed_s": self.elapsed_s}
         if self.across_parts is not None:
-            d.update(across_parts_rms_m=self.parts_rms_m("across"), along_parts_rms_m=self.parts_rms_m("along"))
+            d.update(across_parts_rms_m=self.parts_rms_m("across"), along_parts_rms_m=self.parts_rms_m("along"),
+                     across_disturbance_rms_m=self.disturbance_rms_m("across"),
+                     along_disturbance_rms_m=self.disturbance_rms_m("along"))
         if arrays:
             d.update(t=self.t.tolist(), across_std_m=self.across_std_m.tolist(),
                      along_std_m=self.along_std_m.tolist())

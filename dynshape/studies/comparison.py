@@ -35,6 +35,9 @@ _COLUMNS = [("planner", "planner", "{}"), ("ok", "ok", "{}"), ("solve_time_s", "
             ("pred_across_mm", "pred across mm", "{:.4g}"), ("across_rms_mm", "MC across mm", "{:.4g}"),
             ("across_max_mm", "MC across max", "{:.4g}"), ("pred_along_mm", "pred along mm", "{:.4g}"),
             ("along_rms_mm", "MC along mm", "{:.4g}")]
+# The predicted across RMS by disturbance (their squares, with the signed cross term, sum to the total's).
+_PART_COLUMNS = [("pred_noise_mm", "pred noise mm", "{:.4g}"), ("pred_friction_mm", "pred friction mm", "{:.4g}"),
+                 ("pred_model_mm", "pred model mm", "{:.4g}")]
 
 
 def default_planners(problem: Problem) -> tuple[str, ...]:
@@ -107,10 +110,14 @@ class ComparisonResult:
                          "pred_across_mm": mm(pred.get("across_rms_m")), "pred_along_mm": mm(pred.get("along_rms_m")),
                          "across_rms_mm": mm(mc.get("across_rms_m")), "across_max_mm": mm(mc.get("across_max_m")),
                          "along_rms_mm": mm(mc.get("along_rms_m")),
-                         "clearance_mm": mm((rec.get("clearance") or {}).get("distance_m"))})
-        # A cell's least distance to its obstacles: only where the problem declares one.
+                         "clearance_mm": mm((rec.get("clearance") or {}).get("distance_m")),
+                         **{f"pred_{k}_mm": mm(v) for k, v in (pred.get("across_disturbance_rms_m") or {}).items()}})
+        # A cell's least distance to its obstacles: only where the problem declares one; the
+        # predicted across RMS by disturbance only where there is more than the noise.
         columns = _COLUMNS + ([("clearance_mm", "clearance mm", "{:.3g}")]
                               if any(r["clearance_mm"] is not None for r in rows) else [])
+        if any("pred_noise_mm" in r for r in rows):
+            columns = columns + _PART_COLUMNS
         return format_table(rows, columns)
 
 
