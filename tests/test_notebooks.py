@@ -19,7 +19,8 @@ from nbclient import NotebookClient
 ROOT = Path(__file__).resolve().parent.parent
 NOTEBOOKS = ROOT / "notebooks"
 #: Notebook -> figures it must render (cells whose value is a Figure).
-EXPECTED_FIGURES = {"01_sensitivity.ipynb": 3, "02_weights.ipynb": 6, "03_compare.ipynb": 9, "04_closed_loop.ipynb": 2}
+EXPECTED_FIGURES = {"01_sensitivity.ipynb": 3, "02_weights.ipynb": 6, "03_compare.ipynb": 9, "04_closed_loop.ipynb": 2,
+                   "05_disturbances.ipynb": 1}
 CELL_TIMEOUT_S = 300
 
 

@@ -41,7 +41,7 @@ from dynshape.evaluate.monte_carlo import check_trajectory, digital_schedule
 from dynshape.evaluate.stability import stable_substeps
 from dynshape.evaluate.noise import check_substeps, time_grid, variance_vector
 from dynshape.model.control import (FRICTION_IMPEDANCE, FRICTION_IMPEDANCE_MAX, FRICTION_TIMECONST, Tracking,
-                                    linearization)
+                                    linearization, reference_inverse_inertia)
 from dynshape.measure.closed_loop import feedback_gain
 from dynshape.task.problem import Problem
 from dynshape.trajectory import Trajectory
@@ -281,7 +281,7 @@ def _sample_map(hold: _Hold, i: int, k2: int, n: int, ny: int) -> np.ndarray:
     return S
 
 
-def _propagate(A3, B3, h, S, ref0, G3, theta, viscous, coulomb, variance, hold: _Hold | None = None):
+def _propagate(A3, B3, h, S, ref0, G3, theta, viscous, coulomb, variance, minv0, hold: _Hold | None = None):
     """Mean errors and noise covariances along the plan, one run per coefficient vector.
 
     The error ``dx`` about the reference obeys ``dx' = A dx + B (tau + f)``: ``tau`` the torques
@@ -297,7 +297,8 @@ def _propagate(A3, B3, h, S, ref0, G3, theta, viscous, coulomb, variance, hold: 
     stepped with that law frozen. So a joint the reference barely moves sticks, as in the
     plant, where a linearization about the reference slides it against its full level.
     ``ref0`` (K, 4n): the reference at each period's start; ``viscous``, ``coulomb`` (n,) the
-    indices of each joint's coefficients in ``theta`` (or None without friction).
+    indices of each joint's coefficients in ``theta`` (or None without friction); ``minv0`` (n,)
+    the soft constraint's inertia scale (:func:`dynshape.model.control.reference_inverse_inertia`).
 
     With ``hold`` (a digital controller) ``A3`` is the plant's linearization with the torque
     held (the closed loop's minus ``B K``) and the command is a state: sampled every
@@ -335,7 +336,7 @@ def _propagate(A3, B3, h, S, ref0, G3, theta, viscous, coulomb, variance, hold: 
             b = theta[:, viscous]
             tau = tau - b * m[:, n:]
             # The soft constraint's matrix (Plant): the joints' frictions are coupled through M^-1.
-            Gc = Minv + np.diag((1.0 - d) / d * np.diag(Minv))
+            Gc = Minv + np.diag((1.0 - d) / d * minv0)
             gain = beta / np.diag(Gc)
             Rw = Av / beta
             Rw[:, n:] += eye
@@ -502,7 +503,7 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
     elif not names:
         # The noise-free run's own error under the hold (its lag) and the noise covariance.
         lag_runs, P = _propagate(A3, B3, h_sub, S, ref[:N:S], np.zeros((3, N, n, 0)), np.zeros((1, 0)),
-                                 None, None, variance, hold)
+                                 None, None, variance, None, hold)
     else:
         viscous = coulomb = None
         if dist.friction is not None:
@@ -523,7 +524,8 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
                 th[i] += sgn * offset[i]
                 runs.append(th)
         G3 = np.stack([G[:N], G[N + 1:], G[1:N + 1]])
-        m_runs, P = _propagate(A3, B3, h_sub, S, ref[:N:S], G3, np.array(runs), viscous, coulomb, variance, hold)
+        m_runs, P = _propagate(A3, B3, h_sub, S, ref[:N:S], G3, np.array(runs), viscous, coulomb, variance,
+                               reference_inverse_inertia(robot), hold)
 
     q_ref = trajectory(t, 0)
     J = np.asarray(robot.mapped("jacobian", t.size)(q_ref.T)).reshape(m, t.size, n).transpose(1, 0, 2)
