@@ -1,10 +1,12 @@
-"""First-order response of a plan's tool error to the drawn friction and model coefficients.
+"""The drawn friction and model coefficients of a prediction: their torques, the dry friction's
+law, the quadrature of their draws and the split of the error into parts.
 
-Friction and inertial-parameter errors enter the plant as torques linear in their coefficients
-along the reference (:func:`coefficient_inputs`); the linearized closed loop's response to each
-(:func:`forced_response`, the RK4 steps :mod:`.prediction` propagates the covariance with) gives,
-with the draws' means and variances, the bias and the spread of the across/along error to first
-order (:func:`error_parts`). Dry friction is statistically linearized (:func:`dry_friction`).
+Viscous friction and inertial-parameter errors enter the plant as torques linear in their
+coefficients along the reference (:func:`coefficient_inputs`); the dry friction is not linear in
+its level (a held joint's torque is what holds it): :func:`dry_friction` is the plant's law
+averaged over the joint state's spread. :func:`dynshape.predict` propagates one mean motion per
+node of :func:`quadrature` and :func:`error_parts` splits the resulting mean square into the
+white noise's, the friction's and the model error's parts.
 """
 
 from __future__ import annotations

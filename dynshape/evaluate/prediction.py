@@ -23,9 +23,22 @@ rest, ``P_qq(T) = (T^3/3) M^-1 S M^-1`` (:mod:`dynshape.measure.gramian`), so th
 ``I``). With a controller, or with gravity, the same recursion stays well posed and unit
 consistent, where the paper's ``N`` is not.
 
-First order only: it agrees with the Monte Carlo where the errors are small (closed loop; open
-loop at small noise) and not where they are not (open loop at the paper's noise, where the tool
-wanders decimetres): :attr:`Prediction.linear` says which, from the predicted joint errors.
+A digital controller (``[tracking] rate_hz``, ``delay``): the command is a state, sampled and
+held, as the simulation applies it; the reference torque's age under the hold is a forcing, so
+the noise-free error carries the hold's lag.
+
+Friction and model error (``[disturbance.friction]``, ``[disturbance.model]``): each drawn
+coefficient's effect is followed by a mean motion of its own (the others at their means, the
+coefficient at a node of a three-point rule of its draw: :func:`~.coefficients.quadrature`), with
+the dry friction statistically linearized about that mean motion, not the reference: a joint the
+reference barely moves sticks, as in the plant, instead of sliding against its full level. The
+mean motions reach the tool through the exact forward kinematics. The error's mean square is
+split into the white noise's, the friction's and the model error's parts
+(:attr:`Prediction.across_parts`).
+
+First order in the noise: it agrees with the Monte Carlo where the errors are small (closed loop;
+open loop at small noise) and not where they are not (open loop at the paper's noise, where the
+tool wanders decimetres): :attr:`Prediction.linear` says which, from the predicted joint errors.
 """
 
 from __future__ import annotations
@@ -78,16 +91,19 @@ class Prediction:
         (white noise only).
     across_parts, along_parts : dict of str to ndarray (T,), or None
         With ``[disturbance.friction]`` or ``[disturbance.model]``: the mean-square error at each
-        time split into its parts (:data:`PART_NAMES`), m^2: ``noise`` (the reference's own
-        error squared plus the white-noise variance, today's statistic), ``friction_bias`` and
-        ``model_bias`` (the square of the error the mean coefficients cause), ``friction_spread``
-        and ``model_spread`` (the variance their draws cause), ``cross`` (the cross terms of the
-        mean errors: reference x friction x model; it can be negative). They sum to the total.
+        time split into its parts (:data:`PART_NAMES`), m^2: ``noise`` (the noise-free
+        planning arm's own error squared, a digital controller's lag included, plus the
+        white-noise variance), ``friction_bias`` (the square of the mean error the friction
+        causes) and ``model_bias`` (of what the model error's mean adds to it),
+        ``friction_spread`` and ``model_spread`` (the variance their draws cause), ``cross`` (the
+        cross terms of the mean errors: reference x friction x model; it can be negative). They
+        sum to the total.
         None without friction or model error.
     coefficients : tuple of str
         Names of the drawn coefficients the sensitivities are taken to (empty without).
     tool_sensitivity : ndarray (T, m, p) or None
-        First-order tool error per unit of each coefficient, m per unit.
+        Tool error per unit of each coefficient (central difference over its quadrature nodes),
+        m per unit.
     tracking : Tracking
     gains : dict
     elapsed_s : float
