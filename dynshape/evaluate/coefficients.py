@@ -17,7 +17,6 @@ from scipy.special import ndtr
 
 from dynshape.errors import DynshapeError
 from dynshape.evaluate.draws import MASS_SCALE_MIN
-from dynshape.model.control import FRICTION_IMPEDANCE, FRICTION_IMPEDANCE_MAX, FRICTION_TIMECONST
 from dynshape.task.problem import Problem
 
 __all__ = ["PART_NAMES", "dry_friction", "coefficient_inputs", "propagate", "error_parts"]

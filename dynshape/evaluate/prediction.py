@@ -253,17 +253,6 @@ def lyapunov_recursion(Phi: np.ndarray, Q: np.ndarray) -> np.ndarray:
     return 0.5 * (P + np.swapaxes(P, 1, 2))
 
 
-def _forced_step(A3: np.ndarray, U3: np.ndarray, h: np.ndarray) -> np.ndarray:
-    """RK4 step of ``x' = A(t) x + u(t)`` from ``x = 0``, batched: ``A3`` (3, S, k, k), ``U3``
-    (3, S, k, c) at each step's start, midpoint and end, ``h`` (S,); shape (S, k, c)."""
-    hh = h[:, None, None]
-    k1 = U3[0]
-    k2 = U3[1] + 0.5 * hh * (A3[1] @ k1)
-    k3 = U3[1] + 0.5 * hh * (A3[1] @ k2)
-    k4 = U3[2] + hh * (A3[2] @ k3)
-    return (hh / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-
-
 @dataclass(frozen=True)
 class _Hold:
     """A digital controller on the prediction's substep grid.
@@ -297,7 +286,9 @@ def _sample_map(hold: _Hold, i: int, k2: int, n: int, ny: int) -> np.ndarray:
     return S
 
 
-def _propagate(A3, B3, h, S, ref0, G3, theta, viscous, coulomb, variance, minv0, hold: _Hold | None = None):
+def _propagate(A3: np.ndarray, B3: np.ndarray, h: np.ndarray, S: int, ref0: np.ndarray, G3: np.ndarray,
+               theta: np.ndarray, viscous: np.ndarray | None, coulomb: np.ndarray | None, variance: np.ndarray,
+               minv0: np.ndarray | None, hold: _Hold | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Mean errors and noise covariances along the plan, one run per coefficient vector.
 
     The error ``dx`` about the reference obeys ``dx' = A dx + B (tau + f)``: ``tau`` the torques
