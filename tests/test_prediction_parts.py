@@ -231,3 +231,14 @@ def test_the_parts_figure_stacks_to_the_prediction(compared):
     assert sum(heights.values()) == pytest.approx(total, rel=1e-12)
     assert heights["friction"] > 0 and heights["model"] == 0.0
     assert [line.get_gid() for line in ax.lines] == ["monte_carlo"] and not fig.axes[1].lines
+
+
+def test_a_loop_unstable_at_its_rate_has_no_prediction():
+    """The Panda seam's quintic plan at 1 kHz (a wrist direction too light for the hold): the
+    prediction says the loop diverges, rather than returning an overflowed number."""
+    problem = ds.load_problem(PROBLEMS / "panda_seam_1khz.toml")
+    traj = ds.plan(problem, "quintic", check=False).trajectory
+    with pytest.raises(ds.DynshapeError, match="diverges along the plan"):
+        ds.predict(problem, traj)
+    continuous = problem.with_changes(tracking=replace(problem.tracking, rate_hz=None))
+    assert np.isfinite(ds.predict(continuous, traj).across_rms_m)

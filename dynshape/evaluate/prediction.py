@@ -48,6 +48,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from dynshape.errors import DynshapeError
 from dynshape.evaluate.coefficients import PART_NAMES, coefficient_inputs, dry_friction, error_parts, quadrature
 from dynshape.evaluate.integrate import reference_samples, stage_times
 from dynshape.evaluate.monte_carlo import check_trajectory, digital_schedule
@@ -61,6 +62,8 @@ from dynshape.trajectory import Trajectory
 
 __all__ = ["Prediction", "predict", "lyapunov_recursion", "PART_NAMES"]
 
+# Joint error (rad) past which the propagated loop has diverged (an unstable sampled loop).
+_DIVERGED_RAD = 1e3
 # Gauss-Seidel sweeps of the dry friction's box QP per noise period (warm-started).
 _SWEEPS = 1
 # Joint-angle standard deviation (rad) above which the linearization is not to be trusted: at
@@ -419,6 +422,10 @@ def _propagate(A3: np.ndarray, B3: np.ndarray, h: np.ndarray, S: int, ref0: np.n
             r3 = rate(1, x + 0.5 * hs * r2)
             x = x + (hs / 6.0) * (r1 + 2.0 * r2 + 2.0 * r3 + rate(2, x + hs * r3))
         m = x
+        if not (np.all(np.abs(m[:, :n]) < _DIVERGED_RAD) and np.all(np.diagonal(P)[:n] < _DIVERGED_RAD ** 2)):
+            raise DynshapeError(f"the linearized error diverges along the plan (joint error "
+                                f"above {_DIVERGED_RAD:g} rad at t = {float(np.sum(h[:(k + 1) * S])):.3g} s): "
+                                f"the loop is unstable there, no prediction")
         ms.append(m), Ps.append(P[:k2, :k2])
     return np.stack(ms, axis=1), np.stack(Ps)
 
@@ -449,6 +456,12 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
     -------
     Prediction
         Across/along RMS (the Monte Carlo's statistics), their histories and the covariances.
+
+    Raises
+    ------
+    DynshapeError
+        A trajectory of another robot or duration, or a loop whose linearized error diverges
+        along the plan (a digital controller unstable at its rate).
     """
     check_trajectory(problem, trajectory)
     robot = problem.robot

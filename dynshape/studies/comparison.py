@@ -181,7 +181,10 @@ def compare(problem: Problem, trials: int | None = None, seed: int = 0,
         res = plan(problem, planner=name, seed=seed, check_baseline=False, **opts, **options.get(entry, {}))
         sim = pred = None
         if res.trajectory is not None:
-            pred = predict(problem, res.trajectory)
+            try:
+                pred = predict(problem, res.trajectory)
+            except DynshapeError:  # a loop unstable at the controller's rate: the check names it
+                pred = None
             sim = simulate(problem, res.trajectory, trials=trials, seed=seed, progress=progress)
         out.results[entry], out.predictions[entry], out.simulations[entry] = res, pred, sim
         out.records[entry] = _record(problem, res, pred, sim)
