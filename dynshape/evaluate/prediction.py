@@ -23,9 +23,22 @@ rest, ``P_qq(T) = (T^3/3) M^-1 S M^-1`` (:mod:`dynshape.measure.gramian`), so th
 ``I``). With a controller, or with gravity, the same recursion stays well posed and unit
 consistent, where the paper's ``N`` is not.
 
-First order only: it agrees with the Monte Carlo where the errors are small (closed loop; open
-loop at small noise) and not where they are not (open loop at the paper's noise, where the tool
-wanders decimetres): :attr:`Prediction.linear` says which, from the predicted joint errors.
+A digital controller (``[tracking] rate_hz``, ``delay``): the command is a state, sampled and
+held, as the simulation applies it; the reference torque's age under the hold is a forcing, so
+the noise-free error carries the hold's lag.
+
+Friction and model error (``[disturbance.friction]``, ``[disturbance.model]``): each drawn
+coefficient's effect is followed by a mean motion of its own (the others at their means, the
+coefficient at a node of a three-point rule of its draw: :func:`~.coefficients.quadrature`), with
+the dry friction statistically linearized about that mean motion, not the reference: a joint the
+reference barely moves sticks, as in the plant, instead of sliding against its full level. The
+mean motions reach the tool through the exact forward kinematics. The error's mean square is
+split into the white noise's, the friction's and the model error's parts
+(:attr:`Prediction.across_parts`).
+
+First order in the noise: it agrees with the Monte Carlo where the errors are small (closed loop;
+open loop at small noise) and not where they are not (open loop at the paper's noise, where the
+tool wanders decimetres): :attr:`Prediction.linear` says which, from the predicted joint errors.
 """
 
 from __future__ import annotations
@@ -35,22 +48,27 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dynshape.evaluate.coefficients import PART_NAMES, coefficient_inputs, dry_friction, error_parts, forced_response
+from dynshape.errors import DynshapeError
+from dynshape.evaluate.coefficients import PART_NAMES, coefficient_inputs, dry_friction, error_parts, quadrature
 from dynshape.evaluate.integrate import reference_samples, stage_times
-from dynshape.evaluate.monte_carlo import check_trajectory
+from dynshape.evaluate.monte_carlo import check_trajectory, digital_schedule
 from dynshape.evaluate.stability import stable_substeps
 from dynshape.evaluate.noise import check_substeps, time_grid, variance_vector
-from dynshape.model.control import FRICTION_IMPEDANCE_MAX, FRICTION_TIMECONST, Tracking, linearization
+from dynshape.model.control import (FRICTION_IMPEDANCE, FRICTION_IMPEDANCE_MAX, FRICTION_TIMECONST, Tracking,
+                                    linearization, reference_inverse_inertia)
+from dynshape.measure.closed_loop import feedback_gain
 from dynshape.task.problem import Problem
 from dynshape.trajectory import Trajectory
 
 __all__ = ["Prediction", "predict", "lyapunov_recursion", "PART_NAMES"]
 
+# Joint error (rad) past which the propagated loop has diverged (an unstable sampled loop).
+_DIVERGED_RAD = 1e3
+# Gauss-Seidel sweeps of the dry friction's box QP per noise period (warm-started).
+_SWEEPS = 1
 # Joint-angle standard deviation (rad) above which the linearization is not to be trusted: at
 # ~0.1 rad (6 deg) second-order terms reach several percent of the first-order ones.
 _LINEAR_STD_RAD = 0.1
-# Passes of the dry friction's statistical linearization (its slope depends on the covariance).
-_DRY_ITERATIONS = 2
 
 
 @dataclass(eq=False)
@@ -76,16 +94,19 @@ class Prediction:
         (white noise only).
     across_parts, along_parts : dict of str to ndarray (T,), or None
         With ``[disturbance.friction]`` or ``[disturbance.model]``: the mean-square error at each
-        time split into its parts (:data:`PART_NAMES`), m^2: ``noise`` (the reference's own
-        error squared plus the white-noise variance, today's statistic), ``friction_bias`` and
-        ``model_bias`` (the square of the error the mean coefficients cause), ``friction_spread``
-        and ``model_spread`` (the variance their draws cause), ``cross`` (the cross terms of the
-        mean errors: reference x friction x model; it can be negative). They sum to the total.
+        time split into its parts (:data:`PART_NAMES`), m^2: ``noise`` (the noise-free
+        planning arm's own error squared, a digital controller's lag included, plus the
+        white-noise variance), ``friction_bias`` (the square of the mean error the friction
+        causes) and ``model_bias`` (of what the model error's mean adds to it),
+        ``friction_spread`` and ``model_spread`` (the variance their draws cause), ``cross`` (the
+        cross terms of the mean errors: reference x friction x model; it can be negative). They
+        sum to the total.
         None without friction or model error.
     coefficients : tuple of str
         Names of the drawn coefficients the sensitivities are taken to (empty without).
     tool_sensitivity : ndarray (T, m, p) or None
-        First-order tool error per unit of each coefficient, m per unit.
+        Tool error per unit of each coefficient (central difference over its quadrature nodes),
+        m per unit.
     tracking : Tracking
     gains : dict
     elapsed_s : float
@@ -139,6 +160,22 @@ class Prediction:
             out[name] = float(np.copysign(np.sqrt(abs(ms)), ms))
         return out
 
+    def disturbance_rms_m(self, which: str = "across") -> dict[str, float] | None:
+        """The predicted RMS by disturbance, m: ``noise`` (the white noise with the reference's own
+        error), ``friction`` (its bias and spread), ``model`` (the model error's) and ``cross``
+        (signed, as in :meth:`parts_rms_m`); their squares sum to the total's square. None
+        without friction or model error."""
+        parts = self.across_parts if which == "across" else self.along_parts
+        if parts is None:
+            return None
+        groups = {"noise": ("noise",), "friction": ("friction_bias", "friction_spread"),
+                  "model": ("model_bias", "model_spread"), "cross": ("cross",)}
+        out = {}
+        for name, keys in groups.items():
+            ms = float(np.mean(sum(parts[k] for k in keys)))
+            out[name] = float(np.copysign(np.sqrt(abs(ms)), ms))
+        return out
+
     @property
     def across_normal_rms_m(self) -> float | None:
         """Predicted RMS of the across error along the workpiece normal (3-D paths), m."""
@@ -177,7 +214,9 @@ class Prediction:
              "joint_std_max_rad": self.joint_std_max_rad, "linear": self.linear,
              "tracking": {**self.tracking.to_dict(), **self.gains}, "elapsed_s": self.elapsed_s}
         if self.across_parts is not None:
-            d.update(across_parts_rms_m=self.parts_rms_m("across"), along_parts_rms_m=self.parts_rms_m("along"))
+            d.update(across_parts_rms_m=self.parts_rms_m("across"), along_parts_rms_m=self.parts_rms_m("along"),
+                     across_disturbance_rms_m=self.disturbance_rms_m("across"),
+                     along_disturbance_rms_m=self.disturbance_rms_m("along"))
         if arrays:
             d.update(t=self.t.tolist(), across_std_m=self.across_std_m.tolist(),
                      along_std_m=self.along_std_m.tolist())
@@ -217,6 +256,180 @@ def lyapunov_recursion(Phi: np.ndarray, Q: np.ndarray) -> np.ndarray:
     return 0.5 * (P + np.swapaxes(P, 1, 2))
 
 
+@dataclass(frozen=True)
+class _Hold:
+    """A digital controller on the prediction's substep grid.
+
+    ``gain`` (N, n, 2n): the command's feedback gain at every substep's start
+    (:func:`dynshape.measure.closed_loop.feedback_gain`); ``tau`` (3, N, n) the reference's
+    torque at the substeps' stages; ``every`` substeps per controller period; ``delay``
+    controller periods between sampling and applying a command.
+    """
+
+    gain: np.ndarray
+    tau: np.ndarray
+    every: int
+    delay: int
+
+
+def _sample_map(hold: _Hold, i: int, k2: int, n: int, ny: int) -> np.ndarray:
+    """The controller's sample at substep ``i`` on ``[dx; applied; pipeline oldest..newest]``:
+    the command computed now (``K dx``) enters the pipeline, its oldest is applied."""
+    S = np.eye(ny)
+    K = hold.gain[i]
+    if hold.delay == 0:
+        S[k2:k2 + n] = 0.0
+        S[k2:k2 + n, :k2] = K
+        return S
+    S[k2:] = 0.0
+    S[k2:k2 + n, k2 + n:k2 + 2 * n] = np.eye(n)  # applied <- oldest
+    for j in range(1, hold.delay):
+        S[k2 + j * n:k2 + (j + 1) * n, k2 + (j + 1) * n:k2 + (j + 2) * n] = np.eye(n)
+    S[ny - n:, :k2] = K
+    return S
+
+
+def _propagate(A3: np.ndarray, B3: np.ndarray, h: np.ndarray, S: int, ref0: np.ndarray, G3: np.ndarray,
+               theta: np.ndarray, viscous: np.ndarray | None, coulomb: np.ndarray | None, variance: np.ndarray,
+               minv0: np.ndarray | None, hold: _Hold | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Mean errors and noise covariances along the plan, one run per coefficient vector.
+
+    The error ``dx`` about the reference obeys ``dx' = A dx + B (tau + f)``: ``tau`` the torques
+    linear in the coefficients (``G3`` (3, N, n, p) per unit at the substeps' stages; the
+    viscous torque ``-b qd`` taken at the joint's mean velocity, not the reference's) and the
+    noise, ``f`` the dry friction, which is not linear: a joint is held (its friction is the
+    torque that holds it, whatever the level) or slides (the friction is the level). For each
+    run's coefficients ``theta`` (R, p) the dry friction is statistically linearized about the
+    run's *mean* motion, not the reference: at each noise period's start, for the joint state's
+    noise spread there (:func:`dry_friction`), its mean torque and its held fraction, whose
+    slope acts through the joint's velocity and through the acceleration the other torques give
+    it (a held joint absorbs the fraction ``d`` of them, the noise's too); the period is then
+    stepped with that law frozen. So a joint the reference barely moves sticks, as in the
+    plant, where a linearization about the reference slides it against its full level.
+    ``ref0`` (K, 4n): the reference at each period's start; ``viscous``, ``coulomb`` (n,) the
+    indices of each joint's coefficients in ``theta`` (or None without friction); ``minv0`` (n,)
+    the soft constraint's inertia scale (:func:`dynshape.model.control.reference_inverse_inertia`).
+
+    With ``hold`` (a digital controller) ``A3`` is the plant's linearization with the torque
+    held (the closed loop's minus ``B K``) and the command is a state: sampled every
+    ``hold.every`` substeps (the feedback of the sampled error and the reference torque at the
+    sample, ``hold.delay`` periods late; before the first delayed command, the one of ``t = 0``)
+    and held, so the mean carries the hold's own lag; the state ``[dx; command; pipeline]`` is
+    the one :func:`dynshape.measure.closed_loop.sampled_transition` steps per controller period.
+
+    The noise covariance ``P`` is the mean coefficients' run's (the first), and its spread
+    dithers every run's friction.
+
+    Returns ``(m, P)``: (R, K + 1, 2n) and (K + 1, 2n, 2n) at the period boundaries.
+    """
+    N, k2, n = B3.shape[1], B3.shape[2], B3.shape[3]
+    K, R = N // S, theta.shape[0]
+    beta = 2.0 / (FRICTION_IMPEDANCE_MAX * FRICTION_TIMECONST)
+    ny = k2 + (0 if hold is None else n * (1 + hold.delay))  # [dx; applied command; pipeline]
+    m, P = np.zeros((R, k2)), np.zeros((ny, ny))
+    ms, Ps = [m], [P[:k2, :k2]]
+    u_app, t_app, pending = np.zeros((R, n)), 0, []
+    eye = np.eye(n)
+    d = FRICTION_IMPEDANCE
+    f, held = np.zeros((R, n)), np.zeros((R, n))
+    for k in range(K):
+        sl = slice(k * S, (k + 1) * S)
+        A, Bk = A3[:, sl], B3[:, sl]
+        Minv, Av = Bk[0, 0, n:], A[0, 0, n:]
+        tau = theta @ G3[0, k * S].T  # (R, n): the coefficients' torque at the reference
+        if hold is not None:
+            # The held command's error: its feedback and its reference torque's age.
+            u_base, t_base = u_app, t_app
+            tau = tau + u_app + (hold.tau[0, t_app] - hold.tau[0, k * S])
+        L = np.zeros((R, n, k2))
+        if viscous is not None:
+            b = theta[:, viscous]
+            tau = tau - b * m[:, n:]
+            # The soft constraint's matrix (Plant): the joints' frictions are coupled through M^-1.
+            Gc = Minv + np.diag((1.0 - d) / d * minv0)
+            gain = beta / np.diag(Gc)
+            Rw = Av / beta
+            Rw[:, n:] += eye
+            mu = (ref0[k, 2 * n:3 * n] + m @ Av.T + tau @ Minv.T) / beta + ref0[k, n:2 * n] + m[:, n:]
+            sig = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", Rw, P[:k2, :k2], Rw)
+                                     + (Minv * Minv) @ variance / beta ** 2, 0.0))[None]
+            c = theta[:, coulomb]
+            # Gauss-Seidel sweeps of the box QP, in the mean, from the last period's frictions.
+            for _ in range(_SWEEPS):
+                for j in range(n):
+                    w = mu[:, j] + (f @ Gc[j] - f[:, j] * Gc[j, j]) / beta
+                    f[:, j], held[:, j] = dry_friction(w, sig[:, j], gain[j], c[:, j])
+            # The QP solution's slope: -G_HH^-1 on the held joints H, none on the sliding ones,
+            # with the held fractions between (the square roots keep a lone joint's slope linear
+            # in its fraction).
+            r = np.sqrt(held)
+            system = r[:, :, None] * Gc * r[:, None, :] + (1.0 - held)[:, :, None] * np.diag(np.diag(Gc))
+            Dm = -r[:, :, None] * np.linalg.solve(system, np.broadcast_to(eye, system.shape)) * r[:, None, :]
+            C = eye + Dm @ Minv  # (R, n, n): how the torques reach the arm through the friction
+            L = beta * Dm @ Rw
+            L[:, :, n:] -= C * b[:, None, :]
+            tau = tau + f
+        else:
+            C = np.broadcast_to(eye, (R, n, n))
+        # The noise covariance on the mean coefficients' run: its transitions with the friction's
+        # slope frozen over the period.
+        Phi_sub, Gam_sub = _rk4_transition(A + Bk @ L[0], Bk @ C[0], h[sl])
+        if hold is None:
+            Phi, Gam = Phi_sub[0], Gam_sub[0]
+            for s_ in range(1, S):
+                Phi, Gam = Phi_sub[s_] @ Phi, Phi_sub[s_] @ Gam + Gam_sub[s_]
+        else:
+            # Each substep holds the command and the noise sample: RK4 with both held, as the
+            # simulation integrates the plant (sampled_transition's exponential is its exact
+            # counterpart; the substeps are far inside RK4's accuracy, the plant being slow).
+            Phi, Gam = np.eye(ny), np.zeros((ny, n))
+            for s_ in range(S):
+                i = k * S + s_
+                if i % hold.every == 0:
+                    sample = _sample_map(hold, i, k2, n, ny)
+                    Phi, Gam = sample @ Phi, sample @ Gam
+                step = np.eye(ny)
+                step[:k2, :k2], step[:k2, k2:k2 + n] = Phi_sub[s_], Gam_sub[s_]
+                Phi, Gam = step @ Phi, step @ Gam
+                Gam[:k2] += Gam_sub[s_]
+        P = Phi @ P @ Phi.T + (Gam * variance) @ Gam.T
+        P = 0.5 * (P + P.T)
+        # Every run's mean: RK4 of dx' = A dx + B (tau + L (dx - m)), the period's law frozen
+        # (torques other than the friction reach the arm through C: a held joint absorbs them).
+        x = m
+        for s_ in range(S):
+            i = k * S + s_
+            hs = h[i]
+            if hold is not None:
+                if i % hold.every == 0:
+                    cmd = x @ hold.gain[i].T
+                    if hold.delay == 0:
+                        u_app, t_app = cmd, i
+                    else:
+                        pending.append((cmd, i))
+                        u_app, t_app = pending.pop(0) if len(pending) > hold.delay else pending[0]
+                # The command's change since the period's start, and the reference torque moving
+                # on while the command holds its sample's.
+                change = ((u_app - u_base) + (hold.tau[0, t_app] - hold.tau[0, t_base]))[None] \
+                    - (hold.tau[:, i] - hold.tau[0, k * S])[:, None, :]
+                held_in = np.einsum("rij,srj->sri", C, change)
+            def rate(st, y):
+                extra = held_in[st] if hold is not None else 0.0
+                return y @ A[st, s_].T + (tau + extra + np.einsum("rij,rj->ri", L, y - m)) @ Bk[st, s_].T
+
+            r1 = rate(0, x)
+            r2 = rate(1, x + 0.5 * hs * r1)
+            r3 = rate(1, x + 0.5 * hs * r2)
+            x = x + (hs / 6.0) * (r1 + 2.0 * r2 + 2.0 * r3 + rate(2, x + hs * r3))
+        m = x
+        if not (np.all(np.abs(m[:, :n]) < _DIVERGED_RAD) and np.all(np.diagonal(P)[:n] < _DIVERGED_RAD ** 2)):
+            raise DynshapeError(f"the linearized error diverges along the plan (joint error "
+                                f"above {_DIVERGED_RAD:g} rad at t = {float(np.sum(h[:(k + 1) * S])):.3g} s): "
+                                f"the loop is unstable there, no prediction")
+        ms.append(m), Ps.append(P[:k2, :k2])
+    return np.stack(ms, axis=1), np.stack(Ps)
+
+
 def _mapped_linearization(problem: Problem, kind: str, count: int):
     robot = problem.robot
     return robot.cached(("linearization_map", kind, count),
@@ -243,14 +456,27 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
     -------
     Prediction
         Across/along RMS (the Monte Carlo's statistics), their histories and the covariances.
+
+    Raises
+    ------
+    DynshapeError
+        A trajectory of another robot or duration, or a loop whose linearized error diverges
+        along the plan (a digital controller unstable at its rate).
     """
     check_trajectory(problem, trajectory)
     robot = problem.robot
     n, m = robot.n, robot.m
     tracking = problem.tracking if tracking is None else tracking
     law = tracking.law(robot)
-    substeps = check_substeps(stable_substeps(robot, law, trajectory, problem.disturbance.period)
-                              if substeps is None else substeps)
+    if tracking.digital:
+        # As the simulation: the plant alone is not stiff, one substep per controller period or
+        # noise period, whichever is shorter.
+        substeps, digital = digital_schedule(tracking, problem.disturbance.period,
+                                             check_substeps(1 if substeps is None else substeps))
+    else:
+        digital = None
+        substeps = check_substeps(stable_substeps(robot, law, trajectory, problem.disturbance.period)
+                                  if substeps is None else substeps)
     variance = variance_vector(problem.disturbance.variance, n)
     t = time_grid(problem.duration, problem.disturbance.period)
     K, S = t.size - 1, substeps
@@ -278,36 +504,54 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
             Phi, Gam = Phi_s[:, s] @ Phi, Phi_s[:, s] @ Gam + Gam_s[:, s]
         return Phi_sub, lyapunov_recursion(Phi, (Gam * variance) @ np.swapaxes(Gam, 1, 2))
 
-    friction = problem.disturbance.friction
-    dry = None
-    if friction is None:
+    dist = problem.disturbance
+    names, G, mean, var, group = coefficient_inputs(problem, ref)
+    hold = None
+    if digital is not None:
+        # The plant with its torque held: the closed loop's linearization less the feedback.
+        if law.kind == "pd":
+            gain = np.broadcast_to(feedback_gain(robot, None, None, None, law), (times.size, n, 2 * n))
+        else:
+            gain = np.stack([feedback_gain(robot, r[:n], r[n:2 * n], r[2 * n:3 * n], law) for r in ref])
+        gain3 = np.stack([gain[:N], gain[N + 1:], gain[1:N + 1]])
+        A3 = A3 - B3 @ gain3
+        tau_ff = ref[:, 3 * n:]
+        hold = _Hold(gain=gain[:N], tau=np.stack([tau_ff[:N], tau_ff[N + 1:], tau_ff[1:N + 1]]),
+                     every=digital.every, delay=digital.delay)
+    if not names and hold is None:
         Phi_sub, P = covariance(A3)
+    elif not names:
+        # The noise-free run's own error under the hold (its lag) and the noise covariance.
+        lag_runs, P = _propagate(A3, B3, h_sub, S, ref[:N:S], np.zeros((3, N, n, 0)), np.zeros((1, 0)),
+                                 None, None, variance, None, hold)
     else:
-        # Linearize about the mean arm: its mean viscous friction damps the loop (-M^-1 diag(b)
-        # in the velocity columns) and so, statistically linearized, does its dry friction
-        # (:func:`dry_friction`): the noise and every coefficient's response feel both.
-        base = A3.copy()
-        base[..., n:] -= B3 * friction.viscous.mean(axis=1)
-        Phi_sub, P = covariance(base)
-        minv = np.diagonal(B_all[:, n:, :], axis1=1, axis2=2)  # (M^-1)_jj at the samples
-        noise_acc = np.einsum("tij,j,tij->ti", B_all[:, n:, :], variance, B_all[:, n:, :])
-        beta = 2.0 / (FRICTION_IMPEDANCE_MAX * FRICTION_TIMECONST)
-        for _ in range(_DRY_ITERATIONS):
-            sigma = np.sqrt(np.maximum(np.diagonal(P[:, n:, n:], axis1=1, axis2=2), 0.0))
-            sigma = np.stack([np.interp(times, t, sigma[:, j]) for j in range(n)], axis=1)
-            # The held noise sample's own acceleration enters the holding torque directly.
-            sigma = np.sqrt(sigma ** 2 + noise_acc / beta ** 2)
-            dry = dry_friction(ref[:, n:2 * n], ref[:, 2 * n:3 * n], sigma, minv, friction.coulomb.mean(axis=1))
-            slope = dry[1]
-            A3 = base.copy()
-            A3[..., n:] -= B3 * np.stack([slope[:N], slope[N + 1:], slope[1:N + 1]])[:, :, None, :]
-            Phi_sub, P = covariance(A3)
+        viscous = coulomb = None
+        if dist.friction is not None:
+            viscous, coulomb = np.arange(n), np.arange(n, 2 * n)
+        # One run at the mean coefficients, one with the friction's means alone (the model error's
+        # bias is the difference), one without any (a digital controller's lag), and
+        # two per drawn coefficient at its quadrature nodes (the other coefficients at their means):
+        # the error taken as a sum of one-coefficient functions, each integrated exactly to degree
+        # five, so a joint's stick-or-slide dependence on its level is followed, not linearized.
+        model = group == "model"
+        split = bool(model.any() and not model.all())
+        offset, w_side, w_mean = quadrature(names, var)
+        drawn = np.flatnonzero(var > 0)
+        runs = [mean] + ([np.where(model, 0.0, mean)] if split else []) + ([np.zeros_like(mean)] if hold else [])
+        for i in drawn:
+            for sgn in (-1.0, 1.0):
+                th = mean.copy()
+                th[i] += sgn * offset[i]
+                runs.append(th)
+        G3 = np.stack([G[:N], G[N + 1:], G[1:N + 1]])
+        m_runs, P = _propagate(A3, B3, h_sub, S, ref[:N:S], G3, np.array(runs), viscous, coulomb, variance,
+                               reference_inverse_inertia(robot), hold)
 
     q_ref = trajectory(t, 0)
     J = np.asarray(robot.mapped("jacobian", t.size)(q_ref.T)).reshape(m, t.size, n).transpose(1, 0, 2)
     C = J @ P[:, :n, :n] @ np.swapaxes(J, 1, 2)
     p_ref = np.asarray(robot.mapped("position", t.size)(q_ref.T)).T
-    s_foot, offset = problem.path.project_extended(p_ref)
+    s_foot, offset_ref = problem.path.project_extended(p_ref)
     u_foot = problem.path.tangent(np.clip(s_foot, 0.0, problem.path.length))
     time_law = problem.time_law
     u_des = problem.path.tangent(time_law.s(t))
@@ -319,18 +563,43 @@ def predict(problem: Problem, trajectory: Trajectory, tracking: Tracking | None 
                  "lateral_var": np.einsum("ti,tij,tj->t", lateral, C, lateral)}
     across_var = np.einsum("tij,tji->t", proj, C)
     along_var = np.einsum("ti,tij,tj->t", u_des, C, u_des)
-    across_mean = np.linalg.norm(offset, axis=1)
-    along_mean = np.einsum("tm,tm->t", p_ref - time_law.position(t), u_des)
-    names, G, mean, var, group = coefficient_inputs(problem, ref, None if dry is None else dry[0])
+    along_ref = p_ref - time_law.position(t)
+    if hold is not None:
+        # The hold's lag belongs to the noise-free run: the reference's own error.
+        lag = lag_runs[0] if not names else m_runs[len(runs) - 1 - 2 * drawn.size]
+        d_lag = np.asarray(robot.mapped("position", t.size)((q_ref + lag[:, :n]).T)).T - p_ref
+        offset_ref = offset_ref + np.einsum("tij,tj->ti", proj, d_lag)
+        along_ref = along_ref + d_lag
+    across_mean = np.linalg.norm(offset_ref, axis=1)
+    along_mean = np.einsum("tm,tm->t", along_ref, u_des)
     if names:
-        G3 = np.stack([G[:N], G[N + 1:], G[1:N + 1]])
-        Z = forced_response(Phi_sub, A3, B3, G3, h_sub, S)
-        E = J @ Z[:, :n]  # (T, m, p): tool error per unit coefficient
-        # Along-path error of the reference: its tangential offset from the prescribed point.
-        along_ref = p_ref - time_law.position(t)
+        # Each run's mean error through the tool's own kinematics: friction's joint errors
+        # (0.01-0.1 rad under weak gains) along directions the Jacobian barely sees move the tool
+        # at second order.
+        T, p, R = t.size, len(names), m_runs.shape[0]
+        configs = (q_ref[None] + m_runs[:, :, :n]).reshape(R * T, n)
+        disp = np.asarray(robot.mapped("position", R * T)(configs.T)).T.reshape(R, T, m) - p_ref
+        if hold is not None:
+            disp = disp - disp[len(runs) - 1 - 2 * drawn.size]  # about the noise-free run's lag
+        e0 = disp[0]
+        # The biases by group: the model error's is what its mean adds to the friction's (their
+        # interaction included); each coefficient's quadrature correction goes to its group.
+        e_fric = disp[1] if split else (np.zeros_like(e0) if model.all() else e0)
+        bias = {"friction": e_fric.copy(), "model": e0 - e_fric}
+        spread, spread_group = [], []
+        E = np.zeros((T, m, p))  # tool error per unit coefficient (central difference)
+        for r, i in zip(range(R - 2 * drawn.size, R, 2), drawn):
+            lo_, hi_ = disp[r], disp[r + 1]
+            Ei = w_mean[i] * e0 + w_side[i] * (lo_ + hi_)
+            bias[group[i]] += Ei - e0
+            spread += [np.sqrt(w_side[i]) * (lo_ - Ei), np.sqrt(w_mean[i]) * (e0 - Ei), np.sqrt(w_side[i]) * (hi_ - Ei)]
+            spread_group += [group[i]] * 3
+            E[:, :, i] = (hi_ - lo_) / (2.0 * offset[i])
+        spread = np.stack(spread, axis=-1) if spread else np.zeros((T, m, 0))
         parts.update(tool_sensitivity=E, coefficients=names,
-                     **error_parts(proj, u_des, offset, along_ref, E, mean, var, group,
-                                    across_mean ** 2 + across_var, along_mean ** 2 + along_var))
+                     **error_parts(proj, u_des, offset_ref, along_ref, bias["friction"], bias["model"], spread,
+                                   np.array(spread_group, dtype=str), across_mean ** 2 + across_var,
+                                   along_mean ** 2 + along_var))
     return Prediction(**parts,
         t=t, P=P, tool_cov=C, across_var=across_var, along_var=along_var,
         across_mean=across_mean, along_mean=along_mean,
