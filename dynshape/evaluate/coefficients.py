@@ -14,60 +14,13 @@ import pinocchio as pin
 
 from dynshape.errors import DynshapeError
 from dynshape.evaluate.draws import MASS_SCALE_MIN
-from dynshape.model.control import FRICTION_IMPEDANCE, FRICTION_IMPEDANCE_MAX, FRICTION_TIMECONST
+from dynshape.measure.friction import dry_friction
 from dynshape.task.problem import Problem
 
 __all__ = ["PART_NAMES", "dry_friction", "coefficient_inputs", "forced_response", "error_parts"]
 
 #: The parts of the predicted mean-square error, in the order they are reported.
 PART_NAMES = ("noise", "friction_bias", "friction_spread", "model_bias", "model_spread", "cross")
-
-
-def dry_friction(qd: np.ndarray, qdd: np.ndarray, sigma: np.ndarray, minv: np.ndarray,
-                  level: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The plant's dry friction along the reference, per unit level, and its mean slope.
-
-    The plant's dry friction (:class:`dynshape.model.control.Plant`, MuJoCo's friction loss) is
-    the torque ``-(a + beta qd) / G_jj`` that would hold the joint (``a`` its acceleration
-    without it, ``G_jj = (M^-1)_jj / d``), clipped at ``+-c``: a joint slides against ``c``
-    above the velocity ``c G_jj / beta`` and is held, heavily damped, below it. With the noise
-    the joint velocity is ``qd_ref + v``, ``v ~ N(0, sigma^2)`` (the linearized covariance),
-    so the torque's mean is ``-c E[clip(k w / c, -1, 1)]`` with ``w = qd_ref + qdd_ref / beta +
-    v`` and ``k = beta / G_jj`` (``sigma`` includes the held noise sample's acceleration over
-    ``beta``) (statistical linearization; evaluated at the mean level
-    ``level``), and its mean slope ``k P(|w| < c / k)`` an extra damping. Returns ``(shape,
-    slope)`` (T, n) each: ``shape`` = the expectation (the torque per unit level, sign
-    included), ``slope`` in N m s/rad.
-    """
-    from scipy.special import ndtr
-
-    beta = 2.0 / (FRICTION_IMPEDANCE_MAX * FRICTION_TIMECONST)
-    d = FRICTION_IMPEDANCE
-    # A held joint keeps the fraction 1 - d of its other acceleration a_u: to follow the
-    # reference (qdd_ref = (1 - d) a_u - d beta qd_ref) the controller raises a_u, and the holding
-    # torque with it, by 1 / (1 - d); its fluctuations (the slope) see k.
-    k = beta * d / minv
-    k_ref = k / (1.0 - d)
-    mu = qd + qdd / beta
-    level = np.broadcast_to(level, mu.shape)
-    def pdf(z):
-        return np.exp(-0.5 * z * z) / np.sqrt(2.0 * np.pi)
-
-    def held(k):
-        """E[clip(k w / c)] and P(|w| < c / k) for w ~ N(mu, sigma^2)."""
-        with np.errstate(divide="ignore", invalid="ignore"):
-            edge = np.where(level > 0, level / k, 0.0)  # |w| below which the joint is held
-            sig = np.maximum(sigma, 1e-12 * np.maximum(edge, 1e-12))
-            lo, hi = (-edge - mu) / sig, (edge - mu) / sig
-            inside = ndtr(hi) - ndtr(lo)
-            w_in = mu * inside - sig * (pdf(hi) - pdf(lo))  # E[w; |w| < edge]
-            shape = np.where(level > 0, (k / np.where(level > 0, level, 1.0)) * w_in + (1.0 - ndtr(hi)) - ndtr(lo),
-                             np.sign(mu))
-        return shape, np.where(level > 0, inside, 0.0)
-
-    shape, _ = held(k_ref)
-    _, inside = held(k)
-    return shape, k * inside
 
 
 def coefficient_inputs(problem: Problem, ref: np.ndarray, dry_shape: np.ndarray | None = None):

@@ -26,8 +26,8 @@ fixed points are exact (with ``A`` frozen the recursion's stationary ``P`` solve
 error) and its transient error is second order in ``h``.
 
 Friction along the reference: viscous ``-b qd``; dry friction as the plant's held-joint law
-(:class:`dynshape.model.control.Plant`), statistically linearized as
-:func:`dynshape.evaluate.coefficients.dry_friction` does it (its mean torque per unit level and
+(:class:`dynshape.model.control.Plant`), statistically linearized by the prediction's own
+formula (:func:`dynshape.measure.friction.dry_friction`: its mean torque per unit level and
 its mean slope, an extra damping in ``A``, for the joint velocity spread the propagated ``P`` gives
 at the segment's start; a floor on the spread keeps the noise-free law smooth), at the mean level;
 the mean viscous coefficient damps the loop too. Continuous control (a digital controller's hold is not modelled here).
@@ -41,14 +41,15 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from dynshape.model.control import FRICTION_IMPEDANCE, FRICTION_IMPEDANCE_MAX, FRICTION_TIMECONST, linearization
+from dynshape.measure.friction import CASADI_OPS, FRICTION_BETA, dry_friction
+from dynshape.model.control import linearization
 from dynshape.model.robot import Robot
 
 #: Floor of the velocity spread in the dry friction's statistical linearization, as a fraction of
 #: the velocity below which a joint is held: keeps the noise-free law (a clip) smooth.
 _SMOOTH = 0.1
 
-__all__ = ["Coefficients", "PROPAGATED_PARTS", "propagated_function"]
+__all__ = ["Coefficients", "PROPAGATED_PARTS", "Propagation", "propagation", "propagated_function"]
 
 #: Rows of :func:`propagated_function`'s output, m^2 each (:data:`dynshape.evaluate.PART_NAMES`'s order).
 PROPAGATED_PARTS = ("noise", "friction_bias", "friction_spread", "model_bias", "model_spread", "cross")
@@ -84,33 +85,12 @@ class Coefficients:
         return cls(z, z, z, z)
 
 
-def _held(k, c: float, mu, sigma):
-    """``(E[clip(k w / c, -1, 1)], P(|w| < c / k))`` for ``w ~ N(mu, sigma^2)``: the dry friction's
-    mean torque per unit level and the fraction of time a joint is held (casadi, smooth in
-    ``mu`` for ``sigma > 0``)."""
-    edge = c / k
-    sig = ca.sqrt(sigma * sigma + (_SMOOTH * edge) ** 2)
-    lo, hi = (-edge - mu) / sig, (edge - mu) / sig
-
-    def cdf(x):
-        return 0.5 * (1.0 + ca.erf(x / np.sqrt(2.0)))
-
-    def pdf(x):
-        return ca.exp(-0.5 * x * x) / np.sqrt(2.0 * np.pi)
-
-    inside = cdf(hi) - cdf(lo)
-    w_in = mu * inside - sig * (pdf(hi) - pdf(lo))  # E[w; |w| < edge]
-    return (k / c) * w_in + (1.0 - cdf(hi)) - cdf(lo), inside
-
-
 def _inputs(robot: Robot, coef: Coefficients, q, v, a, minv, sigma):
     """Torque per unit coefficient (n, p) at a reference sample, its means, variances, groups,
     and the dry friction's damping (n,). ``sigma`` (n): the joint velocities' standard deviation
     about the reference (the dry friction's statistical linearization)."""
     n = robot.n
     cols, mean, var, group = [], [], [], []
-    beta = 2.0 / (FRICTION_IMPEDANCE_MAX * FRICTION_TIMECONST)
-    d = FRICTION_IMPEDANCE
     slope = ca.SX.zeros(n)
     for j in range(n):
         if coef.viscous_mean[j] > 0 or coef.viscous_var[j] > 0:
@@ -120,13 +100,10 @@ def _inputs(robot: Robot, coef: Coefficients, q, v, a, minv, sigma):
     for j in range(n):
         c = coef.coulomb_mean[j]
         if c > 0:
-            k = beta * d / minv[j]
             g = ca.SX.zeros(n)
-            # A held joint keeps the fraction 1 - d of its other acceleration: the holding torque
-            # the reference needs is 1 / (1 - d) larger (k_ref), its fluctuations see k.
-            g[j] = -_held(k / (1.0 - d), c, v[j] + a[j] / beta, sigma[j])[0]
+            shape, slope[j] = dry_friction(v[j], a[j], sigma[j], minv[j], float(c), _SMOOTH, CASADI_OPS)
+            g[j] = -shape
             cols.append(g), mean.append(c), var.append(coef.coulomb_var[j]), group.append("friction")
-            slope[j] = k * _held(k, c, v[j] + a[j] / beta, sigma[j])[1]
     if coef.mass_var > 0 or coef.payload_var > 0 or coef.payload_mean > 0:
         dyn = robot.symbolic.parametric_dynamics
         base = robot.link_parameters()
@@ -150,6 +127,171 @@ def _inputs(robot: Robot, coef: Coefficients, q, v, a, minv, sigma):
             group.append("model")
     G = ca.horzcat(*cols) if cols else ca.SX.zeros(n, 0)
     return G, np.array(mean), np.array(var), np.array(group, dtype=str), slope
+
+
+@dataclass(frozen=True)
+class Propagation:
+    """The propagation's per-segment and per-knot functions (SX), and the chain over a grid (MX).
+
+    Attributes
+    ----------
+    n, m, p : int
+        Joints, task dimension, coefficients.
+    t : ndarray (K,)
+        Grid times, s.
+    step : casadi.Function
+        ``(Z (2n, p), P (2n, 2n), q, v, a (n,), h) -> (Z+, P+)``: one implicit-midpoint segment.
+    sensitivity : casadi.Function
+        ``(Z, P, q, v, a, h) -> (Z+, P+, Phi (2n, 2n), dZ+/du (2n p, 3n))``: the segment and the
+        derivatives of ``Z+`` in ``Z`` (``I_p kron Phi``) and in ``u = [q; v; a]`` with ``P``
+        held (:meth:`gauss_newton_function`).
+    readout : casadi.Function
+        ``(Z, P, q (n,), nb (m, m - 1)) -> parts (6,)``, m^2 (:data:`PROPAGATED_PARTS`).
+    residual : casadi.Function
+        ``(Z, q, nb) -> (r, dr/dvec(Z), dr/dq)``: the across residuals ``r`` ((m - 1)(1 + p),
+        m): the mean error's, then each coefficient's spread (its standard deviation's response);
+        ``|r|^2`` is the readout's parts' sum less the noise's.
+    """
+
+    n: int
+    m: int
+    p: int
+    t: np.ndarray
+    step: ca.Function
+    sensitivity: ca.Function
+    readout: ca.Function
+    residual: ca.Function
+
+    def parts_function(self) -> ca.Function:
+        """``(Q, Qm, Vm, Am, NB) -> parts (6, K)`` (:func:`propagated_function`)."""
+        n, m, K = self.n, self.m, len(self.t)
+        Qs = ca.MX.sym("Q", n, K)
+        Qm, Vm, Am = (ca.MX.sym(s, n, K - 1) for s in ("Qm", "Vm", "Am"))
+        NB = ca.MX.sym("NB", m, (m - 1) * K)
+        z, Pk = ca.MX.zeros(2 * n, self.p), ca.MX.zeros(2 * n, 2 * n)
+        out = [self.readout(z, Pk, Qs[:, 0], NB[:, :m - 1])]
+        dt = np.diff(self.t)
+        for k in range(K - 1):
+            z, Pk = self.step(z, Pk, Qm[:, k], Vm[:, k], Am[:, k], dt[k])
+            out.append(self.readout(z, Pk, Qs[:, k + 1], NB[:, (m - 1) * (k + 1):(m - 1) * (k + 2)]))
+        return ca.Function("propagated_across", [Qs, Qm, Vm, Am, NB], [ca.horzcat(*out)],
+                           ["Q", "Qm", "Vm", "Am", "NB"], ["parts"])
+
+    def gauss_newton_function(self) -> ca.Function:
+        """``(Q, Qm, Vm, Am, NB, w (K,)) -> Jr (R, DY)``: the weighted residuals' Jacobian.
+
+        ``Jr`` stacks ``sqrt(w_k)`` times the Jacobian of the residuals (:attr:`residual`) of the
+        knots ``1..K-1`` (at the first knot, from rest, they are zero) in ``Y = [vec(Q); u_0;
+        ...; u_{K-2}]``, ``u_k = [Qm_k; Vm_k; Am_k]`` (DY = n K + 3 n (K - 1)), with the dry
+        friction's linearization held at the propagated noise spread ``P`` (its own dependence on
+        the plan is dropped). So ``2 Jr^T Jr`` is the Gauss-Newton matrix of ``sum_k w_k (ms_k -
+        noise_k)``: positive semidefinite; the residuals' own curvature and the noise's are left
+        out. Forward sensitivities along the chain ``Z_{k+1} = f_k(Z_k, u_k)`` (linear in
+        ``Z``): ``dZ_{k+1}/dU = Phi_k dZ_k/dU + dZ+/du_k``, dense and lower block-triangular in
+        ``U`` (iterative LQR's first-order part).
+        """
+        n, m, p, K = self.n, self.m, self.p, len(self.t)
+        Qs = ca.MX.sym("Q", n, K)
+        Qm, Vm, Am = (ca.MX.sym(s, n, K - 1) for s in ("Qm", "Vm", "Am"))
+        NB = ca.MX.sym("NB", m, (m - 1) * K)
+        w = ca.MX.sym("w", K)
+        R = (m - 1) * (1 + p)
+        nu = 3 * n
+        z, Pk = ca.MX.zeros(2 * n, p), ca.MX.zeros(2 * n, 2 * n)
+        T = None  # dZ_k/dU as (2n, p * 3n k): u_j's column c holds reshape(dvec Z/du_jc, 2n, p)
+        rows = []
+        dt = np.diff(self.t)
+        for k in range(K - 1):
+            z, Pk, Phi, dZu = self.sensitivity(z, Pk, Qm[:, k], Vm[:, k], Am[:, k], dt[k])
+            new = ca.reshape(dZu, 2 * n, p * nu)
+            T = new if T is None else ca.horzcat(Phi @ T, new)
+            _, drZ, drq = self.residual(z, Qs[:, k + 1], NB[:, (m - 1) * (k + 1):(m - 1) * (k + 2)])
+            JU = drZ @ ca.reshape(T, 2 * n * p, nu * (k + 1))
+            rows.append(ca.sqrt(w[k + 1]) * ca.horzcat(ca.MX(R, n * (k + 1)), drq, ca.MX(R, n * (K - k - 2)), JU,
+                                                      ca.MX(R, nu * (K - k - 2))))
+        return ca.Function("propagated_gauss_newton", [Qs, Qm, Vm, Am, NB, w], [ca.vertcat(*rows)],
+                           ["Q", "Qm", "Vm", "Am", "NB", "w"], ["Jr"])
+
+
+def propagation(robot: Robot, kind: str, kp: np.ndarray, kd: np.ndarray, variance: np.ndarray,
+                period: float, coef: Coefficients, t: np.ndarray, kinematic: bool = True) -> Propagation:
+    """The propagation's functions (:class:`Propagation`); parameters as :func:`propagated_function`."""
+    n, m = robot.n, robot.m
+    intensity = np.asarray(variance, float) * period
+    qm, vm, am = ca.SX.sym("q", n), ca.SX.sym("v", n), ca.SX.sym("a", n)
+    minv_fn = ca.Function("minv", [qm], [ca.inv(robot.symbolic.mass_matrix(qm))])
+    Minv = minv_fn(qm)
+    P = ca.SX.sym("P", 2 * n, 2 * n)
+    # The velocity spread at the segment's start, and the held noise sample's own acceleration
+    # over beta (as the prediction's statistical linearization).
+    noise_acc = (Minv * Minv) @ ca.DM(variance)
+    h = ca.SX.sym("h")
+    # The segment's own velocity sweep, ``qdd h`` (uniform about the midpoint, variance
+    # (qdd h)^2 / 12), spreads the law as the noise does: the segment's mean friction, where the
+    # midpoint's alone would turn a reversal's moving instant into a step of the plan.
+    sigma = ca.sqrt(ca.fmax(ca.diag(P[n:, n:]), 0.0) + noise_acc / FRICTION_BETA ** 2 + (am * h) ** 2 / 12.0)
+    G, mean, var, group, slope = _inputs(robot, coef, qm, vm, am, ca.diag(Minv), sigma)
+    p = G.shape[1]
+    tau = robot.symbolic.inverse_dynamics(qm, vm, am)
+    lin = linearization(robot, kind)
+    A, B = lin(ca.vertcat(qm, vm), ca.vertcat(qm, vm, am, tau), ca.DM(kp), ca.DM(kd), ca.DM.ones(n) * 1e300)
+    A21, A22 = A[n:, :n], A[n:, n:] - Minv @ ca.diag(ca.DM(coef.viscous_mean) + slope)
+    Bl = B[n:, :]
+    Z = ca.SX.sym("Z", 2 * n, p)
+    # L = [[I, -h/2 I], [-h/2 A21, I - h/2 A22]]: its solve reduces to the n x n Schur complement
+    # S = I - h/2 A22 - h^2/4 A21 (L x = r: x2 = S^-1 (r2 + h/2 A21 r1), x1 = r1 + h/2 x2).
+    S = ca.SX.eye(n) - 0.5 * h * A22 - 0.25 * h * h * A21
+
+    def solve_L(r1, r2):
+        x2 = ca.solve(S, r2 + 0.5 * h * A21 @ r1)
+        return ca.vertcat(r1 + 0.5 * h * x2, x2)
+
+    def plus(M):  # (I + h A / 2) M
+        return M + 0.5 * h * ca.vertcat(M[n:, :], A21 @ M[:n, :] + A22 @ M[n:, :])
+
+    Phi = solve_L(*(lambda R: (R[:n, :], R[n:, :]))(plus(ca.SX.eye(2 * n))))
+    Gam = solve_L(ca.SX.zeros(n, n), h * Bl)  # L^-1 h B
+    Zn = Phi @ Z + (solve_L(ca.SX.zeros(n, p), h * Bl @ G) if p else ca.SX.zeros(2 * n, 0))
+    Pn = Phi @ P @ Phi.T + (Gam @ ca.diag(ca.DM(intensity)) @ Gam.T) / h
+    Pn = 0.5 * (Pn + Pn.T)
+    step = ca.Function("propagate_step", [Z, P, qm, vm, am, h], [Zn, Pn], {"cse": True})
+    u = ca.vertcat(qm, vm, am)
+    sensitivity = ca.Function("propagate_sensitivity", [Z, P, qm, vm, am, h],
+                              [Zn, Pn, Phi, ca.jacobian(ca.vec(Zn), u)], {"cse": True})
+
+    q, nb = ca.SX.sym("q", n), ca.SX.sym("nb", m, m - 1)
+    Jn = nb.T @ robot.symbolic.jacobian(q)  # (m - 1, n)
+    noise = ca.trace(Jn @ P[:n, :n] @ Jn.T)
+    E = Jn @ Z[:n, :]  # (m - 1, p): across error per unit coefficient
+    pos = robot.symbolic.position
+    sel = {g: np.flatnonzero(group == g).tolist() for g in ("friction", "model")}
+    dq = {g: Z[:n, sel[g]] @ ca.DM(mean[sel[g]]) if sel[g] else ca.SX.zeros(n) for g in sel}
+    if kinematic:
+        # Through the tool's own kinematics: joint errors of 0.01-0.1 rad (weak gains against
+        # real friction) along a direction the Jacobian barely sees still move the tool at
+        # second order. The spread is the central difference about the mean error.
+        def across(d):
+            return nb.T @ (pos(q + d) - pos(q))
+
+        mean_q = dq["friction"] + dq["model"]
+        bias = {g: across(dq[g]) for g in sel}
+        total = across(mean_q)
+        sd = np.sqrt(var)
+        spread = ca.horzcat(*[0.5 * (across(mean_q + sd[i] * Z[:n, i]) - across(mean_q - sd[i] * Z[:n, i]))
+                              for i in range(p)]) if p else ca.SX.zeros(m - 1, 0)
+    else:
+        bias = {g: Jn @ dq[g] for g in sel}
+        total = bias["friction"] + bias["model"]
+        spread = E @ ca.diag(ca.sqrt(ca.DM(var))) if p else ca.SX.zeros(m - 1, 0)
+    parts = [noise]
+    for g in ("friction", "model"):
+        parts += [ca.sumsqr(bias[g]), ca.sumsqr(spread[:, sel[g]]) if sel[g] else ca.SX(0)]
+    parts.append(ca.sumsqr(total) - parts[1] - parts[3])
+    readout = ca.Function("propagate_readout", [Z, P, q, nb], [ca.vertcat(*parts)], {"cse": True})
+    r = ca.vertcat(total, ca.vec(spread))
+    residual = ca.Function("propagate_residual", [Z, q, nb], [r, ca.jacobian(r, ca.vec(Z)), ca.jacobian(r, q)],
+                           {"cse": True})
+    return Propagation(n, m, p, np.asarray(t, float), step, sensitivity, readout, residual)
 
 
 def propagated_function(robot: Robot, kind: str, kp: np.ndarray, kd: np.ndarray, variance: np.ndarray,
@@ -183,83 +325,4 @@ def propagated_function(robot: Robot, kind: str, kp: np.ndarray, kd: np.ndarray,
         Pass the mean coefficients' joint error through the exact forward kinematics (default),
         else the first-order (Jacobian) response only.
     """
-    n, m = robot.n, robot.m
-    K = len(t)
-    intensity = np.asarray(variance, float) * period
-    qm, vm, am = ca.SX.sym("q", n), ca.SX.sym("v", n), ca.SX.sym("a", n)
-    minv_fn = ca.Function("minv", [qm], [ca.inv(robot.symbolic.mass_matrix(qm))])
-    Minv = minv_fn(qm)
-    P = ca.SX.sym("P", 2 * n, 2 * n)
-    # The velocity spread at the segment's start, and the held noise sample's own acceleration
-    # over beta (as the prediction's statistical linearization).
-    beta = 2.0 / (FRICTION_IMPEDANCE_MAX * FRICTION_TIMECONST)
-    noise_acc = (Minv * Minv) @ ca.DM(variance)
-    sigma = ca.sqrt(ca.fmax(ca.diag(P[n:, n:]), 0.0) + noise_acc / beta ** 2)
-    G, mean, var, group, slope = _inputs(robot, coef, qm, vm, am, ca.diag(Minv), sigma)
-    p = G.shape[1]
-    tau = robot.symbolic.inverse_dynamics(qm, vm, am)
-    lin = linearization(robot, kind)
-    A, B = lin(ca.vertcat(qm, vm), ca.vertcat(qm, vm, am, tau), ca.DM(kp), ca.DM(kd), ca.DM.ones(n) * 1e300)
-    A21, A22 = A[n:, :n], A[n:, n:] - Minv @ ca.diag(ca.DM(coef.viscous_mean) + slope)
-    Bl = B[n:, :]
-    h = ca.SX.sym("h")
-    Z = ca.SX.sym("Z", 2 * n, p)
-    # L = [[I, -h/2 I], [-h/2 A21, I - h/2 A22]]: its solve reduces to the n x n Schur complement
-    # S = I - h/2 A22 - h^2/4 A21 (L x = r: x2 = S^-1 (r2 + h/2 A21 r1), x1 = r1 + h/2 x2).
-    S = ca.SX.eye(n) - 0.5 * h * A22 - 0.25 * h * h * A21
-
-    def solve_L(r1, r2):
-        x2 = ca.solve(S, r2 + 0.5 * h * A21 @ r1)
-        return ca.vertcat(r1 + 0.5 * h * x2, x2)
-
-    def plus(M):  # (I + h A / 2) M
-        return M + 0.5 * h * ca.vertcat(M[n:, :], A21 @ M[:n, :] + A22 @ M[n:, :])
-
-    Phi = solve_L(*(lambda R: (R[:n, :], R[n:, :]))(plus(ca.SX.eye(2 * n))))
-    Gam = solve_L(ca.SX.zeros(n, n), h * Bl)  # L^-1 h B
-    Zn = Phi @ Z + (solve_L(ca.SX.zeros(n, p), h * Bl @ G) if p else ca.SX.zeros(2 * n, 0))
-    Pn = Phi @ P @ Phi.T + (Gam @ ca.diag(ca.DM(intensity)) @ Gam.T) / h
-    Pn = 0.5 * (Pn + Pn.T)
-    step = ca.Function("propagate_step", [Z, P, qm, vm, am, h], [Zn, Pn], {"cse": True})
-
-    q, nb = ca.SX.sym("q", n), ca.SX.sym("nb", m, m - 1)
-    Jn = nb.T @ robot.symbolic.jacobian(q)  # (m - 1, n)
-    noise = ca.trace(Jn @ P[:n, :n] @ Jn.T)
-    E = Jn @ Z[:n, :]  # (m - 1, p): across error per unit coefficient
-    pos = robot.symbolic.position
-    sel = {g: np.flatnonzero(group == g).tolist() for g in ("friction", "model")}
-    dq = {g: Z[:n, sel[g]] @ ca.DM(mean[sel[g]]) if sel[g] else ca.SX.zeros(n) for g in sel}
-    if kinematic:
-        # Through the tool's own kinematics: joint errors of 0.01-0.1 rad (weak gains against
-        # real friction) along a direction the Jacobian barely sees still move the tool at
-        # second order. The spread is the central difference about the mean error.
-        def across(d):
-            return nb.T @ (pos(q + d) - pos(q))
-
-        mean_q = dq["friction"] + dq["model"]
-        bias = {g: across(dq[g]) for g in sel}
-        total = across(mean_q)
-        sd = np.sqrt(var)
-        spread = ca.horzcat(*[0.5 * (across(mean_q + sd[i] * Z[:n, i]) - across(mean_q - sd[i] * Z[:n, i]))
-                              for i in range(p)]) if p else ca.SX.zeros(m - 1, 0)
-    else:
-        bias = {g: Jn @ dq[g] for g in sel}
-        total = bias["friction"] + bias["model"]
-        spread = E @ ca.diag(ca.sqrt(ca.DM(var))) if p else ca.SX.zeros(m - 1, 0)
-    parts = [noise]
-    for g in ("friction", "model"):
-        parts += [ca.sumsqr(bias[g]), ca.sumsqr(spread[:, sel[g]]) if sel[g] else ca.SX(0)]
-    parts.append(ca.sumsqr(total) - parts[1] - parts[3])
-    readout = ca.Function("propagate_readout", [Z, P, q, nb], [ca.vertcat(*parts)], {"cse": True})
-
-    Qs = ca.MX.sym("Q", n, K)
-    Qm, Vm, Am = (ca.MX.sym(s, n, K - 1) for s in ("Qm", "Vm", "Am"))
-    NB = ca.MX.sym("NB", m, (m - 1) * K)
-    z, Pk = ca.MX.zeros(2 * n, p), ca.MX.zeros(2 * n, 2 * n)
-    out = [readout(z, Pk, Qs[:, 0], NB[:, :m - 1])]
-    dt = np.diff(np.asarray(t, float))
-    for k in range(K - 1):
-        z, Pk = step(z, Pk, Qm[:, k], Vm[:, k], Am[:, k], dt[k])
-        out.append(readout(z, Pk, Qs[:, k + 1], NB[:, (m - 1) * (k + 1):(m - 1) * (k + 2)]))
-    return ca.Function("propagated_across", [Qs, Qm, Vm, Am, NB], [ca.horzcat(*out)],
-                       ["Q", "Qm", "Vm", "Am", "NB"], ["parts"])
+    return propagation(robot, kind, kp, kd, variance, period, coef, t, kinematic).parts_function()

@@ -24,13 +24,13 @@ from dynshape.measure.closed_loop import stationary_covariance_function
 from dynshape.measure.closed_loop_derivatives import across_variance_functions
 from dynshape.measure.numeric import normal_basis
 from dynshape.measure.casadi_measure import symbolic_measure
-from dynshape.measure.propagated import Coefficients, propagated_function
-from dynshape.planners.nlp.hermite import smoothness_gram
+from dynshape.measure.propagated import Coefficients, Propagation, propagation
+from dynshape.planners.nlp.hermite import interior_maps, smoothness_gram
 from dynshape.planners.nlp.transcription import Transcription, large_arm
 from dynshape.task.problem import Problem
 
 __all__ = ["CostTerm", "SeparableCost", "Smoothness", "DeviationCost", "ConditionCost", "AcrossCost",
-           "CovarianceCost", "RobustCost", "time_weights", "robust_function"]
+           "CovarianceCost", "RobustCost", "time_weights", "robust_function", "robust_propagation"]
 
 
 @dataclass(frozen=True)
@@ -76,9 +76,16 @@ class CostTerm:
     name = "cost"
     weight = ""
     normalize = False
-    def solver_options(self, tr: Transcription) -> dict:
-        """Ipopt options a program with this term needs (e.g. a Hessian approximation)."""
+    def solver_options(self, tr: Transcription, derivatives: str = "structured") -> dict:
+        """Ipopt options a program with this term needs (e.g. a Hessian approximation);
+        ``derivatives`` as the program's (:data:`.derivatives.DERIVATIVES`)."""
         return {}
+
+    def gauss_newton(self, tr: Transcription):
+        """A positive semidefinite approximation of the term's Hessian in ``tr.x`` (casadi (N, N)),
+        or None: the program then gives Ipopt this matrix for the term (its value and gradient
+        stay exact) instead of the exact Hessian."""
+        return None
 
     def expression(self, tr: Transcription):
         raise NotImplementedError
@@ -228,11 +235,9 @@ class CovarianceCost(CostTerm):
 
 
 
-def robust_function(problem: Problem, t: np.ndarray, kinematic: bool = True) -> ca.Function:
-    """The propagated across mean square's parts on the grid ``t`` for ``problem``'s controller,
-    noise, friction and model error (:func:`dynshape.measure.propagated.propagated_function`,
-    ``kinematic`` there:
-    ``(Q, Qm, Vm, Am, NB) -> parts (6, K)``, m^2)."""
+def robust_propagation(problem: Problem, t: np.ndarray, kinematic: bool = True) -> Propagation:
+    """The propagation (:func:`dynshape.measure.propagated.propagation`) on the grid ``t`` for
+    ``problem``'s controller, noise, friction and model error (``kinematic`` there)."""
     robot, dist = problem.robot, problem.disturbance
     n = robot.n
     law = problem.tracking.law(robot)
@@ -250,8 +255,29 @@ def robust_function(problem: Problem, t: np.ndarray, kinematic: bool = True) -> 
         mass = me.mass if me is not None else 0.0
         payload = me.payload if me is not None else 0.0
         coef = Coefficients(vm, vv, cm, cv, mass ** 2, 0.5 * payload, payload ** 2 / 12.0)
-    return propagated_function(robot, law.kind, law.kp, law.kd, variance, dist.period, coef,
-                               np.asarray(t, float), kinematic)
+    return propagation(robot, law.kind, law.kp, law.kd, variance, dist.period, coef, np.asarray(t, float), kinematic)
+
+
+def robust_function(problem: Problem, t: np.ndarray, kinematic: bool = True) -> ca.Function:
+    """The propagated across mean square's parts on the grid ``t`` for ``problem``'s controller,
+    noise, friction and model error (:func:`dynshape.measure.propagated.propagated_function`,
+    ``kinematic`` there:
+    ``(Q, Qm, Vm, Am, NB) -> parts (6, K)``, m^2)."""
+    return robust_propagation(problem, t, kinematic).parts_function()
+
+
+def _sample_map(tr: Transcription, frac: float) -> ca.DM:
+    """The sparse map (n K + 3 n (K - 1), 3 n K) from the decision vector to ``Y = [vec(Q); u_0;
+    ...]``, ``u_k = [q; qd; qdd]`` at fraction ``frac`` of segment ``k``
+    (:meth:`.propagated.Propagation.gauss_newton_function`'s order)."""
+    n, K = tr.n, tr.K
+    Mq, Mv, Ma = interior_maps(tr.t, n, frac)
+    sel = [3 * n * k + j for k in range(K) for j in range(n)]
+    pick = ca.DM(ca.Sparsity.triplet(n * K, tr.layout.size, list(range(n * K)), sel), 1.0)
+    rows = [pick]
+    for k in range(K - 1):
+        rows += [M[n * k:n * (k + 1), :] for M in (Mq, Mv, Ma)]
+    return ca.vertcat(*rows)
 
 
 class RobustCost(CostTerm):
@@ -264,20 +290,46 @@ class RobustCost(CostTerm):
     linearization at the segment's midpoint (the Hermite pieces' exact midpoint samples).
     ``v_ref`` (the ``"robust"`` scale) is its value at the initial guess.
 
-    The chain couples every knot, so the term's exact Hessian is dense: CasADi's exact Hessian
-    converges in a dozen iterations on a 3-joint arm, where Ipopt's limited-memory quasi-Newton
-    approximation stalls (it approximates the constraints' curvature too) and ends at a worse
-    plan; on 6-7 joint arms (:func:`.transcription.large_arm`) the dense Hessian is too costly
-    per iteration and the program uses the approximation.
+    The chain couples every knot, so the term's exact Hessian is dense and costly: CasADi
+    colours it into one forward-over-reverse sweep of the whole chain per decision variable.
+    The term is a sum of squares of across residuals (the mean error and every coefficient's
+    spread response) plus the noise's variance, so with friction or model error the program
+    (``derivatives="structured"``) gives Ipopt the Gauss-Newton matrix ``2 J^T J`` of the
+    residuals instead (:meth:`gauss_newton`): positive semidefinite, one forward sensitivity
+    sweep along the chain, and the constraints keep their exact Hessians. It leaves out the
+    residuals' own curvature (small where the residuals are small against their variation) and
+    the noise's (noise only: the exact Hessian). ``derivatives="auto"`` is the reference: CasADi's
+    exact Hessian of the whole program, limited-memory on 6-7 joint arms
+    (:func:`.transcription.large_arm`), where the exact one is too costly per iteration.
     """
 
     name, weight, normalize = "robust", "w_across", True
 
-    def solver_options(self, tr):
+    def _propagation(self, tr) -> Propagation:
+        return tr.memo("robust_propagation", lambda: robust_propagation(tr.problem, tr.t))
+
+    def solver_options(self, tr, derivatives="structured"):
+        if derivatives == "structured" and self._propagation(tr).p:
+            # Gauss-Newton converges linearly where the residuals stay large (friction's bias
+            # does): stop once the objective has stalled, the constraints held to the program's
+            # own tolerance, rather than wait for the dual infeasibility to vanish.
+            return {"ipopt.acceptable_tol": 1e20, "ipopt.acceptable_dual_inf_tol": 1e20,
+                    "ipopt.acceptable_compl_inf_tol": 1e-3, "ipopt.acceptable_constr_viol_tol": 1e-7,
+                    "ipopt.acceptable_obj_change_tol": 1e-3, "ipopt.acceptable_iter": 5}
         return {"ipopt.hessian_approximation": "limited-memory"} if large_arm(tr.robot) else {}
 
+    def gauss_newton(self, tr):
+        prop = self._propagation(tr)
+        if not prop.p:
+            return None
+        fn = tr.memo("robust_gauss_newton", prop.gauss_newton_function)
+        Qm, Vm, Am = tr.interior(0.5)
+        Jr = fn(tr.Q, Qm, Vm, Am, ca.DM(tr.normals(tr.knot_tangents)), ca.DM(time_weights(tr.t)))
+        Jx = ca.mtimes(Jr, _sample_map(tr, 0.5))
+        return 2.0 * ca.mtimes(Jx.T, Jx)
+
     def expression(self, tr):
-        fn = tr.memo("robust_function", lambda: robust_function(tr.problem, tr.t))
+        fn = tr.memo("robust_function", lambda: self._propagation(tr).parts_function())
         if tr.graph == "sx":
             fn = fn.expand()
         Qm, Vm, Am = tr.interior(0.5)

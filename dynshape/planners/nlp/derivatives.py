@@ -58,6 +58,9 @@ class CostParts:
         Every term's unweighted value expression, by name.
     separable : list of (SeparableCost, casadi scalar)
         The separable terms with their coefficient (weight / scale, parameters).
+    approximated : list of (casadi scalar, casadi (N, N), casadi scalar)
+        Terms whose Hessian is given (:meth:`.costs.CostTerm.gauss_newton`): weighted value,
+        the matrix, its coefficient. CasADi differentiates their value for the gradient only.
     derivatives : str
         :data:`DERIVATIVES`.
     """
@@ -66,6 +69,7 @@ class CostParts:
     rest: object = 0
     values: dict = field(default_factory=dict)
     separable: list = field(default_factory=list)
+    approximated: list = field(default_factory=list)
     derivatives: str = "structured"
 
 
@@ -74,12 +78,16 @@ def build_cost(tr: Transcription, costs: list[CostTerm], derivatives: str = "str
     parts = CostParts(derivatives=derivatives)
     for term in costs:
         sep = term.separable(tr) if derivatives == "structured" else None
+        hess = term.gauss_newton(tr) if derivatives == "structured" and sep is None else None
         value = sep.expression(tr) if sep is not None else term.expression(tr)
         parts.values[term.name] = value
         weight = tr.weights[term.weight]
         scaled = value / tr.scale(term.name) if term.normalize else value
         parts.total = parts.total + weight * scaled
-        if sep is None:
+        if hess is not None:
+            parts.approximated.append((weight * scaled, hess, weight / tr.scale(term.name) if term.normalize
+                                       else weight))
+        elif sep is None:
             parts.rest = parts.rest + weight * scaled
         else:
             parts.separable.append((sep, weight / tr.scale(term.name) if term.normalize else weight))
@@ -137,7 +145,7 @@ def oracle_functions(tr: Transcription, parts: CostParts, g, rows: ConstraintRow
         local, rest_rows = local_hessian(blocks, rows.starts, lam_g, tr.n, tr.layout.size, tr.point_map)
         jac = _jacobian(x, p, g, blocks, rows.starts, tr)
     out = {} if jac is None else {"jac_g": jac}
-    if not parts.separable and local is None:
+    if not parts.separable and not parts.approximated and local is None:
         return out
     rest_value = parts.rest if isinstance(parts.rest, ca.MX) else ca.MX(float(parts.rest))
     g_rest, lam_rest = (g, lam_g) if local is None else rest_rows
@@ -145,10 +153,15 @@ def oracle_functions(tr: Transcription, parts: CostParts, g, rows: ConstraintRow
     # The rest exactly as nlpsol would differentiate it (its own factory calls).
     hess_rest = rest.factory("nlp_rest_hess", ["x", "p", "lam:f", "lam:g"], ["triu:hess:gamma:x:x"],
                              {"gamma": ["f", "g"]})
-    grad_rest = rest.factory("nlp_rest_grad", ["x", "p"], ["f", "grad:f:x"])
     hess = hess_rest(x, p, lam_f, lam_rest)
     if local is not None:
         hess = hess + local
+    for _, matrix, coef in parts.approximated:
+        hess = hess + (lam_f * coef) * ca.triu(matrix)
+    if parts.approximated:  # their gradient is CasADi's, their Hessian given
+        grad_value = rest_value + sum(value for value, _, _ in parts.approximated)
+        rest = ca.Function("nlp_rest_f", [x, p], [grad_value], ["x", "p"], ["f"])
+    grad_rest = rest.factory("nlp_rest_grad", ["x", "p"], ["f", "grad:f:x"])
     f, grad = grad_rest(x, p)
     for sep, coef in parts.separable:
         hess = hess + (lam_f * coef) * _separable_hessian(tr, sep)

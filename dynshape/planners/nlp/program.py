@@ -162,7 +162,7 @@ class NLPPlanner:
         self.constraints, self.costs = select_terms(objective, alignment, midpoints, torque_margin)
         self.key = program_key(problem, objective, alignment, midpoints, torque_margin, self.K, derivatives)
         self._opts = self._ipopt_options(verbose, max_iter, tol)
-        self._opts.update({k: v for term in self.costs for k, v in term.solver_options(tr).items()})
+        self._opts.update({k: v for term in self.costs for k, v in term.solver_options(tr, derivatives).items()})
         if tr.kernels:
             # Compiled kernels have no derivatives, and Ipopt gets every derivative it uses from the
             # program's own oracles: skip CasADi's AD of the whole Lagrangian for lam_p (unused).
