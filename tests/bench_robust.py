@@ -8,6 +8,14 @@ each joint's coefficient counted separately, per unit coefficient; mean over the
 the plan and at the best posture of the self-motion at each point (the lower bound the issue
 names). Prints a table and writes JSON.
 
+The robust solve runs twice from the same start (the covariance plan; open loop the paper's),
+in the same process, one after the other: ``nlp:robust`` as :func:`dynshape.plan` runs it (the
+structured derivatives: the Gauss-Newton matrix of the robust term, exact constraint Hessians)
+and ``robust:auto`` (``derivatives="auto"``: CasADi's exact Hessian of the whole program, and on
+6-7 joint arms Ipopt's limited-memory approximation, at most ``--before-iter`` iterations). Open
+loop the robust plan is also solved without a start from another plan (``robust:cold``: the
+program's own roadmap start, ``--starts`` guesses).
+
     python tests/bench_robust.py [--cells paper_3r_friction,...] [--trials 200] [--out bench_robust.json]
 """
 
@@ -22,9 +30,11 @@ from pathlib import Path
 import numpy as np
 
 import dynshape as ds
+from dynshape.evaluate.check import post_check
 from dynshape.measure.numeric import normal_basis
 from dynshape.planners.nlp.costs import robust_function, time_weights
 from dynshape.planners.nlp.guess import sample_postures
+from dynshape.planners.nlp.program import NLPPlanner
 from dynshape.planners.nlp.transcription import Transcription
 
 PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
@@ -85,26 +95,44 @@ def propagated_rms(problem, traj) -> float:
     return float(np.sqrt(max(float(parts.sum(axis=0) @ time_weights(tr.t)), 0.0)))
 
 
-def run_cell(name: str, trials: int, max_iter: int) -> list[dict]:
+def _solve(problem, label, second, max_iter, before_iter, starts):
+    """One plan of the cell: ``(result, passed, wall s)``."""
+    t0 = time.perf_counter()
+    if label == "quintic":
+        res = ds.plan(problem, "quintic")
+    elif label == "robust:auto":
+        planner = NLPPlanner(problem, objective="robust", derivatives="auto", max_iter=before_iter, cache=False)
+        res = planner.solve(initial=second)
+    elif label == "robust:cold":
+        res = ds.plan(problem, "nlp", objective="robust", max_iter=max_iter, starts=starts, check_baseline=False)
+    elif label == "nlp:robust":
+        res = ds.plan(problem, "nlp", objective="robust", initial=second, max_iter=max_iter, check_baseline=False)
+    else:
+        objective = label.split(":")[1]
+        opts = {"alignment": "penalty"} if objective == "paper" else {}
+        res = ds.plan(problem, "nlp", objective=objective, check_baseline=False, **opts)
+    wall = time.perf_counter() - t0
+    if res.trajectory is None:
+        return res, None, wall
+    check = res.check if getattr(res, "check", None) is not None else post_check(problem, res)
+    return res, bool(check.passed), wall
+
+
+def run_cell(name: str, trials: int, max_iter: int, before_iter: int, starts: int, before: bool) -> list[dict]:
     problem = ds.load_problem(PROBLEMS / f"{name}.toml")
     closed = problem.tracking.closed_loop
-    rows, plans = [], {}
-    entries = [("quintic", "quintic", {}), ("nlp:covariance" if closed else "nlp:paper", "nlp",
-                                            {"objective": "covariance" if closed else "paper"}),
-               ("nlp:robust", "nlp", {"objective": "robust"})]
+    second_label = "nlp:covariance" if closed else "nlp:paper"
+    labels = ["quintic", second_label, "nlp:robust"] + (["robust:auto"] if before else [])
     if not closed:
-        entries[1][2]["alignment"] = "penalty"
-    for label, planner, opts in entries:
-        if label == "nlp:robust":
-            # Start from the covariance (paper) plan.
-            opts = {**opts, "initial": plans[entries[1][0]], "max_iter": max_iter}
-        t0 = time.perf_counter()
-        res = ds.plan(problem, planner, **opts)
-        wall = time.perf_counter() - t0
-        plans[label] = res
-        row = {"cell": name, "plan": label, "status": str(res.message), "plan_s": wall,
-               "iterations": getattr(res, "solver_iterations", 0) or 0,
-               "check": bool(res.check.passed) if res.check is not None else None}
+        labels.append("robust:cold")
+    rows, second = [], None
+    for label in labels:
+        res, passed, wall = _solve(problem, label, second, max_iter, before_iter, starts)
+        if label == second_label:
+            second = res
+        iters = getattr(res, "solver_iterations", 0) or 0
+        row = {"cell": name, "plan": label, "status": str(res.message), "plan_s": wall, "iterations": iters,
+               "check": passed, "ipopt": (res.info or {}).get("ipopt_status", "") if hasattr(res, "info") else ""}
         if res.trajectory is None:
             rows.append(row)
             continue
@@ -117,12 +145,13 @@ def run_cell(name: str, trials: int, max_iter: int) -> list[dict]:
         if problem.disturbance.friction is not None:
             row.update(friction_estimates(problem, res.trajectory))
         rows.append(row)
-        print(f"  {name} {label}: {row.get('mc_mm', float('nan')):.4f} mm MC, {wall:.1f} s", file=sys.stderr, flush=True)
+        print(f"  {name} {label}: {row.get('mc_mm', float('nan')):.4f} mm MC, {iters} it, {wall:.1f} s, "
+              f"check {passed}", file=sys.stderr, flush=True)
     base = {r["plan"]: r.get("mc_mm") for r in rows}
     for r in rows:
         if r.get("mc_mm") is not None:
             r["vs_quintic"] = r["mc_mm"] / base["quintic"]
-            r["vs_second"] = r["mc_mm"] / base[entries[1][0]]
+            r["vs_second"] = r["mc_mm"] / base[second_label]
             r["robust_over_mc"] = r["robust_mm"] / r["mc_mm"]
     return rows
 
@@ -133,10 +162,13 @@ def main(argv=None) -> int:
     ap.add_argument("--trials", type=int, default=200)
     ap.add_argument("--out", default="bench_robust.json")
     ap.add_argument("--max-iter", type=int, default=1000, help="Ipopt iterations of the robust solve")
+    ap.add_argument("--before-iter", type=int, default=300, help="Ipopt iterations of the robust:auto solve")
+    ap.add_argument("--starts", type=int, default=3, help="initial guesses of the open loop's robust:cold solve")
+    ap.add_argument("--no-before", action="store_true", help="skip the robust:auto solve")
     args = ap.parse_args(argv)
     rows = []
     for cell in args.cells.split(","):
-        rows += run_cell(cell, args.trials, args.max_iter)
+        rows += run_cell(cell, args.trials, args.max_iter, args.before_iter, args.starts, not args.no_before)
     head = (f"{'cell':22s} {'plan':15s} {'MC mm':>9s} {'pred/MC':>7s} {'rob/MC':>6s} {'/quint':>6s} {'/2nd':>6s} {'check':>5s} "
             f"{'it':>5s} {'s':>6s}  parts (mm)  quasi-static visc/coul plan|best (mm/unit); cell's friction plan|bound")
     print(head)
@@ -151,7 +183,8 @@ def main(argv=None) -> int:
               f"{r['iterations']:5d} {r['plan_s']:6.1f}  {parts}  {qs}")
     out = Path(args.out)
     tmp = out.with_suffix(".tmp")
-    tmp.write_text(json.dumps({"trials": args.trials, "rows": rows}, indent=1, default=str))
+    tmp.write_text(json.dumps({"trials": args.trials, "before_iter": args.before_iter, "rows": rows}, indent=1,
+                              default=str))
     tmp.replace(out)
     return 0
 

@@ -17,9 +17,10 @@ import numpy as np
 import pytest
 
 import dynshape as ds
+from dynshape.measure.friction import CASADI_OPS, dry_friction
 from dynshape.measure.propagated import PROPAGATED_PARTS
 from dynshape.planners.nlp.aligned import default_objective
-from dynshape.planners.nlp.costs import RobustCost, robust_function, time_weights
+from dynshape.planners.nlp.costs import RobustCost, robust_function, robust_propagation, sample_map, time_weights
 from dynshape.planners.nlp.transcription import Transcription
 from dynshape.studies.comparison import default_planners
 from dynshape.task.options import check_options
@@ -137,3 +138,54 @@ def test_open_loop_noise_only_is_allowed():
     ours = _parts(problem, traj)
     assert np.all(ours[1:] == 0.0)
     assert ours[0] == pytest.approx(ds.predict(problem, traj).across_rms_m ** 2, rel=0.02)
+
+
+def test_gauss_newton_residuals_and_jacobian(paper):
+    """The residuals' squares sum to the measure less its noise part, and their Jacobian is the
+    derivative of the residuals up to the dropped dependence of the dry friction's linearization
+    on the noise spread (measured 8e-5 relative on the paper task)."""
+    problem, traj = paper
+    tr = Transcription(problem, 13, "mx")
+    prop = robust_propagation(problem, tr.t)
+    fn = prop.gauss_newton_function()
+    Qm, Vm, Am = tr.interior(0.5)
+    w = time_weights(tr.t)
+    Jr, r = fn(tr.Q, Qm, Vm, Am, ca.DM(tr.normals(tr.knot_tangents)), ca.DM(w))
+    parts = prop.parts_function()(tr.Q, Qm, Vm, Am, ca.DM(tr.normals(tr.knot_tangents))) @ ca.DM(w)
+    F = ca.Function("F", [tr.x], [r, ca.mtimes(Jr, sample_map(tr, 0.5)), ca.jacobian(r, tr.x), parts])
+    x = tr.layout.pack(traj(tr.t, 0), traj(tr.t, 1), traj(tr.t, 2))
+    rv, Jv, Jad, pv = (np.asarray(v) for v in F(x))
+    assert float(rv.ravel() @ rv.ravel()) == pytest.approx(pv.sum() - pv[0, 0], rel=1e-9)
+    assert np.linalg.norm(Jv - Jad) <= 1e-3 * np.linalg.norm(Jad)
+
+
+def test_large_arm_gets_the_gauss_newton_matrix():
+    """A 6-joint arm's robust program: no limited-memory approximation, a PSD cost Hessian given."""
+    problem = ds.load_problem(PROBLEMS / "ur5_seam_friction.toml")
+    tr = Transcription(problem, 10, "mx")
+    term = RobustCost()
+    assert "ipopt.hessian_approximation" not in term.solver_options(tr, "structured")
+    assert term.solver_options(tr, "auto")["ipopt.hessian_approximation"] == "limited-memory"
+    H = term.gauss_newton(tr)
+    assert H.shape == (tr.layout.size, tr.layout.size)
+    traj = ds.plan(problem, "quintic", check=False).trajectory
+    x = tr.layout.pack(traj(tr.t, 0), traj(tr.t, 1), traj(tr.t, 2))
+    Hv = np.asarray(ca.Function("H", [tr.x], [H])(x))
+    assert np.allclose(Hv, Hv.T) and np.linalg.eigvalsh(Hv)[0] > -1e-9 * np.abs(Hv).max()
+    small = Transcription(ds.load_problem(PROBLEMS / "paper_3r_friction.toml"), 10, "mx")
+    assert term.gauss_newton(small) is None  # a 3-joint arm keeps the exact Hessian
+
+
+def test_dry_friction_is_one_formula_for_both_backends():
+    rng = np.random.default_rng(1)
+    qd, qdd, sigma, minv = rng.standard_normal(4) * [0.05, 1.0, 0.01, 0.0]
+    minv = 2.0
+    sigma = abs(sigma) + 1e-3
+    ref = dry_friction(np.array([qd]), np.array([qdd]), np.array([sigma]), np.array([minv]), np.array([0.7]), 0.1)
+    v, a, s_, mi = (ca.SX.sym(k) for k in "vasm")
+    sym = ca.Function("f", [v, a, s_, mi], list(dry_friction(v, a, s_, mi, 0.7, 0.1, CASADI_OPS)))
+    got = [float(g) for g in sym(qd, qdd, sigma, minv)]
+    assert got == pytest.approx([float(ref[0][0]), float(ref[1][0])], rel=1e-12)
+    # A joint without dry friction (numeric only): its sign and no slope.
+    shape, slope = dry_friction(np.array([-0.2, 0.3]), np.zeros(2), np.zeros(2), np.ones(2), np.array([0.0, 1.0]))
+    assert shape[0] == -1.0 and slope[0] == 0.0 and slope[1] > 0.0

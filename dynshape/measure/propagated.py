@@ -178,10 +178,10 @@ class Propagation:
                            ["Q", "Qm", "Vm", "Am", "NB"], ["parts"])
 
     def gauss_newton_function(self) -> ca.Function:
-        """``(Q, Qm, Vm, Am, NB, w (K,)) -> Jr (R, DY)``: the weighted residuals' Jacobian.
+        """``(Q, Qm, Vm, Am, NB, w (K,)) -> (Jr (R, DY), r (R,))``: the weighted residuals and their Jacobian.
 
-        ``Jr`` stacks ``sqrt(w_k)`` times the Jacobian of the residuals (:attr:`residual`) of the
-        knots ``1..K-1`` (at the first knot, from rest, they are zero) in ``Y = [vec(Q); u_0;
+        ``r`` stacks ``sqrt(w_k)`` times the residuals (:attr:`residual`) of the knots ``1..K-1``
+        (at the first knot, from rest, they are zero), ``Jr`` their Jacobian in ``Y = [vec(Q); u_0;
         ...; u_{K-2}]``, ``u_k = [Qm_k; Vm_k; Am_k]`` (DY = n K + 3 n (K - 1)), with the dry
         friction's linearization held at the propagated noise spread ``P`` (its own dependence on
         the plan is dropped). So ``2 Jr^T Jr`` is the Gauss-Newton matrix of ``sum_k w_k (ms_k -
@@ -199,18 +199,20 @@ class Propagation:
         nu = 3 * n
         z, Pk = ca.MX.zeros(2 * n, p), ca.MX.zeros(2 * n, 2 * n)
         T = None  # dZ_k/dU as (2n, p * 3n k): u_j's column c holds reshape(dvec Z/du_jc, 2n, p)
-        rows = []
+        rows, res = [], []
         dt = np.diff(self.t)
         for k in range(K - 1):
             z, Pk, Phi, dZu = self.sensitivity(z, Pk, Qm[:, k], Vm[:, k], Am[:, k], dt[k])
             new = ca.reshape(dZu, 2 * n, p * nu)
             T = new if T is None else ca.horzcat(Phi @ T, new)
-            _, drZ, drq = self.residual(z, Qs[:, k + 1], NB[:, (m - 1) * (k + 1):(m - 1) * (k + 2)])
+            r, drZ, drq = self.residual(z, Qs[:, k + 1], NB[:, (m - 1) * (k + 1):(m - 1) * (k + 2)])
             JU = drZ @ ca.reshape(T, 2 * n * p, nu * (k + 1))
-            rows.append(ca.sqrt(w[k + 1]) * ca.horzcat(ca.MX(R, n * (k + 1)), drq, ca.MX(R, n * (K - k - 2)), JU,
-                                                      ca.MX(R, nu * (K - k - 2))))
-        return ca.Function("propagated_gauss_newton", [Qs, Qm, Vm, Am, NB, w], [ca.vertcat(*rows)],
-                           ["Q", "Qm", "Vm", "Am", "NB", "w"], ["Jr"])
+            sw = ca.sqrt(w[k + 1])
+            rows.append(sw * ca.horzcat(ca.MX(R, n * (k + 1)), drq, ca.MX(R, n * (K - k - 2)), JU,
+                                        ca.MX(R, nu * (K - k - 2))))
+            res.append(sw * r)
+        return ca.Function("propagated_gauss_newton", [Qs, Qm, Vm, Am, NB, w], [ca.vertcat(*rows), ca.vertcat(*res)],
+                           ["Q", "Qm", "Vm", "Am", "NB", "w"], ["Jr", "r"])
 
 
 def propagation(robot: Robot, kind: str, kp: np.ndarray, kd: np.ndarray, variance: np.ndarray,

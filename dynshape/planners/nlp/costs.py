@@ -30,7 +30,7 @@ from dynshape.planners.nlp.transcription import Transcription, large_arm
 from dynshape.task.problem import Problem
 
 __all__ = ["CostTerm", "SeparableCost", "Smoothness", "DeviationCost", "ConditionCost", "AcrossCost",
-           "CovarianceCost", "RobustCost", "time_weights", "robust_function", "robust_propagation"]
+           "CovarianceCost", "RobustCost", "time_weights", "robust_function", "robust_propagation", "sample_map"]
 
 
 @dataclass(frozen=True)
@@ -266,7 +266,7 @@ def robust_function(problem: Problem, t: np.ndarray, kinematic: bool = True) -> 
     return robust_propagation(problem, t, kinematic).parts_function()
 
 
-def _sample_map(tr: Transcription, frac: float) -> ca.DM:
+def sample_map(tr: Transcription, frac: float) -> ca.DM:
     """The sparse map (n K + 3 n (K - 1), 3 n K) from the decision vector to ``Y = [vec(Q); u_0;
     ...]``, ``u_k = [q; qd; qdd]`` at fraction ``frac`` of segment ``k``
     (:meth:`.propagated.Propagation.gauss_newton_function`'s order)."""
@@ -290,17 +290,21 @@ class RobustCost(CostTerm):
     linearization at the segment's midpoint (the Hermite pieces' exact midpoint samples).
     ``v_ref`` (the ``"robust"`` scale) is its value at the initial guess.
 
-    The chain couples every knot, so the term's exact Hessian is dense and costly: CasADi
-    colours it into one forward-over-reverse sweep of the whole chain per decision variable.
-    The term is a sum of squares of across residuals (the mean error and every coefficient's
-    spread response) plus the noise's variance, so with friction or model error the program
-    (``derivatives="structured"``) gives Ipopt the Gauss-Newton matrix ``2 J^T J`` of the
-    residuals instead (:meth:`gauss_newton`): positive semidefinite, one forward sensitivity
-    sweep along the chain, and the constraints keep their exact Hessians. It leaves out the
-    residuals' own curvature (small where the residuals are small against their variation) and
-    the noise's (noise only: the exact Hessian). ``derivatives="auto"`` is the reference: CasADi's
-    exact Hessian of the whole program, limited-memory on 6-7 joint arms
-    (:func:`.transcription.large_arm`), where the exact one is too costly per iteration.
+    The chain couples every knot, so the term's exact Hessian is dense: CasADi colours it into
+    one forward-over-reverse sweep of the whole chain per decision variable (seconds on a 3-joint
+    arm, where Ipopt converges on it in about a dozen iterations; minutes per evaluation on 6-7
+    joints). On a 6-7 joint arm (:func:`.transcription.large_arm`) with friction or model error
+    the program (``derivatives="structured"``) gives Ipopt instead the Gauss-Newton matrix
+    ``2 J^T J`` of the term's across residuals (the mean error and every coefficient's spread
+    response, :meth:`.propagated.Propagation.gauss_newton_function`): positive semidefinite, one
+    forward sensitivity sweep along the chain; the constraints keep their exact Hessians. It
+    leaves out the residuals' own curvature and the noise's (the white noise is 1e-5 of the
+    friction's mean square in the shipped cells). The exact Hessian of the measure is strongly
+    indefinite (the dry friction's law), where Ipopt's inertia correction shrinks every step; the
+    Gauss-Newton steps are bold, and it ends by stalling rather than by a vanishing dual
+    infeasibility, so the program stops on the objective's stall with the constraints held
+    (:meth:`solver_options`). ``derivatives="auto"`` is the reference: CasADi's exact Hessian,
+    limited-memory on 6-7 joint arms.
     """
 
     name, weight, normalize = "robust", "w_across", True
@@ -308,24 +312,29 @@ class RobustCost(CostTerm):
     def _propagation(self, tr) -> Propagation:
         return tr.memo("robust_propagation", lambda: robust_propagation(tr.problem, tr.t))
 
+    def _gauss_newton(self, tr, derivatives="structured") -> bool:
+        """Whether the program gives Ipopt the Gauss-Newton matrix (class docstring)."""
+        return derivatives == "structured" and large_arm(tr.robot) and self._propagation(tr).p > 0
+
     def solver_options(self, tr, derivatives="structured"):
-        if derivatives == "structured" and self._propagation(tr).p:
+        if self._gauss_newton(tr, derivatives):
             # Gauss-Newton converges linearly where the residuals stay large (friction's bias
-            # does): stop once the objective has stalled, the constraints held to the program's
-            # own tolerance, rather than wait for the dual infeasibility to vanish.
+            # does) and, missing the residuals' curvature, ends circling within a few percent of
+            # the objective: stop once five iterates in a row changed it by less than 1% of the
+            # start's (the cost is normalized to 1 there), the constraints held.
             return {"ipopt.acceptable_tol": 1e20, "ipopt.acceptable_dual_inf_tol": 1e20,
-                    "ipopt.acceptable_compl_inf_tol": 1e-3, "ipopt.acceptable_constr_viol_tol": 1e-7,
-                    "ipopt.acceptable_obj_change_tol": 1e-3, "ipopt.acceptable_iter": 5}
+                    "ipopt.acceptable_compl_inf_tol": 1e-3, "ipopt.acceptable_constr_viol_tol": 1e-6,
+                    "ipopt.acceptable_obj_change_tol": 1e-2, "ipopt.acceptable_iter": 5}
         return {"ipopt.hessian_approximation": "limited-memory"} if large_arm(tr.robot) else {}
 
     def gauss_newton(self, tr):
-        prop = self._propagation(tr)
-        if not prop.p:
+        if not self._gauss_newton(tr):
             return None
+        prop = self._propagation(tr)
         fn = tr.memo("robust_gauss_newton", prop.gauss_newton_function)
         Qm, Vm, Am = tr.interior(0.5)
-        Jr = fn(tr.Q, Qm, Vm, Am, ca.DM(tr.normals(tr.knot_tangents)), ca.DM(time_weights(tr.t)))
-        Jx = ca.mtimes(Jr, _sample_map(tr, 0.5))
+        Jr = fn(tr.Q, Qm, Vm, Am, ca.DM(tr.normals(tr.knot_tangents)), ca.DM(time_weights(tr.t)))[0]
+        Jx = ca.mtimes(Jr, sample_map(tr, 0.5))
         return 2.0 * ca.mtimes(Jx.T, Jx)
 
     def expression(self, tr):
