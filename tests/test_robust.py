@@ -125,10 +125,13 @@ def test_option_and_default():
     assert default_objective(_with(arc, model=ModelUncertainty(mass=0.1))) == "robust"
     assert default_planners(_with(arc, friction=fr))[:2] == ("nlp", "nlp:covariance" if arc.tracking.closed_loop
                                                               else "nlp:paper")
-    ur5 = ds.load_problem(PROBLEMS / "ur5_seam_friction.toml")
-    assert ur5.options("nlp")["objective"] == "covariance"  # an explicit objective still wins
-    assert default_objective(ur5) == "covariance"
-    assert default_planners(ur5)[:2] == ("nlp:robust", "nlp:covariance")
+    explicit = _with(arc, friction=fr)
+    explicit = explicit.with_changes(planner={**explicit.planner, "nlp": {"objective": "covariance"}})
+    assert default_objective(explicit) == "covariance"  # an explicit objective still wins
+    for cell in ("paper_3r_friction", "ur5_seam_friction", "panda_seam_friction"):  # the shipped friction cells
+        problem = ds.load_problem(PROBLEMS / f"{cell}.toml")
+        assert "objective" not in problem.options("nlp") and default_objective(problem) == "robust"
+        assert default_planners(problem)[:2] == ("nlp", "nlp:covariance")
 
 
 def test_open_loop_noise_only_is_allowed():

@@ -29,8 +29,14 @@ Friction along the reference: viscous ``-b qd``; dry friction as the plant's hel
 (:class:`dynshape.model.control.Plant`), statistically linearized by the prediction's own
 formula (:func:`dynshape.measure.friction.dry_friction`: its mean torque per unit level and
 its mean slope, an extra damping in ``A``, for the joint velocity spread the propagated ``P`` gives
-at the segment's start; a floor on the spread keeps the noise-free law smooth), at the mean level;
-the mean viscous coefficient damps the loop too. Continuous control (a digital controller's hold is not modelled here).
+at the segment's start, widened by the segment's own velocity sweep ``qdd h``, so that a segment
+carries its mean friction rather than its midpoint's; a floor on the spread keeps the noise-free
+law smooth), at the mean level; the mean viscous coefficient damps the loop too. Continuous
+control (a digital controller's hold is not modelled here).
+
+For the optimizer (:meth:`Propagation.gauss_newton_function`) the mean square less its noise
+part is a sum of squares of across residuals (the mean error, each coefficient's spread), whose
+Jacobian along the chain is one forward sensitivity sweep.
 """
 
 from __future__ import annotations

@@ -18,6 +18,11 @@ Jacobian (``jac_g``, ``nlp_jac_g``) from exact per-point Jacobians (:func:`.loca
 CasADi differentiates the other rows.
 ``graph="sx"`` programs keep CasADi's Hessian of the constraints.
 
+A cost term may instead give its own approximation of its Hessian
+(:meth:`.costs.CostTerm.gauss_newton`, the robust objective's Gauss-Newton matrix on 6-7 joint
+arms): CasADi then differentiates its value for the gradient only, and the matrix joins the
+Hessian of the Lagrangian in place of the term's exact Hessian.
+
 :func:`build_cost` sums the cost terms; :func:`oracle_functions` makes the ``hess_lag`` and
 ``grad_f`` functions for ``nlpsol`` (named ``nlp_hess_l`` and ``nlp_grad_f``, so that a compiled
 program's library provides them under the names Ipopt's interface loads).
