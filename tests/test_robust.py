@@ -190,5 +190,5 @@ def test_dry_friction_is_one_formula_for_both_backends():
     got = [float(g) for g in sym(qd, qdd, sigma, minv)]
     assert got == pytest.approx([float(ref[0][0]), float(ref[1][0])], rel=1e-12)
     # A joint without dry friction (numeric only): its sign and no slope.
-    shape, slope = dry_friction(np.array([-0.2, 0.3]), np.zeros(2), np.zeros(2), np.ones(2), np.array([0.0, 1.0]))
-    assert shape[0] == -1.0 and slope[0] == 0.0 and slope[1] > 0.0
+    shape, slope = dry_friction(np.array([-0.2, 0.001]), np.zeros(2), np.zeros(2), np.ones(2), np.array([0.0, 1.0]))
+    assert shape[0] == -1.0 and slope[0] == 0.0 and slope[1] > 0.0  # the second joint is held
