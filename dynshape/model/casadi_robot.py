@@ -181,6 +181,10 @@ class SymbolicRobot:
         included) of the same chain with the links' dynamic parameters ``pi`` (10 per moving
         link, Pinocchio's order, inertia about the body origin) as inputs: the plant of a
         simulation whose arm differs from the planning model. Not part of :meth:`build_all`.
+    joint_placements : casadi.Function
+        ``q -> X (3, 4 njoints)``: every joint frame's world placement ``[R_j | p_j]`` side by
+        side, joint 0 (the base) first (where the collision capsules ride). Not part of
+        :meth:`build_all`.
     """
 
     FUNCTIONS = ("position", "rotation", "jacobian", "mass_matrix", "gravity", "gravity_derivative",
@@ -406,6 +410,10 @@ def build_symbolic(model: pin.Model, frame_id: int, rows: list[int]) -> Symbolic
         bias = chain.rnea(q, v, ca.SX.zeros(n), with_gravity=True)
         return cholesky_solve(mass(), tau - bias)
 
+    def placements():
+        _, o = chain.forward_kinematics(q)
+        return ca.horzcat(*[ca.horzcat(X.R, X.p) for X in o])
+
     def fn(name, ins, outs, in_names, out_names):
         return lambda: ca.Function(name, ins, outs(), in_names, out_names, {"cse": True})
 
@@ -418,6 +426,7 @@ def build_symbolic(model: pin.Model, frame_id: int, rows: list[int]) -> Symbolic
         "gravity_derivative": fn("gravity_derivative", [q], lambda: [ca.jacobian(gravity(), q)], ["q"], ["G"]),
         "inverse_dynamics": fn("inverse_dynamics", [q, v, a],
                                lambda: [chain.rnea(q, v, a, with_gravity=True)], ["q", "v", "a"], ["tau"]),
+        "joint_placements": fn("joint_placements", [q], lambda: [placements()], ["q"], ["X"]),
         "forward_dynamics": fn("forward_dynamics", [q, v, tau], lambda: [forward()], ["q", "v", "tau"], ["a"]),
         "parametric_dynamics": fn("parametric_dynamics", [q, v, pi],
                                   lambda: [chain.crba(q, pi), chain.rnea(q, v, ca.SX.zeros(n), True, pi)],

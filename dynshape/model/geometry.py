@@ -21,6 +21,7 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
+import casadi as ca
 import coal
 import numpy as np
 import pinocchio as pin
@@ -30,7 +31,7 @@ from scipy.spatial.transform import Rotation
 from dynshape.errors import ModelError
 
 __all__ = ["Capsule", "LinkCapsule", "bounding_capsule", "collision_points", "collision_capsules", "link_capsules",
-           "capsule_distance", "coal_capsule", "coal_transform", "segment_point_distance", "segment_segment_distance",
+           "capsule_distance", "casadi_segment_distance", "coal_capsule", "coal_transform", "segment_point_distance", "segment_segment_distance",
            "placed_segments", "self_collision_pairs", "sphere_chain", "tool_capsule", "world_capsules"]
 
 # m: ends of a cylinder and its cap spheres closer than this are one capsule (files keep 6 digits).
@@ -115,6 +116,38 @@ def segment_segment_distance(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2:
     s = np.where(a <= tiny, 0.0, np.where(e <= tiny, np.clip(-c / safe_a, 0.0, 1.0), s))
     t = np.where(e <= tiny, 0.0, np.where(a <= tiny, np.clip(f / safe_e, 0.0, 1.0), t))
     return np.linalg.norm((p1 + s[..., None] * d1) - (p2 + t[..., None] * d2), axis=-1)
+
+
+def casadi_segment_distance(p1, q1, p2, q2, length1: float, length2: float, eps: float = 1e-9):
+    """:func:`segment_segment_distance` of CasADi points (3,): segments ``p1``-``q1``, ``p2``-``q2``, m.
+
+    The same clamped closest-points construction, for segments whose lengths ``length1``,
+    ``length2`` (m) are constants (rigid capsules: ``|q - p|`` does not depend on the posture), so
+    a degenerate segment (a point, length below 1e-9 m) is known when the expression is built.
+    The norm is smoothed by ``eps`` m (differentiable at zero distance). Differentiable wherever
+    the closest points are unique (the segments not parallel, or apart along their common line).
+    """
+    tiny = 1e-9
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a, e = length1 ** 2, length2 ** 2
+    if length1 < tiny and length2 < tiny:
+        s, t = 0.0, 0.0
+    elif length1 < tiny:
+        s, t = 0.0, ca.fmin(ca.fmax(ca.dot(d2, r) / e, 0.0), 1.0)
+    elif length2 < tiny:
+        s, t = ca.fmin(ca.fmax(-ca.dot(d1, r) / a, 0.0), 1.0), 0.0
+    else:
+        b, c, f = ca.dot(d1, d2), ca.dot(d1, r), ca.dot(d2, r)
+        denom = a * e - b * b
+        # Parallel segments: any s gives the least distance along the common line; take 0.
+        parallel = denom <= 1e-12 * a * e
+        s = ca.if_else(parallel, 0.0, ca.fmin(ca.fmax((b * f - c * e) / ca.if_else(parallel, 1.0, denom), 0.0), 1.0))
+        t = (b * s + f) / e
+        s = ca.if_else(t < 0.0, ca.fmin(ca.fmax(-c / a, 0.0), 1.0),
+                       ca.if_else(t > 1.0, ca.fmin(ca.fmax((b - c) / a, 0.0), 1.0), s))
+        t = ca.fmin(ca.fmax(t, 0.0), 1.0)
+    gap = (p1 + s * d1) - (p2 + t * d2)
+    return ca.sqrt(ca.sumsqr(gap) + eps * eps) - eps
 
 
 def _capsule_on_line(points: np.ndarray, centre: np.ndarray, axis: np.ndarray) -> Capsule:

@@ -41,7 +41,7 @@ from dynshape.planners.result import GlobalStart, PlanResult
 from dynshape.task.problem import Problem
 
 __all__ = ["Guesses", "GuessedProgram", "initial_guesses", "aligned_guess", "ranked_ik_tracks", "roadmap_guess",
-           "ik_tracks", "sample_postures", "roadmap_chain", "pointwise_cost", "chain_to_knots", "ik_track",
+           "ik_tracks", "sample_postures", "clear_postures", "roadmap_chain", "pointwise_cost", "chain_to_knots", "ik_track",
            "path_rates", "mid_track", "prepare"]
 
 
@@ -106,6 +106,22 @@ def sample_postures(robot: Robot, points: np.ndarray, samples: int, rng: np.rand
         out.append(Q)
         prev = Q[rng.permutation(len(Q))] if len(Q) else Q
     return out
+
+
+def clear_postures(problem: Problem, Q: np.ndarray) -> np.ndarray:
+    """The postures of ``Q`` (S, n) that keep the cell's margin (all of them without a cell).
+
+    When none at a point does, all are kept: the program's clearance rows then have to move the
+    arm clear, and its ranking of the starts (the constraint violation) prefers the least deep.
+    """
+    cell = problem.cell
+    if cell is None or not len(Q):
+        return Q
+    d, names = cell.distances(problem.robot, Q)
+    if not names:
+        return Q
+    keep = d.min(axis=1) >= cell.margin
+    return Q[keep] if keep.any() else Q
 
 
 def pointwise_cost(problem: Problem, Q: np.ndarray, tangent: np.ndarray, objective: str,
@@ -220,6 +236,7 @@ def roadmap_guess(tr: Transcription, objective: str, weights: dict, seed: int, s
     rng = np.random.default_rng([seed, 7])
     # Spatial tasks only freeze converged samples: planar guesses (and plans) stay bit for bit as they were.
     postures = sample_postures(robot, problem.path.points, samples, rng, problem.orientation, freeze=robot.m == 3)
+    postures = [clear_postures(problem, Q) for Q in postures]
     costs = [pointwise_cost(problem, Q, tr.point_tangents[j], objective, weights)
              if len(Q) else Q[:, 0] for j, Q in enumerate(postures)]
     if objective in ("across", "covariance", "robust") and any(len(c) for c in costs):  # dimensionless, as in the program

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dynshape.planners.nlp.constraints import (AlignmentConstraint, Block, ConstraintTerm, OrientationConstraint,
                                                PathConstraint, PositionLimit, RestToRest, SymmetricLimit,
                                                TorqueLimit, VelocityLimit)
+from dynshape.planners.nlp.clearance import ClearanceConstraint
 from dynshape.planners.nlp.costs import (AcrossCost, ConditionCost, CostTerm, CovarianceCost, DeviationCost,
                                          RobustCost, Smoothness)
 
@@ -20,12 +21,14 @@ def select_terms(objective: str, alignment: str, midpoints: bool,
                  torque_margin: float) -> tuple[list[ConstraintTerm], list[CostTerm]]:
     """The constraint and cost terms of a program with these structural options.
 
-    The orientation term adds rows only when the problem holds a tool axis (``[orientation]``).
+    The orientation term adds rows only when the problem holds a tool axis (``[orientation]``), the
+    clearance term only when it declares a cell (``[[obstacle]]``, ``[tool] radius``).
     """
     constraints = [PathConstraint(), RestToRest(), TorqueLimit(torque_margin, interior=midpoints),
                    VelocityLimit(interior=midpoints), PositionLimit(interior=midpoints), OrientationConstraint()]
     if alignment == "constraint" and objective == "paper":
         constraints.append(AlignmentConstraint())
+    constraints.append(ClearanceConstraint())  # rows only for a problem with a cell
     costs: list[CostTerm] = [Smoothness()]
     if objective == "paper":
         if alignment == "penalty":

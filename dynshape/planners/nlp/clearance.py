@@ -1,0 +1,195 @@
+"""The cell's clearance in the NLP: every link and the tool stay ``margin`` away from the obstacles.
+
+Rows per (capsule, obstacle) pair, chosen so that each is a closed form of the capsule's segment
+ends (the symbolic joint placements, :attr:`dynshape.model.casadi_robot.SymbolicRobot.joint_placements`)
+with exact derivatives, and so that there are few:
+
+* a **plane**: the least signed distance of a segment to a half-space is at one of its ends, so two
+  linear rows (one for a ball) are the capsule's distance exactly;
+* a **sphere** or a **capsule** obstacle, and **self-collision** pairs: the segment-point or
+  segment-segment distance in closed form (:func:`dynshape.model.geometry.casadi_segment_distance`),
+  one row each, exact;
+* a **box**: the segment-box distance has no closed form (the closest point on the segment moves
+  with the posture), so the capsule is covered by a chain of balls
+  (:func:`dynshape.model.geometry.sphere_chain`, spacing such that the balls are at most
+  :data:`BALL_EXCESS` larger than the capsule) and each ball's centre keeps its radius clear of the
+  box (the box's signed distance, smooth outside it): conservative by at most ``BALL_EXCESS``.
+  One row per ball, not a soft minimum over them: the rows stay simple (their Hessians are a
+  few hundred operations each), and only the balls near the box bind.
+
+Pairs that cannot come near are left out, by a bound that holds for every posture on the path:
+a point of a capsule on joint ``j`` lies within the chain's length ``L`` (from the capsule through
+the joints to the TCP) of the TCP, which is on the path, so the pair's distance is at least the
+path's least distance to the obstacle less ``L`` and the radius (:func:`tcp_reach`).
+
+The rows hold at every knot and at the torque grid's interior points
+(:data:`~.constraints.TORQUE_FRACTIONS`) with :data:`CUSHION` over the margin: between samples
+the post-check's 1 ms grid decides, and a distance riding its bound at the samples dips between
+them by a little (the cushion's worth, measured on the shipped cells).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from dynshape.model.geometry import casadi_segment_distance, sphere_chain
+from dynshape.model.obstacles import Box, CapsuleObstacle, Plane, Sphere
+from dynshape.planners.nlp.constraints import TORQUE_FRACTIONS, Block, ConstraintTerm
+from dynshape.planners.nlp.local import Local, segment_weights
+from dynshape.planners.nlp.transcription import Transcription
+
+__all__ = ["ClearanceConstraint", "BALL_EXCESS", "CUSHION", "tcp_reach"]
+
+#: m: a box's rows cover a capsule with balls at most this much larger than its radius.
+BALL_EXCESS = 0.01
+#: m: the rows keep this much more than the margin at their samples (the dip between them).
+CUSHION = 1e-3
+# m: a pair whose bound says it stays this much beyond the margin gets no rows.
+_FAR = 0.05
+
+
+def tcp_reach(model, tcp_frame: int, joint: int, points: np.ndarray) -> np.ndarray | None:
+    """Upper bounds of the distance from points riding on ``joint`` to the TCP, any posture, m (k,).
+
+    ``points`` (k, 3) in the joint's frame. The distance from a point to the next joint's origin
+    is fixed (one rigid body), each revolute joint's origin keeps its distance to the next, and
+    the TCP its distance to the last joint's origin: their sum bounds it (triangle inequality).
+    None when the TCP does not ride on a descendant of ``joint`` through revolute joints only.
+    """
+    frame = model.frames[tcp_frame]
+    chain, j = [], int(frame.parentJoint)
+    while j != joint:
+        if j == 0:
+            return None
+        chain.append(j)
+        j = int(model.parents[j])
+    if any(not model.joints[k].shortname().startswith(("JointModelR", "JointModelRevolute")) for k in chain):
+        return None
+    tcp = frame.placement.translation
+    if not chain:
+        return np.linalg.norm(points - tcp, axis=1)
+    chain.reverse()  # from the joint after ``joint`` down to the TCP's
+    first = model.jointPlacements[chain[0]].translation
+    rest = sum(float(np.linalg.norm(model.jointPlacements[k].translation)) for k in chain[1:])
+    return np.linalg.norm(points - first, axis=1) + rest + float(np.linalg.norm(tcp))
+
+
+def _path_points(tr: Transcription) -> np.ndarray | None:
+    """The TCP's prescribed positions on a fine grid, world (T, 3) m; None for a planar task."""
+    if tr.m != 3:
+        return None
+    law = tr.problem.time_law
+    return law.position(np.linspace(float(tr.t[0]), float(tr.t[-1]), 1001))
+
+
+class ClearanceConstraint(ConstraintTerm):
+    """The problem's cell (``[[obstacle]]``, ``[cell] margin``): signed distances ``>= margin``.
+
+    One block per (capsule, obstacle) pair and per self-collision pair (its label names the two),
+    on the knots and the torque grid's interior points; the rows are the module docstring's. No
+    rows without a cell or without a pair that can come near.
+    """
+
+    name = "clearance"
+
+    def pair_rows(self, tr: Transcription, X) -> list[tuple[str, list]]:
+        """``(label, rows)`` of every pair kept, rows as CasADi expressions of the placements ``X``
+        (3, 4 njoints) (:attr:`~dynshape.model.casadi_robot.SymbolicRobot.joint_placements`)."""
+        cell = tr.problem.cell
+        robot = tr.robot
+        path = _path_points(tr)
+        lower = cell.margin + CUSHION + _FAR
+
+        def placed(lc, local):
+            j = lc.joint
+            return X[:, 4 * j:4 * j + 3] @ ca.DM(local) + X[:, 4 * j + 3]
+
+        def near(lc, obstacle, local, radius):
+            """Which of the points ``local`` (k, 3) on ``lc``'s joint can come within reach."""
+            keep = np.ones(len(local), dtype=bool)
+            if path is None:
+                return keep
+            reach = tcp_reach(robot.model, robot.frame_id, lc.joint, local)
+            if reach is None:
+                return keep
+            least = float(np.min(obstacle.signed_distance(path)))
+            return least - reach - radius < lower
+
+        out = []
+        for m, obstacle in enumerate(cell.obstacles):
+            for i, lc in enumerate(cell.capsules):
+                if not cell.checked(m, i):
+                    continue
+                cap = lc.capsule
+                label = f"clearance {lc.link} / {obstacle.name}"
+                if isinstance(obstacle, Plane):
+                    ends = np.array([cap.a] if cap.length < 1e-9 else [cap.a, cap.b])
+                    rows = [obstacle.casadi_distance(placed(lc, e)) - cap.radius
+                            for e in ends[near(lc, obstacle, ends, cap.radius)]]
+                elif isinstance(obstacle, Box):
+                    centres, radius = sphere_chain(cap, _spacing(cap.radius))
+                    rows = [obstacle.casadi_distance(placed(lc, c)) - radius
+                            for c in centres[near(lc, obstacle, centres, radius)]]
+                elif isinstance(obstacle, (Sphere, CapsuleObstacle)):
+                    ends = np.array([cap.a, cap.b])
+                    if not near(lc, obstacle, ends, cap.radius).any():
+                        continue
+                    a, b = placed(lc, cap.a), placed(lc, cap.b)
+                    if isinstance(obstacle, Sphere):
+                        c = ca.DM(obstacle.center)
+                        d = casadi_segment_distance(a, b, c, c, cap.length, 0.0)
+                    else:
+                        d = casadi_segment_distance(a, b, ca.DM(obstacle.a), ca.DM(obstacle.b), cap.length,
+                                                    float(np.linalg.norm(obstacle.b - obstacle.a)))
+                    rows = [d - cap.radius - obstacle.radius]
+                else:  # a new obstacle kind needs its rows here
+                    raise TypeError(f"no clearance rows for a {type(obstacle).__name__}")
+                if rows:
+                    out.append((label, rows))
+        for i, j in cell.self_pairs:
+            ci, cj = cell.capsules[i], cell.capsules[j]
+            d = casadi_segment_distance(placed(ci, ci.capsule.a), placed(ci, ci.capsule.b),
+                                        placed(cj, cj.capsule.a), placed(cj, cj.capsule.b),
+                                        ci.capsule.length, cj.capsule.length)
+            out.append((f"clearance {ci.link} / {cj.link}", [d - ci.capsule.radius - cj.capsule.radius]))
+        return out
+
+    def blocks(self, tr: Transcription):
+        cell = getattr(tr.problem, "cell", None)
+        if cell is None:
+            return []
+        n, K = tr.n, tr.K
+        q, v, a = ca.SX.sym("q", n), ca.SX.sym("qd", n), ca.SX.sym("qdd", n)
+        pairs = self.pair_rows(tr, tr.robot.symbolic.joint_placements(q))
+        if not pairs:
+            return []
+        value = ca.vertcat(*[r for _, rows in pairs for r in rows])
+        fn = ca.Function("clearance", [q], [value], {"cse": True})
+        row = ca.Function("clearance_rows", [q, v, a], [value], {"cse": True})
+        lo = cell.margin + CUSHION
+        grids = [(tr.Q, tr.V, tr.A, K, False, 0.0, None)]
+        if K > 1:
+            grids += [(*tr.interior(frac), K - 1, True, frac, segment_weights(tr.t, frac)) for frac in TORQUE_FRACTIONS]
+        out = []
+        for Qg, Vg, Ag, count, interior, frac, weights in grids:
+            res = fn.map(count)(Qg)
+            local = Local(row, (Qg, Vg, Ag), weights=weights)
+            start = 0
+            for label, rows in pairs:
+                size = len(rows)
+                total = size * count
+                out.append(Block(label=label, expr=ca.reshape(res[start:start + size, :], total, 1),
+                                 lb=np.full(total, lo), ub=np.full(total, np.inf),
+                                 knot=np.repeat(np.arange(count), size), joint=np.full(total, -1), term=self,
+                                 interior=interior, frac=frac, local=local, local_row=start))
+                start += size
+        return out
+
+    def explain(self, block, value, excess, bound):
+        return f": {value * 1e3:.1f} mm of clearance, {bound * 1e3:.1f} mm asked"
+
+
+def _spacing(radius: float) -> float:
+    """Ball spacing along a capsule of ``radius`` such that the balls exceed it by :data:`BALL_EXCESS`."""
+    return 2.0 * np.sqrt((radius + BALL_EXCESS) ** 2 - radius ** 2)
