@@ -64,13 +64,25 @@ class Box:
         outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
         return outside + np.minimum(q.max(axis=1), 0.0)
 
-    def segment_distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    def segment_distance(self, a: np.ndarray, b: np.ndarray, iterations: int = 48) -> np.ndarray:
         """Least signed distance of the segments ``a``-``b`` (..., 3) to the box, m (...).
 
         The box's signed distance is convex, so along a segment it has one minimum: golden-section
-        search on the segment parameter, vectorized (to 1e-9 of the segment's length).
+        search on the segment parameter, vectorized (``iterations`` steps: the default finds it to
+        1e-9 of the segment's length, and the distance closer still).
         """
-        return _golden_min(self.signed_distance_nd, a, b)
+        return _golden_min(self.signed_distance_nd, a, b, iterations)
+
+    def segment_bounds(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Cheap bounds ``(lower, upper)`` of :meth:`segment_distance`, m (...) each.
+
+        The signed distance is 1-Lipschitz, so no point of a segment is closer than the midpoint's
+        distance less half the length, and the segment is no farther than its closest sample
+        (ends, midpoint).
+        """
+        mid = 0.5 * (a + b)
+        at = self.signed_distance_nd(np.stack([a, mid, b]))
+        return at[1] - 0.5 * np.linalg.norm(b - a, axis=-1), at.min(axis=0)
 
     def signed_distance_nd(self, points: np.ndarray) -> np.ndarray:
         """:meth:`signed_distance` of points (..., 3), m (...)."""

@@ -34,9 +34,9 @@ import numpy as np
 
 from dynshape.errors import ProblemError
 from dynshape.measure.numeric import sensitivity
-from dynshape.model.ik import closest_ik, solve_ik
+from dynshape.model.ik import IKResult, closest_ik, solve_ik
 from dynshape.model.task_space import pseudo_inverse_rates, task_jacobian, task_jacobian_derivative, task_rows
-from dynshape.model.limits import limit_violation, motion_violations
+from dynshape.model.limits import limit_violation, motion_violations, within_position_limits
 from dynshape.model.reach import check_reachable, unreachable_message
 from dynshape.model.robot import Robot
 from dynshape.planners.result import Knot, PlanResult, Status
@@ -64,6 +64,27 @@ def _resolve_options(robot: Robot, options: dict) -> dict:
             raise ProblemError(f"planner.quintic.q0_deg must be a list of {robot.n} numbers (deg), got {q0!r}")
         q_ref = np.deg2rad(np.asarray(q0, dtype=float))
     return {"dt": float(dt), "q_ref": q_ref}
+
+
+def _clear_start(problem: Problem, start: IKResult, q_ref: np.ndarray, seed: int, draws: int = 64) -> IKResult:
+    """The start posture, clear of the cell: ``start`` when it keeps the cell's margin (or there is
+    no cell), else the posture keeping it nearest ``q_ref`` among IK solutions at path point 0 from
+    ``draws`` seeded random postures (``start`` when none does: the post-check then names the link
+    and the obstacle). The motion after it is the minimum-norm one, unfiltered."""
+    cell, robot = problem.cell, problem.robot
+    if cell is None or cell.keeps_margin(robot, start.q)[0]:
+        return start
+    rng = np.random.default_rng([seed, 22])
+    lo, hi = robot.sampling_range()
+    p0, orient = problem.path.points[0], problem.orientation
+    found = [r for r in (solve_ik(robot, p0, rng.uniform(lo, hi), tol=_NEWTON_TOL, orientation=orient)
+                         for _ in range(draws)) if r.success]
+    Q = np.array([r.q for r in found]).reshape(-1, robot.n)
+    keep = within_position_limits(robot, Q) & cell.keeps_margin(robot, Q) if len(Q) else np.zeros(0, bool)
+    if not keep.any():
+        return start
+    i = np.flatnonzero(keep)[int(np.argmin(np.linalg.norm(Q[keep] - q_ref, axis=1)))]
+    return found[i]
 
 
 def plan_resolved_rate(problem: Problem, seed: int = 0, **options) -> PlanResult:
@@ -103,6 +124,7 @@ def plan_resolved_rate(problem: Problem, seed: int = 0, **options) -> PlanResult
         return PlanResult(**record, status=Status.UNREACHABLE,
                           message=f"no start posture reaches path point 0: {start.message}",
                           solve_time_s=time.perf_counter() - t_start, info=info)
+    start = _clear_start(problem, start, opts["q_ref"], int(seed))
 
     T = problem.duration
     steps = max(2, int(math.ceil(T / opts["dt"] - 1e-9)))

@@ -76,6 +76,39 @@ class Cell:
             names += [(self.capsules[x].link, self.capsules[y].link) for x, y in self.self_pairs]
         return np.concatenate(cols, axis=1), names
 
+    def keeps_margin(self, robot: Robot, q: np.ndarray) -> np.ndarray:
+        """Whether each posture of ``q`` (T, n) rad keeps the margin to everything checked, (T,) bool.
+
+        The planners' posture filter: :meth:`distances`' pairs, a box's only where its cheap bounds
+        (:meth:`~dynshape.model.obstacles.Box.segment_bounds`) leave the answer open, and then to
+        about 1e-5 of the segment's length (the decision needs no more).
+        """
+        q = np.atleast_2d(q)
+        a, b = placed_segments(robot, self.capsules, q)
+        radii = np.array([c.capsule.radius for c in self.capsules])
+        ok = np.ones(len(q), dtype=bool)
+        for m, obstacle in enumerate(self.obstacles):
+            idx = [i for i in range(len(self.capsules)) if self.checked(m, i)]
+            if not idx:
+                continue
+            ai, bi, ri = a[:, idx], b[:, idx], radii[idx]
+            if isinstance(obstacle, Box):
+                lower, upper = obstacle.segment_bounds(ai, bi)
+                ok &= np.all(upper - ri >= self.margin, axis=1)
+                open_ = ok[:, None] & (lower - ri < self.margin)
+                if open_.any():
+                    d = obstacle.segment_distance(ai[open_], bi[open_], iterations=24) - ri[np.nonzero(open_)[1]]
+                    bad = np.zeros(open_.shape, dtype=bool)
+                    bad[open_] = d < self.margin
+                    ok &= ~bad.any(axis=1)
+            else:
+                ok &= np.all(obstacle.segment_distance(ai, bi) - ri >= self.margin, axis=1)
+        if self.self_pairs:
+            i, j = np.array(self.self_pairs).T
+            gap = segment_segment_distance(a[:, i], b[:, i], a[:, j], b[:, j]) - radii[i] - radii[j]
+            ok &= np.all(gap >= self.margin, axis=1)
+        return ok
+
     def checked(self, obstacle: int, capsule: int) -> bool:
         """Whether capsule ``capsule`` is kept clear of obstacle ``obstacle`` (indices)."""
         c = self.capsules[capsule]

@@ -114,13 +114,9 @@ def clear_postures(problem: Problem, Q: np.ndarray) -> np.ndarray:
     When none at a point does, all are kept: the program's clearance rows then have to move the
     arm clear, and its ranking of the starts (the constraint violation) prefers the least deep.
     """
-    cell = problem.cell
-    if cell is None or not len(Q):
+    if problem.cell is None or not len(Q):
         return Q
-    d, names = cell.distances(problem.robot, Q)
-    if not names:
-        return Q
-    keep = d.min(axis=1) >= cell.margin
+    keep = problem.cell.keeps_margin(problem.robot, Q)
     return Q[keep] if keep.any() else Q
 
 

@@ -167,7 +167,8 @@ def plan_randomized(problem: Problem, seed: int = 0, **options) -> PlanResult:
                         solved=solved, epsilon=np.deg2rad(opts["epsilon_deg"]),
                         eps_factor=opts["eps_factor"], i_max=opts["i_max"], pair=elbow_pair(robot, solved),
                         wide=[j for j in wide_joints(robot) if j in solved], limit_margin=LIMIT_MARGIN,
-                        equations=eqs)
+                        equations=eqs, clear=None if problem.cell is None
+                        else lambda q: bool(problem.cell.keeps_margin(robot, q)[0]))
     # u_max's direction has m - 1 angles: with fewer free joints it generically cannot be aligned.
     least = len(free) < robot.m - 1
     ctx.stall_window = _STALL_WINDOW if least else None

@@ -125,6 +125,9 @@ class SearchContext:
     fallback: bool = False  # threshold search, spatial task: polish a point that missed epsilon
     axis_reversals: int = 0  # IK solutions rejected with the held axis reversed
     polish_evaluations: int = 0
+    # The cell's posture filter (``Cell.keeps_margin`` of one posture), or None: no obstacles.
+    clear: Callable[[np.ndarray], bool] | None = None
+    collisions: int = 0  # IK solutions rejected for breaking the cell's margin
 
     def __post_init__(self):
         self.lo, self.hi = self.robot.position_limits.T.copy()
@@ -145,9 +148,9 @@ class SearchContext:
         """IK for the solved joints with the free joints at ``z``, seeded from ``seed_q``.
 
         Wide solved joints are taken at the turn nearest ``ref`` (default ``seed_q``). None when
-        IK fails, leaves the limits, lands on another branch than ``key``, reverses a held axis or
-        moves a joint beyond ``step_bound``. ``J_seed``, the task Jacobian at ``seed_q`` (on the task
-        at ``p``): with a held axis Newton starts from ``-J_s^-1 J_f dz`` (one evaluation fewer).
+        IK fails, leaves the limits, lands on another branch than ``key``, reverses a held axis,
+        moves a joint beyond ``step_bound`` or breaks the cell's margin (``clear``). ``J_seed``, the
+        task Jacobian at ``seed_q`` (on the task at ``p``): with a held axis Newton starts from ``-J_s^-1 J_f dz`` (one evaluation fewer).
         """
         self.evaluations += 1
         q0 = seed_q.copy()
@@ -177,6 +180,8 @@ class SearchContext:
         if eqs is not None and not eqs.along(q):
             self.axis_reversals += 1  # the torch pointing away from the workpiece
             return None
+        if self._collides(q):
+            return None
         dev, cond, _ = self.measure.with_direction(q, u_t, J[:self.robot.m])  # the output: the tool position
         return Posture(q, dev, cond, None if eqs is None else J)
 
@@ -186,6 +191,13 @@ class SearchContext:
         if bound is None or not (np.abs(q - bound[0]) > bound[1]).any():
             return False
         self.step_rejections += 1
+        return True
+
+    def _collides(self, q: np.ndarray) -> bool:
+        """Whether ``q`` breaks the cell's margin (``clear``; counted as a collision)."""
+        if self.clear is None or self.clear(q):
+            return False
+        self.collisions += 1  # a link or the tool too close to an obstacle: the posture is skipped
         return True
 
     def _stalled(self, out: Search) -> bool:
@@ -260,6 +272,8 @@ class SearchContext:
             return None
         if self.equations is not None and not self.equations.along(q):
             self.axis_reversals += 1
+            return None
+        if self._collides(q):
             return None
         dev, cond, u = self.measure.with_direction(q, u_t, J[:self.robot.m])
         return Posture(q, dev, cond, u=u)
