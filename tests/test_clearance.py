@@ -1,4 +1,7 @@
-"""The clearance check on the shipped UR5 seam: a workpiece under the seam, the table under the arm."""
+"""Collision-aware cells: the clearance check, the NLP's clearance rows, the collision-free starts.
+
+The shipped UR5 seam declares a workpiece under the seam and the table under the arm.
+"""
 
 from __future__ import annotations
 
@@ -45,8 +48,9 @@ def _skeleton_least(problem, q, box):
 
 
 def test_quintic_plan_on_the_ur5_seam_puts_a_link_into_the_workpiece(ur5):
+    # The minimum-norm track from the mid configuration (the quintic planner without a cell).
     cell = _cell(ur5, [WORKPIECE, TABLE])
-    res = ds.plan(ur5, planner="quintic", check=False)
+    res = ds.plan(ur5.with_changes(cell=None), planner="quintic", check=False)
     traj = res.trajectory
     t = traj.grid()
     report = clearance(ur5.robot, cell, t, traj(t))
@@ -101,40 +105,152 @@ def test_tool_capsule_stops_contact_short_of_the_tcp(ur5):
     assert np.linalg.norm(tip - tool.capsule.b) - tool.capsule.radius == pytest.approx(0.03)
 
 
-def test_problem_file_cell_and_post_check(tmp_path):
-    # The UR5 seam with its workpiece and table declared: the quintic plan fails the post-check,
-    # naming the link, the obstacle and the time; the loader rejects a seam inside the part.
+def test_problem_file_cell_and_post_check(tmp_path, ur5):
+    # The shipped UR5 seam declares its workpiece and table; a plan that ignores them (the quintic
+    # planned without the cell) fails the post-check naming the link, the obstacle and the time;
+    # the loader rejects a seam inside the part.
+    assert [o.name for o in ur5.cell.obstacles] == ["workpiece", "table"]
+    assert ur5.cell.margin == 0.02
+    assert ur5.fingerprint != ur5.with_changes(cell=None).fingerprint
+    blind = ds.plan(ur5.with_changes(cell=None), planner="quintic", check=False)
+    report = ds.post_check(ur5, blind)
+    assert not report.passed
+    failure = next(f for f in report.failures if "margin" in f)
+    assert "workpiece" in failure and "link" in failure and "t = " in failure
+    assert report.figures["clearance"]["distance_m"] < 0
     text = (ROOT / "ur5_seam.toml").read_text().replace('urdf = "robots/ur5.urdf"',
                                                         f'urdf = "{(ROOT / "robots" / "ur5.urdf").as_posix()}"')
-    text = text.replace("[tool]\n", "[tool]\nradius = 0.015\ncontact = 0.03\n")
-    cell = """
-[[obstacle]]
-name = "workpiece"
-kind = "box"
-center = [0.45, 0.0, 0.05]
-size = [0.30, 0.50, 0.10]
-
-[[obstacle]]
-name = "table"
-kind = "plane"
-point = [0.0, 0.0, 0.0]
-normal = [0.0, 0.0, 1.0]
-ignore_links = ["shoulder_link", "upper_arm_link"]
-
-[cell]
-margin = 0.02
-"""
     path = tmp_path / "cell.toml"
-    path.write_text(text + cell)
-    problem = ds.load_problem(path)
-    assert [o.name for o in problem.cell.obstacles] == ["workpiece", "table"]
-    assert problem.fingerprint != ds.load_problem(ROOT / "ur5_seam.toml").fingerprint
-    res = ds.plan(problem, planner="quintic")
-    assert not res.check.passed
-    failure = next(f for f in res.check.failures if "margin" in f)
-    assert "workpiece" in failure and "link" in failure and "t = " in failure
-    assert res.check.figures["clearance"]["distance_m"] < 0
-    sunk = text.replace("start = [0.45, -0.15, 0.10]", "start = [0.45, -0.15, 0.05]")
-    path.write_text(sunk + cell)
+    path.write_text(text.replace("start = [0.45, -0.15, 0.10]", "start = [0.45, -0.15, 0.05]"))
     with pytest.raises(ProblemError, match=r"path point 0 .* inside obstacle 'workpiece'"):
         ds.load_problem(path)
+
+
+# --- the NLP's rows ---------------------------------------------------------------------------------
+def _pair_rows(problem):
+    import casadi as ca
+
+    from dynshape.planners.nlp.clearance import ClearanceConstraint
+    from dynshape.planners.nlp.transcription import Transcription
+
+    q = ca.SX.sym("q", problem.robot.n)
+    pairs = ClearanceConstraint().pair_rows(Transcription(problem, None, "sx"),
+                                            problem.robot.symbolic.joint_placements(q))
+    return {label.removeprefix("clearance "): ca.Function("rows", [q], [ca.vertcat(*rows)]) for label, rows in pairs}
+
+
+def test_casadi_segment_distance_equals_the_numeric_one():
+    import casadi as ca
+
+    from dynshape.model.geometry import casadi_segment_distance, segment_segment_distance
+
+    rng = np.random.default_rng(3)
+    p1, q1, p2, q2 = (ca.SX.sym(n, 3) for n in ("p1", "q1", "p2", "q2"))
+    cases = [rng.normal(size=(4, 3)) for _ in range(200)]
+    a = rng.normal(size=3)
+    cases += [np.array([a, a, *rng.normal(size=(2, 3))]), np.array([*rng.normal(size=(2, 3)), a, a]),
+              np.array([a, a + [1, 0, 0], a + [0, 1, 0], a + [2, 1, 0]])]  # points, parallel
+    for c in cases:
+        l1, l2 = np.linalg.norm(c[1] - c[0]), np.linalg.norm(c[3] - c[2])
+        f = ca.Function("d", [p1, q1, p2, q2], [casadi_segment_distance(p1, q1, p2, q2, l1, l2)])
+        assert float(f(*c)) == pytest.approx(float(segment_segment_distance(*c)), abs=1e-8)
+
+
+def test_clearance_rows_bound_the_exact_distances(ur5):
+    # Plane and self pairs: exact; box pairs: ball chains, below the capsule's distance by at
+    # most BALL_EXCESS (conservative), at postures on the path (the rows left out are those
+    # that cannot come near from such postures).
+    from dynshape.planners.nlp.clearance import BALL_EXCESS, CUSHION
+    from dynshape.planners.nlp.guess import sample_postures
+
+    rows = _pair_rows(ur5)
+    Q = np.vstack(sample_postures(ur5.robot, ur5.path.points[::3], 32, np.random.default_rng(0), ur5.orientation))
+    d, names = ur5.cell.distances(ur5.robot, Q)
+    labels = [f"{a} / {b}" for a, b in names]
+    checked = 0
+    for label, fn in rows.items():
+        col = labels.index(label) if label in labels else labels.index(" / ".join(label.split(" / ")[::-1]))
+        for qk, exact in zip(Q, d[:, col]):
+            value = float(np.min(np.asarray(fn(qk))))
+            if exact <= 0:
+                continue  # inside the box the balls' rows are not the box's distances
+            below = BALL_EXCESS if label.endswith("workpiece") else 0.0
+            assert value >= exact - below - 2e-6
+            if exact < ur5.cell.margin + CUSHION:  # a pair this close shows in its rows
+                assert value <= exact + 2e-6
+                checked += 1
+            checked += 1
+    assert checked > 300
+
+
+def test_reach_bounds_hold_and_far_pairs_get_no_rows(ur5):
+    import pinocchio as pin
+
+    from dynshape.planners.nlp.clearance import base_reach, tcp_reach
+
+    model, data = ur5.robot.model, ur5.robot.data
+    rng = np.random.default_rng(1)
+    lo, hi = ur5.robot.sampling_range()
+    for qk in rng.uniform(lo, hi, size=(50, ur5.robot.n)):
+        pin.forwardKinematics(model, data, qk)
+        pin.updateFramePlacements(model, data)
+        tcp = data.oMf[ur5.robot.frame_id].translation
+        for lc in ur5.cell.capsules:
+            local = np.array([lc.capsule.a, lc.capsule.b])
+            world = local @ data.oMi[lc.joint].rotation.T + data.oMi[lc.joint].translation
+            reach = tcp_reach(model, ur5.robot.frame_id, lc.joint, local)
+            assert np.all(np.linalg.norm(world - tcp, axis=1) <= reach + 1e-12)
+            centre, radius = base_reach(model, lc.joint, local)
+            assert np.all(np.linalg.norm(world - centre, axis=1) <= radius + 1e-12)
+    # A ball 3 m away and one beside the seam: only the near one gets rows.
+    far = {"kind": "sphere", "center": [3.0, 0.0, 0.5], "radius": 0.1, "name": "far"}
+    near = {"kind": "sphere", "center": [0.45, 0.25, 0.3], "radius": 0.05, "name": "near"}
+    problem = ur5.with_changes(cell=_cell(ur5, [WORKPIECE, TABLE, far, near], tool={"radius": 0.015, "contact": 0.06}))
+    labels = set(_pair_rows(problem))
+    assert not any(label.endswith("/ far") for label in labels)
+    assert "tool / near" in labels and "upper_arm_link / workpiece" in labels
+
+
+def test_keeps_margin_agrees_with_the_distances(ur5):
+    rng = np.random.default_rng(2)
+    lo, hi = ur5.robot.sampling_range()
+    Q = rng.uniform(lo, hi, size=(400, ur5.robot.n))
+    d, _ = ur5.cell.distances(ur5.robot, Q)
+    expected = d.min(axis=1) >= ur5.cell.margin
+    assert 0 < expected.sum() < len(Q)
+    assert np.array_equal(ur5.cell.keeps_margin(ur5.robot, Q), expected)
+
+
+def test_quintic_starts_clear_of_the_cell(ur5):
+    res = ds.plan(ur5, planner="quintic")
+    assert res.check.passed, res.check.failures
+    assert res.check.figures["clearance"]["distance_m"] >= ur5.cell.margin
+
+
+def test_nlp_plan_on_the_ur5_seam_keeps_the_margin(ur5):
+    res = ds.plan(ur5, planner="nlp", check_baseline=False)
+    assert res.success, res.message
+    clear = res.check.figures["clearance"]
+    assert clear["ok"] and clear["distance_m"] >= ur5.cell.margin
+    # The independent check of the issue: joint origins joined by segments, >= 2 cm from the part.
+    t = res.trajectory.grid()
+    assert _skeleton_least(ur5, res.trajectory(t), ur5.cell.obstacles[0]) >= 0.02
+    # The program's clearance rows name their pairs; the shoulder's against the workpiece are
+    # left out (it cannot reach it from any posture on the path).
+    from dynshape.planners.nlp.planner import get_planner, structure_of
+
+    labels = {b.label for b in get_planner(ur5, **structure_of(ur5)).rows.blocks}
+    assert {"clearance upper_arm_link / workpiece", "clearance tool / table", "clearance forearm_link / tool"} <= labels
+    assert "clearance shoulder_link / workpiece" not in labels
+
+
+def test_nlp_plan_clears_a_fixture_under_the_elbow(ur5):
+    # Not tuned on: a fixture whose top lies 9 cm under the elbow of the plan without it.
+    fixture = {"kind": "box", "center": [-0.25, -0.20, 0.10], "size": [0.20, 0.30, 0.20], "name": "fixture"}
+    problem = ur5.with_changes(cell=_cell(ur5, [WORKPIECE, TABLE, fixture], tool={"radius": 0.015, "contact": 0.06}))
+    free = ds.plan(ur5, planner="nlp", check=False)
+    t = free.trajectory.grid()
+    assert clearance(problem.robot, problem.cell, t, free.trajectory(t)).other == "fixture"  # it is in the way
+    res = ds.plan(problem, planner="nlp", check_baseline=False)
+    assert res.success, res.message
+    assert res.check.figures["clearance"]["distance_m"] >= problem.cell.margin

@@ -8,7 +8,9 @@ with exact derivatives, and so that there are few:
   linear rows (one for a ball) are the capsule's distance exactly;
 * a **sphere** or a **capsule** obstacle, and **self-collision** pairs: the segment-point or
   segment-segment distance in closed form (:func:`dynshape.model.geometry.casadi_segment_distance`),
-  one row each, exact;
+  one row each, exact (covering the shorter capsule by balls instead gives more rows at no
+  smaller Hessian: a segment-point row through the kinematics costs about a third of a
+  segment-segment one);
 * a **box**: the segment-box distance has no closed form (the closest point on the segment moves
   with the posture), so the capsule is covered by a chain of balls
   (:func:`dynshape.model.geometry.sphere_chain`, spacing such that the balls are at most
@@ -17,10 +19,14 @@ with exact derivatives, and so that there are few:
   One row per ball, not a soft minimum over them: the rows stay simple (their Hessians are a
   few hundred operations each), and only the balls near the box bind.
 
-Pairs that cannot come near are left out, by a bound that holds for every posture on the path:
-a point of a capsule on joint ``j`` lies within the chain's length ``L`` (from the capsule through
-the joints to the TCP) of the TCP, which is on the path, so the pair's distance is at least the
-path's least distance to the obstacle less ``L`` and the radius (:func:`tcp_reach`).
+Pairs that cannot come near are left out, by bounds that hold for every posture on the path:
+a point of a capsule on joint ``j`` lies within the chain's length (from the capsule through the
+joints to the TCP) of the TCP, which is on the path (:func:`tcp_reach`), and within the chain's
+length from the first joint's origin, which does not move (:func:`base_reach`); so a pair's
+distance is at least the obstacle's least distance to the path (or to that origin) less the
+chain's length and the radius, and a self pair's at least the path's least distance to the
+origin less both lengths and radii. On the UR5 seam this leaves out the shoulder's rows against
+the workpiece and 10 of the 22 self pairs (the base and shoulder against the wrist and tool).
 
 The rows hold at every knot and at the torque grid's interior points
 (:data:`~.constraints.TORQUE_FRACTIONS`) with :data:`CUSHION` over the margin: between samples
@@ -39,14 +45,25 @@ from dynshape.planners.nlp.constraints import TORQUE_FRACTIONS, Block, Constrain
 from dynshape.planners.nlp.local import Local, segment_weights
 from dynshape.planners.nlp.transcription import Transcription
 
-__all__ = ["ClearanceConstraint", "BALL_EXCESS", "CUSHION", "tcp_reach"]
+__all__ = ["ClearanceConstraint", "BALL_EXCESS", "CUSHION", "tcp_reach", "base_reach"]
 
 #: m: a box's rows cover a capsule with balls at most this much larger than its radius.
 BALL_EXCESS = 0.01
 #: m: the rows keep this much more than the margin at their samples (the dip between them).
 CUSHION = 1e-3
-# m: a pair whose bound says it stays this much beyond the margin gets no rows.
-_FAR = 0.05
+
+
+def _revolute(model, joint: int) -> bool:
+    return model.joints[joint].shortname().startswith("JointModelR")
+
+
+def _ancestors(model, joint: int) -> list[int]:
+    """The joints from the first moving one down to ``joint`` (empty for the base)."""
+    chain = []
+    while joint != 0:
+        chain.append(joint)
+        joint = int(model.parents[joint])
+    return chain[::-1]
 
 
 def tcp_reach(model, tcp_frame: int, joint: int, points: np.ndarray) -> np.ndarray | None:
@@ -55,24 +72,38 @@ def tcp_reach(model, tcp_frame: int, joint: int, points: np.ndarray) -> np.ndarr
     ``points`` (k, 3) in the joint's frame. The distance from a point to the next joint's origin
     is fixed (one rigid body), each revolute joint's origin keeps its distance to the next, and
     the TCP its distance to the last joint's origin: their sum bounds it (triangle inequality).
-    None when the TCP does not ride on a descendant of ``joint`` through revolute joints only.
+    None when the TCP does not ride on ``joint`` or a descendant through revolute joints only.
     """
     frame = model.frames[tcp_frame]
-    chain, j = [], int(frame.parentJoint)
-    while j != joint:
-        if j == 0:
-            return None
-        chain.append(j)
-        j = int(model.parents[j])
-    if any(not model.joints[k].shortname().startswith(("JointModelR", "JointModelRevolute")) for k in chain):
+    line = _ancestors(model, int(frame.parentJoint))
+    if joint != 0 and joint not in line:
+        return None
+    chain = line[line.index(joint) + 1:] if joint != 0 else line
+    if not all(_revolute(model, k) for k in chain):
         return None
     tcp = frame.placement.translation
     if not chain:
         return np.linalg.norm(points - tcp, axis=1)
-    chain.reverse()  # from the joint after ``joint`` down to the TCP's
     first = model.jointPlacements[chain[0]].translation
     rest = sum(float(np.linalg.norm(model.jointPlacements[k].translation)) for k in chain[1:])
     return np.linalg.norm(points - first, axis=1) + rest + float(np.linalg.norm(tcp))
+
+
+def base_reach(model, joint: int, points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """A fixed centre (3,) and upper bounds (k,) of the distance from it to points riding on ``joint``, m.
+
+    The centre is the first joint's origin, which a revolute first joint never moves; the bound
+    sums the joint offsets down to ``joint`` as :func:`tcp_reach` does. None when a joint on the
+    way is not revolute.
+    """
+    chain = _ancestors(model, joint)
+    if not chain:  # the base: the points are where they are
+        return np.zeros(3), np.linalg.norm(points, axis=1)
+    if not all(_revolute(model, k) for k in chain):
+        return None
+    centre = model.jointPlacements[chain[0]].translation.copy()
+    rest = sum(float(np.linalg.norm(model.jointPlacements[k].translation)) for k in chain[1:])
+    return centre, np.linalg.norm(points, axis=1) + rest
 
 
 def _path_points(tr: Transcription) -> np.ndarray | None:
@@ -99,22 +130,33 @@ class ClearanceConstraint(ConstraintTerm):
         cell = tr.problem.cell
         robot = tr.robot
         path = _path_points(tr)
-        lower = cell.margin + CUSHION + _FAR
+        lower = cell.margin + CUSHION  # a pair bounded above this has no rows
 
         def placed(lc, local):
             j = lc.joint
             return X[:, 4 * j:4 * j + 3] @ ca.DM(local) + X[:, 4 * j + 3]
 
         def near(lc, obstacle, local, radius):
-            """Which of the points ``local`` (k, 3) on ``lc``'s joint can come within reach."""
+            """Which of the points ``local`` (k, 3) on ``lc``'s joint can come within reach of ``obstacle``."""
             keep = np.ones(len(local), dtype=bool)
-            if path is None:
-                return keep
-            reach = tcp_reach(robot.model, robot.frame_id, lc.joint, local)
-            if reach is None:
-                return keep
-            least = float(np.min(obstacle.signed_distance(path)))
-            return least - reach - radius < lower
+            anchor = base_reach(robot.model, lc.joint, local)
+            if anchor is not None:  # about the first joint's fixed origin
+                keep &= float(obstacle.signed_distance(anchor[0])[0]) - anchor[1] - radius < lower
+            reach = None if path is None else tcp_reach(robot.model, robot.frame_id, lc.joint, local)
+            if reach is not None:  # about the TCP, on the path
+                keep &= float(np.min(obstacle.signed_distance(path))) - reach - radius < lower
+            return keep
+
+        def apart(fixed, moving):
+            """Whether ``fixed`` (bounded about the first joint) cannot come near ``moving`` (about the TCP)."""
+            ends = np.array([fixed.capsule.a, fixed.capsule.b])
+            anchor = base_reach(robot.model, fixed.joint, ends)
+            reach = tcp_reach(robot.model, robot.frame_id, moving.joint,
+                              np.array([moving.capsule.a, moving.capsule.b]))
+            if anchor is None or reach is None:
+                return False
+            gap = np.min(np.linalg.norm(path - anchor[0], axis=1)) - anchor[1].max() - reach.max()
+            return gap - fixed.capsule.radius - moving.capsule.radius >= lower
 
         out = []
         for m, obstacle in enumerate(cell.obstacles):
@@ -149,6 +191,8 @@ class ClearanceConstraint(ConstraintTerm):
                     out.append((label, rows))
         for i, j in cell.self_pairs:
             ci, cj = cell.capsules[i], cell.capsules[j]
+            if path is not None and (apart(ci, cj) or apart(cj, ci)):
+                continue
             d = casadi_segment_distance(placed(ci, ci.capsule.a), placed(ci, ci.capsule.b),
                                         placed(cj, cj.capsule.a), placed(cj, cj.capsule.b),
                                         ci.capsule.length, cj.capsule.length)
