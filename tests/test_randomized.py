@@ -273,8 +273,12 @@ def _problem_file(name: str, points: int, **sections) -> dynshape.Problem:
 
 @pytest.fixture(scope="module")
 def ur5_seam4():
-    """The UR5 welding seam (torch axis held down, roll free) with 4 path points, planned and checked."""
-    problem = _problem_file("ur5_seam", 4)
+    """The UR5 welding seam (torch axis held down, roll free) with 4 path points, planned and checked.
+
+    Without the shipped cell's workpiece and table: the figures below are the search's on the
+    free self-motion (with the cell its colliding postures are skipped: max 67.3 deg,
+    tests/test_clearance.py plans that)."""
+    problem = _problem_file("ur5_seam", 4).with_changes(cell=None)
     return problem, dynshape.plan(problem, "randomized", seed=0)
 
 
