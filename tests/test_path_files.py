@@ -38,7 +38,10 @@ def test_spline_derivatives_match_finite_differences():
     assert np.abs((p.point(s + g) - p.point(s - g)) / (2 * g) - p.tangent(s)).max() < 1e-7
     fd2 = (p.point(s + h) - 2 * p.point(s) + p.point(s - h)) / h ** 2
     assert np.abs(fd2 - p.curvature_vector(s)).max() < 1e-4 * np.abs(p.curvature_vector(s)).max()
-    assert np.abs(p.curvature_vector([0.0, p.length])).max() < 1e-12  # natural ends: C2 with leads
+    # Not-a-knot ends: one cubic over the first two and over the last two sample intervals.
+    c3 = p.pieces[0].c3
+    u = p.pieces[0].u
+    assert np.allclose(c3(u[1] - 1e-9), c3(u[1] + 1e-9)) and np.allclose(c3(u[-2] - 1e-9), c3(u[-2] + 1e-9))
 
 
 def test_normals_are_unit_and_orthogonal_and_projection_inverts():
@@ -55,14 +58,75 @@ def test_normals_are_unit_and_orthogonal_and_projection_inverts():
     assert np.allclose(normal, n) and np.abs(np.sum(lateral * n, axis=1)).max() < 1e-14
 
 
-def test_leads_are_straight_and_join_smoothly():
+def _jump(f, s0, h=1e-4):
+    """Left and right one-sided values of ``f`` at ``s0`` (f's second differences 2 h away)."""
+    return f(np.array([s0 - 2 * h])), f(np.array([s0 + 2 * h]))
+
+
+def test_leads_continue_the_seam_c3_and_are_as_long_as_asked():
     p = Path.from_samples(_seam(), None, 20)
     e = p.with_leads(0.02, 0.03)
-    assert e.seam_range == (0.02, 0.02 + p.length)
-    assert np.allclose(e.point(0.0), p.point(0.0) - 0.02 * p.tangent(0.0))
-    assert np.allclose(e.point(e.length), p.point(p.length) + 0.03 * p.tangent(p.length))
-    k = e.curvature_vector(np.array([0.02 - 1e-9, 0.02 + 1e-9]))
-    assert np.abs(k).max() < 1e-6
+    assert np.allclose(e.seam_range, (0.02, 0.02 + p.length), rtol=0, atol=1e-15)
+    assert abs(e.length - p.length - 0.05) < 1e-15
+    assert np.abs(e.point([0.02, 0.02 + p.length]) - p.point([0.0, p.length])).max() < 1e-15
+    # Arc-length parametrized: unit tangent, and the chords of a fine sampling add up to each lead.
+    for a, b in ((0.0, 0.02), (0.02 + p.length, e.length)):
+        s = np.linspace(a, b, 4001)
+        assert np.abs(np.linalg.norm(e.tangent(s), axis=1) - 1).max() < 1e-14
+        assert abs(np.linalg.norm(np.diff(e.point(s), axis=0), axis=1).sum() - (b - a)) < 1e-10
+    # C3 across the joins: tangent, curvature vector and its derivative in arc length.
+    h = 1e-4
+    kappa_s = lambda s: (e.curvature_vector(s + h) - e.curvature_vector(s - h)) / (2 * h)
+    for j in (0.02, 0.02 + p.length):
+        k = e.curvature_vector(np.array([j - 1e-12, j + 1e-12]))
+        assert np.linalg.norm(k[0]) > 1.0 and np.abs(k[0] - k[1]).max() < 1e-9 * np.linalg.norm(k[0])
+        lo, hi = _jump(kappa_s, j, h)
+        assert np.linalg.norm(lo) > 1.0 and np.abs(lo - hi).max() < 0.02 * np.linalg.norm(lo)
+    # The leads curve with the seam's end curvature: their far ends off the straight tangent line.
+    kap = np.linalg.norm(p.curvature_vector(0.0))
+    assert abs(e.lead_offsets["in"] / (kap * 0.02 ** 2 / 2) - 1) < 0.2
+    far = e.point(0.0) - p.point(0.0)
+    t0 = p.tangent(0.0)
+    assert abs(np.linalg.norm(far - (far @ t0) * t0) - e.lead_offsets["in"]) < 1e-15
+    assert e.to_dict()["lead_offsets_m"] == e.lead_offsets
+    # Lines and blended polylines keep straight leads.
+    b = Path.blended([[0.4, 0, 0.3], [0.6, 0, 0.3], [0.6, 0.2, 0.3]], 0.03, 20).with_leads(0.01, 0.01)
+    assert np.abs(b.curvature_vector(np.linspace(0, 0.01, 5))).max() == 0.0 and b.lead_offsets == {}
+
+
+def _panel(n=24, turn_deg=30.0):
+    """A helical seam on a cylinder of radius 0.25 m about y, with the cylinder's normals: they
+    still turn at both ends."""
+    u = np.linspace(0.0, 1.0, n)
+    th = np.radians(turn_deg * (u - 0.5))
+    R = 0.25
+    X = np.column_stack([0.45 + R * np.sin(th), -0.10 + 0.20 * u, -0.15 + R * np.cos(th)])
+    return X, np.column_stack([np.sin(th), np.zeros(n), np.cos(th)])
+
+
+def test_held_direction_is_c2_across_the_joins_where_the_normals_turn_at_the_ends():
+    from dynshape.task.timelaw import ConstantSpeed, TimeLaw
+    X, N = _panel()
+    seam = Path.from_samples(X, N, 16)
+    assert np.abs(seam.normal_at(seam.pieces[0].S) - N).max() < 1e-3  # the file's normals
+    path = seam.with_leads(0.008, 0.008)
+    cs = ConstantSpeed(0.04, 0.4)
+    law = TimeLaw(path, cs.duration(path.length), cs)
+    a, b = path.seam_range
+    # In arc length: d^2 n / ds^2 on the seam, its end intervals included, stays near its
+    # mid-seam size (a clamped normal spline reached ~150x it in the end intervals).
+    h = 1e-4
+    n_ss = lambda s: (path.normal_at(s + h) - 2 * path.normal_at(s) + path.normal_at(s - h)) / h ** 2
+    s = np.linspace(a + 2 * h, b - 2 * h, 3001)
+    mag = np.linalg.norm(n_ss(s), axis=1)
+    mid = mag[(s > a + 0.05) & (s < b - 0.05)].max()
+    assert mid > 1.0 and mag.max() < 1.5 * mid
+    # In time along the constant-speed law: the held direction's second derivative is continuous
+    # across both joins (the seam's value on either side; it jumped to 0 onto constant-normal leads).
+    for j in law.time_at([a, b]):
+        _, _, d2 = law.held_directions(np.array([j - 2e-4, j + 2e-4]), -1.0)
+        lo, hi = np.linalg.norm(d2, axis=1)
+        assert lo > 0.5 * mid * cs.speed ** 2 and np.linalg.norm(d2[0] - d2[1]) < 0.02 * lo
 
 
 def _write(tmp_path, header, rows, toml_extra="", units=None):
@@ -232,3 +296,19 @@ def test_reachability_with_one_orientation_per_point(monkeypatch):
     reach.check_reachable(prob.robot, pts, orientation=held)
     by_point = {p.tobytes(): o for p, o in zip(pts, held)}
     assert len(seen) >= 4 and all(o is by_point[p] for p, o in seen)
+
+
+def test_nlp_holds_normals_that_turn_at_the_seams_ends(tmp_path):
+    import dynshape as ds
+    from dynshape.task.loader import problem_from_dict, read_toml
+    X, N = _panel(12, 20.0)
+    (tmp_path / "panel.csv").write_text("x, y, z, nx, ny, nz\n" + "\n".join(", ".join(f"{v:.12f}" for v in r)
+                                                                          for r in np.c_[X, N]) + "\n")
+    data = read_toml(ROOT / "problems" / "ur5_saddle.toml", "problem file", ProblemError)
+    data["path"] = {"kind": "points", "file": str(tmp_path / "panel.csv"), "points": 12}
+    data["timing"] = {"speed": 0.05, "lead_in": 0.008, "lead_out": 0.008, "accel_time": 0.3}
+    prob = problem_from_dict(data, base_dir=ROOT / "problems")
+    res = ds.plan(prob, planner="nlp", seed=0, check_baseline=False)
+    assert res.success, res.message
+    assert res.check.passed, res.check.summary
+    assert res.check.figures["orientation_error_max_deg"] < 1e-3

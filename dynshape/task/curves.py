@@ -5,14 +5,26 @@ own arc length ``s in [0, length]``, giving its point, unit tangent and ``d^2 p 
 the workpiece normal where it carries one, and the closest point to a tool position near a first
 guess.
 
-Sampled seams are a natural cubic spline through the samples in their cumulative chord length
+Sampled seams are a not-a-knot cubic spline through the samples in their cumulative chord length
 ``u``, re-parametrized by its exact arc length: ``S(u)`` by 16-point Gauss-Legendre quadrature of
 ``|c'(u)|`` on each sample interval and ``u(s)`` by Newton's method to round-off, so the tangent
 is unit and ``d^2 p / ds^2`` is the curve's curvature vector to machine precision. The curve is C2
-(cubic spline, smooth re-parametrization) and its curvature is zero at both ends (natural end
-conditions), so straight leads join it C2. The file's normals are a cubic spline in the same
-parameter with zero end slopes (so that, with the zero end curvature, a held axis stops turning
-where the straight leads begin), made orthogonal to the tangent and unit.
+(cubic spline, smooth re-parametrization); the not-a-knot end conditions (one cubic over the first
+two and over the last two sample intervals) impose nothing at the ends, so the curve and its
+curvature follow the samples up to the seam's ends. The file's normals are a not-a-knot cubic
+spline in the same parameter, made orthogonal to the tangent and unit: they follow the file's
+normals up to the ends, and where those still turn at an end, the interpolated ones do too.
+
+A seam's leads (:class:`LeadPiece`) continue it: the raw vectors whose unit (and, for the normal,
+tangent-orthogonal) parts are the seam's tangent and normal are continued past each end by their
+second-order Taylor expansion in arc length. The lead's position is the integral of its unit
+tangent, so the lead is parametrized by its arc length and exactly as long as asked; position is
+C3 across the join (tangent, curvature vector and its derivative continuous) and the normal C2, so
+a held axis keeps turning at the seam's rate and acceleration there. The lead therefore curves
+with the seam's end curvature and leaves the straight line along the end tangent by about
+``kappa L^2 / 2`` (``kappa`` the end curvature, ``L`` the lead's length;
+:attr:`LeadPiece.offset`). Its far end needs no rest condition: the tool is at rest there, so the
+path's derivatives in arc length do not reach the motion.
 """
 
 from __future__ import annotations
@@ -26,7 +38,7 @@ from scipy.spatial import cKDTree
 
 from dynshape.errors import ProblemError
 
-__all__ = ["LinePiece", "ArcPiece", "SplinePiece", "Corner", "PieceChain", "spline_through", "blend_pieces"]
+__all__ = ["LinePiece", "ArcPiece", "SplinePiece", "LeadPiece", "Corner", "PieceChain", "spline_through", "blend_pieces"]
 
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(16)
 
@@ -98,7 +110,7 @@ class ArcPiece:
 
 
 class SplinePiece:
-    """A natural cubic spline through samples, re-parametrized by its exact arc length.
+    """A not-a-knot cubic spline through samples, re-parametrized by its exact arc length.
 
     Parameters
     ----------
@@ -111,15 +123,15 @@ class SplinePiece:
     def __init__(self, samples: np.ndarray, normals: np.ndarray | None = None):
         self.samples = samples
         self.u = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(samples, axis=0), axis=1))])
-        self.c = CubicSpline(self.u, samples, axis=0, bc_type="natural")
+        # Not-a-knot, for the curve and the normals: end conditions that force the curvature or
+        # the normal's slope to zero bend them within the first and last sample interval
+        # (d^2 n / ds^2 ~ 3 (dn/ds) / spacing there where the normals still turn), which a plan's
+        # knots cannot follow; the leads (LeadPiece) continue whatever the seam does at its ends.
+        self.c = CubicSpline(self.u, samples, axis=0, bc_type="not-a-knot")
         self.c1 = self.c.derivative(1)
         self.c2 = self.c.derivative(2)
-        # Clamped (zero end slope): with the zero end curvature the normal then stops turning at
-        # both ends, so a held axis turns smoothly from the straight leads onto the seam. Where
-        # the file's normals still turn at an end (a helical seam), the spline bends them to rest
-        # within the first or last sample interval: d^2 n / ds^2 reaches ~3 (dn/ds) / spacing
-        # there and jumps to 0 on the lead, which a plan's knots follow less closely.
-        self.n_spline = None if normals is None else CubicSpline(self.u, normals, axis=0, bc_type="clamped")
+        self.c3 = self.c.derivative(3)
+        self.n_spline = None if normals is None else CubicSpline(self.u, normals, axis=0, bc_type="not-a-knot")
         a, b = self.u[:-1], self.u[1:]
         nodes = (a + b)[:, None] / 2 + (b - a)[:, None] / 2 * _GL_X
         seg = (b - a) / 2 * (self._speed(nodes) @ _GL_W)
@@ -180,13 +192,34 @@ class SplinePiece:
         n = n - np.sum(n * t, axis=1, keepdims=True) * t
         return n / np.linalg.norm(n, axis=1, keepdims=True)
 
+    def end_jets(self, end: int) -> tuple[np.ndarray, tuple, tuple | None]:
+        """The seam's end point and the raw vectors a lead continues, at its start (``end = 0``)
+        or its end (``end = 1``), as functions of the distance ``sigma`` from the seam outwards.
+
+        Returns the point (m,), the jet ``(r, dr/dsigma, d^2r/dsigma^2)`` of the outward raw
+        tangent (``+-c'(u)``, whose unit vector is the outward tangent) and the jet of the raw
+        normal ``n_spline(u)`` (None without normals), each entry (m,) or (3,).
+        """
+        u = np.array([0.0 if end == 0 else self.u[-1]])
+        d1, d2, d3 = self.c1(u)[0], self.c2(u)[0], self.c3(u)[0]
+        sp = float(np.linalg.norm(d1))
+        us, uss = 1 / sp, -float(d1 @ d2) / sp ** 4  # du/ds, d^2u/ds^2
+        g = 1.0 if end == 1 else -1.0  # d/dsigma = g d/ds
+        # Outward tangent: +t at the end, -t before the start (sigma = -s there).
+        r = (g * d1, d2 * us, g * (d3 * us ** 2 + d2 * uss))
+        q = None
+        if self.n_spline is not None:
+            m0, m1, m2 = (self.n_spline.derivative(k)(u)[0] if k else self.n_spline(u)[0] for k in range(3))
+            q = (m0, g * m1 * us, m2 * us ** 2 + m1 * uss)
+        return self.c(u)[0], r, q
+
     def to_dict(self) -> dict:
         """The sample count and a digest of the samples (and normals), for reports and caches."""
         digest = hashlib.sha256(self.samples.tobytes())
         if self.n_spline is not None:
             digest.update(np.ascontiguousarray(self.n_spline(self.u)).tobytes())
         return {"samples": int(self.samples.shape[0]), "samples_sha256": digest.hexdigest(),
-                "normals": self.n_spline is not None, "interpolant": "natural cubic spline, arc-length parametrized"}
+                "normals": self.n_spline is not None, "interpolant": "not-a-knot cubic spline, arc-length parametrized"}
 
     def refine(self, p: np.ndarray, s0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # Newton on |c(u) - p|^2 / 2 in the chord parameter, from the guess's u (a table is
@@ -199,6 +232,111 @@ class SplinePiece:
             h = np.sum(d1 * d1, axis=1) + np.sum(r * d2, axis=1)
             u = np.clip(u - np.where(h > 0, g / np.where(h > 0, h, 1.0), 0.0), 0.0, self.u[-1])
         return self.arc_length(u), self.c(u)
+
+
+def _continued(v: tuple, sigma: np.ndarray, order: int) -> np.ndarray:
+    """The second-order Taylor continuation ``v0 + v1 sigma + v2 sigma^2 / 2`` of a jet
+    ``(v0, v1, v2)`` of (k,) vectors, or its first or second derivative, at ``sigma`` (S,): (S, k)."""
+    v0, v1, v2 = v
+    x = sigma[:, None]
+    if order == 0:
+        return v0 + x * (v1 + x * v2 / 2)
+    if order == 1:
+        return v1 + x * v2
+    return np.broadcast_to(v2, (sigma.size, v2.size))
+
+
+class LeadPiece:
+    """A lead-in or lead-out continuing a seam's end (C3 in position, C2 in its normal; module
+    docstring).
+
+    Parameters
+    ----------
+    seam : SplinePiece
+        The seam it continues.
+    end : int
+        0: a lead-in before the seam's start; 1: a lead-out after its end.
+    length : float
+        Arc length of the lead, m (> 0).
+    """
+
+    def __init__(self, seam: SplinePiece, end: int, length: float):
+        self.end, self.length = int(end), float(length)
+        self.join, self._r, self._q = seam.end_jets(self.end)
+        # Refused where the continued normal would turn into the tangent (a lead long for the
+        # seam's end curvature): the normal must stay >= 60 deg from the tangent, as on the seam.
+        sigma = np.linspace(0.0, self.length, 65)
+        D = self._outward(sigma, 0)
+        for name, raw in (("tangent", _continued(self._r, sigma, 0)),
+                          ("normal", None if self._q is None else _continued(self._q, sigma, 0))):
+            if raw is None:
+                continue
+            if name == "tangent":
+                turn = np.degrees(np.arccos(np.clip(D @ D[0], -1.0, 1.0))).max()
+                if turn > 60.0:
+                    raise ProblemError(f"timing.lead_{'in' if self.end == 0 else 'out'} = {self.length:g} m is too long "
+                                       f"for the seam's end curvature (the lead would turn {turn:.3g} deg)")
+            else:
+                cos = np.abs(np.sum(raw * D, axis=1)) / np.linalg.norm(raw, axis=1)
+                if cos.max() > 0.5:
+                    raise ProblemError(f"timing.lead_{'in' if self.end == 0 else 'out'} = {self.length:g} m is too long: "
+                                       f"the seam's normal continued along it comes within 60 deg of its tangent")
+
+    def _sigma(self, s: np.ndarray) -> np.ndarray:
+        """Distance from the seam at local arc lengths ``s``."""
+        return np.clip(s if self.end == 1 else self.length - s, 0.0, self.length)
+
+    def _outward(self, sigma: np.ndarray, order: int) -> np.ndarray:
+        """Unit outward tangent ``D`` (order 0) or ``dD/dsigma`` (order 1) at ``sigma`` (S,)."""
+        v = _continued(self._r, sigma, 0)
+        nv = np.linalg.norm(v, axis=1, keepdims=True)
+        D = v / nv
+        if order == 0:
+            return D
+        v1 = _continued(self._r, sigma, 1)
+        return (v1 - np.sum(D * v1, axis=1, keepdims=True) * D) / nv
+
+    def _position(self, sigma: np.ndarray) -> np.ndarray:
+        # The integral of a smooth unit vector over at most one lead: Gauss-Legendre to round-off.
+        nodes = (sigma / 2)[:, None] * (_GL_X + 1)
+        D = self._outward(nodes.ravel(), 0).reshape(sigma.size, _GL_X.size, -1)
+        return self.join + (sigma / 2)[:, None] * np.einsum("k,skm->sm", _GL_W, D)
+
+    def eval(self, s: np.ndarray, order: int) -> np.ndarray:
+        """Point (order 0), unit tangent (1) or ``d^2 p / ds^2`` (2) at local arc lengths ``s`` (S,)."""
+        sigma = self._sigma(s)
+        if order == 0:
+            return self._position(sigma)
+        if order == 1:
+            return self._outward(sigma, 0) * (1.0 if self.end == 1 else -1.0)
+        return self._outward(sigma, 1)
+
+    def normal(self, s: np.ndarray) -> np.ndarray | None:
+        if self._q is None:
+            return None
+        sigma = self._sigma(s)
+        D = self._outward(sigma, 0)
+        n = _continued(self._q, sigma, 0)
+        n = n - np.sum(n * D, axis=1, keepdims=True) * D
+        return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+    @property
+    def offset(self) -> float:
+        """Distance of the lead's far end from the straight line along the seam's end tangent, m."""
+        far = self._position(np.array([self.length]))[0] - self.join
+        t = self._r[0] / np.linalg.norm(self._r[0])
+        return float(np.linalg.norm(far - (far @ t) * t))
+
+    def refine(self, p: np.ndarray, s0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Local arc length (P,) and the closest point (P, m) for positions ``p`` (P, m), by
+        Newton's method on the distance from first guesses ``s0`` (P,)."""
+        s = np.clip(s0, 0.0, self.length)
+        for _ in range(8):
+            r = self.eval(s, 0) - p
+            g = np.sum(r * self.eval(s, 1), axis=1)
+            h = 1.0 + np.sum(r * self.eval(s, 2), axis=1)
+            s = np.clip(s - np.where(h > 0, g / np.where(h > 0, h, 1.0), 0.0), 0.0, self.length)
+        return s, self.eval(s, 0)
 
 
 @dataclass(frozen=True)

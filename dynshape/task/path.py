@@ -3,11 +3,12 @@
 A :class:`Path` is a curve in the task space (m = 2 or 3) parametrized by arc length
 ``s in [0, length]``: a straight segment, a polyline, a circular arc, a seam sampled in a file
 (:meth:`Path.from_samples`), or a polyline whose corners are blended with arcs
-(:meth:`Path.blended`). Any of them may get straight lead-in and lead-out extensions along its end
-tangents (:meth:`Path.with_leads`), where a constant-speed time law accelerates and decelerates.
+(:meth:`Path.blended`). Any of them may get lead-in and lead-out extensions (:meth:`Path.with_leads`),
+where a constant-speed time law accelerates and decelerates.
 The planners use its path points (equally spaced in arc length, both ends included), its unit
 tangent ``u_t`` at those points, ``d^2 p / ds^2`` and the distance of any tool position from the
-curve. The time law along it is in :mod:`dynshape.task.timelaw`.
+curve. The leads are straight along the end tangents, or for a sampled seam curves that continue it
+smoothly. The time law along it is in :mod:`dynshape.task.timelaw`.
 
 Sampled seams: :class:`~dynshape.task.curves.SplinePiece`.
 """
@@ -20,8 +21,8 @@ from functools import cached_property
 import numpy as np
 
 from dynshape.errors import ProblemError
-from dynshape.task.curves import (ArcPiece, Corner, LinePiece, PieceChain, SplinePiece, blend_pieces,
-                                  spline_through)
+from dynshape.task.curves import (ArcPiece, Corner, LeadPiece, LinePiece, PieceChain, SplinePiece,
+                                  blend_pieces, spline_through)
 
 __all__ = ["Path"]
 
@@ -165,9 +166,15 @@ class Path:
                             pieces=pieces, blend_radius=float(radius), blend_corners=corners)
 
     def with_leads(self, lead_in: float, lead_out: float) -> "Path":
-        """This path with straight extensions of ``lead_in`` / ``lead_out`` m along its end
-        tangents (not for a polyline that stops at its corners: nothing runs at a constant speed
-        through them)."""
+        """This path with extensions of ``lead_in`` / ``lead_out`` m (arc length) at its ends
+        (not for a polyline that stops at its corners: nothing runs at a constant speed through
+        them).
+
+        For a line, arc or blended polyline they are straight along the end tangents. A sampled
+        seam's leads continue it (:class:`~dynshape.task.curves.LeadPiece`): C3 in position and
+        C2 in the normal across the joins, at rest at their far ends, a small distance
+        (``lead_offsets``) off the straight line along the end tangent.
+        """
         for key, val in (("lead_in", lead_in), ("lead_out", lead_out)):
             if not (np.isfinite(val) and val >= 0):
                 raise ProblemError(f"timing.{key} must be a length >= 0 in metres, got {val!r}")
@@ -181,10 +188,15 @@ class Path:
         if self.kind == "line":
             return replace(self, vertices=np.vstack([self.start - lead_in * t0, self.end + lead_out * t1]),
                            lead_in=float(lead_in), lead_out=float(lead_out), unextended=self)
-        n0, n1 = (self.normal_at(0.0), self.normal_at(L)) if self.m == 3 else (None, None)
-        pieces = ((LinePiece(self.start - lead_in * t0, t0, float(lead_in), n0),) if lead_in > 0 else ()) \
-            + (self.pieces or (ArcPiece(self.center, self.e1, self.e2, self.radius, abs(self.sweep)),)) \
-            + ((LinePiece(self.end, t1, float(lead_out), n1),) if lead_out > 0 else ())
+        if self.kind == "points":
+            seam = self.pieces[0]
+            pieces = ((LeadPiece(seam, 0, lead_in),) if lead_in > 0 else ()) + self.pieces \
+                + ((LeadPiece(seam, 1, lead_out),) if lead_out > 0 else ())
+        else:
+            n0, n1 = (self.normal_at(0.0), self.normal_at(L)) if self.m == 3 else (None, None)
+            pieces = ((LinePiece(self.start - lead_in * t0, t0, float(lead_in), n0),) if lead_in > 0 else ()) \
+                + (self.pieces or (ArcPiece(self.center, self.e1, self.e2, self.radius, abs(self.sweep)),)) \
+                + ((LinePiece(self.end, t1, float(lead_out), n1),) if lead_out > 0 else ())
         corners = tuple(Corner(c.vertex, c.s_start + lead_in, c.s_end + lead_in, c.deviation)
                         for c in self.blend_corners)
         return replace(self, pieces=pieces, lead_in=float(lead_in), lead_out=float(lead_out),
@@ -433,7 +445,16 @@ class Path:
             d.update(blend_radius_m=self.blend_radius, corners=[c.to_dict() for c in self.blend_corners])
         if self.lead_in or self.lead_out:
             d.update(lead_in_m=self.lead_in, lead_out_m=self.lead_out)
+            offsets = self.lead_offsets
+            if offsets:
+                d.update(lead_offsets_m=offsets)
         return d
+
+    @property
+    def lead_offsets(self) -> dict:
+        """For a sampled seam's curved leads, how far each lead's far end is from the straight line
+        along the seam's end tangent, m (``{"in": ..., "out": ...}``); empty for straight leads."""
+        return {("in" if p.end == 0 else "out"): p.offset for p in self.pieces if isinstance(p, LeadPiece)}
 
 
 def _workpiece_normal(m: int, normal) -> np.ndarray | None:

@@ -14,7 +14,10 @@ acceleration is continuous and the jerk bounded, at most ``5.77 v / T_a^2``; the
 is ``1.875 v / T_a``), covering ``v T_a / 2`` of the lead-in, then runs at exactly ``v`` until it
 ramps down symmetrically on the lead-out. Each lead must be at least ``v T_a / 2`` long, and the
 whole seam (between the leads) is then travelled at ``v``. The motion lasts ``T_a + L / v``
-(``L`` the path's length, leads included).
+(``L`` the path's length, leads included). The law is C2 in time and the path's point, tangent and
+normal are C2 in arc length across the joins of a seam from a file and its leads
+(:class:`~dynshape.task.curves.LeadPiece`), so the tool's acceleration and a held axis' rate and
+acceleration (:meth:`TimeLaw.held_directions`) are continuous there.
 """
 
 from __future__ import annotations
