@@ -89,6 +89,9 @@ def test_leads_continue_the_seam_c3_and_are_as_long_as_asked():
     t0 = p.tangent(0.0)
     assert abs(np.linalg.norm(far - (far @ t0) * t0) - e.lead_offsets["in"]) < 1e-15
     assert e.to_dict()["lead_offsets_m"] == e.lead_offsets
+    # A lead long for the end curvature (1/0.1 m here) would turn too far.
+    with pytest.raises(ProblemError, match=r"^timing.lead_out = 0.2 m is too long for the seam's end curvature"):
+        p.with_leads(0.01, 0.2)
     # Lines and blended polylines keep straight leads.
     b = Path.blended([[0.4, 0, 0.3], [0.6, 0, 0.3], [0.6, 0.2, 0.3]], 0.03, 20).with_leads(0.01, 0.01)
     assert np.abs(b.curvature_vector(np.linspace(0, 0.01, 5))).max() == 0.0 and b.lead_offsets == {}

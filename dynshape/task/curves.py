@@ -236,14 +236,10 @@ class SplinePiece:
 
 def _continued(v: tuple, sigma: np.ndarray, order: int) -> np.ndarray:
     """The second-order Taylor continuation ``v0 + v1 sigma + v2 sigma^2 / 2`` of a jet
-    ``(v0, v1, v2)`` of (k,) vectors, or its first or second derivative, at ``sigma`` (S,): (S, k)."""
+    ``(v0, v1, v2)`` of (k,) vectors (order 0) or its derivative (order 1) at ``sigma`` (S,): (S, k)."""
     v0, v1, v2 = v
     x = sigma[:, None]
-    if order == 0:
-        return v0 + x * (v1 + x * v2 / 2)
-    if order == 1:
-        return v1 + x * v2
-    return np.broadcast_to(v2, (sigma.size, v2.size))
+    return v0 + x * (v1 + x * v2 / 2) if order == 0 else v1 + x * v2
 
 
 class LeadPiece:
@@ -263,24 +259,19 @@ class LeadPiece:
     def __init__(self, seam: SplinePiece, end: int, length: float):
         self.end, self.length = int(end), float(length)
         self.join, self._r, self._q = seam.end_jets(self.end)
-        # Refused where the continued normal would turn into the tangent (a lead long for the
-        # seam's end curvature): the normal must stay >= 60 deg from the tangent, as on the seam.
+        # Refused where the lead would turn far from the seam's end tangent or bring the continued
+        # normal within 60 deg of its tangent (as on the seam): a lead long for the end curvature.
         sigma = np.linspace(0.0, self.length, 65)
         D = self._outward(sigma, 0)
-        for name, raw in (("tangent", _continued(self._r, sigma, 0)),
-                          ("normal", None if self._q is None else _continued(self._q, sigma, 0))):
-            if raw is None:
-                continue
-            if name == "tangent":
-                turn = np.degrees(np.arccos(np.clip(D @ D[0], -1.0, 1.0))).max()
-                if turn > 60.0:
-                    raise ProblemError(f"timing.lead_{'in' if self.end == 0 else 'out'} = {self.length:g} m is too long "
-                                       f"for the seam's end curvature (the lead would turn {turn:.3g} deg)")
-            else:
-                cos = np.abs(np.sum(raw * D, axis=1)) / np.linalg.norm(raw, axis=1)
-                if cos.max() > 0.5:
-                    raise ProblemError(f"timing.lead_{'in' if self.end == 0 else 'out'} = {self.length:g} m is too long: "
-                                       f"the seam's normal continued along it comes within 60 deg of its tangent")
+        key = f"timing.lead_{'in' if self.end == 0 else 'out'} = {self.length:g} m"
+        turn = float(np.degrees(np.arccos(np.clip(D @ D[0], -1.0, 1.0))).max())
+        if turn > 60.0:
+            raise ProblemError(f"{key} is too long for the seam's end curvature (the lead would turn {turn:.3g} deg)")
+        if self._q is not None:
+            q = _continued(self._q, sigma, 0)
+            if (np.abs(np.sum(q * D, axis=1)) / np.linalg.norm(q, axis=1)).max() > 0.5:
+                raise ProblemError(f"{key} is too long: the seam's normal continued along it comes within 60 deg "
+                                   f"of its tangent")
 
     def _sigma(self, s: np.ndarray) -> np.ndarray:
         """Distance from the seam at local arc lengths ``s``."""
