@@ -8,6 +8,7 @@ seams (``ur5_s_curve``, ``ur5_blended``, ``ur5_saddle``, ``panda_saddle``) and o
   relative error);
 * the path error (largest distance of the tool from the path on the 1 ms grid);
 * the held tool axis against the file's normals (largest angle, where the problem holds it);
+* how far each curved lead of a seam from a file leaves the straight line along the end tangent;
 * the closed-loop across-path RMS under the cell's disturbances (Monte Carlo, ``--trials``), split
   along the file's normals and laterally, and the NLP/quintic ratio;
 * NLP build + solve time on a 40-point CSV seam against a 40-point line (UR5), each in a fresh
@@ -105,7 +106,7 @@ def main(argv=None) -> None:
             problems = [p for p in problems if p.name in args.only.split(",")]
         for problem in problems:
             entry = {"speed_m_s": problem.constant_speed.speed, "seam_length_m": float(np.diff(problem.path.seam_range)[0]),
-                     "duration_s": problem.duration}
+                     "duration_s": problem.duration, "lead_offsets_m": problem.path.lead_offsets}
             across, sims = {}, {}
             for planner in ("nlp", "quintic"):
                 t0 = time.perf_counter()
