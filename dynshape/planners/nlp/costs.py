@@ -298,7 +298,7 @@ class RobustCost(CostTerm):
     ``2 J^T J`` of the term's across residuals (the mean error and every coefficient's spread
     response, :meth:`.propagated.Propagation.gauss_newton_function`): positive semidefinite, one
     forward sensitivity sweep along the chain; the constraints keep their exact Hessians. It
-    leaves out the residuals' own curvature and the noise's (the white noise is 1e-5 of the
+    leaves out the residuals' own curvature and the noise's (the white noise is below 1e-5 of the
     friction's mean square in the shipped cells). The exact Hessian of the measure is strongly
     indefinite (the dry friction's law), where Ipopt's inertia correction shrinks every step; the
     Gauss-Newton steps are bold, and it ends by stalling rather than by a vanishing dual
