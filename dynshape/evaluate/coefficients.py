@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
-from scipy.special import ndtr
 
 from dynshape.errors import DynshapeError
 from dynshape.evaluate.draws import MASS_SCALE_MIN
+from dynshape.measure.friction import held_band
 from dynshape.task.problem import Problem
 
 __all__ = ["PART_NAMES", "dry_friction", "coefficient_inputs", "propagate", "error_parts"]
@@ -40,18 +40,10 @@ def dry_friction(mu: np.ndarray, sigma: np.ndarray, gain: np.ndarray,
     arrays broadcast; a zero level gives no torque and no holding.
     """
     mu, sigma, level = np.asarray(mu, float), np.asarray(sigma, float), np.asarray(level, float)
-    edge = np.where(level > 0, level / gain, 0.0)  # |w| below which the joint is held
-    sig = np.maximum(sigma, 1e-9 * np.maximum(edge, 1e-12))
-    lo_z, hi_z = (-edge - mu) / sig, (edge - mu) / sig
-    below, above = ndtr(lo_z), 1.0 - ndtr(hi_z)
-    held = np.where(level > 0, 1.0 - below - above, 0.0)
-    w_in = mu * held - sig * (_pdf(hi_z) - _pdf(lo_z))  # E[w; |w| < edge]
-    torque = np.where(level > 0, -gain * w_in + level * (below - above), 0.0)
-    return torque, held
-
-
-def _pdf(z):
-    return np.exp(-0.5 * z * z) / np.sqrt(2.0 * np.pi)
+    positive = level > 0
+    safe = np.where(positive, level, 1.0)
+    shape, held = held_band(gain, safe, mu, sigma, 1e-9)
+    return np.where(positive, -safe * shape, 0.0), np.where(positive, held, 0.0)
 
 
 def coefficient_inputs(problem: Problem, ref: np.ndarray):

@@ -24,7 +24,7 @@ from scipy.special import ndtr
 
 from dynshape.model.control import FRICTION_IMPEDANCE, FRICTION_IMPEDANCE_MAX, FRICTION_TIMECONST
 
-__all__ = ["FrictionOps", "NUMPY_OPS", "CASADI_OPS", "dry_friction", "FRICTION_BETA"]
+__all__ = ["FrictionOps", "NUMPY_OPS", "CASADI_OPS", "held_band", "dry_friction", "FRICTION_BETA"]
 
 #: The held joint's velocity gain, 1/s: ``beta = 2 / (d_max tau)`` of the plant's friction law.
 FRICTION_BETA = 2.0 / (FRICTION_IMPEDANCE_MAX * FRICTION_TIMECONST)
@@ -54,9 +54,15 @@ NUMPY_OPS = FrictionOps(np.sqrt, np.exp, ndtr, True)
 CASADI_OPS = FrictionOps(ca.sqrt, ca.exp, lambda x: 0.5 * (1.0 + ca.erf(x / np.sqrt(2.0))), False)
 
 
-def _held(k, level, mu, sigma, smooth: float, ops: FrictionOps):
+def held_band(k, level, mu, sigma, smooth: float, ops: FrictionOps = NUMPY_OPS):
     """``(E[clip(k w / c, -1, 1)], P(|w| < c / k))`` for ``w ~ N(mu, sig^2)``, ``sig^2 = sigma^2 +
-    (smooth c / k)^2``: the mean torque per unit level and the fraction of time a joint is held."""
+    (smooth c / k)^2``: the mean torque per unit level and the fraction of time a joint is held.
+
+    The statistical linearization of a clip: ``k`` the holding gain (N m s/rad), ``c = level``
+    (N m, positive), ``mu`` and ``sigma`` the mean and spread of ``w`` (rad/s). Both dry-friction
+    linearizations use it: :func:`dry_friction` about the reference and the prediction's about
+    each run's mean motion (:func:`dynshape.evaluate.coefficients.dry_friction`).
+    """
     edge = level / k  # |w| below which the joint is held
     sig = ops.sqrt(sigma * sigma + (smooth * edge) ** 2)
     lo, hi = (-edge - mu) / sig, (edge - mu) / sig
@@ -102,12 +108,12 @@ def dry_friction(qd, qdd, sigma, minv, level, smooth: float = 1e-12, ops: Fricti
     k = FRICTION_BETA * d / minv
     mu = qd + qdd / FRICTION_BETA
     if not ops.numeric:
-        shape, _ = _held(k / (1.0 - d), level, mu, sigma, smooth, ops)
-        return shape, k * _held(k, level, mu, sigma, smooth, ops)[1]
+        shape, _ = held_band(k / (1.0 - d), level, mu, sigma, smooth, ops)
+        return shape, k * held_band(k, level, mu, sigma, smooth, ops)[1]
     level = np.broadcast_to(level, np.shape(mu))
     positive = level > 0
     safe = np.where(positive, level, 1.0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        shape, _ = _held(k / (1.0 - d), safe, mu, sigma, smooth, ops)
-        _, inside = _held(k, safe, mu, sigma, smooth, ops)
+        shape, _ = held_band(k / (1.0 - d), safe, mu, sigma, smooth, ops)
+        _, inside = held_band(k, safe, mu, sigma, smooth, ops)
     return np.where(positive, shape, np.sign(mu)), np.where(positive, k * inside, 0.0)
