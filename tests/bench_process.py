@@ -136,10 +136,12 @@ def main(argv=None) -> None:
             print(f"{name}: across RMS NLP / quintic = {e['across_ratio_nlp_over_quintic']:.3f} "
                   f"+- {e['across_ratio_bootstrap_std']:.3f} (paired bootstrap of the {args.trials} trials)")
     if not args.skip_timing:
+        # The path's own cost: both without their cells' obstacles (tests/bench_clearance.py times those).
         line = dynshape.load_problem(ROOT / "ur5_seam.toml")
-        line = line.with_changes(path=dynshape.Path.line(line.path.start, line.path.end, 40, line.path.normal))
+        line = line.with_changes(path=dynshape.Path.line(line.path.start, line.path.end, 40, line.path.normal),
+                                 cell=None)
         seam = dynshape.load_problem(ROOT / "ur5_s_curve.toml")
-        seam = seam.with_changes(path=_with_points(seam.path, 40))
+        seam = seam.with_changes(path=_with_points(seam.path, 40), cell=None)
         record["timing"] = {"line_40": _timed_nlp(line), "csv_seam_40": _timed_nlp(seam)}
         tl, ts = record["timing"]["line_40"], record["timing"]["csv_seam_40"]
         ratio = (ts["build_s"] + ts["solve_s"]) / (tl["build_s"] + tl["solve_s"])
