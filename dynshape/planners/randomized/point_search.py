@@ -167,7 +167,8 @@ class SearchContext:
         Wide solved joints are taken at the turn nearest ``ref`` (default ``seed_q``). None when
         IK fails, leaves the limits, lands on another branch than ``key``, reverses a held axis,
         moves a joint beyond ``step_bound`` or breaks the cell's margin (``clear``). ``J_seed``, the
-        task Jacobian at ``seed_q`` (on the task at ``p``): with a held axis Newton starts from ``-J_s^-1 J_f dz`` (one evaluation fewer).
+        task Jacobian at ``seed_q`` (on the task at ``p``): with a held axis Newton starts from
+        ``-J_s^-1 J_f dz`` (one evaluation fewer).
         """
         self.evaluations += 1
         q0 = seed_q.copy()
@@ -282,7 +283,7 @@ class SearchContext:
         """
         self.evaluations += 1
         sol = nearest_on_task(lambda x: self.task(x, p), q)
-        if sol is None or ((sol[0] < self.lo) | (sol[0] > self.hi)).any():
+        if sol is None or _outside(sol[0].tolist(), self._lo_list, self._hi_list):
             self.ik_failures += 1
             return None
         q, J = sol
