@@ -193,11 +193,11 @@ def test_dry_friction_is_one_formula_for_both_backends():
     qd, qdd, sigma, minv = rng.standard_normal(4) * [0.05, 1.0, 0.01, 0.0]
     minv = 2.0
     sigma = abs(sigma) + 1e-3
-    ref = dry_friction(np.array([qd]), np.array([qdd]), np.array([sigma]), np.array([minv]), np.array([0.7]), 0.1)
+    ref = dry_friction(np.array([qd]), np.array([qdd]), np.array([sigma]), np.array([minv]), 1.5, np.array([0.7]), 0.1)
     v, a, s_, mi = (ca.SX.sym(k) for k in "vasm")
-    sym = ca.Function("f", [v, a, s_, mi], list(dry_friction(v, a, s_, mi, 0.7, 0.1, CASADI_OPS)))
+    sym = ca.Function("f", [v, a, s_, mi], list(dry_friction(v, a, s_, mi, 1.5, 0.7, 0.1, CASADI_OPS)))
     got = [float(g) for g in sym(qd, qdd, sigma, minv)]
     assert got == pytest.approx([float(ref[0][0]), float(ref[1][0])], rel=1e-12)
     # A joint without dry friction (numeric only): its sign and no slope.
-    shape, slope = dry_friction(np.array([-0.2, 0.001]), np.zeros(2), np.zeros(2), np.ones(2), np.array([0.0, 1.0]))
+    shape, slope = dry_friction(np.array([-0.2, 0.001]), np.zeros(2), np.zeros(2), np.ones(2), np.ones(2), np.array([0.0, 1.0]))
     assert shape[0] == -1.0 and slope[0] == 0.0 and slope[1] > 0.0  # the second joint is held

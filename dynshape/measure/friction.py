@@ -2,15 +2,16 @@
 
 The plant's dry friction (:class:`dynshape.model.control.Plant`, MuJoCo's friction loss) is the
 torque ``-(a + beta qd) / G_jj`` that would hold the joint (``a`` its acceleration without it,
-``G_jj = (M^-1)_jj / d``), clipped at ``+-c``: a joint slides against ``c`` above the velocity
-``c G_jj / beta`` and is held, heavily damped, below it. With the noise the joint velocity is
-``qd_ref + v``, ``v ~ N(0, sigma^2)`` (the linearized covariance), so the torque's mean is
-``-c E[clip(k w / c, -1, 1)]`` with ``w = qd_ref + qdd_ref / beta + v`` and ``k = beta / G_jj``
-(statistical linearization, at the mean level ``c``), and its mean slope ``k P(|w| < c / k)`` an
-extra damping. :func:`dry_friction` evaluates it on numpy arrays (the prediction,
-:mod:`dynshape.evaluate.coefficients`) or on CasADi expressions (the propagated measure,
-:mod:`.propagated`): the same arithmetic through a small namespace of operations
-(:data:`NUMPY_OPS`, :data:`CASADI_OPS`).
+``G_jj = (M^-1)_jj + r_j``, ``r_j = (1 - d)/d (M^-1)_jj`` at the zero posture), clipped at
+``+-c``: a joint slides against ``c`` and is held, heavily damped, below it. Following the
+reference, the holding torque is ``-(beta / r_j) w`` with ``w = qd_ref + qdd_ref / beta``; with
+the noise the joint velocity is ``qd_ref + v``, ``v ~ N(0, sigma^2)`` (the linearized
+covariance), so the torque's mean is ``-c E[clip((beta / r_j) w / c, -1, 1)]`` (statistical
+linearization, at the mean level ``c``) and its mean slope ``k P(|w| < c / k)``,
+``k = beta / G_jj``, an extra damping. :func:`dry_friction` evaluates it on numpy arrays or on
+CasADi expressions (the propagated measure, :mod:`.propagated`): the same arithmetic through a
+small namespace of operations (:data:`NUMPY_OPS`, :data:`CASADI_OPS`); :func:`held_band` is the
+clip's expectation both this and the prediction's linearization use.
 """
 
 from __future__ import annotations
@@ -75,7 +76,7 @@ def held_band(k, level, mu, sigma, smooth: float, ops: FrictionOps = NUMPY_OPS):
     return (k / level) * w_in + (1.0 - ops.cdf(hi)) - ops.cdf(lo), inside
 
 
-def dry_friction(qd, qdd, sigma, minv, level, smooth: float = 1e-12, ops: FrictionOps = NUMPY_OPS):
+def dry_friction(qd, qdd, sigma, minv, minv0, level, smooth: float = 1e-12, ops: FrictionOps = NUMPY_OPS):
     """The plant's dry friction along the reference, per unit level, and its mean slope.
 
     Parameters
@@ -87,6 +88,10 @@ def dry_friction(qd, qdd, sigma, minv, level, smooth: float = 1e-12, ops: Fricti
         held noise sample's acceleration over :data:`FRICTION_BETA`).
     minv : array or casadi
         ``(M^-1)_jj`` at the samples, 1/(kg m^2).
+    minv0 : array or float
+        ``(M^-1)_jj`` at the zero posture, 1/(kg m^2): the soft constraint's regularization
+        ``R_jj = (1 - d)/d minv0`` is taken there, as the plant and MuJoCo take it
+        (:func:`dynshape.model.control.reference_inverse_inertia`).
     level : array or float
         The mean dry-friction level ``c``, N m (numeric; broadcast against ``qd``).
     smooth : float
@@ -102,18 +107,20 @@ def dry_friction(qd, qdd, sigma, minv, level, smooth: float = 1e-12, ops: Fricti
         (an extra damping), shaped as ``qd``.
     """
     d = FRICTION_IMPEDANCE
-    # A held joint keeps the fraction 1 - d of its other acceleration a_u: to follow the
-    # reference (qdd_ref = (1 - d) a_u - d beta qd_ref) the controller raises a_u, and the holding
-    # torque with it, by 1 / (1 - d); its fluctuations (the slope) see k.
-    k = FRICTION_BETA * d / minv
+    r = (1.0 - d) / d * minv0
+    # The holding torque f = -(a_u + beta qd) / G_jj (G_jj = minv + r) keeps the fraction r / G_jj
+    # of the joint's other acceleration a_u; to follow the reference (qdd_ref = (r a_u - minv beta
+    # qd_ref) / G_jj) the controller raises a_u so that f = -(beta / r) (qd_ref + qdd_ref / beta);
+    # its fluctuations (the slope) see k = beta / G_jj.
+    k = FRICTION_BETA / (minv + r)
     mu = qd + qdd / FRICTION_BETA
     if not ops.numeric:
-        shape, _ = held_band(k / (1.0 - d), level, mu, sigma, smooth, ops)
+        shape, _ = held_band(FRICTION_BETA / r, level, mu, sigma, smooth, ops)
         return shape, k * held_band(k, level, mu, sigma, smooth, ops)[1]
     level = np.broadcast_to(level, np.shape(mu))
     positive = level > 0
     safe = np.where(positive, level, 1.0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        shape, _ = held_band(k / (1.0 - d), safe, mu, sigma, smooth, ops)
+        shape, _ = held_band(FRICTION_BETA / r, safe, mu, sigma, smooth, ops)
         _, inside = held_band(k, safe, mu, sigma, smooth, ops)
     return np.where(positive, shape, np.sign(mu)), np.where(positive, k * inside, 0.0)

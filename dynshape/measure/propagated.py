@@ -48,7 +48,7 @@ import numpy as np
 import pinocchio as pin
 
 from dynshape.measure.friction import CASADI_OPS, FRICTION_BETA, dry_friction
-from dynshape.model.control import linearization
+from dynshape.model.control import linearization, reference_inverse_inertia
 from dynshape.model.robot import Robot
 
 #: Floor of the velocity spread in the dry friction's statistical linearization, as a fraction of
@@ -96,6 +96,7 @@ def _inputs(robot: Robot, coef: Coefficients, q, v, a, minv, sigma):
     and the dry friction's damping (n,). ``sigma`` (n): the joint velocities' standard deviation
     about the reference (the dry friction's statistical linearization)."""
     n = robot.n
+    minv0 = reference_inverse_inertia(robot)
     cols, mean, var, group = [], [], [], []
     slope = ca.SX.zeros(n)
     for j in range(n):
@@ -107,7 +108,7 @@ def _inputs(robot: Robot, coef: Coefficients, q, v, a, minv, sigma):
         c = coef.coulomb_mean[j]
         if c > 0:
             g = ca.SX.zeros(n)
-            shape, slope[j] = dry_friction(v[j], a[j], sigma[j], minv[j], float(c), _SMOOTH, CASADI_OPS)
+            shape, slope[j] = dry_friction(v[j], a[j], sigma[j], minv[j], float(minv0[j]), float(c), _SMOOTH, CASADI_OPS)
             g[j] = -shape
             cols.append(g), mean.append(c), var.append(coef.coulomb_var[j]), group.append("friction")
     if coef.mass_var > 0 or coef.payload_var > 0 or coef.payload_mean > 0:
