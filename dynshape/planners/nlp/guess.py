@@ -23,6 +23,7 @@ knots by minimum-norm IK.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Protocol
 
 import numpy as np
@@ -41,7 +42,7 @@ from dynshape.planners.result import GlobalStart, PlanResult
 from dynshape.task.problem import Problem
 
 __all__ = ["Guesses", "GuessedProgram", "initial_guesses", "aligned_guess", "ranked_ik_tracks", "roadmap_guess",
-           "ik_tracks", "sample_postures", "clear_postures", "roadmap_chain", "pointwise_cost", "chain_to_knots", "ik_track",
+           "roadmap_pool", "clear_starts", "CLEAR_STARTS", "ik_tracks", "sample_postures", "clear_postures", "roadmap_chain", "pointwise_cost", "chain_to_knots", "ik_track",
            "path_rates", "mid_track", "prepare"]
 
 
@@ -108,15 +109,17 @@ def sample_postures(robot: Robot, points: np.ndarray, samples: int, rng: np.rand
     return out
 
 
-def clear_postures(problem: Problem, Q: np.ndarray) -> np.ndarray:
+def clear_postures(problem: Problem, Q: np.ndarray, margin: float | None = None) -> np.ndarray:
     """The postures of ``Q`` (S, n) that keep the cell's margin (all of them without a cell).
 
+    ``margin`` (m): keep this distance instead of the cell's (0: postures that do not touch).
     When none at a point does, all are kept: the program's clearance rows then have to move the
     arm clear, and its ranking of the starts (the constraint violation) prefers the least deep.
     """
     if problem.cell is None or not len(Q):
         return Q
-    keep = problem.cell.keeps_margin(problem.robot, Q)
+    cell = problem.cell if margin is None else replace(problem.cell, margin=float(margin))
+    keep = cell.keeps_margin(problem.robot, Q)
     return Q[keep] if keep.any() else Q
 
 
@@ -222,26 +225,40 @@ def chain_to_knots(robot: Robot, chain: np.ndarray, point_index: np.ndarray, t: 
     return (Q, *path_rates(robot, Q, t, v_des, a_des, self_motion=True, orientation=orientation))
 
 
-def roadmap_guess(tr: Transcription, objective: str, weights: dict, seed: int, samples: int = 256):
-    """The roadmap initial guess of a program: ``(q, qd, qdd)`` at its knots, or None.
+def roadmap_pool(tr: Transcription, objective: str, weights: dict, seed: int, samples: int = 256,
+                 draw: int = 0, margin: float | None = None) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The roadmap's postures at each path point and their costs: ``(postures, costs)``, (S_j, n)
+    and (S_j,) per point.
 
-    Postures sampled at every path point (seeded), scored with the program's pointwise
-    ``objective`` at ``weights``, chained by dynamic programming, filled in between the points.
+    Postures sampled at every path point (seeded by ``seed`` and, when not 0, ``draw``: another
+    sample set), those keeping the cell's margin (or ``margin``, m: :func:`clear_postures`),
+    scored with the program's pointwise ``objective`` at ``weights`` (dimensionless for the
+    variance objectives, as in the program).
     """
     robot, problem = tr.robot, tr.problem
-    rng = np.random.default_rng([seed, 7])
+    rng = np.random.default_rng([seed, 7] if draw == 0 else [seed, 7, draw])
     # Spatial tasks only freeze converged samples: planar guesses (and plans) stay bit for bit as they were.
     postures = sample_postures(robot, problem.path.points, samples, rng, problem.orientation, freeze=robot.m == 3)
-    postures = [clear_postures(problem, Q) for Q in postures]
+    postures = [clear_postures(problem, Q, margin) for Q in postures]
     costs = [pointwise_cost(problem, Q, tr.point_tangents[j], objective, weights)
              if len(Q) else Q[:, 0] for j, Q in enumerate(postures)]
     if objective in ("across", "covariance", "robust") and any(len(c) for c in costs):  # dimensionless, as in the program
         scale = np.median(np.concatenate([c for c in costs if len(c)]))
         costs = [c / scale for c in costs]
-    chain = roadmap_chain(robot, postures, costs, tr.point_times)
+    return postures, costs
+
+
+def roadmap_guess(tr: Transcription, objective: str, weights: dict, seed: int, samples: int = 256):
+    """The roadmap initial guess of a program: ``(q, qd, qdd)`` at its knots, or None.
+
+    :func:`roadmap_pool`'s postures chained by dynamic programming (:func:`roadmap_chain`),
+    filled in between the points (:func:`chain_to_knots`).
+    """
+    postures, costs = roadmap_pool(tr, objective, weights, seed, samples)
+    chain = roadmap_chain(tr.robot, postures, costs, tr.point_times)
     if chain is None:
         return None
-    return chain_to_knots(robot, chain, tr.point_index, tr.t, tr.p_des, tr.v_des, tr.a_des, problem.orientation)
+    return chain_to_knots(tr.robot, chain, tr.point_index, tr.t, tr.p_des, tr.v_des, tr.a_des, tr.problem.orientation)
 
 
 def prepare(tr: Transcription, objective: str, weights: dict) -> None:
@@ -331,7 +348,8 @@ def initial_guesses(program: GuessedProgram, initial: PlanResult | None, starts:
       for the program's objective and ``weights``) and the minimum-norm track from the mid
       configuration, the better first;
 
-    then IK tracks spread over the self-motion (:func:`ranked_ik_tracks`).
+    with a cell that declares obstacles, further roadmap starts (:func:`clear_starts`), each
+    solved; then IK tracks spread over the self-motion (:func:`ranked_ik_tracks`).
 
     Returns
     -------
@@ -375,6 +393,10 @@ def initial_guesses(program: GuessedProgram, initial: PlanResult | None, starts:
             scales = program.scale_values(guesses[0])  # one normalization: the costs compare
             guesses.sort(key=lambda x: program.rank(x, scales))
             guesses = guesses[:max(starts, 1)]
+    clear = clear_starts(program, weights, seed, guesses)
+    if clear:
+        guesses += clear
+        record.method += " + clear roadmaps"
     tracks = ranked_ik_tracks(program, max(starts - len(guesses), 0), seed)
     for q, qd, qdd in tracks:
         guesses.append(program.pack(q, qd, qdd))
@@ -384,6 +406,44 @@ def initial_guesses(program: GuessedProgram, initial: PlanResult | None, starts:
         raise InfeasibleError("no inverse-kinematics path found along the whole motion for an initial guess")
     record.starts = len(guesses)
     return Guesses(guesses, record)
+
+
+#: A cell's extra roadmap starts: (sample set, the margin its postures keep, m: None for the cell's).
+CLEAR_STARTS = ((0, 0.0), (1, None), (2, None))
+
+
+def clear_starts(program: GuessedProgram, weights: dict, seed: int, taken: list[np.ndarray]) -> list[np.ndarray]:
+    """Extra roadmap starts of a program whose cell declares obstacles (none without), each a
+    decision vector not already in ``taken``.
+
+    The clearance rows split the self-motion into more basins than the objective alone (an elbow
+    above or below the workpiece, a wrist turned past a link); the pointwise cost the roadmap
+    chains by, and the program's cost at the start, do not tell in which basin Ipopt ends best;
+    and the posture filter thins the samples, so one sample set covers few of the basins. A
+    cell's program is therefore solved from several roadmaps and the best solution kept
+    (:data:`CLEAR_STARTS`): further sample sets (:func:`roadmap_pool`'s ``draw``), and the first
+    set with postures that need only not touch (margin 0): a family of postures that comes within
+    the margin at a few points is dropped whole by the strict filter, while the NLP moves it the
+    last centimetres cheaply.
+    """
+    tr = program.tr
+    cell = tr.problem.cell
+    if cell is None or not cell.obstacles:
+        return []
+    out: list[np.ndarray] = []
+    for draw, margin in CLEAR_STARTS:
+        postures, costs = roadmap_pool(tr, program.objective, weights, seed, draw=draw, margin=margin)
+        chain = roadmap_chain(tr.robot, postures, costs, tr.point_times)
+        if chain is None:
+            continue
+        knots = chain_to_knots(tr.robot, chain, tr.point_index, tr.t, tr.p_des, tr.v_des, tr.a_des,
+                               tr.problem.orientation)
+        if knots is None:
+            continue
+        x = program.pack(*knots)
+        if not any(np.array_equal(x, y) for y in (*taken, *out)):
+            out.append(x)
+    return out
 
 
 def ranked_ik_tracks(program: GuessedProgram, starts: int, seed: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
