@@ -155,3 +155,24 @@ def test_multistart_finds_aligned_chain_on_planar_4r():
     assert out.chain.deviation_deg.max() <= 1e-6
     for q, p in zip(out.chain.q, problem.path.points):
         np.testing.assert_allclose(problem.robot.position(q), p, atol=1e-10)
+
+
+def test_aligned_postures_keep_the_cell_margin():
+    """With a cell, the aligned sets hold only postures keeping its margin, and a chain through
+    the part is no start: the UR5 seam without its held axis, on the paper objective, whose
+    multi-start finds aligned postures inside the margin of the workpiece or the table."""
+    data = tomllib.loads((PROBLEMS / "ur5_seam.toml").read_text())
+    data.pop("orientation")
+    data["planner"] = {"nlp": {"objective": "paper"}}
+    problem = problem_from_dict(data, base_dir=PROBLEMS, name="ur5_seam_free_axis")
+    cell = problem.cell
+    out = aligned_chain(problem, samples=16)
+    dropped = sum(s.stats.get("colliding", 0) for s in out.sets)
+    assert dropped > 0
+    for s in out.sets:
+        assert cell.keeps_margin(problem.robot, s.q).all()
+        assert len(s.condition_number) == len(s.deviation_deg) == len(s)
+    if out.chain is not None:
+        assert cell.keeps_margin(problem.robot, out.chain.q).all()
+    else:
+        assert "keeping the cell's margin" in out.reason

@@ -8,7 +8,8 @@ best chain. For small redundancy that chain is found exactly:
 
 1. **enumerate** the aligned postures at every path point (:mod:`.enumeration`, m = 2 and
    r = n - m = 1 or 2: every IK branch along a free-joint grid, the signed alignment residual
-   bracketed and refined to machine precision);
+   bracketed and refined to machine precision), and keep those that keep the cell's margin
+   (:func:`clear_sets`);
 2. **chain** them (:mod:`.chain`): dynamic programming over the path points, maximizing
    ``sum log cond`` with velocity-feasible steps;
 3. for r > 2 or a 3-D task, a budgeted **multi-start** (:mod:`.multistart`) samples the aligned
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -38,7 +40,7 @@ from dynshape.planners.nlp.aligned.chain_cache import load_outcome, store_outcom
 from dynshape.task.problem import Problem
 
 __all__ = ["AlignedChain", "AlignedSet", "ChainOutcome", "aligned_chain", "aligned_multistart", "best_chain",
-           "cached_chain", "can_search", "default_objective", "enumerate_aligned", "resolve_alignment",
+           "cached_chain", "can_search", "clear_sets", "default_objective", "enumerate_aligned", "resolve_alignment",
            "scan_free_joints"]
 
 #: The multi-start's budget when it runs by default (r > 2 or a 3-D task): starts per path point
@@ -125,6 +127,7 @@ def aligned_chain(problem: Problem, method: str = "auto", free: Sequence[int] | 
         free, label = (), "multistart"
     else:
         raise DynshapeError(f"method must be 'auto', 'scan' or 'multistart', got {method!r}")
+    sets = clear_sets(problem, sets)
     t1 = time.perf_counter()
     res = best_chain(robot, sets, times, speed_factor=speed_factor, motion_weight=motion_weight,
                      rest_factor=rest_factor)
@@ -132,7 +135,8 @@ def aligned_chain(problem: Problem, method: str = "auto", free: Sequence[int] | 
     if res is None:
         empty = [j for j, s in enumerate(sets) if len(s) == 0]
         j = first_break(robot, sets, times, speed_factor, rest_factor) if not empty else 0
-        why = (f"no postures at path points {_points(empty)}" if empty else
+        clear = " keeping the cell's margin" if problem.cell is not None else ""
+        why = (f"no postures{clear} at path points {_points(empty)}" if empty else
                f"no velocity-feasible step into path point {j}")
         return ChainOutcome(None, sets, label, why, t2 - t0)
     measure = PostureMeasure(robot)
@@ -170,6 +174,29 @@ def _search_once(problem: Problem) -> ChainOutcome:
         outcome = aligned_chain(problem)
         store_outcome(problem, outcome)
     return outcome
+
+
+def clear_sets(problem: Problem, sets: list[AlignedSet]) -> list[AlignedSet]:
+    """``sets`` with only the postures that keep the cell's margin (:meth:`Cell.keeps_margin
+    <dynshape.task.cell.Cell.keeps_margin>`); unchanged without a cell.
+
+    A point whose aligned postures all break the margin keeps none (``stats["colliding"]``
+    counts the dropped): a chain through the part is no start, and the roadmap, which keeps the
+    margin too, is the fallback.
+    """
+    cell = problem.cell
+    if cell is None:
+        return sets
+    out = []
+    for s in sets:
+        keep = cell.keeps_margin(problem.robot, s.q) if len(s) else np.zeros(0, dtype=bool)
+        if keep.all():
+            out.append(s)
+            continue
+        out.append(replace(s, q=s.q[keep], condition_number=s.condition_number[keep],
+                           deviation_deg=s.deviation_deg[keep],
+                           stats={**s.stats, "colliding": int((~keep).sum())}))
+    return out
 
 
 def _points(idx: Sequence[int]) -> str:
@@ -239,6 +266,8 @@ def _default_alignment(problem: Problem) -> tuple[str, str]:
     outcome = cached_chain(problem)
     if outcome.missing:
         how = "" if outcome.exhaustive else " by the multi-start"
+        if problem.cell is not None:
+            how += " keeping the cell's margin"
         return "penalty", (f"alignment as a penalty: no exactly aligned posture{how} at path points "
                            f"{_points(outcome.missing)}")
     if outcome.chain is None:
