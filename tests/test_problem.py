@@ -148,3 +148,40 @@ def test_urdf_from_example_robot_data_is_resolved_or_refused_in_one_line(tmp_pat
     (tmp_path / "p.toml").write_text(text.replace("no_such_arm", "ur5_robot"))
     problem = dynshape.load_problem(tmp_path / "p.toml")
     assert problem.robot.n == 6
+
+
+def test_an_inclined_torch_must_keep_the_margin_beyond_its_contact(tmp_path, capsys):
+    """ur5_arc's bent-neck torch leans its flange-TCP line 53 deg off the held axis: with
+    tool.contact = 0.03 m (>= cell.margin, enough for a straight torch) its capsule's end comes
+    (0.03 + 0.015) cos 53 deg - 0.015 = 12 mm near the workpiece's face, under the 20 mm margin;
+    on a flat face it needs (0.02 + 0.015) / cos 53 deg - 0.015 = 0.044 m."""
+    from dynshape.cli import main
+
+    text = (PROBLEMS / "ur5_arc.toml").read_text()
+    urdf = str(PROBLEMS / "robots" / "ur5.urdf")
+    text = _edit(text, 'urdf = "robots/ur5.urdf"', f'urdf = "{urdf}"')
+    shipped = tmp_path / "shipped.toml"
+    shipped.write_text(text)
+    assert dynshape.load_problem(shipped).cell is not None  # contact 0.06 m: 30 mm left
+    short = tmp_path / "short.toml"
+    short.write_text(_edit(text, "contact = 0.06", "contact = 0.03"))
+    with pytest.raises(ProblemError, match=r"tool.contact = 0.03 m: .* 53 deg off the held axis, cannot keep "
+                                           r"cell.margin = 0.02 m from obstacle 'workpiece' at path point 0 .*"
+                                           r"set tool.contact >= 0.04\d+ m") as info:
+        dynshape.load_problem(short)
+    assert "\n" not in str(info.value)
+    need = float(str(info.value).rsplit(">= ", 1)[1].split(" m")[0])
+    assert abs(need - (0.035 / np.cos(np.radians(53.4)) - 0.015)) < 1e-3
+    ok = tmp_path / "enough.toml"
+    ok.write_text(_edit(text, "contact = 0.06", f"contact = {need + 1e-3:.4f}"))
+    dynshape.load_problem(ok)
+    # An axis free to tilt 30 deg towards the flange's side recovers the margin with contact 0.03 m.
+    cone = tmp_path / "cone.toml"
+    cone.write_text(_edit(_edit(text, "contact = 0.06", "contact = 0.03"),
+                          'direction = "-path-normal"        # pointing down onto the workpiece\ntolerance_deg = 0.0',
+                          "direction = [0.0, 0.0, -1.0]\ntolerance_deg = 30.0"))
+    dynshape.load_problem(cone)
+    # The CLI: one line.
+    assert main(["solve", str(short), "--out", str(tmp_path / "out")]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("dynshape: error: tool.contact = 0.03 m")

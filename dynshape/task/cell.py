@@ -22,7 +22,7 @@ from dynshape.model.geometry import (LinkCapsule, link_capsules, placed_segments
 from dynshape.model.obstacles import Box, CapsuleObstacle, Obstacle, Plane, Sphere
 from dynshape.model.robot import Robot
 
-__all__ = ["Cell", "read_cell", "obstacle_from_dict", "check_path_clear", "CELL_KEYS", "TOOL_GEOMETRY_KEYS"]
+__all__ = ["Cell", "read_cell", "obstacle_from_dict", "check_path_clear", "check_torch_clear", "torch_clearance", "CELL_KEYS", "TOOL_GEOMETRY_KEYS"]
 
 #: Keys of ``[cell]`` and the tool geometry keys of ``[tool]`` (types as the loader checks them).
 CELL_KEYS = {"margin": (int, float), "self_collision": (bool,)}
@@ -288,3 +288,99 @@ def check_path_clear(cell: Cell, points: np.ndarray) -> None:
             k = int(inside[0])
             raise ProblemError(f"path point {k} {np.round(pts[k], 4).tolist()} lies inside obstacle {o.name!r} "
                                f"({-d[k] * 1e3:.1f} mm deep)")
+
+
+#: Samples of the torch's roll about its held axis, and of the tilt's azimuth within a cone.
+_ROLLS, _TILTS = 72, 12
+
+
+def _frame(v: np.ndarray) -> np.ndarray:
+    """A right-handed orthonormal frame (3, 3) whose first column is the unit vector ``v``."""
+    helper = np.eye(3)[int(np.argmin(np.abs(v)))]
+    p = helper - (helper @ v) * v
+    p /= np.linalg.norm(p)
+    return np.column_stack([v, p, np.cross(v, p)])
+
+
+def torch_clearance(cell: Cell, robot: Robot, point: np.ndarray, direction: np.ndarray, axis: np.ndarray,
+                    tolerance_deg: float, obstacle: int, contact: float) -> tuple[float, float]:
+    """The most the torch's capsule can keep from obstacle ``obstacle`` with the TCP on ``point``.
+
+    The TCP axis ``axis`` (3,) (its frame's, signed) is held along ``direction`` (3,) (within
+    ``tolerance_deg``), and the roll about it is free: the largest distance over the roll (and
+    the tilt within the cone), sampled every 5 deg, of the capsule stopping ``contact`` m short
+    of the TCP (:func:`~dynshape.model.geometry.tool_capsule`'s geometry). Returns ``(distance m,
+    angle deg)``: the angle between the torch's TCP-flange line and the reversed axis
+    (0 for a straight torch).
+    """
+    c = next(c for c in cell.capsules if c.link == "tool")
+    frame = robot.model.frames[robot.model.getFrameId(robot.frame)]
+    R, tip = frame.placement.rotation, frame.placement.translation
+    flange = R.T @ (c.capsule.a - tip)  # in the TCP frame
+    length = float(np.linalg.norm(flange))
+    r = c.capsule.radius
+    end = flange * (contact + r) / length
+    dirs = [direction]
+    if tolerance_deg > 0:
+        basis = _frame(direction)
+        tol = np.deg2rad(tolerance_deg)
+        for beta in np.linspace(0.0, 2 * np.pi, _TILTS, endpoint=False):
+            dirs.append(np.cos(tol) * direction + np.sin(tol) * (np.cos(beta) * basis[:, 1] + np.sin(beta) * basis[:, 2]))
+    psi = np.linspace(0.0, 2 * np.pi, _ROLLS, endpoint=False)
+    rolls = np.zeros((_ROLLS, 3, 3))
+    rolls[:, 0, 0] = 1.0
+    rolls[:, 1, 1] = rolls[:, 2, 2] = np.cos(psi)
+    rolls[:, 2, 1], rolls[:, 1, 2] = np.sin(psi), -np.sin(psi)
+    Fe = _frame(axis / np.linalg.norm(axis))
+    W = np.concatenate([_frame(d / np.linalg.norm(d)) @ rolls @ Fe.T for d in dirs])  # (S, 3, 3) TCP rotations
+    a = point + W @ flange
+    b = point + W @ end
+    d = cell.obstacles[obstacle].segment_distance(a[None], b[None])[0] - r
+    angle = float(np.degrees(np.arccos(np.clip(-flange @ axis / length / np.linalg.norm(axis), -1.0, 1.0))))
+    return float(d.max()), angle
+
+
+def check_torch_clear(cell: Cell, robot: Robot, points: np.ndarray, directions: np.ndarray, axis: np.ndarray,
+                      tolerance_deg: float, contact: float) -> None:
+    """Raise when the torch cannot keep the margin from the obstacle whose face carries the seam.
+
+    At every path point on (or within 1 mm of) an obstacle's surface, the TCP axis ``axis`` held
+    along ``directions[j]`` (P, 3): the capsule beyond ``tool.contact`` must be able to keep
+    ``cell.margin`` from that obstacle for some roll (:func:`torch_clearance`). An inclined torch
+    (a bent neck, a TCP off the flange axis) brings its capsule's end nearer the face than
+    ``contact``: ``(contact + radius) cos(angle) - radius`` on a flat face.
+
+    Raises
+    ------
+    ProblemError
+        One line naming ``tool.contact``, the path point, the obstacle, and the least
+        ``tool.contact`` that keeps the margin (when one does).
+    """
+    tool = next((i for i, c in enumerate(cell.capsules) if c.link == "tool"), None)
+    if tool is None or not cell.obstacles:
+        return
+    c = cell.capsules[tool]
+    frame = robot.model.frames[robot.model.getFrameId(robot.frame)]
+    longest = float(np.linalg.norm(c.capsule.a - frame.placement.translation)) - c.capsule.radius
+    slack = 1e-4  # m: the 5 deg roll samples fall short of the best roll by less than this
+    for m, obstacle in enumerate(cell.obstacles):
+        if not cell.checked(m, tool):
+            continue
+        near = np.flatnonzero(np.abs(obstacle.signed_distance(points)) <= 1e-3)
+        for j in near:
+            args = (cell, robot, points[j], directions[j], axis, tolerance_deg, m)
+            dist, angle = torch_clearance(*args, contact)
+            if dist >= cell.margin - slack:
+                continue
+            lo, hi = contact, longest
+            if torch_clearance(*args, hi)[0] < cell.margin:
+                need = "no tool.contact keeps it"
+            else:
+                for _ in range(30):  # the capsule's end recedes from the face as contact grows
+                    mid = 0.5 * (lo + hi)
+                    lo, hi = (mid, hi) if torch_clearance(*args, mid)[0] < cell.margin else (lo, mid)
+                need = f"set tool.contact >= {hi:.3g} m"
+            raise ProblemError(
+                f"tool.contact = {contact:g} m: the torch, its flange-TCP line {angle:.0f} deg off the held axis, "
+                f"cannot keep cell.margin = {cell.margin:g} m from obstacle {obstacle.name!r} at path point {int(j)} "
+                f"(at most {dist * 1e3:.1f} mm over its roll; {need})")

@@ -40,7 +40,7 @@ from dynshape.model.robot import Robot
 from dynshape.model.urdf import resolve_urdf
 from dynshape.task.options import PLANNER_NAMES, check_options
 from dynshape.model.orientation import Orientation
-from dynshape.task.cell import CELL_KEYS, TOOL_GEOMETRY_KEYS, check_path_clear, read_cell
+from dynshape.task.cell import CELL_KEYS, TOOL_GEOMETRY_KEYS, check_path_clear, check_torch_clear, read_cell
 from dynshape.task.path import Path
 from dynshape.task.problem import Disturbance, Friction, ModelUncertainty, Problem
 from dynshape.task.timelaw import ConstantSpeed, TimeLaw
@@ -190,6 +190,12 @@ def problem_from_dict(data: dict, base_dir: str | os.PathLike = ".", name: str =
     cell = read_cell(data, robot, urdf, mount)
     if cell is not None:
         check_path_clear(cell, geo.points)
+        if orientation is not None and "radius" in tool:
+            points = geo.points
+            directions = (orientation.follow * geo.normal_at(geo.point_s()) if orientation.follow
+                          else np.tile(orientation.direction, (len(points), 1)))
+            check_torch_clear(cell, robot, points, directions, orientation.sign * np.eye(3)[orientation.index],
+                              orientation.tolerance_deg, float(tool.get("contact", 0.0)))
 
     planner = data.get("planner", {})
     for key, value in planner.items():

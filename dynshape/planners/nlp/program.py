@@ -95,6 +95,15 @@ _WARM_OPTIONS = {
 }
 
 
+def _beats(run: IpoptRun, best: IpoptRun) -> bool:
+    """Whether a later start's run replaces the best so far: a higher rank, and between two
+    successes a cost lower by more than 1e-9 relative (starts ending at the same cost to rounding,
+    on symmetric branches, keep the earlier: the better-ranked start)."""
+    if run.ok and best.ok:
+        return run.f < best.f - 1e-9 * abs(best.f)
+    return run.rank > best.rank
+
+
 class NLPPlanner:
     """A built nonlinear program for one problem; solve it many times.
 
@@ -324,7 +333,7 @@ class NLPPlanner:
         with self._lock:  # one Ipopt run at a time per built program
             for i, x0 in enumerate(guesses):
                 run = self._run_from(x0, pvec, bounds, warm if i == 0 else None, runs)
-                if run.x is not None and (best is None or run.rank > best.rank):
+                if run.x is not None and (best is None or _beats(run, best)):
                     best = run
             # Limits are sampled on a grid; check them on the dense grid and tighten where the
             # motion exceeds them between samples (at most a few rounds, each a warm re-solve: a
