@@ -42,8 +42,8 @@ from dynshape.planners.result import GlobalStart, PlanResult
 from dynshape.task.problem import Problem
 
 __all__ = ["Guesses", "GuessedProgram", "initial_guesses", "aligned_guess", "ranked_ik_tracks", "roadmap_guess",
-           "roadmap_pool", "clear_starts", "CLEAR_STARTS", "ik_tracks", "sample_postures", "clear_postures", "roadmap_chain", "pointwise_cost", "chain_to_knots", "ik_track",
-           "path_rates", "mid_track", "prepare"]
+           "roadmap_pool", "clear_starts", "CLEAR_STARTS", "ik_tracks", "sample_postures", "clear_postures",
+           "roadmap_chain", "pointwise_cost", "chain_to_knots", "ik_track", "path_rates", "mid_track", "prepare"]
 
 
 class GuessedProgram(Protocol):
