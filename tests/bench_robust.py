@@ -32,7 +32,7 @@ import numpy as np
 import dynshape as ds
 from dynshape.evaluate.check import post_check
 from dynshape.measure.numeric import normal_basis
-from dynshape.planners.nlp.costs import robust_function, time_weights
+from dynshape.planners.nlp.costs import robust_parts, time_weights
 from dynshape.planners.nlp.guess import sample_postures
 from dynshape.planners.nlp.program import NLPPlanner
 from dynshape.planners.nlp.transcription import Transcription
@@ -89,9 +89,7 @@ def friction_estimates(problem, traj, samples: int = 256) -> dict:
 def propagated_rms(problem, traj) -> float:
     """The robust objective's measure (kinematic bias) of ``traj`` on the program's knot grid, m."""
     tr = Transcription(problem, None, "mx")
-    tm = 0.5 * (tr.t[:-1] + tr.t[1:])
-    parts = np.asarray(robust_function(problem, tr.t)(traj(tr.t, 0).T, traj(tm, 0).T, traj(tm, 1).T, traj(tm, 2).T,
-                                                      tr.normals(tr.knot_tangents)))
+    parts = robust_parts(problem, traj, tr.t)
     return float(np.sqrt(max(float(parts.sum(axis=0) @ time_weights(tr.t)), 0.0)))
 
 

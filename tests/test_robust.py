@@ -20,7 +20,9 @@ import dynshape as ds
 from dynshape.measure.friction import CASADI_OPS, dry_friction
 from dynshape.measure.propagated import PROPAGATED_PARTS
 from dynshape.planners.nlp.aligned import default_objective
-from dynshape.planners.nlp.costs import RobustCost, robust_function, robust_propagation, sample_map, time_weights
+from dynshape.planners.nlp.costs import (REFINE_TOL, RobustCost, refinement_error, robust_parts, robust_propagation,
+                                        step_samples, time_weights)
+from dynshape.planners.nlp.hermite import segment_maps
 from dynshape.planners.nlp.transcription import Transcription
 from dynshape.studies.comparison import default_planners
 from dynshape.task.options import check_options
@@ -41,11 +43,7 @@ def _with(problem, **changes):
 
 def _parts(problem, traj, knots=None, kinematic=False):
     tr = Transcription(problem, knots, "mx")
-    fn = robust_function(problem, tr.t, kinematic)
-    tm = 0.5 * (tr.t[:-1] + tr.t[1:])
-    parts = np.asarray(fn(traj(tr.t, 0).T, traj(tm, 0).T, traj(tm, 1).T, traj(tm, 2).T,
-                          tr.normals(tr.knot_tangents)))
-    return parts @ time_weights(tr.t)  # time-averaged parts, m^2
+    return robust_parts(problem, traj, tr.t, kinematic) @ time_weights(tr.t)  # time-averaged parts, m^2
 
 
 @pytest.mark.parametrize("case", ["noise", "friction", "model"])
@@ -152,23 +150,67 @@ def test_open_loop_noise_only_is_allowed():
     assert ours[0] == pytest.approx(ds.predict(problem, traj).across_rms_m ** 2, rel=0.02)
 
 
-def test_gauss_newton_residuals_and_jacobian(paper):
+@pytest.mark.parametrize("substeps", [1, 3])
+def test_gauss_newton_residuals_and_jacobian(paper, substeps):
     """The residuals' squares sum to the measure less its noise part, and their Jacobian is the
     derivative of the residuals up to the dropped dependence of the dry friction's linearization
-    on the noise spread (measured 8e-5 relative on the paper task)."""
+    on the noise spread (measured 8e-5 relative on the paper task), with one or several steps per
+    segment."""
     problem, traj = paper
     tr = Transcription(problem, 13, "mx")
-    prop = robust_propagation(problem, tr.t)
-    fn = prop.gauss_newton_function()
-    Qm, Vm, Am = tr.interior(0.5)
+    prop = robust_propagation(problem, tr.t, substeps=substeps)
+    assert prop.substeps == substeps
+    n = tr.n
+    fn = prop.gauss_newton_function(segment_maps(tr.t, n, prop.fractions()), np.hstack([np.eye(n), np.zeros((n, 2 * n))]))
+    Qm, Vm, Am = step_samples(tr, prop.fractions())
     w = time_weights(tr.t)
-    Jr, r = fn(tr.Q, Qm, Vm, Am, ca.DM(tr.normals(tr.knot_tangents)), ca.DM(w))
+    Jr, r = fn(ca.reshape(tr.x, 3 * n, tr.K), ca.DM(tr.normals(tr.knot_tangents)), ca.DM(w))
     parts = prop.parts_function()(tr.Q, Qm, Vm, Am, ca.DM(tr.normals(tr.knot_tangents))) @ ca.DM(w)
-    F = ca.Function("F", [tr.x], [r, ca.mtimes(Jr, sample_map(tr, 0.5)), ca.jacobian(r, tr.x), parts])
+    F = ca.Function("F", [tr.x], [r, Jr, ca.jacobian(r, tr.x), parts])
     x = tr.layout.pack(traj(tr.t, 0), traj(tr.t, 1), traj(tr.t, 2))
     rv, Jv, Jad, pv = (np.asarray(v) for v in F(x))
     assert float(rv.ravel() @ rv.ravel()) == pytest.approx(pv.sum() - pv[0, 0], rel=1e-9)
     assert np.linalg.norm(Jv - Jad) <= 1e-3 * np.linalg.norm(Jad)
+
+
+def test_step_samples_are_the_pieces_values():
+    """The sub-step samples are the trajectory's own values at the steps' midpoints, segment by
+    segment, and the dense segment maps give the same numbers."""
+    problem = ds.load_problem(PROBLEMS / "paper_3r_friction.toml")
+    traj = ds.plan(problem, "quintic").trajectory
+    tr = Transcription(problem, 13, "mx")
+    fr = np.array([0.125, 0.375, 0.625, 0.875])
+    x = tr.layout.pack(traj(tr.t, 0), traj(tr.t, 1), traj(tr.t, 2))
+    samples = [np.asarray(ca.Function("f", [tr.x], [v])(x)) for v in step_samples(tr, fr)]
+    maps = segment_maps(tr.t, tr.n, fr)
+    X = x.reshape(tr.K, 3 * tr.n)
+    for k in range(tr.K - 1):
+        for i, f in enumerate(fr):
+            u = maps[k, i] @ np.r_[X[k], X[k + 1]]
+            for order in range(3):
+                col = samples[order][:, 4 * k + i]
+                np.testing.assert_allclose(col, u[order * tr.n:(order + 1) * tr.n], rtol=1e-12, atol=1e-12)
+    # At fraction 0 a piece takes its first knot's data.
+    start = segment_maps(tr.t, tr.n, np.array([0.0]))
+    np.testing.assert_allclose(start[2, 0] @ np.r_[X[2], X[3]], X[2], rtol=0, atol=1e-12)
+
+
+def test_refinement_error_sees_what_one_step_hides():
+    """Open loop, the robust plan solved with one step per segment reads lower than its own
+    motion; :func:`dynshape.plan` refines it to a measure within REFINE_TOL, and the refined plan's
+    measure agrees with ds.predict (the measured error was 27 % at one step, under 3 % refined)."""
+    problem = ds.load_problem(PROBLEMS / "paper_3r_small_noise.toml")
+    paper = ds.plan(problem, "nlp", objective="paper", alignment="penalty", check_baseline=False)
+    coarse = ds.plan(problem, "nlp", objective="robust", initial=paper, substeps=1, check_baseline=False)
+    tr = Transcription(problem, None, "mx")
+    assert refinement_error(problem, coarse.trajectory, tr.t, 1) > 0.1
+    refined = ds.plan(problem, "nlp", objective="robust", initial=paper, check_baseline=False)
+    steps = refined.info["robust_substeps"]
+    assert steps > 1 and refined.info["refinement_error"] <= REFINE_TOL
+    assert refinement_error(problem, refined.trajectory, tr.t, steps) <= REFINE_TOL
+    # The measure refined further is the prediction's (the same linear loop on a fine grid).
+    ms = robust_parts(problem, refined.trajectory, tr.t, substeps=4 * steps).sum(axis=0) @ time_weights(tr.t)
+    assert np.sqrt(ms) == pytest.approx(ds.predict(problem, refined.trajectory).across_rms_m, rel=0.01)
 
 
 def test_large_arm_gets_the_gauss_newton_matrix():

@@ -14,8 +14,8 @@ and ``P`` accumulate along the motion, a plan is judged by the whole history, no
 posture: friction's bias and an open loop's drift are what they are at the time, not their
 stationary values.
 
-Discretization (:func:`propagated_function`): one implicit-midpoint (Tustin) step per segment of a
-time grid, with ``A``, ``B`` and ``g`` at the segment's midpoint::
+Discretization (:func:`propagated_function`): ``substeps`` implicit-midpoint (Tustin) steps per
+segment of a time grid, each with ``A``, ``B`` and ``g`` at its own midpoint::
 
     L = I - h A / 2,   Phi = L^-1 (I + h A / 2),   z+ = Phi z + L^-1 h B g,
     P+ = Phi P Phi^T + h L^-1 B W B^T L^-T
@@ -23,7 +23,10 @@ time grid, with ``A``, ``B`` and ``g`` at the segment's midpoint::
 It is A-stable (a stiff mode, as a joint held by dry friction, cannot blow up a coarse grid), its
 fixed points are exact (with ``A`` frozen the recursion's stationary ``P`` solves
 ``A P + P A^T + B W B^T = 0`` and the forced response settles at ``-A^-1 B g``, the quasi-static
-error) and its transient error is second order in ``h``.
+error) and its transient error is second order in ``h``. One step per segment of an optimizer's
+knot grid is not enough: ``A`` (through the motion's accelerations and postures) changes within a
+segment, and a plan shaped against its midpoint samples alone can look 30 % better than it is
+(open loop on the paper arm); sub-steps sample the motion where the error accumulates.
 
 Friction along the reference: viscous ``-b qd``; dry friction as the plant's held-joint law
 (:class:`dynshape.model.control.Plant`), statistically linearized by the prediction's own
@@ -158,6 +161,9 @@ class Propagation:
         ``(Z, q, nb) -> (r, dr/dvec(Z), dr/dq)``: the across residuals ``r`` ((m - 1)(1 + p),
         m): the mean error's, then each coefficient's spread (its standard deviation's response);
         ``|r|^2`` is the readout's parts' sum less the noise's.
+    substeps : int
+        Steps per grid segment; the motion is sampled at each step's midpoint, the fractions
+        :meth:`fractions` of the segment.
     """
 
     n: int
@@ -168,62 +174,85 @@ class Propagation:
     sensitivity: ca.Function
     readout: ca.Function
     residual: ca.Function
+    substeps: int = 1
+
+    def fractions(self) -> np.ndarray:
+        """The steps' midpoints as fractions of their segment, ``(2 i + 1) / (2 substeps)`` (substeps,)."""
+        return (2.0 * np.arange(self.substeps) + 1.0) / (2.0 * self.substeps)
 
     def parts_function(self) -> ca.Function:
         """``(Q, Qm, Vm, Am, NB) -> parts (6, K)`` (:func:`propagated_function`)."""
-        n, m, K = self.n, self.m, len(self.t)
+        n, m, K, S = self.n, self.m, len(self.t), self.substeps
         Qs = ca.MX.sym("Q", n, K)
-        Qm, Vm, Am = (ca.MX.sym(s, n, K - 1) for s in ("Qm", "Vm", "Am"))
+        Qm, Vm, Am = (ca.MX.sym(s, n, S * (K - 1)) for s in ("Qm", "Vm", "Am"))
         NB = ca.MX.sym("NB", m, (m - 1) * K)
         z, Pk = ca.MX.zeros(2 * n, self.p), ca.MX.zeros(2 * n, 2 * n)
         out = [self.readout(z, Pk, Qs[:, 0], NB[:, :m - 1])]
-        dt = np.diff(self.t)
+        dt = np.diff(self.t) / S
         for k in range(K - 1):
-            z, Pk = self.step(z, Pk, Qm[:, k], Vm[:, k], Am[:, k], dt[k])
+            for c in range(S * k, S * (k + 1)):
+                z, Pk = self.step(z, Pk, Qm[:, c], Vm[:, c], Am[:, c], dt[k])
             out.append(self.readout(z, Pk, Qs[:, k + 1], NB[:, (m - 1) * (k + 1):(m - 1) * (k + 2)]))
         return ca.Function("propagated_across", [Qs, Qm, Vm, Am, NB], [ca.horzcat(*out)],
                            ["Q", "Qm", "Vm", "Am", "NB"], ["parts"])
 
-    def gauss_newton_function(self) -> ca.Function:
-        """``(Q, Qm, Vm, Am, NB, w (K,)) -> (Jr (R, DY), r (R,))``: the weighted residuals and their Jacobian.
+    def gauss_newton_function(self, sample_maps: np.ndarray, knot_q: np.ndarray) -> ca.Function:
+        """``(X (d, K), NB, w (K,)) -> (Jr (R, d K), r (R,))``: the weighted residuals and their Jacobian.
 
+        The motion is given by a block ``x_k`` (d,) per knot, ``X = [x_0 ... x_{K-1}]``; the
+        samples a step needs are linear in the two knots of its segment, ``u_{k,i} = [q; qd; qdd]
+        = sample_maps[k, i] @ [x_k; x_{k+1}]``, and the knot posture is ``q_k = knot_q @ x_k``.
         ``r`` stacks ``sqrt(w_k)`` times the residuals (:attr:`residual`) of the knots ``1..K-1``
-        (at the first knot, from rest, they are zero), ``Jr`` their Jacobian in ``Y = [vec(Q); u_0;
-        ...; u_{K-2}]``, ``u_k = [Qm_k; Vm_k; Am_k]`` (DY = n K + 3 n (K - 1)), with the dry
-        friction's linearization held at the propagated noise spread ``P`` (its own dependence on
-        the plan is dropped). So ``2 Jr^T Jr`` is the Gauss-Newton matrix of ``sum_k w_k (ms_k -
-        noise_k)``: positive semidefinite; the residuals' own curvature and the noise's are left
-        out. Forward sensitivities along the chain ``Z_{k+1} = f_k(Z_k, u_k)`` (linear in
-        ``Z``): ``dZ_{k+1}/dU = Phi_k dZ_k/dU + dZ+/du_k``, dense and lower block-triangular in
-        ``U`` (iterative LQR's first-order part).
+        (at the first knot, from rest, they are zero), ``Jr`` their Jacobian in ``vec(X)``, with
+        the dry friction's linearization held at the propagated noise spread ``P`` (its own
+        dependence on the plan is dropped). So ``2 Jr^T Jr`` is the Gauss-Newton matrix of
+        ``sum_k w_k (ms_k - noise_k)``: positive semidefinite; the residuals' own curvature and the
+        noise's are left out. Forward sensitivities along the chain ``Z+ = f(Z, u)`` (linear in
+        ``Z``): ``dZ+/dX = Phi dZ/dX + dZ+/du du/dX``, dense and lower block-triangular in the
+        knots (iterative LQR's first-order part); their width grows with the knots, not the steps.
+
+        Parameters
+        ----------
+        sample_maps : ndarray (K - 1, substeps, 3 n, 2 d)
+            The steps' samples in their segment's two knot blocks.
+        knot_q : ndarray (n, d)
+            The knot posture in its block.
         """
-        n, m, p, K = self.n, self.m, self.p, len(self.t)
-        Qs = ca.MX.sym("Q", n, K)
-        Qm, Vm, Am = (ca.MX.sym(s, n, K - 1) for s in ("Qm", "Vm", "Am"))
+        n, m, p, K, S = self.n, self.m, self.p, len(self.t), self.substeps
+        maps = np.asarray(sample_maps, float)
+        d = maps.shape[3] // 2
+        if maps.shape != (K - 1, S, 3 * n, 2 * d):
+            raise ValueError(f"sample_maps has shape {maps.shape}, expected {(K - 1, S, 3 * n, 2 * d)}")
+        X = ca.MX.sym("X", d, K)
         NB = ca.MX.sym("NB", m, (m - 1) * K)
         w = ca.MX.sym("w", K)
         R = (m - 1) * (1 + p)
-        nu = 3 * n
         z, Pk = ca.MX.zeros(2 * n, p), ca.MX.zeros(2 * n, 2 * n)
-        T = None  # dZ_k/dU as (2n, p * 3n k): u_j's column c holds reshape(dvec Z/du_jc, 2n, p)
+        T = ca.MX.zeros(2 * n, p * d)  # dZ/dX as (2n, p d k'): column c holds reshape(dvec Z/dx_c, 2n, p)
         rows, res = [], []
-        dt = np.diff(self.t)
+        dt = np.diff(self.t) / S
         for k in range(K - 1):
-            z, Pk, Phi, dZu = self.sensitivity(z, Pk, Qm[:, k], Vm[:, k], Am[:, k], dt[k])
-            new = ca.reshape(dZu, 2 * n, p * nu)
-            T = new if T is None else ca.horzcat(Phi @ T, new)
-            r, drZ, drq = self.residual(z, Qs[:, k + 1], NB[:, (m - 1) * (k + 1):(m - 1) * (k + 2)])
-            JU = drZ @ ca.reshape(T, 2 * n * p, nu * (k + 1))
+            T = ca.horzcat(T, ca.MX.zeros(2 * n, p * d))  # the segment's end knot enters
+            ends = ca.vertcat(X[:, k], X[:, k + 1])
+            for i in range(S):
+                u = ca.mtimes(ca.DM(maps[k, i]), ends)
+                z, Pk, Phi, dZu = self.sensitivity(z, Pk, u[:n], u[n:2 * n], u[2 * n:], dt[k])
+                new = ca.reshape(ca.mtimes(dZu, ca.DM(maps[k, i])), 2 * n, p * 2 * d)
+                T = Phi @ T + ca.horzcat(ca.MX(2 * n, p * d * k), new)
+            qk = ca.mtimes(ca.DM(knot_q), X[:, k + 1])
+            r, drZ, drq = self.residual(z, qk, NB[:, (m - 1) * (k + 1):(m - 1) * (k + 2)])
+            JX = drZ @ ca.reshape(T, 2 * n * p, d * (k + 2))
+            JX = JX + ca.horzcat(ca.MX(R, d * (k + 1)), drq @ ca.DM(knot_q))
             sw = ca.sqrt(w[k + 1])
-            rows.append(sw * ca.horzcat(ca.MX(R, n * (k + 1)), drq, ca.MX(R, n * (K - k - 2)), JU,
-                                        ca.MX(R, nu * (K - k - 2))))
+            rows.append(sw * ca.horzcat(JX, ca.MX(R, d * (K - k - 2))))
             res.append(sw * r)
-        return ca.Function("propagated_gauss_newton", [Qs, Qm, Vm, Am, NB, w], [ca.vertcat(*rows), ca.vertcat(*res)],
-                           ["Q", "Qm", "Vm", "Am", "NB", "w"], ["Jr", "r"])
+        return ca.Function("propagated_gauss_newton", [X, NB, w], [ca.vertcat(*rows), ca.vertcat(*res)],
+                           ["X", "NB", "w"], ["Jr", "r"])
 
 
 def propagation(robot: Robot, kind: str, kp: np.ndarray, kd: np.ndarray, variance: np.ndarray,
-                period: float, coef: Coefficients, t: np.ndarray, kinematic: bool = True) -> Propagation:
+                period: float, coef: Coefficients, t: np.ndarray, kinematic: bool = True,
+                substeps: int = 1) -> Propagation:
     """The propagation's functions (:class:`Propagation`); parameters as :func:`propagated_function`."""
     n, m = robot.n, robot.m
     intensity = np.asarray(variance, float) * period
@@ -300,16 +329,17 @@ def propagation(robot: Robot, kind: str, kp: np.ndarray, kd: np.ndarray, varianc
     r = ca.vertcat(total, ca.vec(spread))
     residual = ca.Function("propagate_residual", [Z, q, nb], [r, ca.jacobian(r, ca.vec(Z)), ca.jacobian(r, q)],
                            {"cse": True})
-    return Propagation(n, m, p, np.asarray(t, float), step, sensitivity, readout, residual)
+    return Propagation(n, m, p, np.asarray(t, float), step, sensitivity, readout, residual, int(substeps))
 
 
 def propagated_function(robot: Robot, kind: str, kp: np.ndarray, kd: np.ndarray, variance: np.ndarray,
                         period: float, coef: Coefficients, t: np.ndarray,
-                        kinematic: bool = True) -> ca.Function:
+                        kinematic: bool = True, substeps: int = 1) -> ca.Function:
     """``(Q, Qm, Vm, Am, NB) -> parts (6, K)``: the propagated across mean square's parts.
 
     The inputs are the reference's joint positions at the grid times (n, K), its positions,
-    velocities and accelerations at the segments' midpoints (n, K - 1) each, and the path-normal
+    velocities and accelerations at the steps' midpoints (n, substeps (K - 1)) each, segment by
+    segment (:meth:`Propagation.fractions` of each segment), and the path-normal
     bases at the grid times side by side (m, (m - 1) K). Output rows :data:`PROPAGATED_PARTS`,
     m^2 at each grid time; their sum is the mean square. The torque limits are not in the
     linearization (a plan inside them is not saturated).
@@ -333,5 +363,7 @@ def propagated_function(robot: Robot, kind: str, kp: np.ndarray, kd: np.ndarray,
     kinematic : bool
         Pass the mean coefficients' joint error through the exact forward kinematics (default),
         else the first-order (Jacobian) response only.
+    substeps : int
+        Implicit-midpoint steps per grid segment.
     """
-    return propagation(robot, kind, kp, kd, variance, period, coef, t, kinematic).parts_function()
+    return propagation(robot, kind, kp, kd, variance, period, coef, t, kinematic, substeps).parts_function()

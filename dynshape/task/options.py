@@ -93,6 +93,8 @@ PLANNER_OPTIONS: dict[str, dict[str, Option]] = {
         "w_smooth": Option(1e-3, "nonnegative", "weight of int |qdd|^2 dt, s^3/rad^2"),
         "w_across": Option(1.0, "nonnegative", "weight of the normalized across-path variance (across and "
                            "covariance objectives)"),
+        "substeps": Option(None, "integer", "robust objective: propagation steps per knot segment (default: "
+                           "refined from 1 until the solution's measure is within 3 % of four times as many steps)"),
         "starts": Option(1, "integer", "initial guesses without 'initial' (1: the roadmap; more add IK tracks)"),
         "initial": Option(None, "object", "a previous plan to start from (API only)"),
     },
@@ -104,7 +106,7 @@ PLANNER_NAMES: tuple[str, ...] = tuple(PLANNER_OPTIONS)
 NLP_WEIGHTS: tuple[str, ...] = ("w_dev", "w_cond", "w_smooth", "w_across")
 #: NLP options that change the program's structure: a change builds another program.
 NLP_STRUCTURE: tuple[str, ...] = ("knots", "objective", "alignment", "midpoints", "torque_margin", "graph",
-                                  "max_iter", "tol", "verbose")
+                                  "max_iter", "tol", "verbose", "substeps")
 
 
 def _fail(planner: str, key: str, what: str, value: Any) -> ProblemError:

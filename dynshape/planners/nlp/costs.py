@@ -19,18 +19,19 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from dynshape.errors import ProblemError
+from dynshape.errors import DynshapeError, ProblemError
 from dynshape.measure.closed_loop import stationary_covariance_function
 from dynshape.measure.closed_loop_derivatives import across_variance_functions
 from dynshape.measure.numeric import normal_basis
 from dynshape.measure.casadi_measure import symbolic_measure
 from dynshape.measure.propagated import Coefficients, Propagation, propagation
-from dynshape.planners.nlp.hermite import interior_maps, smoothness_gram
+from dynshape.planners.nlp.hermite import segment_maps, smoothness_gram
 from dynshape.planners.nlp.transcription import Transcription, large_arm
 from dynshape.task.problem import Problem
 
 __all__ = ["CostTerm", "SeparableCost", "Smoothness", "DeviationCost", "ConditionCost", "AcrossCost",
-           "CovarianceCost", "RobustCost", "time_weights", "robust_function", "robust_propagation", "sample_map"]
+           "CovarianceCost", "RobustCost", "time_weights", "robust_function", "robust_propagation", "refinement_error",
+           "robust_parts", "step_samples", "REFINE_TOL"]
 
 
 @dataclass(frozen=True)
@@ -235,9 +236,33 @@ class CovarianceCost(CostTerm):
 
 
 
-def robust_propagation(problem: Problem, t: np.ndarray, kinematic: bool = True) -> Propagation:
+#: The robust measure is refined until four times as many steps change its RMS by at most this
+#: fraction (:func:`refinement_error`, :func:`dynshape.planners.nlp.planner.plan_nlp`).
+REFINE_TOL = 0.03
+
+
+def refinement_error(problem: Problem, traj, t: np.ndarray, substeps: int) -> float:
+    """How far the robust measure of ``traj`` on the grid ``t`` with ``substeps`` steps per segment
+    is from the one with four times as many: ``|rms_S / rms_4S - 1|``.
+
+    The steps sample the linearization at their midpoints only; an optimized plan can put its
+    error where the samples do not look (on the paper arm open loop, one step per segment read
+    27 % below the motion's own error), and the finer measure sees it (the error is second
+    order in the step).
+    """
+    t = np.asarray(t, float)
+    w = time_weights(t)
+    coarse, fine = (float(np.sqrt(max(float(robust_parts(problem, traj, t, substeps=s).sum(axis=0) @ w), 0.0)))
+                    for s in (int(substeps), 4 * int(substeps)))
+    if not np.isfinite(coarse) or not np.isfinite(fine):
+        raise DynshapeError(f"{problem.name}: the robust measure of the plan is NaN (numerical failure)")
+    return abs(coarse / fine - 1.0) if fine > 0 else 0.0
+
+
+def robust_propagation(problem: Problem, t: np.ndarray, kinematic: bool = True,
+                       substeps: int = 1) -> Propagation:
     """The propagation (:func:`dynshape.measure.propagated.propagation`) on the grid ``t`` for
-    ``problem``'s controller, noise, friction and model error (``kinematic`` there)."""
+    ``problem``'s controller, noise, friction and model error (``kinematic`` and ``substeps`` there)."""
     robot, dist = problem.robot, problem.disturbance
     n = robot.n
     law = problem.tracking.law(robot)
@@ -255,29 +280,38 @@ def robust_propagation(problem: Problem, t: np.ndarray, kinematic: bool = True) 
         mass = me.mass if me is not None else 0.0
         payload = me.payload if me is not None else 0.0
         coef = Coefficients(vm, vv, cm, cv, mass ** 2, 0.5 * payload, payload ** 2 / 12.0)
-    return propagation(robot, law.kind, law.kp, law.kd, variance, dist.period, coef, np.asarray(t, float), kinematic)
+    return propagation(robot, law.kind, law.kp, law.kd, variance, dist.period, coef, np.asarray(t, float),
+                       kinematic, int(substeps))
 
 
-def robust_function(problem: Problem, t: np.ndarray, kinematic: bool = True) -> ca.Function:
+def robust_function(problem: Problem, t: np.ndarray, kinematic: bool = True,
+                    substeps: int = 1) -> ca.Function:
     """The propagated across mean square's parts on the grid ``t`` for ``problem``'s controller,
     noise, friction and model error (:func:`dynshape.measure.propagated.propagated_function`,
-    ``kinematic`` there:
-    ``(Q, Qm, Vm, Am, NB) -> parts (6, K)``, m^2)."""
-    return robust_propagation(problem, t, kinematic).parts_function()
+    ``kinematic`` there; ``substeps`` as :func:`robust_propagation`):
+    ``(Q, Qm, Vm, Am, NB) -> parts (6, K)``, m^2, the samples at the steps' midpoints."""
+    return robust_propagation(problem, t, kinematic, substeps).parts_function()
 
 
-def sample_map(tr: Transcription, frac: float) -> ca.DM:
-    """The sparse map (n K + 3 n (K - 1), 3 n K) from the decision vector to ``Y = [vec(Q); u_0;
-    ...]``, ``u_k = [q; qd; qdd]`` at fraction ``frac`` of segment ``k``
-    (:meth:`.propagated.Propagation.gauss_newton_function`'s order)."""
-    n, K = tr.n, tr.K
-    Mq, Mv, Ma = interior_maps(tr.t, n, frac)
-    sel = [3 * n * k + j for k in range(K) for j in range(n)]
-    pick = ca.DM(ca.Sparsity.triplet(n * K, tr.layout.size, list(range(n * K)), sel), 1.0)
-    rows = [pick]
-    for k in range(K - 1):
-        rows += [M[n * k:n * (k + 1), :] for M in (Mq, Mv, Ma)]
-    return ca.vertcat(*rows)
+def robust_parts(problem: Problem, traj, t: np.ndarray, kinematic: bool = True,
+                 substeps: int = 1) -> np.ndarray:
+    """The propagated across mean square's parts (6, K), m^2, of a trajectory ``traj`` (callable
+    ``traj(t, order)``) on the grid ``t`` (:func:`robust_function`), the path normals at the
+    grid's path parameters."""
+    t = np.asarray(t, float)
+    prop = robust_propagation(problem, t, kinematic, substeps)
+    tm = (t[:-1, None] + prop.fractions()[None, :] * np.diff(t)[:, None]).ravel()
+    normals = Transcription.normals(problem.path.tangent(problem.time_law.s(t)))
+    return np.asarray(prop.parts_function()(traj(t, 0).T, traj(tm, 0).T, traj(tm, 1).T, traj(tm, 2).T, normals))
+
+
+def step_samples(tr: Transcription, fractions: np.ndarray):
+    """``(q, qd, qdd)`` at ``fractions`` of every segment, casadi (n, F (K - 1)) each, segment by
+    segment (the propagation's input order)."""
+    per = [tr.interior(float(f)) for f in fractions]
+    if len(per) == 1:
+        return per[0]
+    return tuple(ca.reshape(ca.vertcat(*[p[o] for p in per]), tr.n, len(per) * (tr.K - 1)) for o in range(3))
 
 
 class RobustCost(CostTerm):
@@ -286,8 +320,9 @@ class RobustCost(CostTerm):
     ``sum_k w_k ms_k / v_ref`` over the knots (trapezoid weights ``w_k``): ``ms_k`` the across
     mean square at knot ``k`` of the white noise, the friction's and the model error's bias and
     spread (:mod:`dynshape.measure.propagated`), integrated from rest along the plan under the
-    problem's controller (or open loop) with one implicit-midpoint step per segment, the
-    linearization at the segment's midpoint (the Hermite pieces' exact midpoint samples).
+    problem's controller (or open loop) with ``tr.substeps`` implicit-midpoint steps per segment,
+    the linearization at each step's midpoint (the Hermite pieces' exact samples there;
+    :func:`dynshape.plan` refines the steps after a solve, :func:`refinement_error`).
     ``v_ref`` (the ``"robust"`` scale) is its value at the initial guess.
 
     The chain couples every knot, so the term's exact Hessian is dense: CasADi colours it into
@@ -310,7 +345,7 @@ class RobustCost(CostTerm):
     name, weight, normalize = "robust", "w_across", True
 
     def _propagation(self, tr) -> Propagation:
-        return tr.memo("robust_propagation", lambda: robust_propagation(tr.problem, tr.t))
+        return tr.memo("robust_propagation", lambda: robust_propagation(tr.problem, tr.t, substeps=tr.substeps))
 
     def _gauss_newton(self, tr, derivatives="structured") -> bool:
         """Whether the program gives Ipopt the Gauss-Newton matrix (class docstring)."""
@@ -331,16 +366,17 @@ class RobustCost(CostTerm):
         if not self._gauss_newton(tr):
             return None
         prop = self._propagation(tr)
-        fn = tr.memo("robust_gauss_newton", prop.gauss_newton_function)
-        Qm, Vm, Am = tr.interior(0.5)
-        Jr = fn(tr.Q, Qm, Vm, Am, ca.DM(tr.normals(tr.knot_tangents)), ca.DM(time_weights(tr.t)))[0]
-        Jx = ca.mtimes(Jr, sample_map(tr, 0.5))
+        n = tr.n
+        knot_q = np.hstack([np.eye(n), np.zeros((n, 2 * n))])
+        fn = tr.memo("robust_gauss_newton", lambda: prop.gauss_newton_function(
+            segment_maps(tr.t, n, prop.fractions()), knot_q))
+        Jx = fn(ca.reshape(tr.x, 3 * n, tr.K), ca.DM(tr.normals(tr.knot_tangents)), ca.DM(time_weights(tr.t)))[0]
         return 2.0 * ca.mtimes(Jx.T, Jx)
 
     def expression(self, tr):
         fn = tr.memo("robust_function", lambda: self._propagation(tr).parts_function())
         if tr.graph == "sx":
             fn = fn.expand()
-        Qm, Vm, Am = tr.interior(0.5)
+        Qm, Vm, Am = step_samples(tr, self._propagation(tr).fractions())
         parts = fn(tr.Q, Qm, Vm, Am, ca.DM(tr.normals(tr.knot_tangents)))
         return ca.dot(ca.DM(time_weights(tr.t)), ca.sum1(parts).T)

@@ -17,7 +17,7 @@ import scipy.sparse as sp
 
 from dynshape.errors import ProblemError
 
-__all__ = ["DEFAULT_SUBDIVISIONS", "QUINTIC_BASIS", "Layout", "hermite_rows", "knot_times", "interior_maps",
+__all__ = ["DEFAULT_SUBDIVISIONS", "QUINTIC_BASIS", "Layout", "hermite_rows", "knot_times", "interior_maps", "segment_maps",
            "smoothness_gram", "sparse_dm"]
 
 DEFAULT_SUBDIVISIONS = 4  # knots per path interval: K = 4 (P - 1) + 1 (37 for the paper's 10 points)
@@ -144,6 +144,26 @@ def interior_maps(t: np.ndarray, n: int, frac: float) -> tuple[ca.DM, ca.DM, ca.
                     v.append(coef)
         mats.append(sparse_dm(r, c, v, n * (K - 1), layout.size))
     return tuple(mats)
+
+
+def segment_maps(t: np.ndarray, n: int, fractions: np.ndarray) -> np.ndarray:
+    """Dense maps from a segment's two knot blocks to ``[q; qd; qdd]`` at ``fractions`` of it.
+
+    Returns ``(K - 1, F, 3 n, 6 n)``: entry ``[k, i]`` applied to ``[x_k; x_{k+1}]`` (the knots'
+    ``[q; qd; qdd]`` blocks of the decision vector, :class:`Layout`) gives the quintic piece's
+    value, rate and acceleration at ``t_k + fractions[i] (t_{k+1} - t_k)``.
+    """
+    K, fr = len(t), np.asarray(fractions, float)
+    out = np.zeros((K - 1, len(fr), 3 * n, 6 * n))
+    eye = np.eye(n)
+    for k in range(K - 1):
+        h = t[k + 1] - t[k]
+        scale = (1.0, h, h ** 2, 1.0, h, h ** 2)
+        for i, r in enumerate(fr):
+            for order, row in enumerate(hermite_rows(float(r))):
+                for c in range(6):
+                    out[k, i, order * n:(order + 1) * n, c * n:(c + 1) * n] = row[c] * scale[c] / h ** order * eye
+    return out
 
 
 def smoothness_gram(t: np.ndarray, n: int) -> ca.DM:

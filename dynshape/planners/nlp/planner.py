@@ -7,11 +7,13 @@ second call nor a second process builds the same program again.
 
 from __future__ import annotations
 
+import math
 import time
 
 from dynshape.cache.lru import LRUCache
 from dynshape.model.reach import check_reachable, unreachable_message
 from dynshape.planners.nlp.aligned import resolve_alignment
+from dynshape.planners.nlp.costs import REFINE_TOL, refinement_error
 from dynshape.planners.nlp.program import DEFAULT_STARTS, NLPPlanner
 from dynshape.planners.result import PlanResult, Status
 from dynshape.task.options import NLP_STRUCTURE, NLP_WEIGHTS, check_options, default_options
@@ -24,6 +26,8 @@ _CACHE_SIZE = 16
 _PROGRAMS: LRUCache[tuple, NLPPlanner] = LRUCache(_CACHE_SIZE)
 #: The unreachable path points per problem content and seed.
 _REACH: LRUCache[tuple, tuple[int, ...]] = LRUCache(4 * _CACHE_SIZE)
+#: The robust measure's refinement stops at this many propagation steps per knot segment.
+MAX_SUBSTEPS = 16
 
 
 def get_planner(problem: Problem, **structure) -> NLPPlanner:
@@ -76,6 +80,13 @@ def plan_nlp(problem: Problem, seed: int = 0, **options) -> PlanResult:
     starts : int
         Number of initial guesses when ``initial`` is not given (default 1: the roadmap guess;
         more starts add IK tracks spread over the self-motion, and the best solution wins).
+    substeps : int
+        The robust objective's propagation steps per knot segment. Unset, the plan is refined: solved
+        with one step, then, while four times as many steps change the solution's measure by more
+        than :data:`~.costs.REFINE_TOL` (:func:`~.costs.refinement_error`), solved again from it
+        with enough more steps for the error, second order in the step, to fall under it (at most
+        :data:`MAX_SUBSTEPS`); ``result.info["robust_substeps"]`` and ``["refinement_error"]`` say
+        where it stopped.
     """
     options, structure, note = _resolve(problem, options)
     weights = {k: options[k] for k in NLP_WEIGHTS if k in options}
@@ -85,9 +96,38 @@ def plan_nlp(problem: Problem, seed: int = 0, **options) -> PlanResult:
     if unreachable:
         return PlanResult("nlp", Status.UNREACHABLE, unreachable_message(problem.robot, points, unreachable),
                           claims_path=True, solve_time_s=time.perf_counter() - t0)
-    planner = get_planner(problem, **structure)
+    refine = structure["objective"] == "robust" and structure.get("substeps") is None
+    steps = int(structure.get("substeps") or 1)
+    planner = get_planner(problem, **{**structure, "substeps": steps})
     result = planner.solve(initial=options.get("initial"), seed=seed,
                            starts=int(options.get("starts") or DEFAULT_STARTS), **weights)
+    if refine:
+        result = _refine(problem, structure, weights, seed, planner, result)
     if note:
         result.message = f"{result.message}; {note}"
+    return result
+
+
+def _refine(problem: Problem, structure: dict, weights: dict, seed: int, planner: NLPPlanner,
+            result: PlanResult) -> PlanResult:
+    """Re-solve a robust plan with more propagation steps until its measure has converged
+    (:func:`plan_nlp`'s ``substeps``); the solve times and iterations are the sums."""
+    steps, error = planner.substeps, math.nan
+    spent, iterations = result.solve_time_s, result.solver_iterations
+    while result.trajectory is not None:
+        error = refinement_error(problem, result.trajectory, planner.t, steps)
+        if error <= REFINE_TOL or steps >= MAX_SUBSTEPS:
+            break
+        finer_steps = min(MAX_SUBSTEPS, max(2 * steps, math.ceil(steps * math.sqrt(error / REFINE_TOL))))
+        finer = get_planner(problem, **{**structure, "substeps": finer_steps})
+        again = finer.solve(initial=result, seed=seed, **weights)
+        spent, iterations = spent + again.solve_time_s, iterations + again.solver_iterations
+        if again.status is not Status.SOLVED or again.trajectory is None:
+            # Keep the converged plan of the coarser measure; say what the finer one did.
+            result.message = f"{result.message}; with {finer_steps} steps per segment: {again.message}"
+            break
+        planner, result, steps = finer, again, finer_steps
+    result.solve_time_s, result.solver_iterations = spent, iterations
+    result.info["robust_substeps"] = steps
+    result.info["refinement_error"] = error
     return result

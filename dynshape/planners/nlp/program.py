@@ -123,6 +123,8 @@ class NLPPlanner:
         Separable cost terms (the covariance) give Ipopt their gradient and block-diagonal Hessian
         from per-knot functions (:mod:`.derivatives`, the default), or CasADi differentiates the
         terms' reference expressions (``"auto"``: the same optimum, slower on 6-7 joints).
+    substeps : int
+        The robust objective's propagation steps per knot segment (:class:`.costs.RobustCost`).
 
     Attributes
     ----------
@@ -147,7 +149,7 @@ class NLPPlanner:
     def __init__(self, problem: Problem, knots: int | None = None, objective: str = "paper",
                  alignment: str = "penalty", midpoints: bool = True, torque_margin: float = 0.0,
                  verbose: bool = False, max_iter: int = 1000, tol: float = 1e-8, graph: str = "mx",
-                 cache: bool = True, derivatives: str = "structured"):
+                 cache: bool = True, derivatives: str = "structured", substeps: int = 1):
         check_options("nlp", {"objective": objective, "alignment": alignment, "graph": graph,
                               "torque_margin": torque_margin, "max_iter": max_iter, "tol": tol})
         if derivatives not in DERIVATIVES:
@@ -157,10 +159,12 @@ class NLPPlanner:
         self.robot = problem.robot
         self.objective, self.alignment, self.graph, self.derivatives = objective, alignment, graph, derivatives
         self.midpoints, self.torque_margin = bool(midpoints), float(torque_margin)
-        self.tr = tr = Transcription(problem, knots, graph)
+        self.substeps = int(substeps)
+        self.tr = tr = Transcription(problem, knots, graph, self.substeps)
         self.t, self.point_index, self.K = tr.t, tr.point_index, tr.K
         self.constraints, self.costs = select_terms(objective, alignment, midpoints, torque_margin)
-        self.key = program_key(problem, objective, alignment, midpoints, torque_margin, self.K, derivatives)
+        self.key = program_key(problem, objective, alignment, midpoints, torque_margin, self.K, derivatives,
+                               self.substeps if objective == "robust" else 1)
         self._opts = self._ipopt_options(verbose, max_iter, tol)
         self._opts.update({k: v for term in self.costs for k, v in term.solver_options(tr, derivatives).items()})
         if tr.kernels:
@@ -220,7 +224,7 @@ class NLPPlanner:
         if self.graph != "mx" or self.source != "built":
             source = NLPPlanner(self.problem, knots=self.K, objective=self.objective, alignment=self.alignment,
                                 midpoints=self.midpoints, torque_margin=self.torque_margin, graph="mx",
-                                cache=False, derivatives=self.derivatives)
+                                cache=False, derivatives=self.derivatives, substeps=self.substeps)
         return compile_program(source.parts, source.tr, source.constraints, self.key, nice=nice)
 
     # ..........................................................................................

@@ -59,17 +59,19 @@ _CODE = ("__init__.py", "cache", "errors.py", "tables.py", "trajectory.py", "mod
 
 
 def program_key(problem: Problem, objective: str, alignment: str, midpoints: bool, torque_margin: float,
-                knots: int, derivatives: str = "structured") -> str:
+                knots: int, derivatives: str = "structured", substeps: int = 1) -> str:
     """The content key of a program: what its functions, bounds and rows depend on.
 
     The problem's content (:attr:`Problem.fingerprint`), the structural options that change the
     terms, the knot count, how the cost is differentiated (``derivatives``: an ``"auto"`` program
-    is another graph, its covariance solved with ``"lapacklu"``), and
+    is another graph, its covariance solved with ``"lapacklu"``), the robust objective's
+    propagation steps per segment (``substeps``; 1 leaves the key as it was without them), and
     :func:`dynshape.cache.code_version`. Ipopt's settings
     (``max_iter``, ``tol``, ``verbose``) and the expression graph are not part of it.
     """
+    extra = () if int(substeps) == 1 else (int(substeps),)
     return content_key("nlp-program", FORMAT, problem.fingerprint, objective, alignment, bool(midpoints),
-                       float(torque_margin), int(knots), str(derivatives), code_version(*_CODE))
+                       float(torque_margin), int(knots), str(derivatives), *extra, code_version(*_CODE))
 
 
 def program_entry(key: str) -> Path:

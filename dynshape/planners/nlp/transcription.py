@@ -77,10 +77,13 @@ class Transcription:
     kernels : bool
         Per-point functions are compiled one by one (:meth:`point_map`): an ``"mx"`` graph of an
         arm with large per-point functions (:data:`KERNEL_WORK`).
+    substeps : int
+        Propagation steps per knot segment of the robust objective (:class:`.costs.RobustCost`).
     """
 
-    def __init__(self, problem: Problem, knots: int | None = None, graph: str = "sx"):
+    def __init__(self, problem: Problem, knots: int | None = None, graph: str = "sx", substeps: int = 1):
         self.problem = problem
+        self.substeps = int(substeps)
         self.robot = problem.robot
         self.n, self.m = self.robot.n, self.robot.m
         self.graph = graph
