@@ -130,13 +130,12 @@ def test_problem_file_cell_and_post_check(tmp_path, ur5):
 def _pair_rows(problem):
     import casadi as ca
 
-    from dynshape.planners.nlp.clearance import ClearanceConstraint
+    from dynshape.planners.nlp.clearance import pair_rows
     from dynshape.planners.nlp.transcription import Transcription
 
     q = ca.SX.sym("q", problem.robot.n)
-    pairs = ClearanceConstraint().pair_rows(Transcription(problem, None, "sx"),
-                                            problem.robot.symbolic.joint_placements(q))
-    return {label.removeprefix("clearance "): ca.Function("rows", [q], [ca.vertcat(*rows)]) for label, rows in pairs}
+    pairs = pair_rows(Transcription(problem, None, "sx"), problem.robot.symbolic.joint_placements(q))
+    return {p.label.removeprefix("clearance "): ca.Function("rows", [q], [ca.vertcat(*p.rows)]) for p in pairs}
 
 
 def test_casadi_segment_distance_equals_the_numeric_one():
@@ -235,13 +234,19 @@ def test_nlp_plan_on_the_ur5_seam_keeps_the_margin(ur5):
     # The independent check of the issue: joint origins joined by segments, >= 2 cm from the part.
     t = res.trajectory.grid()
     assert _skeleton_least(ur5, res.trajectory(t), ur5.cell.obstacles[0]) >= 0.02
-    # The program's clearance rows name their pairs; the shoulder's against the workpiece are
-    # left out (it cannot reach it from any posture on the path).
+    # The pairs name their links; the shoulder's against the workpiece are left out (it cannot
+    # reach it from any posture on the path).
     from dynshape.planners.nlp.planner import get_planner, structure_of
 
-    labels = {b.label for b in get_planner(ur5, **structure_of(ur5)).rows.blocks}
-    assert {"clearance upper_arm_link / workpiece", "clearance tool / table", "clearance forearm_link / tool"} <= labels
-    assert "clearance shoulder_link / workpiece" not in labels
+    planner = get_planner(ur5, **structure_of(ur5))
+    candidates = set(planner.screen.labels)
+    assert {"clearance upper_arm_link / workpiece", "clearance tool / table", "clearance forearm_link / tool"} <= candidates
+    assert "clearance shoulder_link / workpiece" not in candidates
+    # The program has rows for the pairs its start comes near (the torch against the part), and
+    # its solution keeps the others without a re-solve.
+    labels = {b.label for b in planner.rows.blocks if b.label.startswith("clearance")}
+    assert "clearance tool / workpiece" in labels and labels < candidates
+    assert res.info["clearance"] == {"pairs": len(candidates), "pairs_with_rows": len(labels), "resolves": 0}
 
 
 def test_nlp_plan_clears_a_fixture_under_the_elbow(ur5):

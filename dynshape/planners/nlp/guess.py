@@ -23,6 +23,7 @@ knots by minimum-norm IK.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Protocol
 
 import numpy as np
@@ -86,8 +87,12 @@ def _dedupe(Q: np.ndarray, tol: float = 1e-3) -> np.ndarray:
 
 
 def sample_postures(robot: Robot, points: np.ndarray, samples: int, rng: np.random.Generator,
-                    orientation: Orientation | None = None, freeze: bool = False) -> list[np.ndarray]:
+                    orientation: Orientation | None = None, freeze: bool = False,
+                    keep: Callable[[np.ndarray], np.ndarray] | None = None) -> list[np.ndarray]:
     """Postures reaching each path point (with the held tool axis), (S_j, n) per point.
+
+    ``keep``: the postures at a point that may be used (:func:`clear_postures`); only those are
+    returned and carried on to the next point, so a family of usable postures is followed.
 
     ``freeze``: :func:`solve_ik_batch` stops stepping the postures that have converged (a third
     fewer task evaluations on a 7-joint arm; the postures differ from lockstep Newton in their last
@@ -103,6 +108,8 @@ def sample_postures(robot: Robot, points: np.ndarray, samples: int, rng: np.rand
         Q, ok = solve_ik_batch(robot, p, Q, orientation=orientation, freeze=freeze)
         Q = Q[ok & within_position_limits(robot, Q, tol=1e-9)]
         Q = _dedupe(Q)
+        if keep is not None:
+            Q = keep(Q)
         out.append(Q)
         prev = Q[rng.permutation(len(Q))] if len(Q) else Q
     return out
@@ -231,8 +238,8 @@ def roadmap_guess(tr: Transcription, objective: str, weights: dict, seed: int, s
     robot, problem = tr.robot, tr.problem
     rng = np.random.default_rng([seed, 7])
     # Spatial tasks only freeze converged samples: planar guesses (and plans) stay bit for bit as they were.
-    postures = sample_postures(robot, problem.path.points, samples, rng, problem.orientation, freeze=robot.m == 3)
-    postures = [clear_postures(problem, Q) for Q in postures]
+    postures = sample_postures(robot, problem.path.points, samples, rng, problem.orientation, freeze=robot.m == 3,
+                               keep=lambda Q: clear_postures(problem, Q))
     costs = [pointwise_cost(problem, Q, tr.point_tangents[j], objective, weights)
              if len(Q) else Q[:, 0] for j, Q in enumerate(postures)]
     if objective in ("across", "covariance", "robust") and any(len(c) for c in costs):  # dimensionless, as in the program

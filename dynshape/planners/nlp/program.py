@@ -48,6 +48,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from dynshape.cache import content_key
 from dynshape.errors import InfeasibleError, ProblemError
 from dynshape.measure.numeric import PostureMeasure
 from dynshape.model.casadi_call import call_dense
@@ -56,7 +57,9 @@ from dynshape.planners.nlp.constraints import Bounds, ConstraintRows
 from dynshape.planners.nlp.dense_limits import DenseLimits
 from dynshape.planners.nlp.derivatives import DERIVATIVES
 from dynshape.planners.nlp.diagnosis import diagnose
-from dynshape.planners.nlp.guess import initial_guesses, prepare
+from dynshape.planners.nlp.aligned import can_search
+from dynshape.planners.nlp.clearance import SCREEN_DISTANCE, ClearanceConstraint, PairScreen
+from dynshape.planners.nlp.guess import aligned_guess, initial_guesses, mid_track, prepare, roadmap_guess
 from dynshape.planners.nlp.program_cache import (compile_program, load_program, program_entry, program_key,
                                                  schedule_compile)
 from dynshape.planners.nlp.solution import IpoptRun, NLPResult, QuinticMotion, WarmStart
@@ -147,7 +150,7 @@ class NLPPlanner:
     def __init__(self, problem: Problem, knots: int | None = None, objective: str = "paper",
                  alignment: str = "penalty", midpoints: bool = True, torque_margin: float = 0.0,
                  verbose: bool = False, max_iter: int = 1000, tol: float = 1e-8, graph: str = "mx",
-                 cache: bool = True, derivatives: str = "structured"):
+                 cache: bool = True, derivatives: str = "structured", clearance_pairs: frozenset | None = None):
         check_options("nlp", {"objective": objective, "alignment": alignment, "graph": graph,
                               "torque_margin": torque_margin, "max_iter": max_iter, "tol": tol})
         if derivatives not in DERIVATIVES:
@@ -161,6 +164,16 @@ class NLPPlanner:
         self.t, self.point_index, self.K = tr.t, tr.point_index, tr.K
         self.constraints, self.costs = select_terms(objective, alignment, midpoints, torque_margin)
         self.key = program_key(problem, objective, alignment, midpoints, torque_margin, self.K, derivatives)
+        # A cell: rows for the pairs the starts come near; a solve checks the others (solve).
+        self.screen = PairScreen(tr) if getattr(problem, "cell", None) is not None else None
+        self.clearance_pairs = None
+        if self.screen is not None:
+            self.clearance_pairs = self._start_pairs() if clearance_pairs is None else frozenset(clearance_pairs)
+            self.constraints = [ClearanceConstraint(self.clearance_pairs) if isinstance(term, ClearanceConstraint)
+                                else term for term in self.constraints]
+            self.key = content_key("nlp-clearance", self.key, sorted(self.clearance_pairs))
+        self._settings = {"verbose": verbose, "max_iter": max_iter, "tol": tol, "cache": cache}
+        self._family, self._family_lock = {self.clearance_pairs: self}, threading.Lock()
         self._opts = self._ipopt_options(verbose, max_iter, tol)
         self._opts.update({k: v for term in self.costs for k, v in term.solver_options(tr, derivatives).items()})
         if tr.kernels:
@@ -220,7 +233,7 @@ class NLPPlanner:
         if self.graph != "mx" or self.source != "built":
             source = NLPPlanner(self.problem, knots=self.K, objective=self.objective, alignment=self.alignment,
                                 midpoints=self.midpoints, torque_margin=self.torque_margin, graph="mx",
-                                cache=False, derivatives=self.derivatives)
+                                cache=False, derivatives=self.derivatives, clearance_pairs=self.clearance_pairs)
         return compile_program(source.parts, source.tr, source.constraints, self.key, nice=nice)
 
     # ..........................................................................................
@@ -266,11 +279,13 @@ class NLPPlanner:
         return {name: max(float(given) if given is not None else values[name], 1e-300) for name in self.tr.scales}
 
     def violation(self, x: np.ndarray, bounds: Bounds | None = None) -> float:
-        """The largest constraint-row violation at ``x`` beyond ``bounds`` (default: the program's own)."""
+        """The largest constraint-row violation at ``x`` beyond ``bounds`` (default: the program's own),
+        with the rows of the cell's pairs this program has no rows for."""
         gv = call_dense(self.parts.g, x)[0][0]
-        if bounds is None:
-            return self.rows.violation(gv)
-        return self.rows.violation(gv, bounds.lbg, bounds.ubg)
+        rows = self.rows.violation(gv) if bounds is None else self.rows.violation(gv, bounds.lbg, bounds.ubg)
+        if self.screen is None:
+            return rows
+        return max(rows, self.screen.violation(x, self.clearance_pairs))
 
     def diagnose(self, x: np.ndarray, ipopt_status: str) -> tuple[Status, str]:
         """The status and one line on why the run ending at ``x`` failed (:func:`.diagnosis.diagnose`)."""
@@ -302,6 +317,9 @@ class NLPPlanner:
                 raise ProblemError(f"unknown weight 'planner.nlp.{key}' (allowed: {', '.join(DEFAULT_WEIGHTS)})")
         wv = {**DEFAULT_WEIGHTS, **{k: float(v) for k, v in weights.items()}}
         starts = DEFAULT_STARTS if starts is None else int(starts)
+        owner = next((p for p in list(self._family.values()) if p.warm_start_of(initial) is not None), self)
+        if owner is not self:  # a plan of the program of other pairs: that program goes on from it
+            return owner.solve(initial, seed, starts, v_ref, **weights)
         record = dict(planner="nlp", claims_path=True, alignment=self.alignment if self.objective == "paper" else "",
                       build_time_s=self.build_time_s, program_source=self.source)
         t0 = time.perf_counter()
@@ -318,8 +336,32 @@ class NLPPlanner:
             record["global_start"] = getattr(guesses, "record", None)  # how the guesses were found
         # One normalization for every start, so that their costs compare.
         scales = self.scale_values(guesses[0], v_ref)
+        program = self
+        if warm is None and self.screen is not None:  # the rows of every pair the starts come near
+            near = frozenset().union(*(self.screen.near(x) for x in guesses))
+            if not near <= self.clearance_pairs:
+                program = self._sibling(self.clearance_pairs | near)
+        runs: list = []
+        best, refinements = program._optimize(guesses, wv, scales, warm, runs)
+        # A program without some pairs' rows: its solution must keep those pairs too, else the
+        # program with their rows solves again from it (warm), until it does.
+        resolves = 0
+        while best is not None and best.ok and program.screen is not None:
+            missing = program._dropped_pairs(best.x)
+            if not missing:
+                break
+            wider = program._sibling(program.clearance_pairs | missing)
+            best, more = wider._optimize([best.x], wv, scales, wider._carried(program, best), runs)
+            program, refinements, resolves = wider, refinements + more, resolves + 1
+        return program._result(best, runs, refinements, resolves, len(guesses), warm is not None, wv, scales,
+                               record, time.perf_counter() - t0)
+
+    def _optimize(self, guesses: list[np.ndarray], wv: dict, scales: dict, warm: WarmStart | None,
+                  runs: list) -> tuple[IpoptRun | None, int]:
+        """Ipopt from every guess (the first warm-started from ``warm``) and the dense-grid limit
+        refinement of the best run: ``(best run or None, refinements)``; the runs' records in ``runs``."""
         pvec = self.tr.parameter_values(wv, scales)
-        best, runs = None, []
+        best = None
         bounds = self.parts.bounds
         with self._lock:  # one Ipopt run at a time per built program
             for i, x0 in enumerate(guesses):
@@ -341,7 +383,11 @@ class NLPPlanner:
                 if run.x is None:
                     break
                 best = run
-        solve_time = time.perf_counter() - t0
+        return best, refinements
+
+    def _result(self, best: IpoptRun | None, runs: list, refinements: int, resolves: int, starts: int, warm: bool,
+                wv: dict, scales: dict, record: dict, solve_time: float) -> NLPResult:
+        """The plan of ``best``, the run of this program that a solve ends with."""
         if best is None:
             return NLPResult(**record, status=Status.NUMERICAL_FAILURE,
                              message=f"numerical failure: {runs[-1]['status']}",
@@ -354,19 +400,79 @@ class NLPPlanner:
             code, status = self.diagnose(xs, best.status)
         finite = bool(np.all(np.isfinite(xs)))
         iters = sum(r.get("iterations", 0) for r in runs)
+        info = {"objective": self.objective, "knots": self.K, "weights": wv, "cost": f,
+                "limit_refinements": refinements, "program": self.source, "warm_start": warm,
+                "scales": scales, "terms": self.term_values(xs) if finite else {},
+                "ipopt_status": best.status, "runs": runs}
+        if self.screen is not None:
+            info["clearance"] = {"pairs": len(self.screen.keys), "pairs_with_rows": len(self.clearance_pairs),
+                                 "resolves": resolves}
         return NLPResult(
             **record, status=code, message=status,
             knots=self._knots(q) if finite else [],
             trajectory=self.trajectory(q, qd, qdd) if finite else None,
             solve_time_s=solve_time, objective=f,
-            solver_iterations=iters, starts=len(guesses),
-            iterations={"ipopt": iters, "starts": len(guesses)},
+            solver_iterations=iters, starts=starts,
+            iterations={"ipopt": iters, "starts": starts},
             warm_start=best.warm_start(self.key) if finite else None,
-            info={"objective": self.objective, "knots": self.K, "weights": wv, "cost": f,
-                  "limit_refinements": refinements, "program": self.source, "warm_start": warm is not None,
-                  "scales": scales, "terms": self.term_values(xs) if finite else {},
-                  "ipopt_status": best.status, "runs": runs},
+            info=info,
         )
+
+    # --- a cell: the programs with the rows of some pairs (.clearance.PairScreen) --------------
+    def _start_pairs(self) -> frozenset:
+        """The pairs that the default cold start (seed 0, the default weights) comes near.
+
+        Its candidates as :func:`~.guess.initial_guesses` makes them (the aligned chain for the
+        paper objective, the roadmap, the mid track for the others), those that keep every pair
+        when one does (the ranking of the starts puts a colliding one last)."""
+        tr, starts = self.tr, []
+        if self.objective == "paper" and can_search(self.problem):
+            starts.append(aligned_guess(self)[0])
+        if not starts or starts[0] is None:
+            starts.append(roadmap_guess(tr, self.objective, DEFAULT_WEIGHTS, 0))
+        if self.objective != "paper":
+            starts.append(mid_track(tr))
+        xs = [tr.layout.pack(*start) for start in starts if start is not None]
+        clear = [x for x in xs if self.screen.violation(x, frozenset()) == 0.0]
+        return frozenset().union(*(self.screen.near(x) for x in (clear or xs)))
+
+    def _dropped_pairs(self, x: np.ndarray) -> frozenset:
+        """The pairs without rows whose rows ``x`` would break, with every pair without rows that
+        ``x`` brings near (:meth:`~.clearance.PairScreen.near`); empty when ``x`` keeps them all."""
+        least = dict(zip(self.screen.keys, self.screen.least(x)))
+        dropped = [k for k in self.screen.keys if k not in self.clearance_pairs]
+        broken = [k for k in dropped if least[k] < -self._opts["ipopt.constr_viol_tol"]]
+        if not broken:
+            return frozenset()
+        return frozenset(broken).union(k for k in dropped if least[k] < SCREEN_DISTANCE)
+
+    def _sibling(self, pairs: frozenset) -> "NLPPlanner":
+        """The program of this problem and structure with the rows of ``pairs`` (built once)."""
+        with self._family_lock:
+            if pairs not in self._family:
+                other = NLPPlanner(self.problem, knots=self.K, objective=self.objective, alignment=self.alignment,
+                                   midpoints=self.midpoints, torque_margin=self.torque_margin, graph=self.graph,
+                                   derivatives=self.derivatives, clearance_pairs=pairs, **self._settings)
+                other._family, other._family_lock = self._family, self._family_lock
+                self._family[pairs] = other
+            return self._family[pairs]
+
+    def _carried(self, other: "NLPPlanner", run: IpoptRun) -> WarmStart | None:
+        """``run`` of the program ``other`` as a warm start of this one: the same decision vector,
+        the multipliers of the rows both programs have, zero for the others."""
+        if run.lam_g is None:
+            return None
+        old = {}
+        for start, block in zip(other.rows.starts, other.rows.blocks):
+            old.setdefault((block.label, block.interior, block.frac), []).append((start, block.size))
+        lam_g = np.zeros(self.rows.size)
+        for start, block in zip(self.rows.starts, self.rows.blocks):
+            same = old.get((block.label, block.interior, block.frac))
+            if same:
+                at, size = same.pop(0)
+                if size == block.size:
+                    lam_g[start:start + size] = run.lam_g[at:at + size]
+        return WarmStart(run.x.copy(), run.lam_x, lam_g, self.key)
 
     def trajectory(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> Trajectory:
         """The plan's motion through knot data (K, n) each: quintic Hermite pieces (:class:`QuinticMotion`)."""
