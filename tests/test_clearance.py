@@ -259,3 +259,89 @@ def test_nlp_plan_clears_a_fixture_under_the_elbow(ur5):
     res = ds.plan(problem, planner="nlp", check_baseline=False)
     assert res.success, res.message
     assert res.check.figures["clearance"]["distance_m"] >= problem.cell.margin
+
+
+def test_clearance_rows_derivatives_match_finite_differences(ur5):
+    # The rows' exact Jacobians (what Ipopt gets, through the symbolic joint placements) against
+    # central differences, at postures on the path.
+    import casadi as ca
+
+    from dynshape.planners.nlp.clearance import pair_rows
+    from dynshape.planners.nlp.guess import sample_postures
+    from dynshape.planners.nlp.transcription import Transcription
+
+    q = ca.SX.sym("q", ur5.robot.n)
+    pairs = pair_rows(Transcription(ur5, None, "sx"), ur5.robot.symbolic.joint_placements(q))
+    rows = ca.vertcat(*[r for p in pairs for r in p.rows])
+    f, jac = ca.Function("f", [q], [rows]), ca.Function("j", [q], [ca.jacobian(rows, q)])
+    Q = np.vstack(sample_postures(ur5.robot, ur5.path.points[::3], 32, np.random.default_rng(5), ur5.orientation))
+    h = 1e-6
+    for qk in Q:
+        J = np.asarray(jac(qk))
+        fd = np.column_stack([(np.asarray(f(qk + h * e)) - np.asarray(f(qk - h * e))).ravel() / (2 * h)
+                              for e in np.eye(ur5.robot.n)])
+        assert np.allclose(J, fd, atol=1e-6, rtol=1e-5)
+    assert len(Q) > 10 and rows.shape[0] > 50
+
+
+def test_the_screen_evaluates_the_rows_of_the_program_with_every_pair(ur5):
+    from dynshape.model.casadi_call import call_dense
+    from dynshape.planners.nlp.program import NLPPlanner
+
+    base = ds.plan(ur5, planner="nlp", check=False)
+    full = NLPPlanner(ur5, objective="covariance", clearance_pairs=frozenset(ur5_screen_keys(ur5)))
+    assert len(full.clearance_pairs) == len(full.screen.keys)
+    x = base.warm_start.x
+    g = call_dense(full.parts.g, x)[0][0]
+    least: dict = {}
+    for start, block in zip(full.rows.starts, full.rows.blocks):
+        if block.label.startswith("clearance"):
+            gap = float(np.min(g[start:start + block.size] - block.lb))
+            least[block.label] = min(least.get(block.label, np.inf), gap)
+    screened = dict(zip(full.screen.labels, full.screen.least(x)))
+    assert set(least) == set(screened)
+    assert max(abs(least[k] - screened[k]) for k in least) < 1e-12
+    # The plan keeps every pair, and the program it came from has rows for the pairs its start came near only.
+    assert min(screened.values()) >= -1e-9
+    assert base.info["clearance"]["pairs_with_rows"] < len(screened)
+
+
+def ur5_screen_keys(problem):
+    from dynshape.planners.nlp.clearance import PairScreen
+    from dynshape.planners.nlp.transcription import Transcription
+
+    return PairScreen(Transcription(problem, None, "mx")).keys
+
+
+def test_a_pair_without_rows_that_the_solution_breaks_is_solved_again(ur5, monkeypatch):
+    # No pair gets rows from a start (the screen distance is below any gap), and the start is the
+    # shipped plan, whose forearm ends where a ball now sits: Ipopt, without that pair's rows,
+    # stays there; the check after the solve finds the pair broken, and the program with its
+    # rows solves again, from that solution, to a plan that keeps the margin.
+    import dynshape.planners.nlp.clearance as clearance_module
+    import dynshape.planners.nlp.program as program_module
+    from dynshape.model.geometry import world_capsules
+
+    base = ds.plan(ur5, planner="nlp", check=False)
+    forearm = next(i for i, c in enumerate(ur5.cell.capsules) if c.link == "forearm_link")
+    end = base.trajectory.duration
+    late, last = (world_capsules(ur5.robot, ur5.cell.capsules, base.trajectory(np.array([t]))[0])[forearm]
+                  for t in (end - 0.3, end))
+    ahead = (last.a + last.b - late.a - late.b) / 2  # where the forearm was heading
+    centre = (last.a + last.b) / 2 + (last.radius + 0.03) * ahead / np.linalg.norm(ahead)
+    ball = {"kind": "sphere", "center": centre.tolist(), "radius": 0.02, "name": "ball"}
+    problem = ur5.with_changes(cell=_cell(ur5, [WORKPIECE, TABLE, ball], tool={"radius": 0.015, "contact": 0.06}))
+    t = base.trajectory.grid()
+    before = clearance(problem.robot, problem.cell, t, base.trajectory(t))
+    assert before.other == "ball" and before.distance < problem.cell.margin
+    monkeypatch.setattr(program_module, "SCREEN_DISTANCE", -1.0)
+    monkeypatch.setattr(clearance_module, "SCREEN_DISTANCE", -1.0)
+    planner = program_module.NLPPlanner(problem, objective="covariance")
+    assert planner.clearance_pairs == frozenset()
+    res = planner.solve(initial=base)
+    assert res.success, res.message
+    assert res.info["clearance"]["resolves"] == 1 and res.info["clearance"]["pairs_with_rows"] >= 1
+    assert len(res.info["runs"]) >= 2
+    after = ds.post_check(problem, res)
+    assert after.passed, after.failures
+    assert after.figures["clearance"]["distance_m"] >= problem.cell.margin

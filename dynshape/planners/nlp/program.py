@@ -344,7 +344,8 @@ class NLPPlanner:
         runs: list = []
         best, refinements = program._optimize(guesses, wv, scales, warm, runs)
         # A program without some pairs' rows: its solution must keep those pairs too, else the
-        # program with their rows solves again from it (warm), until it does.
+        # program with their rows solves again from it (warm) or, where that fails (the solution
+        # can be hemmed in by the pair), from the starts, until a solution keeps them all.
         resolves = 0
         while best is not None and best.ok and program.screen is not None:
             missing = program._dropped_pairs(best.x)
@@ -352,6 +353,9 @@ class NLPPlanner:
                 break
             wider = program._sibling(program.clearance_pairs | missing)
             best, more = wider._optimize([best.x], wv, scales, wider._carried(program, best), runs)
+            if best is None or not best.ok:
+                best, again = wider._optimize(guesses, wv, scales, None, runs)
+                more += again
             program, refinements, resolves = wider, refinements + more, resolves + 1
         return program._result(best, runs, refinements, resolves, len(guesses), warm is not None, wv, scales,
                                record, time.perf_counter() - t0)
