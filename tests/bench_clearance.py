@@ -1,11 +1,13 @@
 """Benchmark of collision-aware cells (not collected by pytest; no timed assertions).
 
-Run: ``python tests/bench_clearance.py [--trials 50] [--repeats 3] [--out DIR] [--cells a,b]``.
+Run: ``python tests/bench_clearance.py [--trials 50] [--repeats 3] [--out DIR] [--cells a,b] [--points 10,40]``.
 
 1. **Solve time with obstacles against without** on the UR5 seam, in this process, interleaved:
    the shipped cell and the same problem without its cell (``cell=None``), each planned cold
    ``--repeats`` times (the program is built once per process and reused: the solve times are
-   Ipopt's and the start's, the build is reported apart); the ratio of the medians.
+   Ipopt's and the start's, the build is reported apart); the ratio of the medians, and how many
+   of the cell's pairs the program had rows for and how many re-solves the check after the solve
+   asked for (``info["clearance"]``).
 2. **Per cell** (the shipped cells with a workpiece and a table, and two cells no setting was
    tuned on: a clamp wall standing on the UR5 seam's workpiece beside the seam, and a fixture
    under the path the UR5 seam NLP plan's elbow takes without it): the NLP and the quintic planned
@@ -14,7 +16,11 @@ Run: ``python tests/bench_clearance.py [--trials 50] [--repeats 3] [--out DIR] [
    quintic fails its check the randomized baseline is run too and the ratio taken against the
    best plan that passed.
 
-It prints two tables and, with ``--out``, writes ``bench_clearance.json``.
+3. With ``--points``: the UR5 seam's line at those numbers of path points, with its cell and
+   without, interleaved: build, solve, Ipopt iterations, the pairs with rows, the re-solves and
+   the with-cell plan's post-check.
+
+It prints its tables and, with ``--out``, writes ``bench_clearance.json``.
 """
 
 from __future__ import annotations
@@ -58,7 +64,7 @@ def solve_times(repeats: int) -> dict:
     with_cell = ds.load_problem(ROOT / "ur5_seam.toml")
     without = with_cell.with_changes(cell=None)
     times = {"with obstacles": [], "without": []}
-    builds, iters, messages = {}, {}, {}
+    builds, iters, messages, pairs = {}, {}, {}, {}
     for _ in range(repeats):
         for label, problem in (("with obstacles", with_cell), ("without", without)):
             res = ds.plan(problem, planner="nlp", check=False)
@@ -66,9 +72,36 @@ def solve_times(repeats: int) -> dict:
             builds.setdefault(label, res.build_time_s)
             iters.setdefault(label, []).append(res.solver_iterations)
             messages[label] = res.message
+            if "clearance" in res.info:
+                pairs[label] = res.info["clearance"]
     med = {k: statistics.median(v) for k, v in times.items()}
     return {"solve_time_s": times, "median_s": med, "build_time_s": builds, "iterations": iters,
-            "messages": messages, "ratio": med["with obstacles"] / med["without"]}
+            "messages": messages, "clearance": pairs, "ratio": med["with obstacles"] / med["without"]}
+
+
+def points_timing(points: list[int], repeats: int) -> list[dict]:
+    """The UR5 seam's line at each number of path points, with its cell and without, in this
+    process: build, solve (median of ``repeats``, interleaved), Ipopt iterations, the with-cell
+    plan's post-check and least distance."""
+    shipped = ds.load_problem(ROOT / "ur5_seam.toml")
+    out = []
+    for count in points:
+        line = shipped.with_changes(path=ds.Path.line(shipped.path.start, shipped.path.end, count,
+                                                      shipped.path.normal))
+        rows = {"with obstacles": {"solve_s": []}, "without": {"solve_s": []}}
+        for _ in range(repeats):
+            for label, problem in (("without", line.with_changes(cell=None)), ("with obstacles", line)):
+                res = ds.plan(problem, planner="nlp", check=label == "with obstacles", check_baseline=False)
+                rec = rows[label]
+                rec["solve_s"].append(res.solve_time_s)
+                rec.update(build_s=res.build_time_s, iterations=res.solver_iterations, message=res.message,
+                           clearance=res.info.get("clearance"))
+                if res.check is not None:
+                    rec["passed"] = bool(res.check.passed)
+                    rec["least_distance_m"] = res.check.figures["clearance"]["distance_m"]
+        for label, rec in rows.items():
+            out.append({"points": count, "cell": label, **rec, "median_s": statistics.median(rec["solve_s"])})
+    return out
 
 
 def cell_row(name: str, trials: int) -> dict:
@@ -77,7 +110,7 @@ def cell_row(name: str, trials: int) -> dict:
     nlp = ds.plan(problem, planner="nlp", check_baseline=False)
     nlp_wall = time.perf_counter() - t0
     plain = ds.plan(problem.with_changes(cell=None), planner="nlp", check=False)
-    out = {"cell": name, "nlp_solve_s": nlp.solve_time_s, "nlp_build_s": nlp.build_time_s, "nlp_wall_s": nlp_wall,
+    out = {"cell": name, "nlp_clearance": nlp.info.get("clearance"), "nlp_solve_s": nlp.solve_time_s, "nlp_build_s": nlp.build_time_s, "nlp_wall_s": nlp_wall,
            "nlp_plain_solve_s": plain.solve_time_s, "nlp_plain_build_s": plain.build_time_s, "plans": {}}
     plans = {"nlp": nlp, "quintic": ds.plan(problem, planner="quintic")}
     if not plans["quintic"].success:
@@ -108,6 +141,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--cells", default=",".join([*SHIPPED, *UNTUNED]))
     ap.add_argument("--skip-timing", action="store_true")
+    ap.add_argument("--points", default="", help="path point counts of the UR5 line to time, e.g. 10,40")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args()
     result: dict = {"trials": args.trials}
@@ -118,7 +152,16 @@ def main() -> None:
                      [[k, f"{timing['median_s'][k]:.2f}", " ".join(f"{v:.2f}" for v in timing["solve_time_s"][k]),
                        " ".join(map(str, timing["iterations"][k])), f"{timing['build_time_s'][k]:.1f}"]
                       for k in timing["median_s"]]))
-        print(f"solve time with / without obstacles: {timing['ratio']:.2f}x")
+        print(f"solve time with / without obstacles: {timing['ratio']:.2f}x; clearance pairs: {timing['clearance']}")
+    if args.points:
+        result["points"] = points_timing([int(v) for v in args.points.split(",")], max(1, args.repeats))
+        print(_table(["points", "ur5_seam NLP", "build s", "solve s (median)", "iterations", "pairs with rows",
+                      "re-solves", "least mm", "check"],
+                     [[str(r["points"]), r["cell"], f"{r['build_s']:.1f}", f"{r['median_s']:.2f}", str(r["iterations"]),
+                       "-" if r["clearance"] is None else f"{r['clearance']['pairs_with_rows']} of {r['clearance']['pairs']}",
+                       "-" if r["clearance"] is None else str(r["clearance"]["resolves"]),
+                       f"{r['least_distance_m'] * 1e3:.2f}" if "least_distance_m" in r else "-",
+                       ("passed" if r["passed"] else "FAILED") if "passed" in r else "-"] for r in result["points"]]))
     rows, table = [], []
     for name in filter(None, args.cells.split(",")):
         row = cell_row(name, args.trials)
@@ -135,7 +178,7 @@ def main() -> None:
                       "-" if "randomized" not in p else mm(p["randomized"], "across_rms_m"),
                       "-" if row["ratio"] is None else f"{row['ratio']:.3f}",
                       f"{row['nlp_solve_s']:.1f}", f"{row['nlp_plain_solve_s']:.1f}"])
-        print(name, {k: r["message"][:160] for k, r in p.items()}, flush=True)
+        print(name, {k: r["message"][:160] for k, r in p.items()}, row["nlp_clearance"], flush=True)
     result["cells"] = rows
     print(_table(["cell", "nlp least mm", "nlp ok", "quintic least mm", "quintic ok", "nlp across um",
                         "quintic across um", "randomized across um", "nlp / best baseline", "solve s",

@@ -345,3 +345,19 @@ def test_a_pair_without_rows_that_the_solution_breaks_is_solved_again(ur5, monke
     after = ds.post_check(problem, res)
     assert after.passed, after.failures
     assert after.figures["clearance"]["distance_m"] >= problem.cell.margin
+
+
+def test_the_roadmap_start_follows_clear_postures_at_40_points(ur5):
+    # The roadmap carries only postures clear of the cell on to the next path point: at 40 points
+    # the few clear postures at the seam's start are followed to its end. Carried at random among
+    # all samples, that family was lost, the roadmap had no chain, and the start was the mid
+    # track with the upper arm 13 cm inside the workpiece (320 Ipopt iterations).
+    from dynshape.planners.nlp.guess import roadmap_guess
+    from dynshape.planners.nlp.program import DEFAULT_WEIGHTS
+    from dynshape.planners.nlp.transcription import Transcription
+
+    problem = ur5.with_changes(path=ds.Path.line(ur5.path.start, ur5.path.end, 40, ur5.path.normal))
+    tr = Transcription(problem, None, "mx")
+    start = roadmap_guess(tr, "covariance", DEFAULT_WEIGHTS, 0)
+    assert start is not None
+    assert problem.cell.keeps_margin(problem.robot, start[0][tr.point_index]).all()

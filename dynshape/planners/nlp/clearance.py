@@ -25,8 +25,18 @@ joints to the TCP) of the TCP, which is on the path (:func:`tcp_reach`), and wit
 length from the first joint's origin, which does not move (:func:`base_reach`); so a pair's
 distance is at least the obstacle's least distance to the path (or to that origin) less the
 chain's length and the radius, and a self pair's at least the path's least distance to the
-origin less both lengths and radii. On the UR5 seam this leaves out the shoulder's rows against
-the workpiece and 10 of the 22 self pairs (the base and shoulder against the wrist and tool).
+origin less both lengths and radii (:func:`pair_rows`: on the UR5 seam 35 pairs remain; the
+shoulder against the workpiece is among those left out).
+
+Of the pairs that remain, a program carries the rows of those its start brings within
+:data:`SCREEN_DISTANCE` of their bound (:class:`ClearanceConstraint` ``pairs``, chosen by
+:class:`PairScreen`; on the UR5 seam 6 of the 35): each row is one more inequality in every
+factorization of Ipopt's KKT system, and most pairs stay far from any motion near the start.
+Correctness does not rest on that choice: after the solve :class:`PairScreen` evaluates the
+rows of the other pairs at the same samples, and a solution that breaks one is solved again by
+the program with its rows (:meth:`dynshape.planners.nlp.program.NLPPlanner.solve`). A solution
+that keeps them all is feasible for the program with every pair, with those rows inactive, so
+it is a local optimum of that program too.
 
 The rows hold at every knot and at the torque grid's interior points
 (:data:`~.constraints.TORQUE_FRACTIONS`) with :data:`CUSHION` over the margin: between samples

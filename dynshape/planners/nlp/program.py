@@ -30,6 +30,14 @@ compiler runs and the next ones load. :attr:`NLPPlanner.source` says which. A 6-
 is never compiled whole: its per-point functions are, one by one, by content
 (:attr:`.transcription.Transcription.kernels`, :func:`dynshape.cache.kernel`).
 
+A cell's pairs
+--------------
+With obstacles (:mod:`.clearance`) a program has the clearance rows of the pairs its start comes
+near (``clearance_pairs``); :meth:`NLPPlanner.solve` checks the other pairs at the solution and,
+where one is broken, solves again with the program that has its rows too (one per set of pairs,
+built when first needed), warm from the solution. The plans are those of the program with every
+pair; a problem without obstacles has one program, as before.
+
 Warm re-solves
 --------------
 :meth:`NLPPlanner.solve` returns an :class:`NLPResult` carrying Ipopt's primal-dual solution
@@ -126,6 +134,9 @@ class NLPPlanner:
         Separable cost terms (the covariance) give Ipopt their gradient and block-diagonal Hessian
         from per-knot functions (:mod:`.derivatives`, the default), or CasADi differentiates the
         terms' reference expressions (``"auto"``: the same optimum, slower on 6-7 joints).
+    clearance_pairs : frozenset, optional
+        With a cell: the keys (:attr:`.clearance.PairRows.key`) of the pairs that get clearance
+        rows; default the pairs the default cold start comes near (:data:`.clearance.SCREEN_DISTANCE`).
 
     Attributes
     ----------
@@ -145,6 +156,10 @@ class NLPPlanner:
         Wall time of building (or loading) the program, s.
     compile_scheduled : str
         What was done about compiling a built program (:func:`.program_cache.schedule_compile`).
+    screen : PairScreen or None
+        Every pair of the cell and its rows (:class:`.clearance.PairScreen`); None without a cell.
+    clearance_pairs : frozenset or None
+        The pairs this program has rows for (None without a cell).
     """
 
     def __init__(self, problem: Problem, knots: int | None = None, objective: str = "paper",
@@ -308,6 +323,8 @@ class NLPPlanner:
         Ipopt from its primal-dual solution, any other plan's trajectory is a cold start.
         ``v_ref`` fixes the normalization of the across objective (default: its value at the
         first initial guess); pass the same value to compare solutions from different starts.
+        With a cell, the program of a wider set of pairs solves where the starts come near pairs
+        this one has no rows for, and again where the solution breaks one (module docstring).
 
         Returns an :class:`NLPResult` whose status is Ipopt's outcome; :func:`dynshape.plan` adds
         the post-check.
