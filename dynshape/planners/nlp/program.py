@@ -106,6 +106,22 @@ _WARM_OPTIONS = {
 }
 
 
+class ProgramFamily:
+    """The programs of one problem and structure that differ in the cell's pairs with rows.
+
+    Attributes
+    ----------
+    programs : dict
+        :class:`NLPPlanner` by its ``clearance_pairs``.
+    lock : threading.Lock
+        Held while a program is added.
+    """
+
+    def __init__(self):
+        self.programs: dict = {}
+        self.lock = threading.Lock()
+
+
 class NLPPlanner:
     """A built nonlinear program for one problem; solve it many times.
 
@@ -137,6 +153,8 @@ class NLPPlanner:
     clearance_pairs : frozenset, optional
         With a cell: the keys (:attr:`.clearance.PairRows.key`) of the pairs that get clearance
         rows; default the pairs the default cold start comes near (:data:`.clearance.SCREEN_DISTANCE`).
+    family : ProgramFamily, optional
+        The programs of the same problem with other pairs this one joins (default: a new family).
 
     Attributes
     ----------
@@ -160,12 +178,15 @@ class NLPPlanner:
         Every pair of the cell and its rows (:class:`.clearance.PairScreen`); None without a cell.
     clearance_pairs : frozenset or None
         The pairs this program has rows for (None without a cell).
+    family : ProgramFamily
+        This program and those of other pairs, built as solves needed them.
     """
 
     def __init__(self, problem: Problem, knots: int | None = None, objective: str = "paper",
                  alignment: str = "penalty", midpoints: bool = True, torque_margin: float = 0.0,
                  verbose: bool = False, max_iter: int = 1000, tol: float = 1e-8, graph: str = "mx",
-                 cache: bool = True, derivatives: str = "structured", clearance_pairs: frozenset | None = None):
+                 cache: bool = True, derivatives: str = "structured", clearance_pairs: frozenset | None = None,
+                 family: ProgramFamily | None = None):
         check_options("nlp", {"objective": objective, "alignment": alignment, "graph": graph,
                               "torque_margin": torque_margin, "max_iter": max_iter, "tol": tol})
         if derivatives not in DERIVATIVES:
@@ -183,12 +204,13 @@ class NLPPlanner:
         self.screen = PairScreen(tr) if getattr(problem, "cell", None) is not None else None
         self.clearance_pairs = None
         if self.screen is not None:
-            self.clearance_pairs = self._start_pairs() if clearance_pairs is None else frozenset(clearance_pairs)
+            self.clearance_pairs = self.start_pairs() if clearance_pairs is None else frozenset(clearance_pairs)
             self.constraints = [ClearanceConstraint(self.clearance_pairs) if isinstance(term, ClearanceConstraint)
                                 else term for term in self.constraints]
             self.key = content_key("nlp-clearance", self.key, sorted(self.clearance_pairs))
         self._settings = {"verbose": verbose, "max_iter": max_iter, "tol": tol, "cache": cache}
-        self._family, self._family_lock = {self.clearance_pairs: self}, threading.Lock()
+        self.family = family if family is not None else ProgramFamily()
+        self.family.programs.setdefault(self.clearance_pairs, self)
         self._opts = self._ipopt_options(verbose, max_iter, tol)
         self._opts.update({k: v for term in self.costs for k, v in term.solver_options(tr, derivatives).items()})
         if tr.kernels:
@@ -334,7 +356,7 @@ class NLPPlanner:
                 raise ProblemError(f"unknown weight 'planner.nlp.{key}' (allowed: {', '.join(DEFAULT_WEIGHTS)})")
         wv = {**DEFAULT_WEIGHTS, **{k: float(v) for k, v in weights.items()}}
         starts = DEFAULT_STARTS if starts is None else int(starts)
-        owner = next((p for p in list(self._family.values()) if p.warm_start_of(initial) is not None), self)
+        owner = next((p for p in list(self.family.programs.values()) if p.warm_start_of(initial) is not None), self)
         if owner is not self:  # a plan of the program of other pairs: that program goes on from it
             return owner.solve(initial, seed, starts, v_ref, **weights)
         record = dict(planner="nlp", claims_path=True, alignment=self.alignment if self.objective == "paper" else "",
@@ -357,27 +379,27 @@ class NLPPlanner:
         if warm is None and self.screen is not None:  # the rows of every pair the starts come near
             near = frozenset().union(*(self.screen.near(x) for x in guesses))
             if not near <= self.clearance_pairs:
-                program = self._sibling(self.clearance_pairs | near)
+                program = self.with_pairs(self.clearance_pairs | near)
         runs: list = []
-        best, refinements = program._optimize(guesses, wv, scales, warm, runs)
+        best, refinements = program.optimize(guesses, wv, scales, warm, runs)
         # A program without some pairs' rows: its solution must keep those pairs too, else the
         # program with their rows solves again from it (warm) or, where that fails (the solution
         # can be hemmed in by the pair), from the starts, until a solution keeps them all.
         resolves = 0
         while best is not None and best.ok and program.screen is not None:
-            missing = program._dropped_pairs(best.x)
+            missing = program.broken_pairs(best.x)
             if not missing:
                 break
-            wider = program._sibling(program.clearance_pairs | missing)
-            best, more = wider._optimize([best.x], wv, scales, wider._carried(program, best), runs)
+            wider = program.with_pairs(program.clearance_pairs | missing)
+            best, more = wider.optimize([best.x], wv, scales, wider.carried(program, best), runs)
             if best is None or not best.ok:
-                best, again = wider._optimize(guesses, wv, scales, None, runs)
+                best, again = wider.optimize(guesses, wv, scales, None, runs)
                 more += again
             program, refinements, resolves = wider, refinements + more, resolves + 1
-        return program._result(best, runs, refinements, resolves, len(guesses), warm is not None, wv, scales,
+        return program.plan_of(best, runs, refinements, resolves, len(guesses), warm is not None, wv, scales,
                                record, time.perf_counter() - t0)
 
-    def _optimize(self, guesses: list[np.ndarray], wv: dict, scales: dict, warm: WarmStart | None,
+    def optimize(self, guesses: list[np.ndarray], wv: dict, scales: dict, warm: WarmStart | None,
                   runs: list) -> tuple[IpoptRun | None, int]:
         """Ipopt from every guess (the first warm-started from ``warm``) and the dense-grid limit
         refinement of the best run: ``(best run or None, refinements)``; the runs' records in ``runs``."""
@@ -406,7 +428,7 @@ class NLPPlanner:
                 best = run
         return best, refinements
 
-    def _result(self, best: IpoptRun | None, runs: list, refinements: int, resolves: int, starts: int, warm: bool,
+    def plan_of(self, best: IpoptRun | None, runs: list, refinements: int, resolves: int, starts: int, warm: bool,
                 wv: dict, scales: dict, record: dict, solve_time: float) -> NLPResult:
         """The plan of ``best``, the run of this program that a solve ends with."""
         if best is None:
@@ -440,7 +462,7 @@ class NLPPlanner:
         )
 
     # --- a cell: the programs with the rows of some pairs (.clearance.PairScreen) --------------
-    def _start_pairs(self) -> frozenset:
+    def start_pairs(self) -> frozenset:
         """The pairs that the default cold start (seed 0, the default weights) comes near.
 
         Its candidates as :func:`~.guess.initial_guesses` makes them (the aligned chain for the
@@ -457,7 +479,7 @@ class NLPPlanner:
         clear = [x for x in xs if self.screen.violation(x, frozenset()) == 0.0]
         return frozenset().union(*(self.screen.near(x) for x in (clear or xs)))
 
-    def _dropped_pairs(self, x: np.ndarray) -> frozenset:
+    def broken_pairs(self, x: np.ndarray) -> frozenset:
         """The pairs without rows whose rows ``x`` would break, with every pair without rows that
         ``x`` brings near (:meth:`~.clearance.PairScreen.near`); empty when ``x`` keeps them all."""
         least = dict(zip(self.screen.keys, self.screen.least(x)))
@@ -467,18 +489,17 @@ class NLPPlanner:
             return frozenset()
         return frozenset(broken).union(k for k in dropped if least[k] < SCREEN_DISTANCE)
 
-    def _sibling(self, pairs: frozenset) -> "NLPPlanner":
+    def with_pairs(self, pairs: frozenset) -> "NLPPlanner":
         """The program of this problem and structure with the rows of ``pairs`` (built once)."""
-        with self._family_lock:
-            if pairs not in self._family:
-                other = NLPPlanner(self.problem, knots=self.K, objective=self.objective, alignment=self.alignment,
-                                   midpoints=self.midpoints, torque_margin=self.torque_margin, graph=self.graph,
-                                   derivatives=self.derivatives, clearance_pairs=pairs, **self._settings)
-                other._family, other._family_lock = self._family, self._family_lock
-                self._family[pairs] = other
-            return self._family[pairs]
+        family = self.family
+        with family.lock:
+            if pairs not in family.programs:
+                NLPPlanner(self.problem, knots=self.K, objective=self.objective, alignment=self.alignment,
+                           midpoints=self.midpoints, torque_margin=self.torque_margin, graph=self.graph,
+                           derivatives=self.derivatives, clearance_pairs=pairs, family=family, **self._settings)
+            return family.programs[pairs]
 
-    def _carried(self, other: "NLPPlanner", run: IpoptRun) -> WarmStart | None:
+    def carried(self, other: "NLPPlanner", run: IpoptRun) -> WarmStart | None:
         """``run`` of the program ``other`` as a warm start of this one: the same decision vector,
         the multipliers of the rows both programs have, zero for the others."""
         if run.lam_g is None:
