@@ -135,7 +135,7 @@ def _pair_rows(problem):
 
     q = ca.SX.sym("q", problem.robot.n)
     pairs = pair_rows(Transcription(problem, None, "sx"), problem.robot.symbolic.joint_placements(q))
-    return {p.label.removeprefix("clearance "): ca.Function("rows", [q], [ca.vertcat(*p.rows)]) for p in pairs}
+    return {p.label.removeprefix("clearance "): ca.Function("rows", [q], [ca.vertcat(*p.expressions)]) for p in pairs}
 
 
 def test_casadi_segment_distance_equals_the_numeric_one():
@@ -272,7 +272,7 @@ def test_clearance_rows_derivatives_match_finite_differences(ur5):
 
     q = ca.SX.sym("q", ur5.robot.n)
     pairs = pair_rows(Transcription(ur5, None, "sx"), ur5.robot.symbolic.joint_placements(q))
-    rows = ca.vertcat(*[r for p in pairs for r in p.rows])
+    rows = ca.vertcat(*[r for p in pairs for r in p.expressions])
     f, jac = ca.Function("f", [q], [rows]), ca.Function("j", [q], [ca.jacobian(rows, q)])
     Q = np.vstack(sample_postures(ur5.robot, ur5.path.points[::3], 32, np.random.default_rng(5), ur5.orientation))
     h = 1e-6

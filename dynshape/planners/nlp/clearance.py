@@ -139,13 +139,13 @@ class PairRows(NamedTuple):
         (indices into the cell's ``obstacles`` and ``capsules``).
     label : str
         ``"clearance <link> / <obstacle or link>"``.
-    rows : list
-        CasADi expressions, each ``>= margin`` where the pair keeps it.
+    expressions : list
+        Its rows, CasADi expressions, each ``>= margin`` where the pair keeps it.
     """
 
     key: tuple
     label: str
-    rows: list
+    expressions: list
 
 
 def pair_rows(tr: Transcription, X) -> list[PairRows]:
@@ -256,7 +256,7 @@ class ClearanceConstraint(ConstraintTerm):
                  if self.pairs is None or p.key in self.pairs]
         if not pairs:
             return []
-        value = ca.vertcat(*[r for p in pairs for r in p.rows])
+        value = ca.vertcat(*[r for p in pairs for r in p.expressions])
         fn = ca.Function("clearance", [q], [value], {"cse": True})
         row = ca.Function("clearance_rows", [q, v, a], [value], {"cse": True})
         lo = cell.margin + CUSHION
@@ -321,11 +321,11 @@ class PairScreen:
         self.lower = tr.problem.cell.margin + CUSHION if pairs else 0.0
         self._fn = None
         if pairs:
-            point = ca.Function("clearance_screen_point", [q], [ca.vertcat(*[r for p in pairs for r in p.rows])],
+            point = ca.Function("clearance_screen_point", [q], [ca.vertcat(*[r for p in pairs for r in p.expressions])],
                                 {"cse": True})
             Q = ca.horzcat(*[g[0] for g in _grids(tr)])
             self._fn = ca.Function("clearance_screen", [tr.x], [point.map(int(Q.shape[1]))(Q)])
-            sizes = np.array([len(p.rows) for p in pairs])
+            sizes = np.array([len(p.expressions) for p in pairs])
             self._first = np.concatenate([[0], np.cumsum(sizes)[:-1]])  # each pair's first row
 
     def least(self, x: np.ndarray) -> np.ndarray:
