@@ -30,6 +30,14 @@ compiler runs and the next ones load. :attr:`NLPPlanner.source` says which. A 6-
 is never compiled whole: its per-point functions are, one by one, by content
 (:attr:`.transcription.Transcription.kernels`, :func:`dynshape.cache.kernel`).
 
+A cell's pairs
+--------------
+With obstacles (:mod:`.clearance`) a program has the clearance rows of the pairs its start comes
+near (``clearance_pairs``); :meth:`NLPPlanner.solve` checks the other pairs at the solution and,
+where one is broken, solves again with the program that has its rows too (one per set of pairs,
+built when first needed), warm from the solution. The plans are those of the program with every
+pair; a problem without obstacles has one program, as before.
+
 Warm re-solves
 --------------
 :meth:`NLPPlanner.solve` returns an :class:`NLPResult` carrying Ipopt's primal-dual solution
@@ -48,6 +56,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from dynshape.cache import content_key
 from dynshape.errors import InfeasibleError, ProblemError
 from dynshape.measure.numeric import PostureMeasure
 from dynshape.model.casadi_call import call_dense
@@ -56,7 +65,9 @@ from dynshape.planners.nlp.constraints import Bounds, ConstraintRows
 from dynshape.planners.nlp.dense_limits import DenseLimits
 from dynshape.planners.nlp.derivatives import DERIVATIVES
 from dynshape.planners.nlp.diagnosis import diagnose
-from dynshape.planners.nlp.guess import initial_guesses, prepare
+from dynshape.planners.nlp.aligned import can_search
+from dynshape.planners.nlp.clearance import SCREEN_DISTANCE, ClearanceConstraint, PairScreen
+from dynshape.planners.nlp.guess import aligned_guess, initial_guesses, mid_track, prepare, roadmap_guess
 from dynshape.planners.nlp.program_cache import (compile_program, load_program, program_entry, program_key,
                                                  schedule_compile)
 from dynshape.planners.nlp.solution import IpoptRun, NLPResult, QuinticMotion, WarmStart
@@ -104,6 +115,22 @@ def _beats(run: IpoptRun, best: IpoptRun) -> bool:
     return run.rank > best.rank
 
 
+class ProgramFamily:
+    """The programs of one problem and structure that differ in the cell's pairs with rows.
+
+    Attributes
+    ----------
+    programs : dict
+        :class:`NLPPlanner` by its ``clearance_pairs``.
+    lock : threading.Lock
+        Held while a program is added.
+    """
+
+    def __init__(self):
+        self.programs: dict = {}
+        self.lock = threading.Lock()
+
+
 class NLPPlanner:
     """A built nonlinear program for one problem; solve it many times.
 
@@ -132,6 +159,13 @@ class NLPPlanner:
         Separable cost terms (the covariance) give Ipopt their gradient and block-diagonal Hessian
         from per-knot functions (:mod:`.derivatives`, the default), or CasADi differentiates the
         terms' reference expressions (``"auto"``: the same optimum, slower on 6-7 joints).
+    substeps : int
+        The robust objective's propagation steps per knot segment (:class:`.costs.RobustCost`).
+    clearance_pairs : frozenset, optional
+        With a cell: the keys (:attr:`.clearance.PairRows.key`) of the pairs that get clearance
+        rows; default the pairs the default cold start comes near (:data:`.clearance.SCREEN_DISTANCE`).
+    family : ProgramFamily, optional
+        The programs of the same problem with other pairs this one joins (default: a new family).
 
     Attributes
     ----------
@@ -151,12 +185,19 @@ class NLPPlanner:
         Wall time of building (or loading) the program, s.
     compile_scheduled : str
         What was done about compiling a built program (:func:`.program_cache.schedule_compile`).
+    screen : PairScreen or None
+        Every pair of the cell and its rows (:class:`.clearance.PairScreen`); None without a cell.
+    clearance_pairs : frozenset or None
+        The pairs this program has rows for (None without a cell).
+    family : ProgramFamily
+        This program and those of other pairs, built as solves needed them.
     """
 
     def __init__(self, problem: Problem, knots: int | None = None, objective: str = "paper",
                  alignment: str = "penalty", midpoints: bool = True, torque_margin: float = 0.0,
                  verbose: bool = False, max_iter: int = 1000, tol: float = 1e-8, graph: str = "mx",
-                 cache: bool = True, derivatives: str = "structured"):
+                 cache: bool = True, derivatives: str = "structured", substeps: int = 1,
+                 clearance_pairs: frozenset | None = None, family: ProgramFamily | None = None):
         check_options("nlp", {"objective": objective, "alignment": alignment, "graph": graph,
                               "torque_margin": torque_margin, "max_iter": max_iter, "tol": tol})
         if derivatives not in DERIVATIVES:
@@ -166,10 +207,24 @@ class NLPPlanner:
         self.robot = problem.robot
         self.objective, self.alignment, self.graph, self.derivatives = objective, alignment, graph, derivatives
         self.midpoints, self.torque_margin = bool(midpoints), float(torque_margin)
-        self.tr = tr = Transcription(problem, knots, graph)
+        self.substeps = int(substeps)
+        self.tr = tr = Transcription(problem, knots, graph, self.substeps)
         self.t, self.point_index, self.K = tr.t, tr.point_index, tr.K
         self.constraints, self.costs = select_terms(objective, alignment, midpoints, torque_margin)
-        self.key = program_key(problem, objective, alignment, midpoints, torque_margin, self.K, derivatives)
+        self.key = program_key(problem, objective, alignment, midpoints, torque_margin, self.K, derivatives,
+                               self.substeps if objective == "robust" else 1)
+        # A cell: rows for the pairs the starts come near; a solve checks the others (solve).
+        self.screen = PairScreen(tr) if getattr(problem, "cell", None) is not None else None
+        self.clearance_pairs = None
+        if self.screen is not None:
+            self.clearance_pairs = self.start_pairs() if clearance_pairs is None else frozenset(clearance_pairs)
+            self.constraints = [ClearanceConstraint(self.clearance_pairs) if isinstance(term, ClearanceConstraint)
+                                else term for term in self.constraints]
+            self.key = content_key("nlp-clearance", self.key, sorted(self.clearance_pairs))
+        self._settings = {"verbose": verbose, "max_iter": max_iter, "tol": tol, "cache": cache,
+                          "substeps": self.substeps}
+        self.family = family if family is not None else ProgramFamily()
+        self.family.programs.setdefault(self.clearance_pairs, self)
         self._opts = self._ipopt_options(verbose, max_iter, tol)
         self._opts.update({k: v for term in self.costs for k, v in term.solver_options(tr, derivatives).items()})
         if tr.kernels:
@@ -229,7 +284,8 @@ class NLPPlanner:
         if self.graph != "mx" or self.source != "built":
             source = NLPPlanner(self.problem, knots=self.K, objective=self.objective, alignment=self.alignment,
                                 midpoints=self.midpoints, torque_margin=self.torque_margin, graph="mx",
-                                cache=False, derivatives=self.derivatives)
+                                cache=False, derivatives=self.derivatives, substeps=self.substeps,
+                                clearance_pairs=self.clearance_pairs)
         return compile_program(source.parts, source.tr, source.constraints, self.key, nice=nice)
 
     # ..........................................................................................
@@ -275,11 +331,13 @@ class NLPPlanner:
         return {name: max(float(given) if given is not None else values[name], 1e-300) for name in self.tr.scales}
 
     def violation(self, x: np.ndarray, bounds: Bounds | None = None) -> float:
-        """The largest constraint-row violation at ``x`` beyond ``bounds`` (default: the program's own)."""
+        """The largest constraint-row violation at ``x`` beyond ``bounds`` (default: the program's own),
+        with the rows of the cell's pairs this program has no rows for."""
         gv = call_dense(self.parts.g, x)[0][0]
-        if bounds is None:
-            return self.rows.violation(gv)
-        return self.rows.violation(gv, bounds.lbg, bounds.ubg)
+        rows = self.rows.violation(gv) if bounds is None else self.rows.violation(gv, bounds.lbg, bounds.ubg)
+        if self.screen is None:
+            return rows
+        return max(rows, self.screen.violation(x, self.clearance_pairs))
 
     def diagnose(self, x: np.ndarray, ipopt_status: str) -> tuple[Status, str]:
         """The status and one line on why the run ending at ``x`` failed (:func:`.diagnosis.diagnose`)."""
@@ -302,6 +360,8 @@ class NLPPlanner:
         Ipopt from its primal-dual solution, any other plan's trajectory is a cold start.
         ``v_ref`` fixes the normalization of the across objective (default: its value at the
         first initial guess); pass the same value to compare solutions from different starts.
+        With a cell, the program of a wider set of pairs solves where the starts come near pairs
+        this one has no rows for, and again where the solution breaks one (module docstring).
 
         Returns an :class:`NLPResult` whose status is Ipopt's outcome; :func:`dynshape.plan` adds
         the post-check.
@@ -311,6 +371,9 @@ class NLPPlanner:
                 raise ProblemError(f"unknown weight 'planner.nlp.{key}' (allowed: {', '.join(DEFAULT_WEIGHTS)})")
         wv = {**DEFAULT_WEIGHTS, **{k: float(v) for k, v in weights.items()}}
         starts = DEFAULT_STARTS if starts is None else int(starts)
+        owner = next((p for p in list(self.family.programs.values()) if p.warm_start_of(initial) is not None), self)
+        if owner is not self:  # a plan of the program of other pairs: that program goes on from it
+            return owner.solve(initial, seed, starts, v_ref, **weights)
         record = dict(planner="nlp", claims_path=True, alignment=self.alignment if self.objective == "paper" else "",
                       build_time_s=self.build_time_s, program_source=self.source)
         t0 = time.perf_counter()
@@ -327,8 +390,36 @@ class NLPPlanner:
             record["global_start"] = getattr(guesses, "record", None)  # how the guesses were found
         # One normalization for every start, so that their costs compare.
         scales = self.scale_values(guesses[0], v_ref)
+        program = self
+        if warm is None and self.screen is not None:  # the rows of every pair the starts come near
+            near = frozenset().union(*(self.screen.near(x) for x in guesses))
+            if not near <= self.clearance_pairs:
+                program = self.with_pairs(self.clearance_pairs | near)
+        runs: list = []
+        best, refinements = program.optimize(guesses, wv, scales, warm, runs)
+        # A program without some pairs' rows: its solution must keep those pairs too, else the
+        # program with their rows solves again from it (warm) or, where that fails (the solution
+        # can be hemmed in by the pair), from the starts, until a solution keeps them all.
+        resolves = 0
+        while best is not None and best.ok and program.screen is not None:
+            missing = program.broken_pairs(best.x)
+            if not missing:
+                break
+            wider = program.with_pairs(program.clearance_pairs | missing)
+            best, more = wider.optimize([best.x], wv, scales, wider.carried(program, best), runs)
+            if best is None or not best.ok:
+                best, again = wider.optimize(guesses, wv, scales, None, runs)
+                more += again
+            program, refinements, resolves = wider, refinements + more, resolves + 1
+        return program.plan_of(best, runs, refinements, resolves, len(guesses), warm is not None, wv, scales,
+                               record, time.perf_counter() - t0)
+
+    def optimize(self, guesses: list[np.ndarray], wv: dict, scales: dict, warm: WarmStart | None,
+                  runs: list) -> tuple[IpoptRun | None, int]:
+        """Ipopt from every guess (the first warm-started from ``warm``) and the dense-grid limit
+        refinement of the best run: ``(best run or None, refinements)``; the runs' records in ``runs``."""
         pvec = self.tr.parameter_values(wv, scales)
-        best, runs = None, []
+        best = None
         bounds = self.parts.bounds
         with self._lock:  # one Ipopt run at a time per built program
             for i, x0 in enumerate(guesses):
@@ -350,7 +441,11 @@ class NLPPlanner:
                 if run.x is None:
                     break
                 best = run
-        solve_time = time.perf_counter() - t0
+        return best, refinements
+
+    def plan_of(self, best: IpoptRun | None, runs: list, refinements: int, resolves: int, starts: int, warm: bool,
+                wv: dict, scales: dict, record: dict, solve_time: float) -> NLPResult:
+        """The plan of ``best``, the run of this program that a solve ends with."""
         if best is None:
             return NLPResult(**record, status=Status.NUMERICAL_FAILURE,
                              message=f"numerical failure: {runs[-1]['status']}",
@@ -363,19 +458,78 @@ class NLPPlanner:
             code, status = self.diagnose(xs, best.status)
         finite = bool(np.all(np.isfinite(xs)))
         iters = sum(r.get("iterations", 0) for r in runs)
+        info = {"objective": self.objective, "knots": self.K, "weights": wv, "cost": f,
+                "limit_refinements": refinements, "program": self.source, "warm_start": warm,
+                "scales": scales, "terms": self.term_values(xs) if finite else {},
+                "ipopt_status": best.status, "runs": runs}
+        if self.screen is not None:
+            info["clearance"] = {"pairs": len(self.screen.keys), "pairs_with_rows": len(self.clearance_pairs),
+                                 "resolves": resolves}
         return NLPResult(
             **record, status=code, message=status,
             knots=self._knots(q) if finite else [],
             trajectory=self.trajectory(q, qd, qdd) if finite else None,
             solve_time_s=solve_time, objective=f,
-            solver_iterations=iters, starts=len(guesses),
-            iterations={"ipopt": iters, "starts": len(guesses)},
+            solver_iterations=iters, starts=starts,
+            iterations={"ipopt": iters, "starts": starts},
             warm_start=best.warm_start(self.key) if finite else None,
-            info={"objective": self.objective, "knots": self.K, "weights": wv, "cost": f,
-                  "limit_refinements": refinements, "program": self.source, "warm_start": warm is not None,
-                  "scales": scales, "terms": self.term_values(xs) if finite else {},
-                  "ipopt_status": best.status, "runs": runs},
+            info=info,
         )
+
+    # --- a cell: the programs with the rows of some pairs (.clearance.PairScreen) --------------
+    def start_pairs(self) -> frozenset:
+        """The pairs that the default cold start (seed 0, the default weights) comes near.
+
+        Its candidates as :func:`~.guess.initial_guesses` makes them (the aligned chain for the
+        paper objective, the roadmap, the mid track for the others), those that keep every pair
+        when one does (the ranking of the starts puts a colliding one last)."""
+        tr, starts = self.tr, []
+        if self.objective == "paper" and can_search(self.problem):
+            starts.append(aligned_guess(self)[0])
+        if not starts or starts[0] is None:
+            starts.append(roadmap_guess(tr, self.objective, DEFAULT_WEIGHTS, 0))
+        if self.objective != "paper":
+            starts.append(mid_track(tr))
+        xs = [tr.layout.pack(*start) for start in starts if start is not None]
+        clear = [x for x in xs if self.screen.violation(x, frozenset()) == 0.0]
+        return frozenset().union(*(self.screen.near(x) for x in (clear or xs)))
+
+    def broken_pairs(self, x: np.ndarray) -> frozenset:
+        """The pairs without rows whose rows ``x`` would break, with every pair without rows that
+        ``x`` brings near (:meth:`~.clearance.PairScreen.near`); empty when ``x`` keeps them all."""
+        least = dict(zip(self.screen.keys, self.screen.least(x)))
+        dropped = [k for k in self.screen.keys if k not in self.clearance_pairs]
+        broken = [k for k in dropped if least[k] < -self._opts["ipopt.constr_viol_tol"]]
+        if not broken:
+            return frozenset()
+        return frozenset(broken).union(k for k in dropped if least[k] < SCREEN_DISTANCE)
+
+    def with_pairs(self, pairs: frozenset) -> "NLPPlanner":
+        """The program of this problem and structure with the rows of ``pairs`` (built once)."""
+        family = self.family
+        with family.lock:
+            if pairs not in family.programs:
+                NLPPlanner(self.problem, knots=self.K, objective=self.objective, alignment=self.alignment,
+                           midpoints=self.midpoints, torque_margin=self.torque_margin, graph=self.graph,
+                           derivatives=self.derivatives, clearance_pairs=pairs, family=family, **self._settings)
+            return family.programs[pairs]
+
+    def carried(self, other: "NLPPlanner", run: IpoptRun) -> WarmStart | None:
+        """``run`` of the program ``other`` as a warm start of this one: the same decision vector,
+        the multipliers of the rows both programs have, zero for the others."""
+        if run.lam_g is None:
+            return None
+        old = {}
+        for start, block in zip(other.rows.starts, other.rows.blocks):
+            old.setdefault((block.label, block.interior, block.frac), []).append((start, block.size))
+        lam_g = np.zeros(self.rows.size)
+        for start, block in zip(self.rows.starts, self.rows.blocks):
+            same = old.get((block.label, block.interior, block.frac))
+            if same:
+                at, size = same.pop(0)
+                if size == block.size:
+                    lam_g[start:start + size] = run.lam_g[at:at + size]
+        return WarmStart(run.x.copy(), run.lam_x, lam_g, self.key)
 
     def trajectory(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> Trajectory:
         """The plan's motion through knot data (K, n) each: quintic Hermite pieces (:class:`QuinticMotion`)."""
