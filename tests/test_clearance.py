@@ -246,7 +246,10 @@ def test_nlp_plan_on_the_ur5_seam_keeps_the_margin(ur5):
     # its solution keeps the others without a re-solve.
     labels = {b.label for b in planner.rows.blocks if b.label.startswith("clearance")}
     assert "clearance tool / workpiece" in labels and labels < candidates
-    assert res.info["clearance"] == {"pairs": len(candidates), "pairs_with_rows": len(labels), "resolves": 0}
+    # The cell's several roadmap starts may come near more pairs: the plan's program has their rows too.
+    info = res.info["clearance"]
+    assert info["pairs"] == len(candidates) and info["resolves"] == 0
+    assert len(labels) <= info["pairs_with_rows"] < len(candidates)
 
 
 def test_nlp_plan_clears_a_fixture_under_the_elbow(ur5):
