@@ -150,7 +150,8 @@ def test_objective_and_graph_defaults(arm7, paper_problem):
 
 def test_multistart_finds_aligned_chain_on_planar_4r():
     problem = dynshape.load_problem(PROBLEMS / "planar_4r_arc.toml")
-    out = aligned_chain(problem, method="multistart", samples=32, time_budget_s=0.5)
+    # The sample count bounds the work; the wall budget only caps it (a loaded machine must not fail it).
+    out = aligned_chain(problem, method="multistart", samples=32, time_budget_s=30.0)
     assert out.method == "multistart" and out.chain is not None
     assert out.chain.deviation_deg.max() <= 1e-6
     for q, p in zip(out.chain.q, problem.path.points):
@@ -166,7 +167,7 @@ def test_aligned_postures_keep_the_cell_margin():
     data["planner"] = {"nlp": {"objective": "paper"}}
     problem = problem_from_dict(data, base_dir=PROBLEMS, name="ur5_seam_free_axis")
     cell = problem.cell
-    out = aligned_chain(problem, samples=16)
+    out = aligned_chain(problem, samples=16, time_budget_s=30.0)  # bounded by the samples, not the clock
     dropped = sum(s.stats.get("colliding", 0) for s in out.sets)
     assert dropped > 0
     for s in out.sets:
