@@ -16,7 +16,11 @@ and ``robust:auto`` (``derivatives="auto"``: CasADi's exact Hessian of the whole
 loop the robust plan is also solved without a start from another plan (``robust:cold``: the
 program's own roadmap start, ``--starts`` guesses).
 
-    python tests/bench_robust.py [--cells paper_3r_friction,...] [--trials 200] [--out bench_robust.json]
+Cells not tuned on (``--cells`` names from :data:`UNSEEN`): shipped cells with friction ranges
+no setting was chosen for, added before any plan of them was made. ``--mujoco`` also tracks every
+plan in MuJoCo (:func:`dynshape.validate`, the same draws).
+
+    python tests/bench_robust.py [--cells paper_3r_friction,...] [--trials 200] [--mujoco] [--out bench_robust.json]
 """
 
 from __future__ import annotations
@@ -30,15 +34,37 @@ from pathlib import Path
 import numpy as np
 
 import dynshape as ds
+from dynshape.errors import ProblemError
 from dynshape.evaluate.check import post_check
 from dynshape.measure.numeric import normal_basis
 from dynshape.planners.nlp.costs import robust_parts, time_weights
 from dynshape.planners.nlp.guess import sample_postures
 from dynshape.planners.nlp.program import NLPPlanner
 from dynshape.planners.nlp.transcription import Transcription
+from dynshape.task.loader import problem_from_dict, read_toml
 
 PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
 CELLS = ("paper_3r_friction", "ur5_seam_friction", "panda_seam_friction", "paper_3r_small_noise")
+# Not tuned on: a shipped cell (with its obstacles) and friction ranges of their own.
+UNSEEN = {
+    "ur5_arc_friction_unseen": ("ur5_arc", {"viscous": [0.0, 0.3], "coulomb": [0.0, 1.5]}),
+    "panda_arc_friction_unseen": ("panda_arc", {"viscous": [0.0, 0.3], "coulomb": [0.0, 0.6]}),
+}
+
+
+def load_cell(name: str):
+    """A shipped problem file, or an :data:`UNSEEN` cell built from one."""
+    if name not in UNSEEN:
+        return ds.load_problem(PROBLEMS / f"{name}.toml")
+    base, friction = UNSEEN[name]
+    data = read_toml(PROBLEMS / f"{base}.toml", "problem file", ProblemError)
+    data["name"] = name
+    data.setdefault("disturbance", {})["friction"] = dict(friction)
+    data["disturbance"]["trials"] = 200
+    nlp = data.setdefault("planner", {}).setdefault("nlp", {})
+    nlp.pop("objective", None)  # with friction the default objective is robust
+    # The base file is the source: ds.validate finds the planning URDF through it.
+    return problem_from_dict(data, base_dir=PROBLEMS, source=PROBLEMS / f"{base}.toml")
 
 
 def quasi_static(problem, q: np.ndarray, qd: np.ndarray, tangent: np.ndarray) -> tuple[float, float, float]:
@@ -116,8 +142,9 @@ def _solve(problem, label, second, max_iter, before_iter, starts):
     return res, bool(check.passed), wall
 
 
-def run_cell(name: str, trials: int, max_iter: int, before_iter: int, starts: int, before: bool) -> list[dict]:
-    problem = ds.load_problem(PROBLEMS / f"{name}.toml")
+def run_cell(name: str, trials: int, max_iter: int, before_iter: int, starts: int, before: bool,
+             mujoco: bool = False) -> list[dict]:
+    problem = load_cell(name)
     closed = problem.tracking.closed_loop
     second_label = "nlp:covariance" if closed else "nlp:paper"
     labels = ["quintic", second_label, "nlp:robust"] + (["robust:auto"] if before else [])
@@ -139,7 +166,10 @@ def run_cell(name: str, trials: int, max_iter: int, before_iter: int, starts: in
         row.update(mc_mm=1e3 * sim.across_rms_m, pred_mm=1e3 * pred.across_rms_m,
                    pred_over_mc=pred.across_rms_m / sim.across_rms_m,
                    robust_mm=1e3 * propagated_rms(problem, res.trajectory),
-                   parts_mm={k: 1e3 * v for k, v in (pred.parts_rms_m() or {"noise": pred.across_rms_m}).items()})
+                   parts_mm={k: 1e3 * v for k, v in (pred.parts_rms_m() or {"noise": pred.across_rms_m}).items()},
+                   substeps=(res.info or {}).get("robust_substeps"))
+        if mujoco:
+            row["mujoco_mm"] = 1e3 * ds.validate(problem, res.trajectory, trials=trials, seed=0).across_rms_m
         if problem.disturbance.friction is not None:
             row.update(friction_estimates(problem, res.trajectory))
         rows.append(row)
@@ -163,11 +193,13 @@ def main(argv=None) -> int:
     ap.add_argument("--before-iter", type=int, default=300, help="Ipopt iterations of the robust:auto solve")
     ap.add_argument("--starts", type=int, default=3, help="initial guesses of the open loop's robust:cold solve")
     ap.add_argument("--no-before", action="store_true", help="skip the robust:auto solve")
+    ap.add_argument("--mujoco", action="store_true", help="also track every plan in MuJoCo (ds.validate)")
     args = ap.parse_args(argv)
     rows = []
     for cell in args.cells.split(","):
-        rows += run_cell(cell, args.trials, args.max_iter, args.before_iter, args.starts, not args.no_before)
-    head = (f"{'cell':22s} {'plan':15s} {'MC mm':>9s} {'pred/MC':>7s} {'rob/MC':>6s} {'/quint':>6s} {'/2nd':>6s} {'check':>5s} "
+        rows += run_cell(cell, args.trials, args.max_iter, args.before_iter, args.starts, not args.no_before,
+                         args.mujoco)
+    head = (f"{'cell':22s} {'plan':15s} {'MC mm':>9s} {'MuJoCo':>9s} {'pred/MC':>7s} {'rob/MC':>6s} {'/quint':>6s} {'/2nd':>6s} {'check':>5s} "
             f"{'it':>5s} {'s':>6s}  parts (mm)  quasi-static visc/coul plan|best (mm/unit); cell's friction plan|bound")
     print(head)
     for r in rows:
@@ -175,7 +207,8 @@ def main(argv=None) -> int:
         qs = (f"{r['viscous_plan_mm']:.2f}/{r['coulomb_plan_mm']:.2f}|{r['viscous_best_mm']:.2f}/"
               f"{r['coulomb_best_mm']:.2f}; cell {r['friction_plan_mm']:.2f}|{r['friction_bound_mm']:.2f} mm"
               if "viscous_plan_mm" in r else "")
-        print(f"{r['cell']:22s} {r['plan']:15s} {r.get('mc_mm', float('nan')):9.4f} {r.get('pred_over_mc', float('nan')):7.3f} "
+        print(f"{r['cell']:22s} {r['plan']:15s} {r.get('mc_mm', float('nan')):9.4f} {r.get('mujoco_mm', float('nan')):9.4f} "
+              f"{r.get('pred_over_mc', float('nan')):7.3f} "
               f"{r.get('robust_over_mc', float('nan')):6.3f} "
               f"{r.get('vs_quintic', float('nan')):6.3f} {r.get('vs_second', float('nan')):6.3f} {str(r['check'])[:5]:>5s} "
               f"{r['iterations']:5d} {r['plan_s']:6.1f}  {parts}  {qs}")
