@@ -63,6 +63,7 @@ def load_cell(name: str):
     data["disturbance"]["trials"] = 200
     nlp = data.setdefault("planner", {}).setdefault("nlp", {})
     nlp.pop("objective", None)  # with friction the default objective is robust
+    nlp["starts"] = 1  # one robust solve (the base cell's further starts would each be one)
     # The base file is the source: ds.validate finds the planning URDF through it.
     return problem_from_dict(data, base_dir=PROBLEMS, source=PROBLEMS / f"{base}.toml")
 

@@ -26,9 +26,14 @@ def test_no_cell_no_extra_starts():
     assert clear_starts(SimpleNamespace(tr=SimpleNamespace(problem=problem)), DEFAULT_WEIGHTS, 0, []) == []
 
 
-def test_a_cell_adds_distinct_roadmap_starts(arc_program):
+def test_one_start_is_the_roadmap_alone(arc_program):
     guesses = arc_program.initial_guesses(None, 1, 0, DEFAULT_WEIGHTS)
-    assert "clear roadmaps" in guesses.record.method
+    assert len(guesses) == 1 and "clear roadmaps" not in guesses.record.method
+
+
+def test_a_cell_adds_distinct_roadmap_starts(arc_program):
+    guesses = arc_program.initial_guesses(None, 1 + len(CLEAR_STARTS), 0, DEFAULT_WEIGHTS)
+    assert "clear roadmaps" in guesses.record.method and "IK tracks" not in guesses.record.method
     assert 2 <= len(guesses) <= 1 + len(CLEAR_STARTS)
     for i in range(len(guesses)):
         for j in range(i):

@@ -355,8 +355,9 @@ def initial_guesses(program: GuessedProgram, initial: PlanResult | None, starts:
       for the program's objective and ``weights``) and the minimum-norm track from the mid
       configuration, the better first;
 
-    with a cell that declares obstacles, further roadmap starts (:func:`clear_starts`), each
-    solved; then IK tracks spread over the self-motion (:func:`ranked_ik_tracks`).
+    with more starts, in a cell that declares obstacles further roadmap starts first
+    (:func:`clear_starts`); then IK tracks spread over the self-motion (:func:`ranked_ik_tracks`).
+    Each is solved and the best solution kept.
 
     Returns
     -------
@@ -399,10 +400,13 @@ def initial_guesses(program: GuessedProgram, initial: PlanResult | None, starts:
         if guesses:
             scales = program.scale_values(guesses[0])  # one normalization: the costs compare
             guesses.sort(key=lambda x: program.rank(x, scales))
-            guesses = guesses[:max(starts, 1)]
-    clear = clear_starts(program, weights, seed, guesses)
+    # In a cell the further roadmaps come before the second of the two (they cover the basins
+    # the clearance rows make, which the mid track does not: clear_starts).
+    first, rest = (guesses, []) if program.objective == "paper" else (guesses[:1], guesses[1:])
+    room = max(starts - len(first), 0)
+    clear = clear_starts(program, weights, seed, guesses)[:room] if room else []
+    guesses = first + clear + rest[:max(room - len(clear), 0)]
     if clear:
-        guesses += clear
         record.method += " + clear roadmaps"
     tracks = ranked_ik_tracks(program, max(starts - len(guesses), 0), seed)
     for q, qd, qdd in tracks:
@@ -426,9 +430,9 @@ def clear_starts(program: GuessedProgram, weights: dict, seed: int, taken: list[
     The clearance rows split the self-motion into more basins than the objective alone (an elbow
     above or below the workpiece, a wrist turned past a link); the pointwise cost the roadmap
     chains by, and the program's cost at the start, do not tell in which basin Ipopt ends best;
-    and the posture filter thins the samples, so one sample set covers few of the basins. A
-    cell's program is therefore solved from several roadmaps and the best solution kept
-    (:data:`CLEAR_STARTS`): further sample sets (:func:`roadmap_pool`'s ``draw``), and the first
+    and the posture filter thins the samples, so one sample set covers few of the basins. With
+    more than one start a cell's program is therefore solved from several roadmaps before any IK
+    track, and the best solution kept (:data:`CLEAR_STARTS`): further sample sets (:func:`roadmap_pool`'s ``draw``), and the first
     set with postures that need only not touch (margin 0): a family of postures that comes within
     the margin at a few points is dropped whole by the strict filter, while the NLP moves it the
     last centimetres cheaply.
