@@ -113,10 +113,11 @@ def friction_estimates(problem, traj, samples: int = 256) -> dict:
             "friction_bound_mm": 1e3 * float(np.sqrt(np.mean(best_ms)))}
 
 
-def propagated_rms(problem, traj) -> float:
-    """The robust objective's measure (kinematic bias) of ``traj`` on the program's knot grid, m."""
+def propagated_rms(problem, traj, substeps: int = 16) -> float:
+    """The robust objective's measure (kinematic bias) of ``traj`` on the program's knot grid with
+    ``substeps`` steps per segment (fine: the measure the refinement converges to), m."""
     tr = Transcription(problem, None, "mx")
-    parts = robust_parts(problem, traj, tr.t)
+    parts = robust_parts(problem, traj, tr.t, substeps=substeps)
     return float(np.sqrt(max(float(parts.sum(axis=0) @ time_weights(tr.t)), 0.0)))
 
 
