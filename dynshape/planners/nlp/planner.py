@@ -28,6 +28,9 @@ _PROGRAMS: LRUCache[tuple, NLPPlanner] = LRUCache(_CACHE_SIZE)
 _REACH: LRUCache[tuple, tuple[int, ...]] = LRUCache(4 * _CACHE_SIZE)
 #: The robust measure's refinement stops at this many propagation steps per knot segment.
 MAX_SUBSTEPS = 16
+#: Ipopt iterations of each refinement re-solve (it starts at a converged plan of the coarser
+#: measure; one that does not converge within them leaves that plan, and says so).
+REFINE_MAX_ITER = 200
 
 
 def get_planner(problem: Problem, **structure) -> NLPPlanner:
@@ -85,8 +88,9 @@ def plan_nlp(problem: Problem, seed: int = 0, **options) -> PlanResult:
         with one step, then, while four times as many steps change the solution's measure by more
         than :data:`~.costs.REFINE_TOL` (:func:`~.costs.refinement_error`), solved again from it
         with enough more steps for the error, second order in the step, to fall under it (at most
-        :data:`MAX_SUBSTEPS`); ``result.info["robust_substeps"]`` and ``["refinement_error"]`` say
-        where it stopped.
+        :data:`MAX_SUBSTEPS`, each re-solve at most :data:`REFINE_MAX_ITER` iterations; a plan
+        that did not converge is not refined); ``result.info["robust_substeps"]`` and
+        ``["refinement_error"]`` say where it stopped.
     """
     options, structure, note = _resolve(problem, options)
     weights = {k: options[k] for k in NLP_WEIGHTS if k in options}
@@ -116,10 +120,11 @@ def _refine(problem: Problem, structure: dict, weights: dict, seed: int, planner
     spent, iterations = result.solve_time_s, result.solver_iterations
     while result.trajectory is not None:
         error = refinement_error(problem, result.trajectory, planner.t, steps)
-        if error <= REFINE_TOL or steps >= MAX_SUBSTEPS:
+        if error <= REFINE_TOL or steps >= MAX_SUBSTEPS or result.status is not Status.SOLVED:
             break
         finer_steps = min(MAX_SUBSTEPS, max(2 * steps, math.ceil(steps * math.sqrt(error / REFINE_TOL))))
-        finer = get_planner(problem, **{**structure, "substeps": finer_steps})
+        budget = min(int(structure.get("max_iter") or REFINE_MAX_ITER), REFINE_MAX_ITER)
+        finer = get_planner(problem, **{**structure, "substeps": finer_steps, "max_iter": budget})
         again = finer.solve(initial=result, seed=seed, **weights)
         spent, iterations = spent + again.solve_time_s, iterations + again.solver_iterations
         if again.status is not Status.SOLVED or again.trajectory is None:
