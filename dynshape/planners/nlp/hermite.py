@@ -126,22 +126,20 @@ class Layout:
 
 def interior_maps(t: np.ndarray, n: int, frac: float) -> tuple[ca.DM, ca.DM, ca.DM]:
     """Sparse matrices mapping the decision vector to q, qd, qdd at fraction ``frac`` of every
-    segment, each (n (K-1), 3 n K), rows segment-major."""
+    segment, each (n (K-1), 3 n K), rows segment-major (:func:`segment_maps`' blocks placed)."""
     K = len(t)
     layout = Layout(n, K)
+    blocks = segment_maps(t, n, np.array([frac]))[:, 0]
     mats = []
-    for order, row in enumerate(hermite_rows(frac)):
+    for order in range(3):
         r, c, v = [], [], []
         for k in range(K - 1):
-            h = t[k + 1] - t[k]
-            scale = (1.0, h, h ** 2, 1.0, h, h ** 2)
             for i in range(6):
                 knot, part = k + (i >= 3), i % 3  # part 0: q, 1: qd, 2: qdd
-                coef = row[i] * scale[i] / h ** order
                 for j in range(n):
                     r.append(k * n + j)
                     c.append(3 * n * knot + part * n + j)
-                    v.append(coef)
+                    v.append(blocks[k, order * n + j, i * n + j])
         mats.append(sparse_dm(r, c, v, n * (K - 1), layout.size))
     return tuple(mats)
 
